@@ -1,0 +1,10 @@
+//! dmcm's actors. Each module is one actor kind: its `Clone` config, its state, and its
+//! `Actor` implementation. Until the Go1 collectors and the learners exist, a small real
+//! pipeline exercises the runtime: `sine_source` and `load_source` publish labelled
+//! tasks, `task_stats` reduces them.
+
+pub mod load_source;
+pub mod sine_source;
+pub mod task_stats;
+
+mod rng;

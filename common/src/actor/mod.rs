@@ -1,0 +1,101 @@
+//! Actors: a `Clone` config separate from the state, declared outputs, a handle loop fed
+//! by the runtime (control before data), supervision that restarts from the config, and
+//! blocking work on dedicated threads.
+
+mod blocking;
+mod outputs;
+mod runtime;
+mod sequence;
+
+pub use blocking::{run_blocking, Worker};
+pub use outputs::{OutputSpec, Outputs};
+pub use runtime::{run_supervised, InputSpec, Supervision, Wiring};
+pub use sequence::SeqTracker;
+
+use crate::bus::BusError;
+use crate::codec::{CodecError, Envelope};
+use serde::de::DeserializeOwned;
+use std::future::Future;
+
+/// What an actor knows about where it runs.
+#[derive(Clone, Debug)]
+pub struct Ctx {
+    pub run: String,
+    pub kind: &'static str,
+    /// Instance name in the topology; also the sender id on the wire.
+    pub id: String,
+    /// 0 for the first start, n after n restarts.
+    pub incarnation: u32,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ActorError {
+    /// A message the actor cannot use: counted and logged, and the actor keeps running.
+    #[error("rejected input: {0}")]
+    Rejected(#[from] CodecError),
+    #[error("bus: {0}")]
+    Bus(#[from] BusError),
+    #[error("config: {0}")]
+    Config(String),
+    /// Anything else: the supervisor restarts the actor from its config.
+    #[error("{0}")]
+    Failed(String),
+}
+
+/// Whether a producing actor has more to do.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Flow {
+    More,
+    Done,
+}
+
+/// One data message handed to an actor.
+pub struct Inbound<'a> {
+    /// Index into the wiring's inputs this message came through.
+    pub input: usize,
+    pub key: &'a str,
+    pub envelope: Envelope<'a>,
+}
+
+impl Inbound<'_> {
+    pub fn decode<M: crate::schema::Message>(&self) -> Result<M, CodecError> {
+        self.envelope.decode::<M>()
+    }
+}
+
+/// An actor kind. The runtime calls `produce` until it returns `Done` (sources), hands
+/// every data message to `handle` (sinks and transforms), then calls `finish`.
+pub trait Actor: Send + Sized + 'static {
+    type Config: DeserializeOwned + Clone + Send + Sync + 'static;
+    /// The kind's name in topologies and topics.
+    const KIND: &'static str;
+
+    /// The streams this kind publishes (besides the metrics and control every actor has).
+    fn outputs(cfg: &Self::Config) -> Vec<OutputSpec>;
+
+    /// Builds a fresh actor from its config.
+    fn new(cfg: &Self::Config, ctx: &Ctx) -> Result<Self, ActorError>;
+
+    /// One step of production; sources publish here. Default: nothing to produce.
+    fn produce(&mut self, _out: &Outputs) -> impl Future<Output = Result<Flow, ActorError>> + Send {
+        async { Ok(Flow::Done) }
+    }
+
+    /// One data message. Default: ignore it.
+    fn handle(&mut self, _msg: Inbound<'_>, _out: &Outputs) -> impl Future<Output = Result<(), ActorError>> + Send {
+        async { Ok(()) }
+    }
+
+    /// The actor's summary once all inputs ended (or a stop arrived).
+    fn finish(&mut self, out: &Outputs) -> impl Future<Output = Result<serde_json::Value, ActorError>> + Send;
+
+    /// State to carry over a restart; `None` (the default) restarts from the config alone.
+    fn snapshot(&self) -> Option<serde_json::Value> {
+        None
+    }
+
+    /// Takes back a snapshot after a restart.
+    fn restore(&mut self, _snapshot: serde_json::Value) -> Result<(), ActorError> {
+        Ok(())
+    }
+}

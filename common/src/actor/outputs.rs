@@ -1,0 +1,93 @@
+//! An actor's publishers, with the per-stream sequence numbers that survive restarts.
+
+use super::ActorError;
+use crate::bus::{Bus, Publisher, Qos};
+use crate::codec;
+use crate::schema::{Message, Metrics};
+use crate::topics::{Plane, Topic};
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+
+/// One stream an actor kind publishes.
+#[derive(Clone, Debug, PartialEq)]
+pub struct OutputSpec {
+    pub stream: String,
+    pub plane: Plane,
+    pub version: u16,
+    pub qos: Qos,
+}
+
+impl OutputSpec {
+    pub fn new(stream: &str, plane: Plane, version: u16, qos: Qos) -> Self {
+        Self { stream: stream.to_string(), plane, version, qos }
+    }
+}
+
+struct Output {
+    publisher: Publisher,
+    /// Next sequence number (the count of messages sent so far).
+    next_seq: AtomicU64,
+}
+
+/// The publishers of one actor instance, by stream name.
+pub struct Outputs {
+    sender: String,
+    streams: BTreeMap<String, Output>,
+    /// Set while a restarted actor replays its journal: what it sends was sent before.
+    muted: AtomicBool,
+}
+
+pub(crate) const METRICS: &str = "metrics";
+
+impl Outputs {
+    pub(crate) async fn declare(
+        bus: &dyn Bus,
+        run: &str,
+        kind: &str,
+        id: &str,
+        specs: &[OutputSpec],
+    ) -> Result<Self, ActorError> {
+        let mut streams = BTreeMap::new();
+        let metrics = OutputSpec::new(METRICS, Plane::Metrics, Metrics::VERSION, Qos::CONTROL);
+        for spec in specs.iter().chain(std::iter::once(&metrics)) {
+            let topic = Topic::new(run, spec.plane, kind, id, &spec.stream, spec.version)
+                .map_err(|e| ActorError::Config(e.to_string()))?;
+            let publisher = bus.publisher(&topic.key(), spec.qos).await?;
+            streams.insert(spec.stream.clone(), Output { publisher, next_seq: AtomicU64::new(0) });
+        }
+        Ok(Self { sender: id.to_string(), streams, muted: AtomicBool::new(false) })
+    }
+
+    /// Encodes and publishes `msg` on `stream`.
+    pub async fn send<M: Message>(&self, stream: &str, msg: &M) -> Result<(), ActorError> {
+        let out = self
+            .streams
+            .get(stream)
+            .ok_or_else(|| ActorError::Failed(format!("stream `{stream}` is not among this actor's outputs")))?;
+        if self.muted.load(Ordering::SeqCst) {
+            return Ok(());
+        }
+        let seq = out.next_seq.fetch_add(1, Ordering::SeqCst);
+        let bytes = codec::encode(msg, &self.sender, seq, crate::clock::now_ns())?;
+        out.publisher.put(bytes).await?;
+        Ok(())
+    }
+
+    /// Publishes a metrics sample.
+    pub async fn metrics(&self, step: u64, values: &[(&str, f64)]) -> Result<(), ActorError> {
+        let values = values.iter().map(|(k, v)| (k.to_string(), *v)).collect();
+        self.send(METRICS, &Metrics { step, values }).await
+    }
+
+    pub(crate) fn set_muted(&self, muted: bool) {
+        self.muted.store(muted, Ordering::SeqCst);
+    }
+
+    /// The last sequence number used on each stream that sent anything.
+    pub fn last_seqs(&self) -> BTreeMap<String, u64> {
+        self.streams
+            .iter()
+            .filter_map(|(name, o)| o.next_seq.load(Ordering::SeqCst).checked_sub(1).map(|s| (name.clone(), s)))
+            .collect()
+    }
+}

@@ -1,0 +1,222 @@
+//! MCAP recording: a writer thread fed through a bounded channel (recording applies
+//! backpressure rather than dropping), one channel per key, `message_encoding`
+//! "msgpack", the schema named `name@version` from each envelope.
+
+use super::{AliveToken, Bus, BusError, Publisher, Qos, SharedBus, Sink, Subscription};
+use crate::codec;
+use futures::future::BoxFuture;
+use std::collections::{BTreeMap, HashMap};
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{sync_channel, Receiver, SyncSender};
+use std::thread::JoinHandle;
+
+#[derive(Debug, thiserror::Error)]
+pub enum McapError {
+    #[error("{path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("{path}: {source}")]
+    Mcap { path: PathBuf, source: mcap::McapError },
+    #[error("{path}: the recorder thread died")]
+    WriterDied { path: PathBuf },
+}
+
+struct Record {
+    key: String,
+    log_time: u64,
+    payload: Vec<u8>,
+}
+
+/// Sends published messages to a [`Recorder`]. Cheap to clone.
+#[derive(Clone)]
+pub struct Tap(SyncSender<Record>);
+
+impl Tap {
+    /// Records one message; waits while the writer is behind.
+    pub fn record(&self, key: &str, payload: &[u8]) {
+        let rec = Record { key: key.to_string(), log_time: crate::clock::now_ns(), payload: payload.to_vec() };
+        // A gone writer has already reported its error through `finish`.
+        let _ = self.0.send(rec);
+    }
+}
+
+/// What a finished recording holds.
+#[derive(Clone, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct RecorderStats {
+    pub messages: u64,
+    pub bytes: u64,
+    pub channels: usize,
+}
+
+/// Owns the MCAP writer thread.
+pub struct Recorder {
+    path: PathBuf,
+    tap: Option<Tap>,
+    thread: Option<JoinHandle<Result<RecorderStats, McapError>>>,
+}
+
+impl Recorder {
+    pub fn create(path: &Path) -> Result<Self, McapError> {
+        let io = |source| McapError::Io { path: path.to_path_buf(), source };
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).map_err(io)?;
+        }
+        let file = File::create(path).map_err(io)?;
+        let writer = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Lz4))
+            .profile("dmcm")
+            .create(BufWriter::new(file))
+            .map_err(|source| McapError::Mcap { path: path.to_path_buf(), source })?;
+        let (tx, rx) = sync_channel(64);
+        let p = path.to_path_buf();
+        let thread = std::thread::Builder::new()
+            .name("mcap-recorder".into())
+            .spawn(move || write_all(&p, writer, rx))
+            .map_err(io)?;
+        Ok(Self { path: path.to_path_buf(), tap: Some(Tap(tx)), thread: Some(thread) })
+    }
+
+    pub fn tap(&self) -> Tap {
+        // `tap` is only taken by `finish`, which consumes self.
+        self.tap.clone().unwrap_or_else(|| Tap(sync_channel(0).0))
+    }
+
+    /// Stops taking messages once every tap is dropped, writes the summary, closes the file.
+    pub fn finish(mut self) -> Result<RecorderStats, McapError> {
+        self.tap = None;
+        match self.thread.take().map(|t| t.join()) {
+            Some(Ok(result)) => result,
+            _ => Err(McapError::WriterDied { path: self.path.clone() }),
+        }
+    }
+}
+
+fn write_all(
+    path: &Path,
+    mut writer: mcap::Writer<BufWriter<File>>,
+    rx: Receiver<Record>,
+) -> Result<RecorderStats, McapError> {
+    let merr = |source| McapError::Mcap { path: path.to_path_buf(), source };
+    let mut schemas: HashMap<String, u16> = HashMap::new();
+    let mut channels: HashMap<String, u16> = HashMap::new();
+    let mut stats = RecorderStats::default();
+    while let Ok(rec) = rx.recv() {
+        // Undecodable payloads are recorded too, under schema "unknown": a recording
+        // is evidence, including of bad input.
+        let (schema, seq) = match codec::open(&rec.payload) {
+            Ok(env) => (format!("{}@{}", env.schema, env.version), env.seq),
+            Err(_) => ("unknown@0".to_string(), 0),
+        };
+        let channel = match channels.get(&rec.key) {
+            Some(&id) => id,
+            None => {
+                let schema_id = match schemas.get(&schema) {
+                    Some(&id) => id,
+                    None => {
+                        let id = writer.add_schema(&schema, "", &[]).map_err(merr)?;
+                        schemas.insert(schema.clone(), id);
+                        id
+                    }
+                };
+                let id = writer.add_channel(schema_id, &rec.key, "msgpack", &BTreeMap::new()).map_err(merr)?;
+                channels.insert(rec.key.clone(), id);
+                id
+            }
+        };
+        let header = mcap::records::MessageHeader {
+            channel_id: channel,
+            sequence: seq as u32,
+            log_time: rec.log_time,
+            publish_time: rec.log_time,
+        };
+        writer.write_to_known_channel(&header, &rec.payload).map_err(merr)?;
+        stats.messages += 1;
+        stats.bytes += rec.payload.len() as u64;
+    }
+    writer.finish().map_err(merr)?;
+    stats.channels = channels.len();
+    Ok(stats)
+}
+
+/// A bus whose publishers also write every message to a recorder.
+pub struct Recorded {
+    inner: SharedBus,
+    tap: Tap,
+}
+
+impl Recorded {
+    pub fn new(inner: SharedBus, tap: Tap) -> Self {
+        Self { inner, tap }
+    }
+}
+
+struct RecordedSink {
+    inner: Publisher,
+    tap: Tap,
+}
+
+impl Sink for RecordedSink {
+    fn put(&self, payload: Vec<u8>) -> BoxFuture<'_, Result<(), BusError>> {
+        Box::pin(async move {
+            self.tap.record(self.inner.key(), &payload);
+            self.inner.put(payload).await
+        })
+    }
+}
+
+impl Bus for Recorded {
+    fn publisher<'a>(&'a self, key: &'a str, qos: Qos) -> BoxFuture<'a, Result<Publisher, BusError>> {
+        Box::pin(async move {
+            let inner = self.inner.publisher(key, qos).await?;
+            Ok(Publisher::new(key.to_string(), Box::new(RecordedSink { inner, tap: self.tap.clone() })))
+        })
+    }
+    fn subscribe<'a>(&'a self, key: &'a str, qos: Qos) -> BoxFuture<'a, Result<Subscription, BusError>> {
+        self.inner.subscribe(key, qos)
+    }
+    fn declare_alive<'a>(&'a self, key: &'a str) -> BoxFuture<'a, Result<AliveToken, BusError>> {
+        self.inner.declare_alive(key)
+    }
+    fn alive<'a>(&'a self, key: &'a str) -> BoxFuture<'a, Result<Vec<String>, BusError>> {
+        self.inner.alive(key)
+    }
+    fn name(&self) -> &'static str {
+        "recorded"
+    }
+}
+
+/// Per-channel figures of an MCAP file, for `dmcm inspect`.
+#[derive(Clone, Debug, PartialEq, Eq, serde::Serialize)]
+pub struct ChannelStats {
+    pub topic: String,
+    pub schema: String,
+    pub messages: u64,
+    pub bytes: u64,
+    pub first_ns: u64,
+    pub last_ns: u64,
+}
+
+/// Reads every message of a file and sums it up per channel, in topic order.
+pub fn inspect(path: &Path) -> Result<Vec<ChannelStats>, McapError> {
+    let bytes = std::fs::read(path).map_err(|source| McapError::Io { path: path.to_path_buf(), source })?;
+    let merr = |source| McapError::Mcap { path: path.to_path_buf(), source };
+    let mut by_topic: BTreeMap<String, ChannelStats> = BTreeMap::new();
+    for msg in mcap::MessageStream::new(&bytes).map_err(merr)? {
+        let msg = msg.map_err(merr)?;
+        let schema = msg.channel.schema.as_ref().map(|s| s.name.clone()).unwrap_or_default();
+        let entry = by_topic.entry(msg.channel.topic.clone()).or_insert_with(|| ChannelStats {
+            topic: msg.channel.topic.clone(),
+            schema,
+            messages: 0,
+            bytes: 0,
+            first_ns: msg.log_time,
+            last_ns: msg.log_time,
+        });
+        entry.messages += 1;
+        entry.bytes += msg.data.len() as u64;
+        entry.first_ns = entry.first_ns.min(msg.log_time);
+        entry.last_ns = entry.last_ns.max(msg.log_time);
+    }
+    Ok(by_topic.into_values().collect())
+}

@@ -1,0 +1,39 @@
+//! Control-plane messages: handled before data by every actor.
+
+use super::Message;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum Control {
+    /// Stop the run: every actor finishes, flushes and exits.
+    Stop { reason: String },
+    /// The sender will publish no more data; `last_seq` is the last sequence number it
+    /// used on each of its streams (keyed by stream name), so a receiver knows when it
+    /// has everything even if control overtakes data.
+    EndOfStream { last_seq: BTreeMap<String, u64> },
+}
+
+impl Message for Control {
+    const SCHEMA: &'static str = "dmcm.Control";
+    const VERSION: u16 = 1;
+}
+
+/// What an actor reports when it finishes: its own result plus the runtime's counters.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ActorResult {
+    pub actor: String,
+    pub kind: String,
+    /// The actor's own summary, as JSON text (actors differ in what they report).
+    pub summary_json: String,
+    pub received: u64,
+    pub rejected: u64,
+    pub gaps: u64,
+    pub duplicates: u64,
+    pub restarts: u32,
+}
+
+impl Message for ActorResult {
+    const SCHEMA: &'static str = "dmcm.ActorResult";
+    const VERSION: u16 = 1;
+}

@@ -1,0 +1,24 @@
+//! Message types. Each carries a schema name and version that travel in the envelope,
+//! so a peer built from another version fails loudly instead of misreading bytes.
+
+pub mod array;
+pub mod control;
+pub mod factors;
+pub mod metrics;
+pub mod task;
+
+pub use array::F32Array;
+pub use control::{ActorResult, Control};
+pub use factors::FactorLabels;
+pub use metrics::Metrics;
+pub use task::Task;
+
+use serde::{de::DeserializeOwned, Serialize};
+
+/// A message type that can travel on the bus.
+pub trait Message: Serialize + DeserializeOwned + Send + 'static {
+    /// Schema name on the wire and in MCAP channels, e.g. `dmcm.Task`.
+    const SCHEMA: &'static str;
+    /// Bumped on every incompatible change of the type.
+    const VERSION: u16;
+}

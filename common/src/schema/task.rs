@@ -1,0 +1,21 @@
+//! A task: the samples of one combination of factor values.
+
+use super::{F32Array, FactorLabels, Message};
+use serde::{Deserialize, Serialize};
+
+/// Inputs and targets of one task (a sine function, or one Go1 rollout), with its labels.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Task {
+    /// Stable id: the same task always gets the same id, so duplicates are detectable.
+    pub task_id: String,
+    pub factors: FactorLabels,
+    /// `[samples, input_dim]`
+    pub inputs: F32Array,
+    /// `[samples, target_dim]`
+    pub targets: F32Array,
+}
+
+impl Message for Task {
+    const SCHEMA: &'static str = "dmcm.Task";
+    const VERSION: u16 = 1;
+}
