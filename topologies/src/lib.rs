@@ -1,1 +1,11 @@
+//! Topologies: a TOML file lists actors, their configs, inputs and placement; this crate
+//! parses it strictly, resolves the graph, and runs it in one process on the in-process
+//! bus or one actor at a time over zenoh. The `dmcm` binary is its command line.
 
+pub mod bench;
+pub mod file;
+pub mod registry;
+pub mod runner;
+
+pub use file::{Topology, TopologyError};
+pub use runner::{run_actor, run_in_process, RunReport};

@@ -1,1 +1,318 @@
-fn main(){}
+//! `dmcm`: run a topology in one process, one actor of it over zenoh, a zenoh router,
+//! record / replay / inspect MCAP streams, and benchmarks.
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, Parser, Subcommand};
+use dmcm::{bench, run_actor, run_in_process, runner, Topology};
+use dmcm_common::bus::{self, Bus, InProcessBus, Mode, Pace, Qos, Recorded, Recorder, SharedBus, ZenohArgs, ZenohBus};
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use tracing_subscriber::EnvFilter;
+
+#[derive(Parser)]
+#[command(name = "dmcm", version, about = "Disentangled Multi-Context Meta-Learning as a distributed actor system")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+/// How to join zenoh (one conversion for every command: file, then flags).
+#[derive(Args, Clone, Debug, Default)]
+struct ZenohFlags {
+    /// A zenoh json5 config file.
+    #[arg(long = "zenoh")]
+    config: Option<PathBuf>,
+    /// peer, router or client.
+    #[arg(long, value_parser = parse_mode)]
+    mode: Option<Mode>,
+    /// Endpoint to connect to, e.g. tcp/10.0.0.5:7447 (repeatable).
+    #[arg(long)]
+    connect: Vec<String>,
+    /// Endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable).
+    #[arg(long)]
+    listen: Vec<String>,
+    /// Turn multicast scouting on (off by default).
+    #[arg(long)]
+    multicast: bool,
+}
+
+fn parse_mode(s: &str) -> Result<Mode, String> {
+    match s {
+        "peer" => Ok(Mode::Peer),
+        "router" => Ok(Mode::Router),
+        "client" => Ok(Mode::Client),
+        _ => Err(format!("`{s}` is not a zenoh mode (peer, router, client)")),
+    }
+}
+
+impl ZenohFlags {
+    fn args(&self) -> ZenohArgs {
+        ZenohArgs {
+            config: self.config.clone(),
+            mode: self.mode,
+            connect: self.connect.clone(),
+            listen: self.listen.clone(),
+            multicast: self.multicast,
+        }
+    }
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run every actor of a topology in this process, on the in-process bus.
+    Run {
+        topology: PathBuf,
+        /// Record every published message to this MCAP file.
+        #[arg(long)]
+        record: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Run one actor of a topology as this process, over zenoh.
+    Actor {
+        name: String,
+        #[arg(long)]
+        topology: PathBuf,
+        #[command(flatten)]
+        zenoh: ZenohFlags,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Run a zenoh router for a cluster.
+    Router {
+        #[command(flatten)]
+        zenoh: ZenohFlags,
+    },
+    /// Record everything published on zenoh under a key expression to MCAP.
+    Record {
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value = "dmcm/**")]
+        key: String,
+        /// Stop after this many messages.
+        #[arg(long)]
+        max_messages: Option<u64>,
+        /// Stop after this many seconds.
+        #[arg(long)]
+        seconds: Option<f64>,
+        #[command(flatten)]
+        zenoh: ZenohFlags,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Publish an MCAP recording back over zenoh, on its recorded keys.
+    Replay {
+        file: PathBuf,
+        /// As fast as possible instead of at the recorded pace.
+        #[arg(long)]
+        fast: bool,
+        /// Speed factor at the recorded pace.
+        #[arg(long, default_value_t = 1.0)]
+        speed: f64,
+        #[command(flatten)]
+        zenoh: ZenohFlags,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Per channel of an MCAP file: schema, messages, bytes, first and last time.
+    Inspect {
+        file: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Ask every actor of a run to finish cleanly.
+    Stop {
+        #[arg(long)]
+        run: String,
+        #[command(flatten)]
+        zenoh: ZenohFlags,
+    },
+    /// Benchmarks.
+    Bench {
+        #[command(subcommand)]
+        what: BenchCommand,
+    },
+}
+
+#[derive(Subcommand)]
+enum BenchCommand {
+    /// Task-message throughput: in-process, our zenoh path, raw zenoh.
+    Bus {
+        #[arg(long, default_value_t = 2000)]
+        messages: u64,
+        #[arg(long, default_value_t = 3)]
+        reps: usize,
+        #[arg(long)]
+        json: bool,
+    },
+    /// The receiving process of `bench bus` (started by it).
+    #[command(hide = true)]
+    BusSink {
+        #[arg(long)]
+        listen: String,
+        #[arg(long)]
+        messages: u64,
+        #[arg(long)]
+        raw: bool,
+    },
+}
+
+fn print(json: bool, value: &impl serde::Serialize, text: impl FnOnce() -> String) -> Result<()> {
+    if json {
+        println!("{}", serde_json::to_string(value)?);
+    } else {
+        println!("{}", text());
+    }
+    Ok(())
+}
+
+fn spinner(msg: &str) -> indicatif::ProgressBar {
+    let pb = indicatif::ProgressBar::new_spinner();
+    pb.set_message(msg.to_string());
+    pb.enable_steady_tick(Duration::from_millis(200));
+    pb
+}
+
+fn report_text(r: &runner::RunReport) -> String {
+    let mut s = format!("run {} on the {} bus: {:.2} s\n", r.run, r.bus, r.seconds);
+    for (name, a) in &r.actors {
+        s += &format!(
+            "  {name} ({}): received {} rejected {} gaps {} duplicates {} restarts {}\n    {}\n",
+            a.kind, a.received, a.rejected, a.gaps, a.duplicates, a.restarts, a.summary
+        );
+    }
+    s
+}
+
+#[tokio::main]
+async fn main() -> Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info,zenoh=warn")))
+        .with_writer(std::io::stderr)
+        .init();
+    match Cli::parse().command {
+        Command::Run { topology, record, json } => {
+            let topology = Topology::load(&topology)?;
+            let base: SharedBus = Arc::new(InProcessBus::new());
+            let recorder = record.as_deref().map(Recorder::create).transpose()?;
+            let bus: SharedBus = match &recorder {
+                Some(r) => Arc::new(Recorded::new(base, r.tap())),
+                None => base,
+            };
+            runner::stop_on_ctrl_c(bus.clone(), topology.run.clone());
+            let pb = spinner(&format!("running {}", topology.run));
+            let report = run_in_process(&topology, bus.clone()).await;
+            pb.finish_and_clear();
+            drop(bus);
+            if let Some(r) = recorder {
+                let stats = r.finish()?;
+                tracing::info!(messages = stats.messages, bytes = stats.bytes, "recording written");
+            }
+            let report = report?;
+            print(json, &report, || report_text(&report))
+        }
+        Command::Actor { name, topology, zenoh, json } => {
+            let topology = Topology::load(&topology)?;
+            let spec = topology.actor(&name)?.clone();
+            let bus = ZenohBus::open(&zenoh.args()).await?;
+            runner::stop_on_ctrl_c(Arc::new(bus.clone()), topology.run.clone());
+            let report = run_actor(&topology, &spec, &bus).await;
+            bus.close().await?;
+            let report = report?;
+            print(json, &report, || report_text(&report))
+        }
+        Command::Router { zenoh } => {
+            let mut args = zenoh.args();
+            args.mode = Some(Mode::Router);
+            if args.listen.is_empty() && args.config.is_none() {
+                bail!("a router needs --listen (e.g. --listen tcp/0.0.0.0:7447) or a --zenoh config");
+            }
+            let bus = ZenohBus::open(&args).await?;
+            tracing::info!(listen = ?args.listen, "router up; Ctrl-C to stop");
+            tokio::signal::ctrl_c().await?;
+            bus.close().await?;
+            Ok(())
+        }
+        Command::Record { out, key, max_messages, seconds, zenoh, json } => {
+            let bus = ZenohBus::open(&zenoh.args()).await?;
+            let recorder = Recorder::create(&out)?;
+            let tap = recorder.tap();
+            let mut sub = bus.subscribe(&key, Qos::Reliable { depth: 256 }).await?;
+            let deadline = seconds.map(|s| Instant::now() + Duration::from_secs_f64(s));
+            let pb = spinner(&format!("recording {key} to {}", out.display()));
+            let mut n = 0u64;
+            loop {
+                if max_messages.is_some_and(|m| n >= m) {
+                    break;
+                }
+                let left = deadline.map(|d| d.saturating_duration_since(Instant::now())).unwrap_or(Duration::from_secs(3600));
+                tokio::select! {
+                    _ = tokio::signal::ctrl_c() => break,
+                    msg = tokio::time::timeout(left, sub.recv()) => match msg {
+                        Ok(Some(msg)) => { tap.record(&msg.key, &msg.payload); n += 1; pb.set_message(format!("{n} messages")); }
+                        Ok(None) => break,
+                        Err(_) if deadline.is_some() => break,
+                        Err(_) => {}
+                    }
+                }
+            }
+            pb.finish_and_clear();
+            drop(tap);
+            let stats = recorder.finish()?;
+            bus.close().await?;
+            print(json, &stats, || format!("{}: {} messages, {} bytes, {} channels", out.display(), stats.messages, stats.bytes, stats.channels))
+        }
+        Command::Replay { file, fast, speed, zenoh, json } => {
+            let bus = ZenohBus::open(&zenoh.args()).await?;
+            let pace = if fast { Pace::AsFastAsPossible } else { Pace::Recorded { speed } };
+            let pb = spinner(&format!("replaying {}", file.display()));
+            let stats = bus::replay(&file, &bus as &dyn Bus, pace).await?;
+            pb.finish_and_clear();
+            bus.close().await?;
+            print(json, &stats, || format!("replayed {} messages, {} bytes", stats.messages, stats.bytes))
+        }
+        Command::Inspect { file, json } => {
+            let channels = bus::inspect(&file).with_context(|| format!("inspecting {}", file.display()))?;
+            let value = serde_json::json!({ "file": file, "channels": channels });
+            print(json, &value, || {
+                let mut s = format!("{:<56} {:<22} {:>9} {:>14} {:>10}\n", "channel", "schema", "messages", "bytes", "seconds");
+                for c in &channels {
+                    let secs = (c.last_ns.saturating_sub(c.first_ns)) as f64 / 1e9;
+                    s += &format!("{:<56} {:<22} {:>9} {:>14} {:>10.3}\n", c.topic, c.schema, c.messages, c.bytes, secs);
+                }
+                s
+            })
+        }
+        Command::Stop { run, zenoh } => {
+            let bus = ZenohBus::open(&zenoh.args()).await?;
+            runner::publish_stop(&bus, &run, "cli", "dmcm stop").await?;
+            tokio::time::sleep(Duration::from_millis(500)).await;
+            bus.close().await?;
+            Ok(())
+        }
+        Command::Bench { what: BenchCommand::Bus { messages, reps, json } } => {
+            let pb = spinner("bench bus");
+            let b = bench::bench_bus(messages, reps.max(1), &pb).await?;
+            pb.finish_and_clear();
+            print(json, &b, || {
+                format!(
+                    "task: {} ({} bytes encoded)\nencode {:.1} us, decode {:.1} us (medians)\n\
+                     {:<28} {:>10} {:>12}\n{:<28} {:>10.0} {:>12.0}\n{:<28} {:>10.0} {:>12.0}\n{:<28} {:>10.0} {:>12.0}\n\
+                     ours / raw zenoh: {:.1} %",
+                    b.task_shape, b.task_bytes, b.encode_us_median, b.decode_us_median,
+                    "path", "MB/s", "messages/s",
+                    "in-process bus", b.in_process.mb_per_s, b.in_process.messages_per_s,
+                    "zenoh tcp loopback (ours)", b.zenoh.mb_per_s, b.zenoh.messages_per_s,
+                    "zenoh tcp loopback (raw)", b.zenoh_raw.mb_per_s, b.zenoh_raw.messages_per_s,
+                    100.0 * b.zenoh_vs_raw
+                )
+            })
+        }
+        Command::Bench { what: BenchCommand::BusSink { listen, messages, raw } } => {
+            let v = bench::bus_sink(&listen, messages, raw).await?;
+            println!("{v}");
+            Ok(())
+        }
+    }
+}

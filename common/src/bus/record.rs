@@ -28,16 +28,19 @@ struct Record {
     payload: Vec<u8>,
 }
 
+/// `None` tells the writer to finish, whoever still holds a tap.
+type Item = Option<Record>;
+
 /// Sends published messages to a [`Recorder`]. Cheap to clone.
 #[derive(Clone)]
-pub struct Tap(SyncSender<Record>);
+pub struct Tap(SyncSender<Item>);
 
 impl Tap {
     /// Records one message; waits while the writer is behind.
     pub fn record(&self, key: &str, payload: &[u8]) {
         let rec = Record { key: key.to_string(), log_time: crate::clock::now_ns(), payload: payload.to_vec() };
         // A gone writer has already reported its error through `finish`.
-        let _ = self.0.send(rec);
+        let _ = self.0.send(Some(rec));
     }
 }
 
@@ -82,9 +85,12 @@ impl Recorder {
         self.tap.clone().unwrap_or_else(|| Tap(sync_channel(0).0))
     }
 
-    /// Stops taking messages once every tap is dropped, writes the summary, closes the file.
+    /// Writes what was sent so far and the summary, and closes the file; taps used
+    /// afterwards record nothing.
     pub fn finish(mut self) -> Result<RecorderStats, McapError> {
-        self.tap = None;
+        if let Some(tap) = self.tap.take() {
+            let _ = tap.0.send(None);
+        }
         match self.thread.take().map(|t| t.join()) {
             Some(Ok(result)) => result,
             _ => Err(McapError::WriterDied { path: self.path.clone() }),
@@ -95,13 +101,13 @@ impl Recorder {
 fn write_all(
     path: &Path,
     mut writer: mcap::Writer<BufWriter<File>>,
-    rx: Receiver<Record>,
+    rx: Receiver<Item>,
 ) -> Result<RecorderStats, McapError> {
     let merr = |source| McapError::Mcap { path: path.to_path_buf(), source };
     let mut schemas: HashMap<String, u16> = HashMap::new();
     let mut channels: HashMap<String, u16> = HashMap::new();
     let mut stats = RecorderStats::default();
-    while let Ok(rec) = rx.recv() {
+    while let Ok(Some(rec)) = rx.recv() {
         // Undecodable payloads are recorded too, under schema "unknown": a recording
         // is evidence, including of bad input.
         let (schema, seq) = match codec::open(&rec.payload) {

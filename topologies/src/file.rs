@@ -1,0 +1,221 @@
+//! The topology file. Unknown fields anywhere are errors that name the file, the line
+//! and the field; so are references to actors or streams that do not exist.
+
+use crate::registry::ActorKind;
+use dmcm_actors::{load_source::LoadSourceConfig, sine_source::SineSourceConfig, task_stats::TaskStatsConfig};
+use dmcm_common::actor::{InputSpec, Supervision, Wiring};
+use dmcm_common::topics;
+use serde::Deserialize;
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct TopologyFile {
+    /// The run name: the second segment of every key.
+    run: String,
+    /// How long an actor waits for all its peers to come up.
+    #[serde(default = "default_start_timeout_s")]
+    start_timeout_s: f64,
+    #[serde(rename = "actor", default)]
+    actors: Vec<ActorEntry>,
+}
+
+fn default_start_timeout_s() -> f64 {
+    60.0
+}
+
+/// One `[[actor]]` table: exactly one of the kind tables must be present.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ActorEntry {
+    name: toml::Spanned<String>,
+    /// Streams read, as `actor.stream` (e.g. `source.task`).
+    #[serde(default)]
+    inputs: Vec<String>,
+    /// Where a cluster run places it (a host name; informational for `dmcm actor`).
+    #[serde(default)]
+    host: Option<String>,
+    #[serde(default)]
+    restart: Option<Supervision>,
+    sine_source: Option<SineSourceConfig>,
+    load_source: Option<LoadSourceConfig>,
+    task_stats: Option<TaskStatsConfig>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum TopologyError {
+    #[error("{path}: {source}")]
+    Read { path: PathBuf, source: std::io::Error },
+    #[error("{path}: {message}")]
+    Parse { path: PathBuf, message: String },
+    #[error("{path}:{line}: actor `{actor}`: {message}")]
+    Invalid { path: PathBuf, line: usize, actor: String, message: String },
+    #[error("{path}: no actor named `{name}` (actors: {known})")]
+    NoSuchActor { path: PathBuf, name: String, known: String },
+}
+
+/// One actor of a resolved topology.
+#[derive(Clone, Debug)]
+pub struct ActorSpec {
+    pub name: String,
+    pub kind: ActorKind,
+    pub host: Option<String>,
+    pub wiring: Wiring,
+}
+
+/// A parsed and resolved topology.
+#[derive(Clone, Debug)]
+pub struct Topology {
+    pub path: PathBuf,
+    pub run: String,
+    pub actors: Vec<ActorSpec>,
+}
+
+fn line_of(text: &str, offset: usize) -> usize {
+    text[..offset.min(text.len())].matches('\n').count() + 1
+}
+
+impl Topology {
+    pub fn load(path: &Path) -> Result<Self, TopologyError> {
+        let text = std::fs::read_to_string(path).map_err(|source| TopologyError::Read { path: path.into(), source })?;
+        Self::parse(path, &text)
+    }
+
+    pub fn parse(path: &Path, text: &str) -> Result<Self, TopologyError> {
+        let file: TopologyFile =
+            toml::from_str(text).map_err(|e| TopologyError::Parse { path: path.into(), message: e.to_string() })?;
+        topics::Topic::new(&file.run, topics::Plane::Data, "x", "x", "x", 1)
+            .map_err(|e| TopologyError::Parse { path: path.into(), message: format!("run: {e}") })?;
+        let invalid = |entry: &ActorEntry, message: String| TopologyError::Invalid {
+            path: path.into(),
+            line: line_of(text, entry.name.span().start),
+            actor: entry.name.get_ref().clone(),
+            message,
+        };
+
+        // Kinds first, so inputs can be checked against the outputs of their sources.
+        let mut kinds = Vec::new();
+        let mut names = BTreeSet::new();
+        for entry in &file.actors {
+            let mut present = Vec::new();
+            if let Some(c) = &entry.sine_source {
+                present.push(ActorKind::SineSource(c.clone()));
+            }
+            if let Some(c) = &entry.load_source {
+                present.push(ActorKind::LoadSource(c.clone()));
+            }
+            if let Some(c) = &entry.task_stats {
+                present.push(ActorKind::TaskStats(c.clone()));
+            }
+            if present.len() != 1 {
+                let all = ActorKind::NAMES.join(", ");
+                return Err(invalid(entry, format!("needs exactly one kind table ([actor.KIND], KIND one of {all}), has {}", present.len())));
+            }
+            let name = entry.name.get_ref();
+            topics::Topic::new(&file.run, topics::Plane::Data, "x", name, "x", 1).map_err(|e| invalid(entry, e.to_string()))?;
+            if !names.insert(name.clone()) {
+                return Err(invalid(entry, "the name is used twice".into()));
+            }
+            kinds.push(present.remove(0));
+        }
+
+        let peers: Vec<String> = file
+            .actors
+            .iter()
+            .zip(&kinds)
+            .map(|(e, k)| topics::alive_key(&file.run, k.name(), e.name.get_ref()))
+            .collect();
+        let mut actors = Vec::new();
+        for (entry, kind) in file.actors.iter().zip(&kinds) {
+            let mut inputs = Vec::new();
+            for input in &entry.inputs {
+                let (from, stream) = input
+                    .split_once('.')
+                    .ok_or_else(|| invalid(entry, format!("input `{input}` is not of the form `actor.stream`")))?;
+                let idx = file
+                    .actors
+                    .iter()
+                    .position(|e| e.name.get_ref() == from)
+                    .ok_or_else(|| invalid(entry, format!("input `{input}`: no actor named `{from}`")))?;
+                let outputs = kinds[idx].outputs();
+                let spec = outputs.iter().find(|o| o.stream == stream).ok_or_else(|| {
+                    let have: Vec<&str> = outputs.iter().map(|o| o.stream.as_str()).collect();
+                    invalid(entry, format!("input `{input}`: `{from}` has no stream `{stream}` (it has {have:?})"))
+                })?;
+                inputs.push(InputSpec { from_kind: kinds[idx].name().into(), from_id: from.into(), stream: spec.clone() });
+            }
+            let me = entry.name.get_ref();
+            let downstream = file
+                .actors
+                .iter()
+                .filter(|e| e.inputs.iter().any(|i| i.split_once('.').map(|(a, _)| a) == Some(me.as_str())))
+                .map(|e| e.name.get_ref().clone())
+                .collect();
+            actors.push(ActorSpec {
+                name: me.clone(),
+                kind: kind.clone(),
+                host: entry.host.clone(),
+                wiring: Wiring {
+                    run: file.run.clone(),
+                    id: me.clone(),
+                    inputs,
+                    downstream,
+                    peers: peers.clone(),
+                    supervision: entry.restart.clone().unwrap_or_default(),
+                    start_timeout: Duration::from_secs_f64(file.start_timeout_s.max(0.0)),
+                },
+            });
+        }
+        Ok(Self { path: path.into(), run: file.run, actors })
+    }
+
+    pub fn actor(&self, name: &str) -> Result<&ActorSpec, TopologyError> {
+        self.actors.iter().find(|a| a.name == name).ok_or_else(|| TopologyError::NoSuchActor {
+            path: self.path.clone(),
+            name: name.into(),
+            known: self.actors.iter().map(|a| a.name.as_str()).collect::<Vec<_>>().join(", "),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const GOOD: &str = r#"
+run = "t1"
+[[actor]]
+name = "src"
+[actor.sine_source]
+tasks = 3
+[[actor]]
+name = "stats"
+inputs = ["src.task"]
+[actor.task_stats]
+"#;
+
+    #[test]
+    fn resolves_inputs_and_downstream() {
+        let t = Topology::parse(Path::new("t.toml"), GOOD).unwrap();
+        assert_eq!(t.actor("src").unwrap().wiring.downstream, vec!["stats"]);
+        let input = &t.actor("stats").unwrap().wiring.inputs[0];
+        assert_eq!((input.from_kind.as_str(), input.stream.stream.as_str()), ("sine_source", "task"));
+    }
+
+    #[test]
+    fn unknown_field_names_file_line_and_field() {
+        let bad = GOOD.replace("tasks = 3", "tasks = 3\ntaks = 4");
+        let e = Topology::parse(Path::new("bad.toml"), &bad).unwrap_err().to_string();
+        assert!(e.starts_with("bad.toml: "), "{e}");
+        assert!(e.contains("taks") && e.contains("line 7"), "{e}");
+    }
+
+    #[test]
+    fn dangling_input_is_named() {
+        let bad = GOOD.replace("src.task", "src.weights");
+        let e = Topology::parse(Path::new("t.toml"), &bad).unwrap_err().to_string();
+        assert!(e.contains("t.toml:7: actor `stats`") && e.contains("no stream `weights`"), "{e}");
+    }
+}

@@ -1,0 +1,44 @@
+//! Every actor kind a topology can name, and how to run it.
+
+use dmcm_actors::load_source::{LoadSource, LoadSourceConfig};
+use dmcm_actors::sine_source::{SineSource, SineSourceConfig};
+use dmcm_actors::task_stats::{TaskStats, TaskStatsConfig};
+use dmcm_common::actor::{run_supervised, Actor, ActorError, OutputSpec, Wiring};
+use dmcm_common::bus::Bus;
+use dmcm_common::schema::ActorResult;
+
+#[derive(Clone, Debug)]
+pub enum ActorKind {
+    SineSource(SineSourceConfig),
+    LoadSource(LoadSourceConfig),
+    TaskStats(TaskStatsConfig),
+}
+
+impl ActorKind {
+    pub const NAMES: &'static [&'static str] = &[SineSource::KIND, LoadSource::KIND, TaskStats::KIND];
+
+    pub fn name(&self) -> &'static str {
+        match self {
+            ActorKind::SineSource(_) => SineSource::KIND,
+            ActorKind::LoadSource(_) => LoadSource::KIND,
+            ActorKind::TaskStats(_) => TaskStats::KIND,
+        }
+    }
+
+    pub fn outputs(&self) -> Vec<OutputSpec> {
+        match self {
+            ActorKind::SineSource(c) => SineSource::outputs(c),
+            ActorKind::LoadSource(c) => LoadSource::outputs(c),
+            ActorKind::TaskStats(c) => TaskStats::outputs(c),
+        }
+    }
+
+    /// Runs the actor under supervision until it finishes.
+    pub async fn run(&self, wiring: Wiring, bus: &dyn Bus) -> Result<ActorResult, ActorError> {
+        match self {
+            ActorKind::SineSource(c) => run_supervised::<SineSource>(c.clone(), wiring, bus).await,
+            ActorKind::LoadSource(c) => run_supervised::<LoadSource>(c.clone(), wiring, bus).await,
+            ActorKind::TaskStats(c) => run_supervised::<TaskStats>(c.clone(), wiring, bus).await,
+        }
+    }
+}
