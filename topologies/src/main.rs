@@ -121,6 +121,15 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// List the actors of a run that are up (their liveliness tokens).
+    Who {
+        #[arg(long)]
+        run: String,
+        #[command(flatten)]
+        zenoh: ZenohFlags,
+        #[arg(long)]
+        json: bool,
+    },
     /// Ask every actor of a run to finish cleanly.
     Stop {
         #[arg(long)]
@@ -283,6 +292,14 @@ async fn main() -> Result<()> {
                 }
                 s
             })
+        }
+        Command::Who { run, zenoh, json } => {
+            let bus = ZenohBus::open(&zenoh.args()).await?;
+            tokio::time::sleep(Duration::from_millis(300)).await;
+            let up = bus.alive(&dmcm_common::topics::alive_pattern(&run)).await?;
+            bus.close().await?;
+            let value = serde_json::json!({ "run": run, "alive": up });
+            print(json, &value, || up.join("\n"))
         }
         Command::Stop { run, zenoh } => {
             let bus = ZenohBus::open(&zenoh.args()).await?;

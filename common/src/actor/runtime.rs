@@ -178,6 +178,9 @@ pub async fn run_supervised<A: Actor>(cfg: A::Config, wiring: Wiring, bus: &dyn 
             }
             Ended::Failed(why) => {
                 error!(actor = %wiring.id, %why, restarts, "actor failed for good");
+                // Downstream actors finish with what arrived instead of waiting forever.
+                let eos = Control::EndOfStream { last_seq: out.last_seqs() };
+                eos_pub.put(codec::encode(&eos, &wiring.id, 0, crate::clock::now_ns())?).await?;
                 return Err(ActorError::Failed(format!("{} `{}` failed after {restarts} restarts: {why}", A::KIND, wiring.id)));
             }
         }

@@ -22,6 +22,9 @@ impl Mode {
     }
 }
 
+/// How long a process keeps trying its `--connect` endpoints at start.
+pub const CONNECT_TIMEOUT_MS: u64 = 30_000;
+
 /// How to join a zenoh network. Flags override the file.
 #[derive(Clone, Debug, Default)]
 pub struct ZenohArgs {
@@ -53,6 +56,8 @@ impl ZenohArgs {
         }
         if !self.connect.is_empty() {
             config.insert_json5("connect/endpoints", &json_list(&self.connect)).map_err(|e| err("connect", e))?;
+            // Actors may start before their router: keep trying for a while, then fail loudly.
+            config.insert_json5("connect/timeout_ms", &CONNECT_TIMEOUT_MS.to_string()).map_err(|e| err("connect", e))?;
         }
         if !self.listen.is_empty() {
             config.insert_json5("listen/endpoints", &json_list(&self.listen)).map_err(|e| err("listen", e))?;

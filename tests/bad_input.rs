@@ -1,0 +1,93 @@
+//! A corrupt payload and a wrong schema version are rejected with a clear error, counted,
+//! and the receiver keeps running; a topology file with an unknown field fails naming it.
+
+mod support;
+use dmcm::Topology;
+use dmcm_common::bus::{Bus, InProcessBus, Qos};
+use dmcm_common::codec::{self, Header};
+use dmcm_common::schema::{Control, Message, Task};
+use dmcm_common::topics;
+use std::time::Duration;
+use support::*;
+
+const TOPOLOGY: &str = r#"
+run = "bad"
+[[actor]]
+name = "src"
+[actor.load_source]
+tasks = 10
+samples = 4
+[[actor]]
+name = "stats"
+inputs = ["src.task"]
+[actor.task_stats]
+"#;
+
+#[tokio::test]
+async fn corrupt_and_wrong_version_are_rejected_and_counted() {
+    let topology = Topology::parse(std::path::Path::new("bad.toml"), TOPOLOGY).unwrap();
+    let bus = InProcessBus::new();
+    let stats = topology.actor("stats").unwrap().clone();
+    let b = bus.clone();
+    let run = tokio::spawn(async move { stats.kind.run(stats.wiring.clone(), &b).await });
+
+    // The test plays `src`: up, then nine good tasks around one corrupt payload and one
+    // envelope of a future Task version, then its end of stream.
+    let _alive = bus.declare_alive(&topics::alive_key("bad", "load_source", "src")).await.unwrap();
+    // Stats declares its token only once subscribed: from then on nothing is missed.
+    while bus.alive(&topics::alive_key("bad", "task_stats", "stats")).await.unwrap().is_empty() {
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    let key = "dmcm/bad/data/load_source/src/task/v1";
+    let publisher = bus.publisher(key, Qos::TASKS).await.unwrap();
+    let cfg = dmcm_actors::load_source::LoadSourceConfig { tasks: 10, samples: 4, input_dim: 45, target_dim: 33, seed: 0 };
+    for seq in 0..10u64 {
+        let task = dmcm_actors::load_source::synthetic_task(&cfg, seq).unwrap();
+        if seq == 3 {
+            publisher.put(b"\xc1 this is not msgpack".to_vec()).await.unwrap();
+        }
+        if seq == 5 {
+            let body = rmp_serde::to_vec_named(&task).unwrap();
+            let header = Header { wire: codec::WIRE_VERSION, schema: Task::SCHEMA.into(), version: Task::VERSION + 1, sender: "src".into(), seq, stamp_ns: 0 };
+            publisher.put(codec::encode_raw(&header, &body).unwrap()).await.unwrap();
+            continue;
+        }
+        publisher.put(codec::encode(&task, "src", seq, 0).unwrap()).await.unwrap();
+    }
+    let eos = bus.publisher("dmcm/bad/control/load_source/src/eos/v1", Qos::CONTROL).await.unwrap();
+    let last_seq = [("task".to_string(), 9u64)].into_iter().collect();
+    eos.put(codec::encode(&Control::EndOfStream { last_seq }, "src", 0, 0).unwrap()).await.unwrap();
+
+    let result = tokio::time::timeout(Duration::from_secs(30), run).await.unwrap().unwrap().unwrap();
+    assert_eq!(result.rejected, 2, "{result:?}");
+    assert_eq!((result.gaps, result.duplicates), (0, 0));
+    let summary: serde_json::Value = serde_json::from_str(&result.summary_json).unwrap();
+    assert_eq!(summary["tasks"], 9, "the receiver kept going after both: {summary}");
+    assert_eq!(summary["senders"]["src"]["last_task"], "load-0-9");
+}
+
+#[test]
+fn errors_name_the_problem() {
+    let err = codec::open(b"\xc1 junk").unwrap_err().to_string();
+    assert!(err.contains("corrupt envelope"), "{err}");
+    let task = dmcm_actors::load_source::synthetic_task(
+        &dmcm_actors::load_source::LoadSourceConfig { tasks: 1, samples: 2, input_dim: 1, target_dim: 1, seed: 0 },
+        0,
+    )
+    .unwrap();
+    let body = rmp_serde::to_vec_named(&task).unwrap();
+    let header = Header { wire: codec::WIRE_VERSION, schema: Task::SCHEMA.into(), version: 2, sender: "c7".into(), seq: 4, stamp_ns: 0 };
+    let forged = codec::encode_raw(&header, &body).unwrap();
+    let err = codec::open(&forged).unwrap().decode::<Task>().unwrap_err().to_string();
+    assert_eq!(err, "schema dmcm.Task version 2 from c7 is not the supported version 1");
+}
+
+#[test]
+fn topology_with_unknown_field_fails_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = write(dir.path(), "typo.toml", &TOPOLOGY.replace("samples = 4", "samples = 4\nsampels = 5"));
+    let out = dmcm().args(["run", path.to_str().unwrap()]).output().unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("typo.toml") && err.contains("line 8") && err.contains("unknown field `sampels`"), "{err}");
+}

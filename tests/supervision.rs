@@ -1,0 +1,53 @@
+//! An actor that panics is restarted by its supervisor from its config (plus its last
+//! snapshot and the journal since), and the run still completes with the same result.
+
+use dmcm::{run_in_process, Topology};
+use dmcm_common::bus::{InProcessBus, SharedBus};
+use std::sync::Arc;
+
+const TOPOLOGY: &str = r#"
+run = "sup"
+[[actor]]
+name = "source"
+[actor.sine_source]
+tasks = 500
+seed = 9
+[[actor]]
+name = "stats"
+inputs = ["source.task"]
+[actor.task_stats]
+PANIC
+[actor.restart]
+max_restarts = 2
+backoff_ms = 10
+snapshot_every = 64
+"#;
+
+async fn run(panic: &str) -> dmcm::RunReport {
+    let t = Topology::parse(std::path::Path::new("sup.toml"), &TOPOLOGY.replace("PANIC", panic)).unwrap();
+    let bus: SharedBus = Arc::new(InProcessBus::new());
+    run_in_process(&t, bus).await.unwrap()
+}
+
+#[tokio::test]
+async fn panicking_actor_is_restarted_and_the_run_completes() {
+    let clean = run("").await;
+    let faulty = run("panic_at_task = 300").await;
+    let (c, f) = (&clean.actors["stats"], &faulty.actors["stats"]);
+    assert_eq!((c.restarts, f.restarts), (0, 1));
+    assert_eq!(f.summary["tasks"], 500);
+    assert_eq!(f.summary, c.summary, "the restarted actor lost or repeated nothing");
+    assert_eq!((f.received, f.gaps, f.duplicates), (500, 0, 0));
+}
+
+#[tokio::test]
+async fn an_actor_that_keeps_failing_fails_the_run() {
+    let t = Topology::parse(
+        std::path::Path::new("sup.toml"),
+        &TOPOLOGY.replace("PANIC", "").replace("tasks = 500", "tasks = 500\npoints = 0"),
+    )
+    .unwrap();
+    let bus: SharedBus = Arc::new(InProcessBus::new());
+    let err = run_in_process(&t, bus).await.unwrap_err().to_string();
+    assert!(err.contains("sine_source `source` failed after 3 restarts") && err.contains("empty points"), "{err}");
+}

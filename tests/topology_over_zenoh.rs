@@ -1,0 +1,79 @@
+//! One topology gives identical results in one process and as separate `dmcm actor`
+//! processes over zenoh on loopback: once through a `dmcm router`, once peer to peer.
+
+mod support;
+use std::time::Duration;
+use support::*;
+
+const TOPOLOGY: &str = r#"
+run = "RUN"
+start_timeout_s = 30
+[[actor]]
+name = "source"
+[actor.sine_source]
+tasks = 300
+points = 10
+seed = 5
+[[actor]]
+name = "load"
+[actor.load_source]
+tasks = 20
+samples = 200
+[[actor]]
+name = "stats"
+inputs = ["source.task", "load.task"]
+[actor.task_stats]
+metrics_every = 50
+"#;
+
+fn topology(dir: &std::path::Path, run: &str) -> std::path::PathBuf {
+    write(dir, &format!("{run}.toml"), &TOPOLOGY.replace("RUN", run))
+}
+
+fn in_process(dir: &std::path::Path, run: &str) -> serde_json::Value {
+    let t = topology(dir, run);
+    json(&Proc::spawn(dmcm().args(["run", t.to_str().unwrap(), "--json"])).finish(Duration::from_secs(60)))
+}
+
+/// Starts the three actors, each with its own zenoh flags, and returns stats' report.
+fn as_processes(dir: &std::path::Path, run: &str, flags: [Vec<String>; 3]) -> serde_json::Value {
+    let t = topology(dir, run);
+    let [stats_flags, source_flags, load_flags] = flags;
+    let start = |name: &str, flags: Vec<String>| {
+        Proc::spawn(dmcm().args(["actor", name, "--topology", t.to_str().unwrap(), "--json"]).args(flags))
+    };
+    let stats = start("stats", stats_flags);
+    let source = start("source", source_flags);
+    let load = start("load", load_flags);
+    let report = json(&stats.finish(Duration::from_secs(90)));
+    assert_eq!(json(&source.finish(Duration::from_secs(30)))["actors"]["source"]["summary"]["published"], 300);
+    assert_eq!(json(&load.finish(Duration::from_secs(30)))["actors"]["load"]["summary"]["published"], 20);
+    report
+}
+
+fn args(list: &[&str]) -> Vec<String> {
+    list.iter().map(|s| s.to_string()).collect()
+}
+
+#[test]
+fn same_results_in_process_through_a_router_and_peer_to_peer() {
+    let dir = tempfile::tempdir().unwrap();
+    let expected = actor_outcome(&in_process(dir.path(), "eq-local"), "stats");
+    assert_eq!(expected["received"], 320);
+    assert_eq!(expected["summary"]["tasks"], 320);
+
+    // Through a router: every actor is a client of it.
+    let port = free_port();
+    let router_ep = format!("tcp/127.0.0.1:{port}");
+    let _router = Proc::spawn(dmcm().args(["router", "--listen", &router_ep]));
+    let client = args(&["--mode", "client", "--connect", &router_ep]);
+    let routed = as_processes(dir.path(), "eq-routed", [client.clone(), client.clone(), client]);
+    assert_eq!(actor_outcome(&routed, "stats"), expected, "through the router");
+
+    // Peer to peer: stats listens, the sources connect to it explicitly.
+    let stats_ep = format!("tcp/127.0.0.1:{}", free_port());
+    let listen = args(&["--mode", "peer", "--listen", &stats_ep]);
+    let connect = args(&["--mode", "peer", "--listen", "tcp/127.0.0.1:0", "--connect", &stats_ep]);
+    let p2p = as_processes(dir.path(), "eq-p2p", [listen, connect.clone(), connect]);
+    assert_eq!(actor_outcome(&p2p, "stats"), expected, "peer to peer");
+}
