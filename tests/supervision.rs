@@ -51,3 +51,21 @@ async fn an_actor_that_keeps_failing_fails_the_run() {
     let err = run_in_process(&t, bus).await.unwrap_err().to_string();
     assert!(err.contains("sine_source `source` failed after 3 restarts") && err.contains("empty points"), "{err}");
 }
+
+#[tokio::test]
+async fn a_stop_message_ends_the_run_cleanly() {
+    let t = Topology::parse(
+        std::path::Path::new("stop.toml"),
+        &TOPOLOGY.replace("run = \"sup\"", "run = \"stop\"").replace("tasks = 500", "tasks = 100000").replace("PANIC", "work_us_per_task = 1000"),
+    )
+    .unwrap();
+    let bus: SharedBus = Arc::new(InProcessBus::new());
+    let b = bus.clone();
+    let run = tokio::spawn(async move { run_in_process(&t, b).await });
+    tokio::time::sleep(std::time::Duration::from_millis(500)).await;
+    dmcm::runner::publish_stop(bus.as_ref(), "stop", "test", "enough").await.unwrap();
+    let report = tokio::time::timeout(std::time::Duration::from_secs(20), run).await.unwrap().unwrap().unwrap();
+    let published = report.actors["source"].summary["published"].as_u64().unwrap();
+    let handled = report.actors["stats"].summary["tasks"].as_u64().unwrap();
+    assert!(published < 100_000 && handled > 0 && handled <= published, "{published} {handled}");
+}

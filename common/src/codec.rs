@@ -60,17 +60,31 @@ pub enum CodecError {
 }
 
 /// Encodes `msg` inside an envelope with the given sender, sequence number and time.
+///
+/// One buffer, one pass: the header fields, then the body serialized straight into a
+/// `bin 32` whose length is patched afterwards (no intermediate copy of a 600 kB task).
 pub fn encode<M: Message>(msg: &M, sender: &str, seq: u64, stamp_ns: u64) -> Result<Vec<u8>, CodecError> {
-    let body = rmp_serde::to_vec_named(msg).map_err(|source| CodecError::Encode { schema: M::SCHEMA, source })?;
-    let header = Header {
-        wire: WIRE_VERSION,
-        schema: M::SCHEMA.to_string(),
-        version: M::VERSION,
-        sender: sender.to_string(),
-        seq,
-        stamp_ns,
-    };
-    encode_raw(&header, &body).map_err(|source| CodecError::Encode { schema: M::SCHEMA, source })
+    let fail = |source| CodecError::Encode { schema: M::SCHEMA, source };
+    let io = |e: rmp::encode::ValueWriteError| fail(rmp_serde::encode::Error::InvalidValueWrite(e));
+    let mut out = Vec::with_capacity(msg.size_hint() + sender.len() + 128);
+    rmp::encode::write_map_len(&mut out, 7).map_err(io)?;
+    for (key, value) in [("wire", WIRE_VERSION as u64), ("version", M::VERSION as u64), ("seq", seq), ("stamp_ns", stamp_ns)] {
+        rmp::encode::write_str(&mut out, key).map_err(io)?;
+        rmp::encode::write_uint(&mut out, value).map_err(io)?;
+    }
+    for (key, value) in [("schema", M::SCHEMA), ("sender", sender)] {
+        rmp::encode::write_str(&mut out, key).map_err(io)?;
+        rmp::encode::write_str(&mut out, value).map_err(io)?;
+    }
+    rmp::encode::write_str(&mut out, "body").map_err(io)?;
+    out.push(0xc6); // bin 32
+    let len_at = out.len();
+    out.extend_from_slice(&[0; 4]);
+    rmp_serde::encode::write_named(&mut out, msg).map_err(fail)?;
+    let body_len = u32::try_from(out.len() - len_at - 4)
+        .map_err(|_| fail(rmp_serde::encode::Error::Syntax("message body over 4 GiB".into())))?;
+    out[len_at..len_at + 4].copy_from_slice(&body_len.to_be_bytes());
+    Ok(out)
 }
 
 /// Wraps an already-encoded body (used by tests that forge bad messages, and by replay).

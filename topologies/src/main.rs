@@ -10,6 +10,11 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 use tracing_subscriber::EnvFilter;
 
+// Tasks are 600 kB buffers allocated and freed at kHz rates on several threads; glibc's
+// allocator hands them back to the kernel and page-faults them in again every time.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 #[derive(Parser)]
 #[command(name = "dmcm", version, about = "Disentangled Multi-Context Meta-Learning as a distributed actor system")]
 struct Cli {

@@ -21,4 +21,9 @@ pub trait Message: Serialize + DeserializeOwned + Send + 'static {
     const SCHEMA: &'static str;
     /// Bumped on every incompatible change of the type.
     const VERSION: u16;
+
+    /// Roughly how many bytes the encoded message takes, so the encoder allocates once.
+    fn size_hint(&self) -> usize {
+        256
+    }
 }

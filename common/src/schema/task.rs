@@ -18,4 +18,8 @@ pub struct Task {
 impl Message for Task {
     const SCHEMA: &'static str = "dmcm.Task";
     const VERSION: u16 = 1;
+
+    fn size_hint(&self) -> usize {
+        self.inputs.as_bytes().len() + self.targets.as_bytes().len() + 512 + 64 * self.factors.factors.len()
+    }
 }
