@@ -66,6 +66,7 @@ fn same_results_in_process_through_a_router_and_peer_to_peer() {
     let port = free_port();
     let router_ep = format!("tcp/127.0.0.1:{port}");
     let _router = Proc::spawn(dmcm().args(["router", "--listen", &router_ep]));
+    wait_for_port(port, Duration::from_secs(20));
     let client = args(&["--mode", "client", "--connect", &router_ep]);
     let routed = as_processes(dir.path(), "eq-routed", [client.clone(), client.clone(), client]);
     assert_eq!(actor_outcome(&routed, "stats"), expected, "through the router");

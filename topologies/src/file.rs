@@ -216,6 +216,6 @@ inputs = ["src.task"]
     fn dangling_input_is_named() {
         let bad = GOOD.replace("src.task", "src.weights");
         let e = Topology::parse(Path::new("t.toml"), &bad).unwrap_err().to_string();
-        assert!(e.contains("t.toml:7: actor `stats`") && e.contains("no stream `weights`"), "{e}");
+        assert!(e.contains("t.toml:8: actor `stats`") && e.contains("no stream `weights`"), "{e}");
     }
 }

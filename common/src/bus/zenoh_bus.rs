@@ -4,10 +4,11 @@
 
 use super::{key_expr, AliveToken, Bus, BusError, Publisher, Qos, Received, Sink, Source, Subscription, ZenohArgs};
 use futures::future::BoxFuture;
-use std::time::Duration;
+use std::collections::BTreeSet;
+use std::sync::{Arc, Mutex};
 use zenoh::handlers::{FifoChannel, FifoChannelHandler, RingChannel, RingChannelHandler};
 use zenoh::qos::CongestionControl;
-use zenoh::sample::Sample;
+use zenoh::sample::{Sample, SampleKind};
 
 fn zerr(e: zenoh::Error) -> BusError {
     BusError::Zenoh(e.to_string())
@@ -17,13 +18,32 @@ fn zerr(e: zenoh::Error) -> BusError {
 #[derive(Clone)]
 pub struct ZenohBus {
     session: zenoh::Session,
+    /// Live liveliness tokens under `dmcm/**`, kept current by one subscriber declared at
+    /// open (with history, so tokens declared earlier are included).
+    alive: Arc<Mutex<BTreeSet<String>>>,
+    _alive_sub: Arc<zenoh::pubsub::Subscriber<()>>,
 }
 
 impl ZenohBus {
     pub async fn open(args: &ZenohArgs) -> Result<Self, BusError> {
         let config = args.to_config()?;
         let session = zenoh::open(config).await.map_err(zerr)?;
-        Ok(Self { session })
+        let alive = Arc::new(Mutex::new(BTreeSet::new()));
+        let set = alive.clone();
+        let sub = session
+            .liveliness()
+            .declare_subscriber("dmcm/**")
+            .history(true)
+            .callback(move |sample| {
+                let mut set = set.lock().unwrap_or_else(|p| p.into_inner());
+                match sample.kind() {
+                    SampleKind::Put => set.insert(sample.key_expr().to_string()),
+                    SampleKind::Delete => set.remove(sample.key_expr().as_str()),
+                };
+            })
+            .await
+            .map_err(zerr)?;
+        Ok(Self { session, alive, _alive_sub: Arc::new(sub) })
     }
 
     pub fn session(&self) -> &zenoh::Session {
@@ -105,17 +125,9 @@ impl Bus for ZenohBus {
 
     fn alive<'a>(&'a self, key: &'a str) -> BoxFuture<'a, Result<Vec<String>, BusError>> {
         Box::pin(async move {
-            let replies =
-                self.session.liveliness().get(key_expr(key)?).timeout(Duration::from_secs(2)).await.map_err(zerr)?;
-            let mut keys = Vec::new();
-            while let Ok(reply) = replies.recv_async().await {
-                if let Ok(sample) = reply.result() {
-                    keys.push(sample.key_expr().to_string());
-                }
-            }
-            keys.sort();
-            keys.dedup();
-            Ok(keys)
+            let pattern = key_expr(key)?;
+            let set = self.alive.lock().unwrap_or_else(|p| p.into_inner());
+            Ok(set.iter().filter(|k| key_expr(k).map(|k| pattern.intersects(&k)).unwrap_or(false)).cloned().collect())
         })
     }
 
