@@ -40,7 +40,8 @@ async fn corrupt_and_wrong_version_are_rejected_and_counted() {
     }
     let key = "dmcm/bad/data/load_source/src/task/v1";
     let publisher = bus.publisher(key, Qos::TASKS).await.unwrap();
-    let cfg = dmcm_actors::load_source::LoadSourceConfig { tasks: 10, samples: 4, input_dim: 45, target_dim: 33, seed: 0 };
+    let cfg =
+        dmcm_actors::load_source::LoadSourceConfig { tasks: 10, samples: 4, input_dim: 45, target_dim: 33, seed: 0 };
     for seq in 0..10u64 {
         let task = dmcm_actors::load_source::synthetic_task(&cfg, seq).unwrap();
         if seq == 3 {
@@ -48,7 +49,14 @@ async fn corrupt_and_wrong_version_are_rejected_and_counted() {
         }
         if seq == 5 {
             let body = rmp_serde::to_vec_named(&task).unwrap();
-            let header = Header { wire: codec::WIRE_VERSION, schema: Task::SCHEMA.into(), version: Task::VERSION + 1, sender: "src".into(), seq, stamp_ns: 0 };
+            let header = Header {
+                wire: codec::WIRE_VERSION,
+                schema: Task::SCHEMA.into(),
+                version: Task::VERSION + 1,
+                sender: "src".into(),
+                seq,
+                stamp_ns: 0,
+            };
             publisher.put(codec::encode_raw(&header, &body).unwrap()).await.unwrap();
             continue;
         }
@@ -76,7 +84,14 @@ fn errors_name_the_problem() {
     )
     .unwrap();
     let body = rmp_serde::to_vec_named(&task).unwrap();
-    let header = Header { wire: codec::WIRE_VERSION, schema: Task::SCHEMA.into(), version: 2, sender: "c7".into(), seq: 4, stamp_ns: 0 };
+    let header = Header {
+        wire: codec::WIRE_VERSION,
+        schema: Task::SCHEMA.into(),
+        version: 2,
+        sender: "c7".into(),
+        seq: 4,
+        stamp_ns: 0,
+    };
     let forged = codec::encode_raw(&header, &body).unwrap();
     let err = codec::open(&forged).unwrap().decode::<Task>().unwrap_err().to_string();
     assert_eq!(err, "schema dmcm.Task version 2 from c7 is not the supported version 1");

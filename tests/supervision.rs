@@ -56,7 +56,10 @@ async fn an_actor_that_keeps_failing_fails_the_run() {
 async fn a_stop_message_ends_the_run_cleanly() {
     let t = Topology::parse(
         std::path::Path::new("stop.toml"),
-        &TOPOLOGY.replace("run = \"sup\"", "run = \"stop\"").replace("tasks = 500", "tasks = 100000").replace("PANIC", "work_us_per_task = 1000"),
+        &TOPOLOGY
+            .replace("run = \"sup\"", "run = \"stop\"")
+            .replace("tasks = 500", "tasks = 100000")
+            .replace("PANIC", "work_us_per_task = 1000"),
     )
     .unwrap();
     let bus: SharedBus = Arc::new(InProcessBus::new());

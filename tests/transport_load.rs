@@ -30,7 +30,10 @@ metrics_every = 1000
 fn check(report: &serde_json::Value) {
     let stats = &report["actors"]["stats"];
     assert_eq!(stats["received"], 10_000, "{stats}");
-    assert_eq!((stats["gaps"].as_u64(), stats["duplicates"].as_u64(), stats["rejected"].as_u64()), (Some(0), Some(0), Some(0)));
+    assert_eq!(
+        (stats["gaps"].as_u64(), stats["duplicates"].as_u64(), stats["rejected"].as_u64()),
+        (Some(0), Some(0), Some(0))
+    );
     for (sender, seed) in [("load_a", 1), ("load_b", 2)] {
         let s = &stats["summary"]["senders"][sender];
         assert_eq!(s["tasks"], 5000, "{s}");
@@ -44,13 +47,16 @@ fn check(report: &serde_json::Value) {
 fn ten_thousand_tasks_no_loss_no_duplicate_in_order() {
     let dir = tempfile::tempdir().unwrap();
     let local = write(dir.path(), "local.toml", &TOPOLOGY.replace("RUN", "load-local"));
-    let in_process = json(&Proc::spawn(dmcm().args(["run", local.to_str().unwrap(), "--json"])).finish(Duration::from_secs(300)));
+    let in_process =
+        json(&Proc::spawn(dmcm().args(["run", local.to_str().unwrap(), "--json"])).finish(Duration::from_secs(300)));
     check(&in_process);
 
     let t = write(dir.path(), "zenoh.toml", &TOPOLOGY.replace("RUN", "load-zenoh"));
     let ep = format!("tcp/127.0.0.1:{}", free_port());
     let actor = |name: &str, zenoh: &[&str]| {
-        Proc::spawn(dmcm().args(["actor", name, "--topology", t.to_str().unwrap(), "--json", "--mode", "peer"]).args(zenoh))
+        Proc::spawn(
+            dmcm().args(["actor", name, "--topology", t.to_str().unwrap(), "--json", "--mode", "peer"]).args(zenoh),
+        )
     };
     let stats = actor("stats", &["--listen", &ep]);
     let a = actor("load_a", &["--listen", "tcp/127.0.0.1:0", "--connect", &ep]);

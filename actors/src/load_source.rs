@@ -106,7 +106,8 @@ impl Actor for LoadSource {
     }
 
     fn restore(&mut self, snapshot: serde_json::Value) -> Result<(), ActorError> {
-        self.progress = serde_json::from_value(snapshot).map_err(|e| ActorError::Failed(format!("bad snapshot: {e}")))?;
+        self.progress =
+            serde_json::from_value(snapshot).map_err(|e| ActorError::Failed(format!("bad snapshot: {e}")))?;
         Ok(())
     }
 }

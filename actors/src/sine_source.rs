@@ -120,7 +120,8 @@ impl Actor for SineSource {
     }
 
     fn restore(&mut self, snapshot: serde_json::Value) -> Result<(), ActorError> {
-        self.progress = serde_json::from_value(snapshot).map_err(|e| ActorError::Failed(format!("bad snapshot: {e}")))?;
+        self.progress =
+            serde_json::from_value(snapshot).map_err(|e| ActorError::Failed(format!("bad snapshot: {e}")))?;
         Ok(())
     }
 }
@@ -130,7 +131,8 @@ mod tests {
     use super::*;
 
     fn source() -> SineSource {
-        let cfg = SineSourceConfig { tasks: 4, points: 5, seed: 3, amplitude: default_amplitude(), phase: default_phase() };
+        let cfg =
+            SineSourceConfig { tasks: 4, points: 5, seed: 3, amplitude: default_amplitude(), phase: default_phase() };
         let ctx = Ctx { run: "r".into(), kind: "sine_source", id: "s".into(), incarnation: 0 };
         SineSource::new(&cfg, &ctx).unwrap()
     }
@@ -141,8 +143,13 @@ mod tests {
         let tasks: Vec<Task> = (0..4).map(|i| s.task(i).unwrap()).collect();
         for (i, pair) in tasks.windows(2).enumerate() {
             // task i+1 redraws the amplitude when i+1 is even, the phase when odd
-            let same: Vec<bool> =
-                pair[0].factors.factors.iter().zip(&pair[1].factors.factors).map(|(a, b)| a.values == b.values).collect();
+            let same: Vec<bool> = pair[0]
+                .factors
+                .factors
+                .iter()
+                .zip(&pair[1].factors.factors)
+                .map(|(a, b)| a.values == b.values)
+                .collect();
             let expected = if (i + 1) % 2 == 0 { vec![false, true] } else { vec![true, false] };
             assert_eq!(same, expected);
         }

@@ -117,16 +117,20 @@ impl Actor for TaskStats {
 
     async fn finish(&mut self, _out: &Outputs) -> Result<serde_json::Value, ActorError> {
         let tasks: u64 = self.state.senders.values().map(|s| s.tasks).sum();
-        let (sum, count) = self.state.senders.values().fold((0.0, 0u64), |(a, n), s| (a + s.target_sum, n + s.target_count));
+        let (sum, count) =
+            self.state.senders.values().fold((0.0, 0u64), |(a, n), s| (a + s.target_sum, n + s.target_count));
         let senders: BTreeMap<&String, serde_json::Value> = self
             .state
             .senders
             .iter()
             .map(|(k, s)| {
-                (k, serde_json::json!({
-                    "tasks": s.tasks, "samples": s.samples, "checksum": format!("{:016x}", s.checksum),
-                    "first_task": s.first_task, "last_task": s.last_task,
-                }))
+                (
+                    k,
+                    serde_json::json!({
+                        "tasks": s.tasks, "samples": s.samples, "checksum": format!("{:016x}", s.checksum),
+                        "first_task": s.first_task, "last_task": s.last_task,
+                    }),
+                )
             })
             .collect();
         Ok(serde_json::json!({

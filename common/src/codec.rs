@@ -68,7 +68,9 @@ pub fn encode<M: Message>(msg: &M, sender: &str, seq: u64, stamp_ns: u64) -> Res
     let io = |e: rmp::encode::ValueWriteError| fail(rmp_serde::encode::Error::InvalidValueWrite(e));
     let mut out = Vec::with_capacity(msg.size_hint() + sender.len() + 128);
     rmp::encode::write_map_len(&mut out, 7).map_err(io)?;
-    for (key, value) in [("wire", WIRE_VERSION as u64), ("version", M::VERSION as u64), ("seq", seq), ("stamp_ns", stamp_ns)] {
+    for (key, value) in
+        [("wire", WIRE_VERSION as u64), ("version", M::VERSION as u64), ("seq", seq), ("stamp_ns", stamp_ns)]
+    {
         rmp::encode::write_str(&mut out, key).map_err(io)?;
         rmp::encode::write_uint(&mut out, value).map_err(io)?;
     }
@@ -125,7 +127,11 @@ impl Envelope<'_> {
     /// Decodes the body as `M`, checking schema name and version first.
     pub fn decode<M: Message>(&self) -> Result<M, CodecError> {
         if self.schema != M::SCHEMA {
-            return Err(CodecError::WrongSchema { expected: M::SCHEMA, found: self.schema.clone(), sender: self.sender.clone() });
+            return Err(CodecError::WrongSchema {
+                expected: M::SCHEMA,
+                found: self.schema.clone(),
+                sender: self.sender.clone(),
+            });
         }
         if self.version != M::VERSION {
             return Err(CodecError::WrongVersion {

@@ -181,7 +181,8 @@ async fn over_zenoh(pool: &[Task], messages: u64, ours: bool) -> Result<Throughp
         }
     } else {
         let encoded: Vec<Vec<u8>> = pool.iter().map(|t| codec::encode(t, "b0", 0, 0)).collect::<Result<_, _>>()?;
-        let publisher = bus.session().declare_publisher(KEY).congestion_control(CongestionControl::Block).await.map_err(zerr)?;
+        let publisher =
+            bus.session().declare_publisher(KEY).congestion_control(CongestionControl::Block).await.map_err(zerr)?;
         for i in 0..messages {
             publisher.put(encoded[(i % 8) as usize].clone()).await.map_err(zerr)?;
         }
@@ -189,7 +190,8 @@ async fn over_zenoh(pool: &[Task], messages: u64, ours: bool) -> Result<Throughp
     let out = child.wait_with_output().await.map_err(|e| BenchError::Sink(e.to_string()))?;
     bus.close().await?;
     let text = String::from_utf8_lossy(&out.stdout);
-    let v: serde_json::Value = serde_json::from_str(text.trim()).map_err(|e| BenchError::Sink(format!("{e}: {text}")))?;
+    let v: serde_json::Value =
+        serde_json::from_str(text.trim()).map_err(|e| BenchError::Sink(format!("{e}: {text}")))?;
     let get = |k: &str| v.get(k).and_then(|x| x.as_f64()).ok_or_else(|| BenchError::Sink(format!("no {k} in {text}")));
     Ok(Throughput::new(get("messages")? as u64, get("bytes")? as u64, get("seconds")?))
 }
@@ -221,5 +223,7 @@ pub async fn bus_sink(listen: &str, messages: u64, raw: bool) -> Result<serde_js
     // The first message's time is excluded: count the rest over first -> last.
     let seconds = first.map(|t| t.elapsed().as_secs_f64()).unwrap_or(0.0);
     let per = bytes as f64 / messages.max(1) as f64;
-    Ok(serde_json::json!({ "messages": messages - 1, "bytes": (per * (messages - 1) as f64) as u64, "seconds": seconds }))
+    Ok(
+        serde_json::json!({ "messages": messages - 1, "bytes": (per * (messages - 1) as f64) as u64, "seconds": seconds }),
+    )
 }

@@ -111,10 +111,14 @@ impl Topology {
             }
             if present.len() != 1 {
                 let all = ActorKind::NAMES.join(", ");
-                return Err(invalid(entry, format!("needs exactly one kind table ([actor.KIND], KIND one of {all}), has {}", present.len())));
+                return Err(invalid(
+                    entry,
+                    format!("needs exactly one kind table ([actor.KIND], KIND one of {all}), has {}", present.len()),
+                ));
             }
             let name = entry.name.get_ref();
-            topics::Topic::new(&file.run, topics::Plane::Data, "x", name, "x", 1).map_err(|e| invalid(entry, e.to_string()))?;
+            topics::Topic::new(&file.run, topics::Plane::Data, "x", name, "x", 1)
+                .map_err(|e| invalid(entry, e.to_string()))?;
             if !names.insert(name.clone()) {
                 return Err(invalid(entry, "the name is used twice".into()));
             }
@@ -144,7 +148,11 @@ impl Topology {
                     let have: Vec<&str> = outputs.iter().map(|o| o.stream.as_str()).collect();
                     invalid(entry, format!("input `{input}`: `{from}` has no stream `{stream}` (it has {have:?})"))
                 })?;
-                inputs.push(InputSpec { from_kind: kinds[idx].name().into(), from_id: from.into(), stream: spec.clone() });
+                inputs.push(InputSpec {
+                    from_kind: kinds[idx].name().into(),
+                    from_id: from.into(),
+                    stream: spec.clone(),
+                });
             }
             let me = entry.name.get_ref();
             let downstream = file

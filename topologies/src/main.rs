@@ -142,6 +142,11 @@ enum Command {
         #[command(flatten)]
         zenoh: ZenohFlags,
     },
+    /// Check that libtorch and libmujoco are found and work on this machine.
+    Doctor {
+        #[arg(long)]
+        json: bool,
+    },
     /// Benchmarks.
     Bench {
         #[command(subcommand)]
@@ -260,7 +265,8 @@ async fn main() -> Result<()> {
                 if max_messages.is_some_and(|m| n >= m) {
                     break;
                 }
-                let left = deadline.map(|d| d.saturating_duration_since(Instant::now())).unwrap_or(Duration::from_secs(3600));
+                let left =
+                    deadline.map(|d| d.saturating_duration_since(Instant::now())).unwrap_or(Duration::from_secs(3600));
                 tokio::select! {
                     _ = tokio::signal::ctrl_c() => break,
                     msg = tokio::time::timeout(left, sub.recv()) => match msg {
@@ -275,7 +281,15 @@ async fn main() -> Result<()> {
             drop(tap);
             let stats = recorder.finish()?;
             bus.close().await?;
-            print(json, &stats, || format!("{}: {} messages, {} bytes, {} channels", out.display(), stats.messages, stats.bytes, stats.channels))
+            print(json, &stats, || {
+                format!(
+                    "{}: {} messages, {} bytes, {} channels",
+                    out.display(),
+                    stats.messages,
+                    stats.bytes,
+                    stats.channels
+                )
+            })
         }
         Command::Replay { file, fast, speed, zenoh, json } => {
             let bus = ZenohBus::open(&zenoh.args()).await?;
@@ -290,10 +304,12 @@ async fn main() -> Result<()> {
             let channels = bus::inspect(&file).with_context(|| format!("inspecting {}", file.display()))?;
             let value = serde_json::json!({ "file": file, "channels": channels });
             print(json, &value, || {
-                let mut s = format!("{:<56} {:<22} {:>9} {:>14} {:>10}\n", "channel", "schema", "messages", "bytes", "seconds");
+                let mut s =
+                    format!("{:<56} {:<22} {:>9} {:>14} {:>10}\n", "channel", "schema", "messages", "bytes", "seconds");
                 for c in &channels {
                     let secs = (c.last_ns.saturating_sub(c.first_ns)) as f64 / 1e9;
-                    s += &format!("{:<56} {:<22} {:>9} {:>14} {:>10.3}\n", c.topic, c.schema, c.messages, c.bytes, secs);
+                    s +=
+                        &format!("{:<56} {:<22} {:>9} {:>14} {:>10.3}\n", c.topic, c.schema, c.messages, c.bytes, secs);
                 }
                 s
             })
@@ -312,6 +328,22 @@ async fn main() -> Result<()> {
             tokio::time::sleep(Duration::from_millis(500)).await;
             bus.close().await?;
             Ok(())
+        }
+        Command::Doctor { json } => {
+            let d = dmcm::doctor::run()?;
+            print(json, &d, || {
+                format!(
+                    "libtorch: ok (cuda {} with {} devices, {} threads; d/dx x^3 = {}, d2/dx2 = {} at x = 2)\n\
+                     libmujoco {}: ok (ball at {:.3} m after 0.2 s of free fall from 1 m)",
+                    d.libtorch.cuda_available,
+                    d.libtorch.cuda_devices,
+                    d.libtorch.threads,
+                    d.libtorch.first_order,
+                    d.libtorch.second_order,
+                    d.mujoco.version,
+                    d.mujoco.ball_height_after_0_2_s
+                )
+            })
         }
         Command::Bench { what: BenchCommand::Bus { messages, reps, json } } => {
             let pb = spinner("bench bus");

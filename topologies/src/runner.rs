@@ -51,7 +51,10 @@ pub async fn run_in_process(topology: &Topology, bus: SharedBus) -> Result<RunRe
     let mut handles = Vec::new();
     for spec in topology.actors.clone() {
         let bus = bus.clone();
-        handles.push((spec.name.clone(), tokio::spawn(async move { spec.kind.run(spec.wiring.clone(), bus.as_ref()).await })));
+        handles.push((
+            spec.name.clone(),
+            tokio::spawn(async move { spec.kind.run(spec.wiring.clone(), bus.as_ref()).await }),
+        ));
     }
     let mut actors = BTreeMap::new();
     let mut failures = Vec::new();
@@ -67,7 +70,12 @@ pub async fn run_in_process(topology: &Topology, bus: SharedBus) -> Result<RunRe
     if !failures.is_empty() {
         return Err(ActorError::Failed(failures.join("; ")));
     }
-    Ok(RunReport { run: topology.run.clone(), bus: bus.name().into(), seconds: started.elapsed().as_secs_f64(), actors })
+    Ok(RunReport {
+        run: topology.run.clone(),
+        bus: bus.name().into(),
+        seconds: started.elapsed().as_secs_f64(),
+        actors,
+    })
 }
 
 /// Runs one actor of the topology on `bus` (a process of a cluster run).
@@ -79,7 +87,12 @@ pub async fn run_actor(topology: &Topology, spec: &ActorSpec, bus: &dyn Bus) -> 
     let result = spec.kind.run(spec.wiring.clone(), bus).await?;
     let mut actors = BTreeMap::new();
     actors.insert(spec.name.clone(), ActorReport::from(result));
-    Ok(RunReport { run: topology.run.clone(), bus: bus.name().into(), seconds: started.elapsed().as_secs_f64(), actors })
+    Ok(RunReport {
+        run: topology.run.clone(),
+        bus: bus.name().into(),
+        seconds: started.elapsed().as_secs_f64(),
+        actors,
+    })
 }
 
 /// Publishes a stop for the whole run (Ctrl-C, or `dmcm stop`).

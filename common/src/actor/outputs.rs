@@ -68,7 +68,9 @@ impl Outputs {
             return Ok(());
         }
         let seq = out.next_seq.fetch_add(1, Ordering::SeqCst);
-        let bytes = codec::encode(msg, &self.sender, seq, crate::clock::now_ns())?;
+        // Our own message failing to encode is a bug here, not bad input.
+        let bytes = codec::encode(msg, &self.sender, seq, crate::clock::now_ns())
+            .map_err(|e| ActorError::Failed(e.to_string()))?;
         out.publisher.put(bytes).await?;
         Ok(())
     }

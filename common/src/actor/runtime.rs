@@ -55,7 +55,11 @@ fn default_snapshot_every() -> u64 {
 
 impl Default for Supervision {
     fn default() -> Self {
-        Self { max_restarts: default_max_restarts(), backoff_ms: default_backoff_ms(), snapshot_every: default_snapshot_every() }
+        Self {
+            max_restarts: default_max_restarts(),
+            backoff_ms: default_backoff_ms(),
+            snapshot_every: default_snapshot_every(),
+        }
     }
 }
 
@@ -119,7 +123,11 @@ enum Ended {
 
 /// Runs one actor under supervision until it finishes or exhausts its restarts; returns
 /// its result (also published on its control `result` stream).
-pub async fn run_supervised<A: Actor>(cfg: A::Config, wiring: Wiring, bus: &dyn Bus) -> Result<ActorResult, ActorError> {
+pub async fn run_supervised<A: Actor>(
+    cfg: A::Config,
+    wiring: Wiring,
+    bus: &dyn Bus,
+) -> Result<ActorResult, ActorError> {
     let out = Outputs::declare(bus, &wiring.run, A::KIND, &wiring.id, &A::outputs(&cfg)).await?;
     let control_pub = |stream: &str| Topic::new(&wiring.run, Plane::Control, A::KIND, &wiring.id, stream, 1);
     let eos_key = control_pub("eos").map_err(|e| ActorError::Config(e.to_string()))?.key();
@@ -170,8 +178,9 @@ pub async fn run_supervised<A: Actor>(cfg: A::Config, wiring: Wiring, bus: &dyn 
         match ended {
             Ended::Finished(summary) => break summary,
             Ended::Failed(why) if restarts < wiring.supervision.max_restarts => {
-                let backoff = Duration::from_millis(wiring.supervision.backoff_ms.saturating_mul(1 << restarts.min(16)))
-                    .min(Duration::from_secs(10));
+                let backoff =
+                    Duration::from_millis(wiring.supervision.backoff_ms.saturating_mul(1 << restarts.min(16)))
+                        .min(Duration::from_secs(10));
                 restarts += 1;
                 warn!(actor = %wiring.id, %why, restart = restarts, ?backoff, "actor failed; restarting from its config");
                 tokio::time::sleep(backoff).await;
@@ -181,7 +190,11 @@ pub async fn run_supervised<A: Actor>(cfg: A::Config, wiring: Wiring, bus: &dyn 
                 // Downstream actors finish with what arrived instead of waiting forever.
                 let eos = Control::EndOfStream { last_seq: out.last_seqs() };
                 eos_pub.put(codec::encode(&eos, &wiring.id, 0, crate::clock::now_ns())?).await?;
-                return Err(ActorError::Failed(format!("{} `{}` failed after {restarts} restarts: {why}", A::KIND, wiring.id)));
+                return Err(ActorError::Failed(format!(
+                    "{} `{}` failed after {restarts} restarts: {why}",
+                    A::KIND,
+                    wiring.id
+                )));
             }
         }
     };

@@ -16,7 +16,9 @@ pub struct SeqTracker {
 pub enum Arrival {
     InOrder,
     /// `missing` messages were skipped before this one.
-    AfterGap { missing: u64 },
+    AfterGap {
+        missing: u64,
+    },
     /// Seen before (or older than the newest): not delivered again.
     Duplicate,
 }

@@ -124,7 +124,10 @@ impl Bus for InProcessBus {
         Box::pin(async move {
             let ke = key_expr(key)?;
             if ke.is_wild() {
-                return Err(BusError::BadKey { key: key.to_string(), reason: "a publisher needs a key without wildcards".into() });
+                return Err(BusError::BadKey {
+                    key: key.to_string(),
+                    reason: "a publisher needs a key without wildcards".into(),
+                });
             }
             Ok(Publisher::new(key.to_string(), Box::new(InProcessSink { bus: self.clone(), key: ke })))
         })

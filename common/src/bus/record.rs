@@ -20,6 +20,8 @@ pub enum McapError {
     Mcap { path: PathBuf, source: mcap::McapError },
     #[error("{path}: the recorder thread died")]
     WriterDied { path: PathBuf },
+    #[error("{path}: replaying onto {key}: {source}")]
+    Publish { path: PathBuf, key: String, source: BusError },
 }
 
 struct Record {
@@ -55,7 +57,7 @@ pub struct RecorderStats {
 /// Owns the MCAP writer thread.
 pub struct Recorder {
     path: PathBuf,
-    tap: Option<Tap>,
+    tap: Tap,
     thread: Option<JoinHandle<Result<RecorderStats, McapError>>>,
 }
 
@@ -77,20 +79,18 @@ impl Recorder {
             .name("mcap-recorder".into())
             .spawn(move || write_all(&p, writer, rx))
             .map_err(io)?;
-        Ok(Self { path: path.to_path_buf(), tap: Some(Tap(tx)), thread: Some(thread) })
+        Ok(Self { path: path.to_path_buf(), tap: Tap(tx), thread: Some(thread) })
     }
 
     pub fn tap(&self) -> Tap {
-        // `tap` is only taken by `finish`, which consumes self.
-        self.tap.clone().unwrap_or_else(|| Tap(sync_channel(0).0))
+        self.tap.clone()
     }
 
     /// Writes what was sent so far and the summary, and closes the file; taps used
     /// afterwards record nothing.
     pub fn finish(mut self) -> Result<RecorderStats, McapError> {
-        if let Some(tap) = self.tap.take() {
-            let _ = tap.0.send(None);
-        }
+        // A writer that already stopped reports why through `join`.
+        let _ = self.tap.0.send(None);
         match self.thread.take().map(|t| t.join()) {
             Some(Ok(result)) => result,
             _ => Err(McapError::WriterDied { path: self.path.clone() }),

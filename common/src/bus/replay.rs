@@ -9,7 +9,9 @@ use std::time::{Duration, Instant};
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Pace {
     /// Sleep so that messages leave with the gaps they were recorded with, scaled by `speed`.
-    Recorded { speed: f64 },
+    Recorded {
+        speed: f64,
+    },
     AsFastAsPossible,
 }
 
@@ -38,19 +40,23 @@ pub async fn replay(path: &Path, bus: &dyn Bus, pace: Pace) -> Result<ReplayStat
         }
         let topic = msg.channel.topic.clone();
         if !publishers.contains_key(&topic) {
-            let p = bus.publisher(&topic, Qos::TASKS).await.map_err(|e| bus_io(path, &topic, e))?;
+            let p = bus.publisher(&topic, Qos::TASKS).await.map_err(|source| McapError::Publish {
+                path: path.to_path_buf(),
+                key: topic.clone(),
+                source,
+            })?;
             publishers.insert(topic.clone(), p);
         }
         let data = msg.data.into_owned();
         stats.messages += 1;
         stats.bytes += data.len() as u64;
         if let Some(p) = publishers.get(&topic) {
-            p.put(data).await.map_err(|e| bus_io(path, &topic, e))?;
+            p.put(data).await.map_err(|source| McapError::Publish {
+                path: path.to_path_buf(),
+                key: topic.clone(),
+                source,
+            })?;
         }
     }
     Ok(stats)
-}
-
-fn bus_io(path: &Path, key: &str, e: super::BusError) -> McapError {
-    McapError::Io { path: path.to_path_buf(), source: std::io::Error::other(format!("publishing {key}: {e}")) }
 }

@@ -104,7 +104,8 @@ impl Bus for ZenohBus {
             let ke = key_expr(key)?;
             let source: Box<dyn Source> = match qos {
                 Qos::Reliable { depth } => {
-                    let sub = self.session.declare_subscriber(ke).with(FifoChannel::new(depth.max(1))).await.map_err(zerr)?;
+                    let sub =
+                        self.session.declare_subscriber(ke).with(FifoChannel::new(depth.max(1))).await.map_err(zerr)?;
                     Box::new(FifoSource(sub))
                 }
                 Qos::Latest => {

@@ -57,7 +57,9 @@ impl ZenohArgs {
         if !self.connect.is_empty() {
             config.insert_json5("connect/endpoints", &json_list(&self.connect)).map_err(|e| err("connect", e))?;
             // Actors may start before their router: keep trying for a while, then fail loudly.
-            config.insert_json5("connect/timeout_ms", &CONNECT_TIMEOUT_MS.to_string()).map_err(|e| err("connect", e))?;
+            config
+                .insert_json5("connect/timeout_ms", &CONNECT_TIMEOUT_MS.to_string())
+                .map_err(|e| err("connect", e))?;
         }
         if !self.listen.is_empty() {
             config.insert_json5("listen/endpoints", &json_list(&self.listen)).map_err(|e| err("listen", e))?;

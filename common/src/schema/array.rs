@@ -54,10 +54,7 @@ impl F32Array {
 
     /// The values, decoded from little-endian bytes.
     pub fn to_vec(&self) -> Vec<f32> {
-        self.bytes
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-            .collect()
+        self.bytes.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
     }
 
     /// The raw little-endian bytes.
