@@ -3,6 +3,7 @@
 //! bus or one actor at a time over zenoh. The `dmcm` binary is its command line.
 
 pub mod bench;
+pub mod doctor;
 pub mod file;
 pub mod registry;
 pub mod runner;
