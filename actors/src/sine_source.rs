@@ -62,7 +62,7 @@ impl SineSource {
         if i == 0 {
             self.progress.amplitude = Self::draw(self.cfg.amplitude, &mut rng);
             self.progress.phase = Self::draw(self.cfg.phase, &mut rng);
-        } else if i % 2 == 0 {
+        } else if i.is_multiple_of(2) {
             self.progress.amplitude = Self::draw(self.cfg.amplitude, &mut rng);
         } else {
             self.progress.phase = Self::draw(self.cfg.phase, &mut rng);

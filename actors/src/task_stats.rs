@@ -109,7 +109,7 @@ impl Actor for TaskStats {
             let us = self.cfg.work_us_per_task;
             run_blocking(move || std::thread::sleep(std::time::Duration::from_micros(us))).await?;
         }
-        if self.cfg.metrics_every > 0 && self.state.handled % self.cfg.metrics_every == 0 {
+        if self.cfg.metrics_every > 0 && self.state.handled.is_multiple_of(self.cfg.metrics_every) {
             out.metrics(self.state.handled, &[("tasks", self.state.handled as f64)]).await?;
         }
         Ok(())
