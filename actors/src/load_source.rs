@@ -3,7 +3,7 @@
 //! and `dmcm bench bus`. The values are a cheap deterministic function of (seed, task, i)
 //! so a receiver's checksum proves the bytes arrived intact.
 
-use dmcm_common::actor::{Actor, ActorError, Ctx, Flow, OutputSpec, Outputs};
+use dmcm_common::actor::{from_snapshot, Actor, ActorError, Ctx, Flow, OutputSpec, Outputs};
 use dmcm_common::bus::Qos;
 use dmcm_common::schema::{factors::Factor, F32Array, FactorLabels, Message, Task};
 use dmcm_common::topics::Plane;
@@ -106,8 +106,7 @@ impl Actor for LoadSource {
     }
 
     fn restore(&mut self, snapshot: serde_json::Value) -> Result<(), ActorError> {
-        self.progress =
-            serde_json::from_value(snapshot).map_err(|e| ActorError::Failed(format!("bad snapshot: {e}")))?;
+        self.progress = from_snapshot(snapshot)?;
         Ok(())
     }
 }

@@ -3,7 +3,7 @@
 //! other, as the meta-learner's chains need.
 
 use crate::rng;
-use dmcm_common::actor::{Actor, ActorError, Ctx, Flow, OutputSpec, Outputs};
+use dmcm_common::actor::{from_snapshot, Actor, ActorError, Ctx, Flow, OutputSpec, Outputs};
 use dmcm_common::bus::Qos;
 use dmcm_common::schema::{factors::Factor, F32Array, FactorLabels, Message, Task};
 use dmcm_common::topics::Plane;
@@ -120,8 +120,7 @@ impl Actor for SineSource {
     }
 
     fn restore(&mut self, snapshot: serde_json::Value) -> Result<(), ActorError> {
-        self.progress =
-            serde_json::from_value(snapshot).map_err(|e| ActorError::Failed(format!("bad snapshot: {e}")))?;
+        self.progress = from_snapshot(snapshot)?;
         Ok(())
     }
 }

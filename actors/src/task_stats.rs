@@ -3,7 +3,7 @@
 //! factor value had. Order-independent across senders, so a run gives the same summary
 //! in one process and across machines.
 
-use dmcm_common::actor::{run_blocking, Actor, ActorError, Ctx, Inbound, OutputSpec, Outputs};
+use dmcm_common::actor::{from_snapshot, run_blocking, Actor, ActorError, Ctx, Inbound, OutputSpec, Outputs};
 use dmcm_common::schema::Task;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -146,7 +146,7 @@ impl Actor for TaskStats {
     }
 
     fn restore(&mut self, snapshot: serde_json::Value) -> Result<(), ActorError> {
-        self.state = serde_json::from_value(snapshot).map_err(|e| ActorError::Failed(format!("bad snapshot: {e}")))?;
+        self.state = from_snapshot(snapshot)?;
         Ok(())
     }
 }

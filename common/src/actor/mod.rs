@@ -42,6 +42,11 @@ pub enum ActorError {
     Failed(String),
 }
 
+/// Decodes a snapshot taken with `serde_json::to_value` (the usual `Actor::restore`).
+pub fn from_snapshot<T: DeserializeOwned>(snapshot: serde_json::Value) -> Result<T, ActorError> {
+    serde_json::from_value(snapshot).map_err(|e| ActorError::Failed(format!("bad snapshot: {e}")))
+}
+
 /// Whether a producing actor has more to do.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Flow {
