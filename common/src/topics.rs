@@ -22,6 +22,8 @@ pub enum Plane {
 }
 
 impl Plane {
+    pub const ALL: [Plane; 5] = [Plane::Data, Plane::Control, Plane::Metrics, Plane::Model, Plane::Alive];
+
     pub fn as_str(self) -> &'static str {
         match self {
             Plane::Data => "data",
@@ -164,14 +166,7 @@ pub fn parse(key: &str) -> Option<Topic> {
     if parts.len() != 7 || parts[0] != "dmcm" {
         return None;
     }
-    let plane = match parts[2] {
-        "data" => Plane::Data,
-        "control" => Plane::Control,
-        "metrics" => Plane::Metrics,
-        "model" => Plane::Model,
-        "alive" => Plane::Alive,
-        _ => return None,
-    };
+    let plane = Plane::ALL.into_iter().find(|p| p.as_str() == parts[2])?;
     let version = parts[6].strip_prefix('v')?.parse().ok()?;
     Topic::new(parts[1], plane, parts[3], parts[4], parts[5], version).ok()
 }

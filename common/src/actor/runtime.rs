@@ -8,7 +8,7 @@
 use super::outputs::Outputs;
 use super::sequence::{Arrival, SeqTracker};
 use super::{Actor, ActorError, Ctx, Flow, Inbound, OutputSpec};
-use crate::bus::{Bus, Qos, Received, Subscription};
+use crate::bus::{Bus, Publisher, Qos, Received, Subscription};
 use crate::codec;
 use crate::schema::{ActorResult, Control};
 use crate::topics::{self, Pattern, Plane, Topic};
@@ -188,8 +188,7 @@ pub async fn run_supervised<A: Actor>(
             Ended::Failed(why) => {
                 error!(actor = %wiring.id, %why, restarts, "actor failed for good");
                 // Downstream actors finish with what arrived instead of waiting forever.
-                let eos = Control::EndOfStream { last_seq: out.last_seqs() };
-                eos_pub.put(codec::encode(&eos, &wiring.id, 0, crate::clock::now_ns())?).await?;
+                announce_end(&eos_pub, &out, &wiring.id).await?;
                 return Err(ActorError::Failed(format!(
                     "{} `{}` failed after {restarts} restarts: {why}",
                     A::KIND,
@@ -211,12 +210,18 @@ pub async fn run_supervised<A: Actor>(
         duplicates,
         restarts,
     };
-    let now = crate::clock::now_ns();
-    result_pub.put(codec::encode(&result, &wiring.id, 0, now)?).await?;
-    eos_pub.put(codec::encode(&Control::EndOfStream { last_seq: out.last_seqs() }, &wiring.id, 0, now)?).await?;
+    result_pub.put(codec::encode(&result, &wiring.id, 0, crate::clock::now_ns())?).await?;
+    announce_end(&eos_pub, &out, &wiring.id).await?;
     wait_for_downstream(bus, &wiring, &mut carried, &mut ctl_rx).await;
     info!(actor = %wiring.id, received = result.received, rejected = result.rejected, restarts, "finished");
     Ok(result)
+}
+
+/// Publishes this actor's end of stream: the last sequence number of each of its streams.
+async fn announce_end(eos_pub: &Publisher, out: &Outputs, id: &str) -> Result<(), ActorError> {
+    let eos = Control::EndOfStream { last_seq: out.last_seqs() };
+    eos_pub.put(codec::encode(&eos, id, 0, crate::clock::now_ns())?).await?;
+    Ok(())
 }
 
 fn restore<A: Actor>(actor: &mut A, carried: &Carried) -> Result<(), ActorError> {
