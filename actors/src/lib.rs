@@ -8,3 +8,5 @@ pub mod sine_source;
 pub mod task_stats;
 
 mod rng;
+
+pub mod meta;

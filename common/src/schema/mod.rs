@@ -2,12 +2,14 @@
 //! so a peer built from another version fails loudly instead of misreading bytes.
 
 pub mod array;
+pub mod checkpoint;
 pub mod control;
 pub mod factors;
 pub mod metrics;
 pub mod task;
 
 pub use array::F32Array;
+pub use checkpoint::ModelCheckpoint;
 pub use control::{ActorResult, Control};
 pub use factors::FactorLabels;
 pub use metrics::Metrics;

@@ -1,0 +1,227 @@
+//! A task-batched ReLU MLP written functionally, with its gradient written out in tch ops.
+//!
+//! Shapes carry a leading run dimension R (independent training runs sharing one graph)
+//! and a task dimension T: inputs are `[R, T, n, d]`, shared weights `[R, 1, d, h]`, and
+//! weights adapted per task (MAML, ANIL) `[R, T, d, h]`; `matmul` broadcasts the two.
+//! A context vector concatenated to the input of layer l is the same as an extra bias
+//! `ctx @ Wc_l`, so each layer keeps its context rows `Wc_l` apart from `W_l`.
+//!
+//! Why the gradient is hand-written: libtorch's `grad(create_graph)` walks everything
+//! reachable from the loss, so an inner step taken after a long history of carried
+//! contexts costs more than the one before. The explicit backward below costs the same
+//! at every step, and because it is made of differentiable ops the single outer
+//! `backward()` still differentiates through it (second order). ReLU's mask is a
+//! constant there, exactly as in autograd (its second derivative is zero).
+
+use tch::{Kind, Tensor};
+
+/// Where a context vector joins the network.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ContextSlot {
+    pub dim: usize,
+    /// 0: concatenated with the input; l: with the output of hidden layer l.
+    pub layer: usize,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct MlpSpec {
+    pub input: usize,
+    pub hidden: Vec<usize>,
+    pub output: usize,
+    pub contexts: Vec<ContextSlot>,
+}
+
+impl MlpSpec {
+    pub fn layers(&self) -> usize {
+        self.hidden.len() + 1
+    }
+
+    /// (fan-in, fan-out) of layer l without its context rows.
+    pub fn layer_dims(&self, l: usize) -> (usize, usize) {
+        let fan_in = if l == 0 { self.input } else { self.hidden[l - 1] };
+        let fan_out = if l == self.hidden.len() { self.output } else { self.hidden[l] };
+        (fan_in, fan_out)
+    }
+
+    /// Total context dimensions joining layer l.
+    pub fn context_rows(&self, l: usize) -> usize {
+        self.contexts.iter().filter(|c| c.layer == l).map(|c| c.dim).sum()
+    }
+
+    pub fn check(&self) -> Result<(), String> {
+        if self.input == 0 || self.output == 0 || self.hidden.contains(&0) {
+            return Err(format!("network sizes must be positive: {self:?}"));
+        }
+        for (i, c) in self.contexts.iter().enumerate() {
+            if c.layer > self.hidden.len() {
+                return Err(format!(
+                    "context {i} joins layer {} but the network has layers 0..={}",
+                    c.layer,
+                    self.hidden.len()
+                ));
+            }
+            if c.dim == 0 {
+                return Err(format!("context {i} has dimension 0"));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The network's weights. `ctx_w[l]` is `None` when no context joins layer l.
+pub struct Weights {
+    pub w: Vec<Tensor>,
+    pub b: Vec<Tensor>,
+    pub ctx_w: Vec<Option<Tensor>>,
+}
+
+impl Weights {
+    pub fn shallow_clone(&self) -> Weights {
+        Weights {
+            w: self.w.iter().map(Tensor::shallow_clone).collect(),
+            b: self.b.iter().map(Tensor::shallow_clone).collect(),
+            ctx_w: self.ctx_w.iter().map(|c| c.as_ref().map(Tensor::shallow_clone)).collect(),
+        }
+    }
+
+    /// Every tensor with its stable name, in a fixed order (optimizer state and
+    /// checkpoints follow it).
+    pub fn named(&self) -> Vec<(String, &Tensor)> {
+        let mut out = Vec::new();
+        for l in 0..self.w.len() {
+            out.push((format!("layer{l}.weight"), &self.w[l]));
+            out.push((format!("layer{l}.bias"), &self.b[l]));
+            if let Some(c) = &self.ctx_w[l] {
+                out.push((format!("layer{l}.context_weight"), c));
+            }
+        }
+        out
+    }
+
+    pub fn all(&self) -> Vec<&Tensor> {
+        self.named().into_iter().map(|(_, t)| t).collect()
+    }
+}
+
+/// What one forward pass keeps for the backward.
+pub struct Forward {
+    /// Input of each layer: x, then each hidden activation.
+    pub inputs: Vec<Tensor>,
+    /// ReLU masks of the hidden layers (constants).
+    pub masks: Vec<Tensor>,
+    pub out: Tensor,
+}
+
+/// Per-layer context tensors `[R, T, rows]` from the contexts in spec order.
+pub fn layer_contexts(spec: &MlpSpec, contexts: &[Tensor]) -> Vec<Option<Tensor>> {
+    (0..spec.layers())
+        .map(|l| {
+            let parts: Vec<&Tensor> =
+                spec.contexts.iter().zip(contexts).filter(|(c, _)| c.layer == l).map(|(_, t)| t).collect();
+            match parts.len() {
+                0 => None,
+                1 => Some(parts[0].shallow_clone()),
+                _ => Some(Tensor::cat(&parts, -1)),
+            }
+        })
+        .collect()
+}
+
+pub fn forward(weights: &Weights, x: &Tensor, layer_ctx: &[Option<Tensor>]) -> Forward {
+    let layers = weights.w.len();
+    let mut inputs = Vec::with_capacity(layers);
+    let mut masks = Vec::with_capacity(layers - 1);
+    let mut a = x.shallow_clone();
+    for l in 0..layers {
+        let mut z = a.matmul(&weights.w[l]) + &weights.b[l];
+        if let (Some(c), Some(cw)) = (&layer_ctx[l], &weights.ctx_w[l]) {
+            z += c.unsqueeze(2).matmul(cw);
+        }
+        inputs.push(a);
+        if l + 1 < layers {
+            let mask = z.gt(0.0).to_kind(z.kind());
+            a = &z * &mask;
+            masks.push(mask);
+        } else {
+            a = z;
+        }
+    }
+    Forward { inputs, masks, out: a }
+}
+
+/// Mean squared error of each task: `[R, T]`.
+pub fn task_mse(out: &Tensor, y: &Tensor) -> Tensor {
+    (out - y).square().mean_dim([2i64, 3].as_slice(), false, None)
+}
+
+/// Which gradients a backward pass produces.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Want {
+    /// Context gradients only (CAVIA, DMCM).
+    Contexts,
+    /// The last layer's weight and bias (ANIL).
+    Head,
+    /// Every weight and bias (MAML).
+    AllWeights,
+}
+
+/// Gradients of `sum over tasks of task_mse` (each task's gradient is its own).
+pub struct Grads {
+    pub w: Vec<Option<Tensor>>,
+    pub b: Vec<Option<Tensor>>,
+    /// Per layer, `[R, T, rows]`, where a context joins.
+    pub ctx: Vec<Option<Tensor>>,
+}
+
+pub fn backward(weights: &Weights, fwd: &Forward, y: &Tensor, want: Want) -> Grads {
+    let layers = weights.w.len();
+    let size = fwd.out.size();
+    let per_task = (size[2] * size[3]) as f64;
+    let mut delta = (&fwd.out - y) * (2.0 / per_task);
+    let lowest = match want {
+        Want::Head => layers - 1,
+        Want::AllWeights => 0,
+        Want::Contexts => (0..layers).find(|&l| weights.ctx_w[l].is_some()).unwrap_or(layers - 1),
+    };
+    let mut g = Grads { w: no_contexts(layers), b: no_contexts(layers), ctx: no_contexts(layers) };
+    for l in (lowest..layers).rev() {
+        if want != Want::Contexts {
+            g.w[l] = Some(fwd.inputs[l].transpose(-1, -2).matmul(&delta));
+            g.b[l] = Some(delta.sum_dim_intlist([2i64].as_slice(), true, None));
+        }
+        if want == Want::Contexts {
+            if let Some(cw) = &weights.ctx_w[l] {
+                let d = delta.sum_dim_intlist([2i64].as_slice(), true, None);
+                g.ctx[l] = Some(d.matmul(&cw.transpose(-1, -2)).squeeze_dim(2));
+            }
+        }
+        if l > lowest {
+            delta = delta.matmul(&weights.w[l].transpose(-1, -2)) * &fwd.masks[l - 1];
+        }
+    }
+    g
+}
+
+/// Splits per-layer context gradients back into one gradient per context, spec order.
+pub fn context_grads(spec: &MlpSpec, g: &Grads) -> Vec<Tensor> {
+    let mut offset = vec![0i64; spec.layers()];
+    spec.contexts
+        .iter()
+        .map(|c| {
+            let layer = g.ctx[c.layer].as_ref().expect("backward(Want::Contexts) fills every context layer");
+            let part = layer.narrow(-1, offset[c.layer], c.dim as i64);
+            offset[c.layer] += c.dim as i64;
+            part
+        })
+        .collect()
+}
+
+/// Zero contexts `[R, T, dim]` of the given kind.
+pub fn zero_contexts(spec: &MlpSpec, runs: i64, tasks: i64, kind: Kind) -> Vec<Tensor> {
+    spec.contexts.iter().map(|c| Tensor::zeros([runs, tasks, c.dim as i64], (kind, tch::Device::Cpu))).collect()
+}
+
+/// `n` empty slots (no context at any layer).
+pub fn no_contexts(n: usize) -> Vec<Option<Tensor>> {
+    (0..n).map(|_| None).collect()
+}

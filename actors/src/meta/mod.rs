@@ -1,0 +1,17 @@
+//! Gradient-based meta-learning on tch: MAML, ANIL, CAVIA and DMCM over a task-batched
+//! MLP whose inner-loop gradient is written out explicitly (see `mlp`). The meta-learner
+//! actor drives a `Learner` from a `TaskSampler`; `eval` holds the paper's fixed
+//! evaluation sets.
+
+pub mod checkpoint;
+pub mod config;
+pub mod eval;
+pub mod learner;
+pub mod mlp;
+pub mod params;
+pub mod presets;
+pub mod sampler;
+
+pub use config::{Carry, ContextGroup, MetaConfig, Method};
+pub use learner::{Adapted, Learner, MetaError, PackedTasks, StepLoss, Timing};
+pub use sampler::{Region, SampledTask, SineConfig, SineFamily, SineSampler, TaskData, TaskSampler};

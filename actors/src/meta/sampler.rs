@@ -1,0 +1,278 @@
+//! Where meta-training tasks come from. `TaskSampler` is what the meta-learner needs of
+//! a task source: a first task, a next task that differs from the previous one in the
+//! named factors, and the data of the task with given factor values (for the
+//! recombination loop). A generative source (sine, below) and a pool of collected tasks
+//! (the Go1 dataset) both implement it.
+
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+
+/// Points of one task split: `x` is `[n, input]`, `y` is `[n, output]`, row-major.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TaskData {
+    pub x: Vec<f32>,
+    pub y: Vec<f32>,
+    pub n: usize,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct SampledTask {
+    /// Value of each factor (an id for a categorical factor).
+    pub factors: Vec<f64>,
+    pub train: TaskData,
+    pub test: TaskData,
+    /// Whether the sampler gave this task a wrong label on purpose (mislabeling runs).
+    pub mislabeled: bool,
+}
+
+pub trait TaskSampler: Send {
+    fn factor_names(&self) -> Vec<String>;
+    /// (input, output) dimensions of a point.
+    fn dims(&self) -> (usize, usize);
+    fn first(&mut self, rng: &mut ChaCha8Rng) -> SampledTask;
+    /// A task equal to `prev` except in the factors `changed`.
+    fn next(&mut self, prev: &SampledTask, changed: &[usize], rng: &mut ChaCha8Rng) -> SampledTask;
+    /// Test points of the task with exactly these factor values; `None` if the source
+    /// has no such task.
+    fn test_data(&mut self, factors: &[f64], rng: &mut ChaCha8Rng) -> Option<TaskData>;
+}
+
+/// The sine families of the paper.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SineFamily {
+    /// y = A sin(x - P); factors [A, P].
+    TwoFactor,
+    /// y = A sin(x - P) + Y; factors [A, P, Y].
+    ThreeFactor,
+    /// y = (A1 + A2) sin(x - P) + Y; factors [A1, A2, P, Y].
+    FourFactor,
+}
+
+impl SineFamily {
+    pub fn names(self) -> Vec<&'static str> {
+        match self {
+            SineFamily::TwoFactor => vec!["A", "P"],
+            SineFamily::ThreeFactor => vec!["A", "P", "Y"],
+            SineFamily::FourFactor => vec!["A1", "A2", "P", "Y"],
+        }
+    }
+
+    /// Training range of each factor.
+    pub fn ranges(self) -> Vec<(f64, f64)> {
+        let (a, p, y) = ((0.1, 5.0), (0.0, std::f64::consts::PI), (-2.0, 2.0));
+        match self {
+            SineFamily::TwoFactor => vec![a, p],
+            SineFamily::ThreeFactor => vec![a, p, y],
+            SineFamily::FourFactor => vec![(0.05, 2.5), (0.05, 2.5), p, y],
+        }
+    }
+
+    pub fn index(self, name: &str) -> Option<usize> {
+        self.names().iter().position(|n| *n == name)
+    }
+
+    pub fn value(self, f: &[f64], x: f64) -> f64 {
+        match self {
+            SineFamily::TwoFactor => f[0] * (x - f[1]).sin(),
+            SineFamily::ThreeFactor => f[0] * (x - f[1]).sin() + f[2],
+            SineFamily::FourFactor => (f[0] + f[1]) * (x - f[2]).sin() + f[3],
+        }
+    }
+
+    pub fn amplitude(self, f: &[f64]) -> f64 {
+        match self {
+            SineFamily::FourFactor => f[0] + f[1],
+            _ => f[0],
+        }
+    }
+
+    /// `n` points with x uniform in [-5, 5].
+    pub fn random_points(self, f: &[f64], n: usize, rng: &mut ChaCha8Rng) -> TaskData {
+        let x: Vec<f32> = (0..n).map(|_| rng.random_range(-5.0..5.0f64) as f32).collect();
+        let y = x.iter().map(|&x| self.value(f, x as f64) as f32).collect();
+        TaskData { x, y, n }
+    }
+
+    /// `n` points on an even grid over [-5, 5] (the evaluation's test points).
+    pub fn grid_points(self, f: &[f64], n: usize) -> TaskData {
+        let x: Vec<f32> = (0..n).map(|i| (-5.0 + 10.0 * i as f64 / (n.max(2) - 1) as f64) as f32).collect();
+        let y = x.iter().map(|&x| self.value(f, x as f64) as f32).collect();
+        TaskData { x, y, n }
+    }
+}
+
+/// A region of factor space made of grid cells: each factor's range is cut into
+/// `intervals[f]` equal parts and only the listed cells are used.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Region {
+    pub intervals: Vec<usize>,
+    pub cells: Vec<Vec<usize>>,
+}
+
+impl Region {
+    /// The paper's two-factor OOD split: an n x n grid with `excluded` random cells left out.
+    pub fn exclude_cells(n: usize, excluded: usize, rng: &mut ChaCha8Rng) -> Region {
+        let mut cells: Vec<Vec<usize>> = (0..n * n).map(|c| vec![c / n, c % n]).collect();
+        for _ in 0..excluded.min(n * n - 1) {
+            let i = rng.random_range(0..cells.len());
+            cells.swap_remove(i);
+        }
+        cells.sort();
+        Region { intervals: vec![n, n], cells }
+    }
+
+    /// The paper's three-factor OOD split: each factor in `n` intervals of which `used`
+    /// random ones are kept; the region is their product.
+    pub fn per_factor(factors: usize, n: usize, used: usize, rng: &mut ChaCha8Rng) -> Region {
+        let kept: Vec<Vec<usize>> = (0..factors)
+            .map(|_| {
+                let mut all: Vec<usize> = (0..n).collect();
+                while all.len() > used.max(1) {
+                    let i = rng.random_range(0..all.len());
+                    all.remove(i);
+                }
+                all
+            })
+            .collect();
+        let mut cells = vec![vec![]];
+        for k in &kept {
+            cells = cells.into_iter().flat_map(|c| k.iter().map(move |&v| [c.clone(), vec![v]].concat())).collect();
+        }
+        Region { intervals: vec![n; factors], cells }
+    }
+
+    pub fn fraction_excluded(&self) -> f64 {
+        1.0 - self.cells.len() as f64 / self.intervals.iter().product::<usize>() as f64
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SineConfig {
+    pub family: SineFamily,
+    /// Points per task for the inner loop and again for the meta-loss (5 or 10).
+    pub shots: usize,
+    /// Probability that a task is labelled wrongly (see `SineSampler`).
+    #[serde(default)]
+    pub mislabel: f64,
+}
+
+/// Generative sine tasks, optionally confined to a `Region` (OOD training).
+///
+/// Mislabeling, as we read the paper's "each task has a probability of being assigned
+/// an incorrect task label": in a chain (`next`), a different factor changes than the
+/// one the label names, so DMCM adapts the wrong context; for an independent task
+/// (`first`), its meta-loss points come from a neighbouring task (one factor redrawn),
+/// so CAVIA's task grouping is wrong.
+pub struct SineSampler {
+    pub cfg: SineConfig,
+    pub region: Option<Region>,
+    /// Chains that had to restart because no allowed cell kept the other factors.
+    pub restarts: u64,
+}
+
+impl SineSampler {
+    pub fn new(cfg: SineConfig, region: Option<Region>) -> SineSampler {
+        SineSampler { cfg, region, restarts: 0 }
+    }
+
+    fn interval(&self, f: usize, v: f64) -> usize {
+        let Some(r) = &self.region else { return 0 };
+        let (lo, hi) = self.cfg.family.ranges()[f];
+        let n = r.intervals[f];
+        (((v - lo) / (hi - lo) * n as f64).floor() as usize).min(n - 1)
+    }
+
+    fn draw_in(&self, f: usize, cell: Option<&[usize]>, rng: &mut ChaCha8Rng) -> f64 {
+        let (lo, hi) = self.cfg.family.ranges()[f];
+        match (cell, &self.region) {
+            (Some(c), Some(r)) => {
+                let w = (hi - lo) / r.intervals[f] as f64;
+                lo + w * (c[f] as f64 + rng.random_range(0.0..1.0))
+            }
+            _ => rng.random_range(lo..hi),
+        }
+    }
+
+    /// Factor values equal to `keep` outside `changed`, redrawn inside it, within the
+    /// region; `None` if no allowed cell matches the kept factors.
+    fn redraw(&self, keep: &[f64], changed: &[usize], rng: &mut ChaCha8Rng) -> Option<Vec<f64>> {
+        let mut f = keep.to_vec();
+        let cell = match &self.region {
+            None => None,
+            Some(r) => {
+                let fits: Vec<&Vec<usize>> = r
+                    .cells
+                    .iter()
+                    .filter(|c| (0..f.len()).all(|i| changed.contains(&i) || c[i] == self.interval(i, keep[i])))
+                    .collect();
+                if fits.is_empty() {
+                    return None;
+                }
+                Some(fits[rng.random_range(0..fits.len())].clone())
+            }
+        };
+        for &i in changed {
+            f[i] = self.draw_in(i, cell.as_deref(), rng);
+        }
+        Some(f)
+    }
+
+    fn task(&self, factors: Vec<f64>, rng: &mut ChaCha8Rng) -> SampledTask {
+        let fam = self.cfg.family;
+        let train = fam.random_points(&factors, self.cfg.shots, rng);
+        let test = fam.random_points(&factors, self.cfg.shots, rng);
+        SampledTask { factors, train, test, mislabeled: false }
+    }
+
+    fn all_factors(&self) -> Vec<usize> {
+        (0..self.cfg.family.names().len()).collect()
+    }
+}
+
+impl TaskSampler for SineSampler {
+    fn factor_names(&self) -> Vec<String> {
+        self.cfg.family.names().iter().map(|s| s.to_string()).collect()
+    }
+
+    fn dims(&self) -> (usize, usize) {
+        (1, 1)
+    }
+
+    fn first(&mut self, rng: &mut ChaCha8Rng) -> SampledTask {
+        let all = self.all_factors();
+        let zeros = vec![0.0; all.len()];
+        let factors = self.redraw(&zeros, &all, rng).unwrap_or(zeros);
+        let mut task = self.task(factors, rng);
+        if self.cfg.mislabel > 0.0 && rng.random_bool(self.cfg.mislabel.min(1.0)) {
+            let other = rng.random_range(0..all.len());
+            if let Some(f) = self.redraw(&task.factors, &[other], rng) {
+                task.test = self.cfg.family.random_points(&f, self.cfg.shots, rng);
+                task.mislabeled = true;
+            }
+        }
+        task
+    }
+
+    fn next(&mut self, prev: &SampledTask, changed: &[usize], rng: &mut ChaCha8Rng) -> SampledTask {
+        let mut changed = changed.to_vec();
+        let mut mislabeled = false;
+        let n = self.cfg.family.names().len();
+        if self.cfg.mislabel > 0.0 && changed.len() < n && rng.random_bool(self.cfg.mislabel.min(1.0)) {
+            let others: Vec<usize> = (0..n).filter(|i| !changed.contains(i)).collect();
+            changed = vec![others[rng.random_range(0..others.len())]];
+            mislabeled = true;
+        }
+        match self.redraw(&prev.factors, &changed, rng) {
+            Some(f) => SampledTask { mislabeled, ..self.task(f, rng) },
+            None => {
+                self.restarts += 1;
+                self.first(rng)
+            }
+        }
+    }
+
+    fn test_data(&mut self, factors: &[f64], rng: &mut ChaCha8Rng) -> Option<TaskData> {
+        Some(self.cfg.family.random_points(factors, self.cfg.shots, rng))
+    }
+}
