@@ -7,6 +7,7 @@ pub mod doctor;
 pub mod file;
 pub mod registry;
 pub mod runner;
+pub mod sine;
 
 pub use file::{Topology, TopologyError};
 pub use runner::{run_actor, run_in_process, RunReport};

@@ -147,6 +147,11 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// The paper's sine-regression experiments (tables beside the paper's, CSV, PNG).
+    Sine {
+        #[command(subcommand)]
+        experiment: dmcm::sine::Experiment,
+    },
     /// Benchmarks.
     Bench {
         #[command(subcommand)]
@@ -327,6 +332,12 @@ async fn main() -> Result<()> {
             runner::publish_stop(&bus, &run, "cli", "dmcm stop").await?;
             tokio::time::sleep(Duration::from_millis(500)).await;
             bus.close().await?;
+            Ok(())
+        }
+        Command::Sine { experiment } => {
+            let start = Instant::now();
+            tokio::task::spawn_blocking(move || dmcm::sine::run(&experiment)).await??;
+            eprintln!("done in {:.1} s", start.elapsed().as_secs_f64());
             Ok(())
         }
         Command::Doctor { json } => {

@@ -64,6 +64,12 @@ pub struct PackedTasks {
     pub y: Tensor,
 }
 
+impl PackedTasks {
+    pub fn shallow(&self) -> PackedTasks {
+        PackedTasks { x: self.x.shallow_clone(), y: self.y.shallow_clone() }
+    }
+}
+
 enum Adapt {
     Frozen,
     All,

@@ -127,15 +127,32 @@ pub fn layer_contexts(spec: &MlpSpec, contexts: &[Tensor]) -> Vec<Option<Tensor>
         .collect()
 }
 
+/// `a @ w` for `a` `[R|1, T, n, d]` and `w` `[R|1, 1|T, d, h]`. Shared weights fold the
+/// task and point dimensions into one matrix product per run instead of broadcasting the
+/// weights to every task (which copies them T times, forward and backward).
+fn apply(a: &Tensor, w: &Tensor) -> Tensor {
+    let (s, ws) = (a.size(), w.size());
+    if ws[1] == 1 && s[1] != 1 {
+        a.reshape([s[0], s[1] * s[2], s[3]]).matmul(&w.squeeze_dim(1)).reshape([-1, s[1], s[2], ws[3]])
+    } else {
+        a.matmul(w)
+    }
+}
+
+/// The context term `ctx @ Wc` as a bias `[R, T, 1, h]` (ctx `[R, T, c]`, Wc `[R, 1, c, h]`).
+fn context_bias(ctx: &Tensor, cw: &Tensor) -> Tensor {
+    ctx.matmul(&cw.squeeze_dim(1)).unsqueeze(2)
+}
+
 pub fn forward(weights: &Weights, x: &Tensor, layer_ctx: &[Option<Tensor>]) -> Forward {
     let layers = weights.w.len();
     let mut inputs = Vec::with_capacity(layers);
     let mut masks = Vec::with_capacity(layers - 1);
     let mut a = x.shallow_clone();
     for l in 0..layers {
-        let mut z = a.matmul(&weights.w[l]) + &weights.b[l];
+        let mut z = apply(&a, &weights.w[l]) + &weights.b[l];
         if let (Some(c), Some(cw)) = (&layer_ctx[l], &weights.ctx_w[l]) {
-            z += c.unsqueeze(2).matmul(cw);
+            z += context_bias(c, cw);
         }
         inputs.push(a);
         if l + 1 < layers {
@@ -191,12 +208,12 @@ pub fn backward(weights: &Weights, fwd: &Forward, y: &Tensor, want: Want) -> Gra
         }
         if want == Want::Contexts {
             if let Some(cw) = &weights.ctx_w[l] {
-                let d = delta.sum_dim_intlist([2i64].as_slice(), true, None);
-                g.ctx[l] = Some(d.matmul(&cw.transpose(-1, -2)).squeeze_dim(2));
+                let d = delta.sum_dim_intlist([2i64].as_slice(), false, None);
+                g.ctx[l] = Some(d.matmul(&cw.squeeze_dim(1).transpose(-1, -2)));
             }
         }
         if l > lowest {
-            delta = delta.matmul(&weights.w[l].transpose(-1, -2)) * &fwd.masks[l - 1];
+            delta = apply(&delta, &weights.w[l].transpose(-1, -2)) * &fwd.masks[l - 1];
         }
     }
     g

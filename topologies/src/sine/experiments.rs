@@ -1,0 +1,314 @@
+//! The sine experiments of the paper (Appendix "Sine Task", "Zero-shot", "Mislabeled",
+//! "N Context Sine"). Independent runs of one method (ranges, exclusion patterns,
+//! mislabeling rates) train side by side as the run dimension of one learner.
+
+use super::paper;
+use super::plot::{line_plot, Plot, Series};
+use super::report::{f4, pm, Table};
+use super::train::{train, Curve, RunSpec};
+use super::Opts;
+use anyhow::{Context, Result};
+use dmcm_actors::meta::eval::{eval_set, summarize, zero_shot_sources, EvalSet, EVAL_SEED};
+use dmcm_actors::meta::{presets, Adapted, Learner, MetaConfig, Method, Region, SineConfig, SineFamily, SineSampler};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+const METHODS: [Method; 4] = [Method::Maml, Method::Anil, Method::Cavia, Method::Dmcm];
+
+fn sampler(family: SineFamily, shots: usize, region: Option<Region>, mislabel: f64) -> SineSampler {
+    SineSampler::new(SineConfig { family, shots, mislabel }, region)
+}
+
+fn curve_series(c: &Curve, run: usize, label: &str) -> Series {
+    let e = &c.evals[run];
+    Series {
+        label: label.into(),
+        x: c.steps.iter().map(|&s| s as f64).collect(),
+        y: e.iter().map(|s| s.mean).collect(),
+        band: Some((e.iter().map(|s| s.mean - s.ci95).collect(), e.iter().map(|s| s.mean + s.ci95).collect())),
+        points: false,
+    }
+}
+
+fn mean_std(v: &[f64]) -> (f64, f64) {
+    let n = v.len().max(1) as f64;
+    let m = v.iter().sum::<f64>() / n;
+    (m, (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / n).sqrt())
+}
+
+/// Fig. 3: loss vs meta-steps, full range and one 40 % range, 10-shot and 5-shot.
+pub fn curves(o: &Opts) -> Result<Vec<Table>> {
+    let steps = o.steps(6000, 300);
+    let every = (steps / 24).max(1);
+    let mut points = Table::new("Sine curves (every evaluation)", &["shots", "method", "range", "meta-step", "mse", "ci95"]);
+    let mut summary = Table::new(
+        &format!("Sine loss after {steps} meta-steps (two factors, {} tasks, mean ± 95 % CI; paper Fig. 3)", o.eval_tasks()),
+        &["shots", "method", "full range", "40 % range", "paper, full range"],
+    );
+    let region = Region::exclude_cells(5, 15, &mut ChaCha8Rng::seed_from_u64(1));
+    for shots in [10, 5] {
+        let eval = eval_set(SineFamily::TwoFactor, shots, o.eval_tasks(), EVAL_SEED, None)?;
+        let (mut full, mut part) = (vec![], vec![]);
+        for m in METHODS {
+            let runs = vec![
+                RunSpec { label: "full".into(), sampler: sampler(SineFamily::TwoFactor, shots, None, 0.0) },
+                RunSpec { label: "40 %".into(), sampler: sampler(SineFamily::TwoFactor, shots, Some(region.clone()), 0.0) },
+            ];
+            let c = train(&presets::sine(m), runs, steps, every, &eval, &format!("{} {shots}-shot", m.name()))?;
+            for (r, label) in c.labels.iter().enumerate() {
+                for (s, e) in c.steps.iter().zip(&c.evals[r]) {
+                    points.row(vec![shots.to_string(), m.name().into(), label.clone(), s.to_string(), f4(e.mean), f4(e.ci95)]);
+                }
+            }
+            let last = |r: usize| c.evals[r].last().map_or("-".into(), |e| pm(e.mean, e.ci95));
+            let paper = if shots == 10 { paper::lookup(&paper::CLEAN_MSE, m.name()).map_or("-".into(), f4) } else { "-".into() };
+            summary.row(vec![shots.to_string(), m.name().into(), last(0), last(1), paper]);
+            full.push(curve_series(&c, 0, m.name()));
+            part.push(curve_series(&c, 1, m.name()));
+        }
+        for (series, range, file) in [(full, "full range", "full"), (part, "40 % range (60 % excluded)", "40")] {
+            let title = format!("{shots}-shot sine, {range}, evaluated on the full range");
+            line_plot(
+                &o.out.join(format!("curves_{shots}shot_{file}.png")),
+                &Plot { title: &title, x_label: "meta-steps", y_label: "MSE", log_y: true },
+                &series,
+            )?;
+        }
+    }
+    Ok(vec![summary, points])
+}
+
+/// Fig. 4: average loss at 2000 and 4000 meta-steps over random exclusion patterns.
+pub fn ood(o: &Opts) -> Result<Vec<Table>> {
+    let steps = o.steps(4000, 200);
+    let patterns = o.patterns(30, 3);
+    let half = steps / 2;
+    let mut t = Table::new(
+        &format!("Sine OOD ({patterns} exclusion patterns; mean ± std over patterns; paper Fig. 4)"),
+        &["shots", "excluded", "method", &format!("loss at {half}"), &format!("loss at {steps}")],
+    );
+    for shots in if o.quick { vec![10] } else { vec![10, 5] } {
+        let eval = eval_set(SineFamily::TwoFactor, shots, o.eval_tasks(), EVAL_SEED, None)?;
+        let mut at_half: Vec<Series> = vec![];
+        let mut at_end: Vec<Series> = vec![];
+        for m in METHODS {
+            let (mut xs, mut h, mut e) = (vec![], vec![], vec![]);
+            for excluded in [10, 15, 20] {
+                let runs = (0..patterns)
+                    .map(|p| {
+                        let mut rng = ChaCha8Rng::seed_from_u64(1000 * excluded as u64 + p as u64);
+                        let region = Region::exclude_cells(5, excluded, &mut rng);
+                        RunSpec { label: format!("pattern {p}"), sampler: sampler(SineFamily::TwoFactor, shots, Some(region), 0.0) }
+                    })
+                    .collect();
+                let c = train(&presets::sine(m), runs, steps, half, &eval, &format!("{} {shots}-shot {}%", m.name(), excluded * 4))?;
+                let pick = |i: usize| mean_std(&c.evals.iter().map(|r| r[i].mean).collect::<Vec<_>>());
+                let (a, b) = (pick(1), pick(c.steps.len() - 1));
+                t.row(vec![shots.to_string(), format!("{} %", excluded * 4), m.name().into(), pm(a.0, a.1), pm(b.0, b.1)]);
+                xs.push((excluded * 4) as f64);
+                h.push(a);
+                e.push(b);
+            }
+            let series = |v: &[(f64, f64)]| Series {
+                label: m.name().into(),
+                x: xs.clone(),
+                y: v.iter().map(|p| p.0).collect(),
+                band: Some((v.iter().map(|p| p.0 - p.1).collect(), v.iter().map(|p| p.0 + p.1).collect())),
+                points: false,
+            };
+            at_half.push(series(&h));
+            at_end.push(series(&e));
+        }
+        for (s, at) in [(at_half, half), (at_end, steps)] {
+            let title = format!("{shots}-shot sine: loss at {at} meta-steps vs excluded range");
+            line_plot(
+                &o.out.join(format!("ood_{shots}shot_{at}.png")),
+                &Plot { title: &title, x_label: "excluded %", y_label: "MSE (mean ± std over patterns)", log_y: true },
+                &s,
+            )?;
+        }
+    }
+    Ok(vec![t])
+}
+
+struct ZeroShot {
+    self_adapted: Vec<f64>,
+    full: Vec<f64>,
+    restricted: Vec<f64>,
+}
+
+fn zero_shot_eval(l: &Learner, family: SineFamily, groups: &[Vec<usize>], tasks: usize) -> Result<ZeroShot> {
+    let target = eval_set(family, 10, tasks, EVAL_SEED, None)?;
+    let sources = zero_shot_sources(&target, groups, 10, EVAL_SEED, None)?;
+    let restricted = eval_set(family, 10, tasks, EVAL_SEED, Some(1.5))?;
+    let restricted_sources = zero_shot_sources(&restricted, groups, 10, EVAL_SEED, Some(1.5))?;
+    let train = |s: &[EvalSet]| s.iter().map(|e| e.train.shallow()).collect::<Vec<_>>();
+    Ok(ZeroShot {
+        self_adapted: l.evaluate(&target.train, &target.test)?.remove(0),
+        full: l.zero_shot(&train(&sources), &target.test)?.remove(0),
+        restricted: l.zero_shot(&train(&restricted_sources), &restricted.test)?.remove(0),
+    })
+}
+
+/// Prediction plots like Fig. 5: truth, self-adapted and zero-shot predictions.
+fn prediction_plot(o: &Opts, l: &Learner, family: SineFamily, groups: &[Vec<usize>], file: &str, title: &str) -> Result<()> {
+    let target = eval_set(family, 10, 3, EVAL_SEED + 5, Some(1.5))?;
+    let sources = zero_shot_sources(&target, groups, 10, EVAL_SEED + 5, Some(1.5))?;
+    let own = l.predict(&l.adapt(&target.train), &target.test.x);
+    let joined: Vec<tch::Tensor> = sources
+        .iter()
+        .enumerate()
+        .map(|(j, s)| match l.adapt(&s.train) {
+            Adapted::Contexts(c) => c[j].shallow_clone(),
+            Adapted::Weights(_) => unreachable!("DMCM adapts contexts"),
+        })
+        .collect();
+    let zero = l.predict(&Adapted::Contexts(joined), &target.test.x);
+    let v = |t: &tch::Tensor| Vec::<f64>::try_from(t.to_kind(tch::Kind::Double).flatten(0, -1)).unwrap_or_default();
+    let (x, y, own, zero) = (v(&target.test.x), v(&target.test.y), v(&own), v(&zero));
+    let n = 100;
+    let mut series = vec![];
+    for i in 0..3 {
+        let r = i * n..(i + 1) * n;
+        let s = |label: String, y: &[f64]| Series { label, x: x[r.clone()].to_vec(), y: y[r.clone()].to_vec(), band: None, points: false };
+        series.push(s(format!("task {i}: truth"), &y));
+        series.push(s(format!("task {i}: zero-shot"), &zero));
+        series.push(s(format!("task {i}: self-adapted"), &own));
+    }
+    line_plot(&o.out.join(file), &Plot { title, x_label: "x", y_label: "y", log_y: false }, &series)
+}
+
+/// The zero-shot table (two contexts) and prediction plots for two and three contexts.
+pub fn zero_shot(o: &Opts) -> Result<Vec<Table>> {
+    let steps = o.steps(6000, 300);
+    let tasks = o.eval_tasks();
+    let mut t = Table::new(
+        &format!("Zero-shot recombination ({steps} meta-steps, {tasks} tasks, mean ± 95 % CI)"),
+        &["contexts", "case", "ours", "paper"],
+    );
+    for (label, family, cfg) in [
+        ("2 [A][P]", SineFamily::TwoFactor, presets::zero_shot()),
+        ("3 [A][Y][P]", SineFamily::ThreeFactor, three_context_recombination(true)),
+    ] {
+        let names: Vec<String> = family.names().iter().map(|s| s.to_string()).collect();
+        let eval = eval_set(family, 10, tasks.min(200), EVAL_SEED, None)?;
+        let runs = vec![RunSpec { label: label.into(), sampler: sampler(family, 10, None, 0.0) }];
+        let c = train(&cfg, runs, steps, steps, &eval, &format!("DMCM {label} + loop"))?;
+        let groups = cfg.group_factors(&names);
+        let z = zero_shot_eval(&c.learner, family, &groups, tasks)?;
+        let paper: Vec<String> = if label.starts_with('2') {
+            paper::ZERO_SHOT.iter().map(|&(_, m, ci)| pm(m, ci)).collect()
+        } else {
+            vec!["-".into(), "-".into(), f4(paper::RECOMBINATION_LOOP.0)]
+        };
+        for ((case, v), p) in [("self-adapted", &z.self_adapted), ("recombination, full range", &z.full), ("recombination, amplitude in [1.5, 5]", &z.restricted)]
+            .into_iter()
+            .zip(paper)
+        {
+            let s = summarize(v);
+            t.row(vec![label.into(), case.into(), pm(s.mean, s.ci95), p]);
+        }
+        let file = format!("zero_shot_{}ctx.png", &label[..1]);
+        prediction_plot(o, &c.learner, family, &groups, &file, &format!("DMCM {label}: zero-shot predictions (Fig. 5)"))?;
+    }
+    Ok(vec![t])
+}
+
+/// Three contexts (3[A][Y][P]) in the N-context setting, with or without the loop.
+fn three_context_recombination(loop_on: bool) -> MetaConfig {
+    let mut c = presets::n_context("3[A][Y][P]", false).expect("known configuration");
+    c.recombination = loop_on;
+    c
+}
+
+/// Clean / 10 % / 20 % mislabeled tasks, DMCM and CAVIA, 10-shot, 6000 meta-steps.
+pub fn mislabeled(o: &Opts) -> Result<Vec<Table>> {
+    let steps = o.steps(6000, 300);
+    let eval = eval_set(SineFamily::TwoFactor, 10, o.eval_tasks(), EVAL_SEED, None)?;
+    let mut t = Table::new(
+        &format!("Mislabeled tasks ({steps} meta-steps, 10-shot, mean ± 95 % CI)"),
+        &["method", "clean", "10 %", "20 %", "increase at 20 %", "paper clean / 10 % / 20 %"],
+    );
+    for m in [Method::Dmcm, Method::Cavia] {
+        let runs = [0.0, 0.1, 0.2]
+            .iter()
+            .map(|&p| RunSpec { label: format!("{p}"), sampler: sampler(SineFamily::TwoFactor, 10, None, p) })
+            .collect();
+        let c = train(&presets::sine(m), runs, steps, steps, &eval, &format!("{} mislabeled", m.name()))?;
+        let last: Vec<_> = c.evals.iter().map(|r| *r.last().expect("evaluated at the end")).collect();
+        let paper = paper::MISLABELED.iter().find(|(n, _)| *n == m.name()).map(|(_, v)| *v).context("paper row")?;
+        t.row(vec![
+            m.name().into(),
+            pm(last[0].mean, last[0].ci95),
+            pm(last[1].mean, last[1].ci95),
+            pm(last[2].mean, last[2].ci95),
+            format!("{:.0} %", 100.0 * (last[2].mean / last[0].mean - 1.0)),
+            format!("{} / {} / {}", f4(paper[0]), f4(paper[1]), f4(paper[2])),
+        ]);
+    }
+    Ok(vec![t])
+}
+
+/// 1 to 4 contexts on the three-factor sine, full range and OOD (each factor in 4
+/// intervals, 2 used), and the three-context recombination loss with and without the loop.
+pub fn n_context(o: &Opts) -> Result<Vec<Table>> {
+    let steps = o.steps(4000, 200);
+    let patterns = o.patterns(40, 2);
+    let mut t = Table::new(
+        &format!("N contexts ({steps} meta-steps; full: mean ± 95 % CI; OOD: mean ± std over {patterns} patterns)"),
+        &["configuration", "full range", "OOD"],
+    );
+    let (mut full_series, mut ood_series) = (vec![], vec![]);
+    for name in presets::N_CONTEXT {
+        let family = if name.starts_with('4') { SineFamily::FourFactor } else { SineFamily::ThreeFactor };
+        let factors = family.names().len();
+        let eval = eval_set(family, 10, o.eval_tasks(), EVAL_SEED, None)?;
+        let full_cfg = presets::n_context(name, false).context("preset")?;
+        let ood_cfg = presets::n_context(name, true).context("preset")?;
+        let every = (steps / 10).max(1);
+        let full = train(&full_cfg, vec![RunSpec { label: "full".into(), sampler: sampler(family, 10, None, 0.0) }], steps, every, &eval, &format!("{name} full"))?;
+        let runs = (0..patterns)
+            .map(|p| {
+                let region = Region::per_factor(factors, 4, 2, &mut ChaCha8Rng::seed_from_u64(500 + p as u64));
+                RunSpec { label: format!("pattern {p}"), sampler: sampler(family, 10, Some(region), 0.0) }
+            })
+            .collect();
+        let ood = train(&ood_cfg, runs, steps, every, &eval, &format!("{name} OOD"))?;
+        let f = full.evals[0].last().copied().context("evaluated")?;
+        let last: Vec<f64> = ood.evals.iter().filter_map(|r| r.last().map(|e| e.mean)).collect();
+        let (m, sd) = mean_std(&last);
+        t.row(vec![name.into(), pm(f.mean, f.ci95), pm(m, sd)]);
+        full_series.push(curve_series(&full, 0, name));
+        let per_eval: Vec<(f64, f64)> =
+            (0..ood.steps.len()).map(|i| mean_std(&ood.evals.iter().map(|r| r[i].mean).collect::<Vec<_>>())).collect();
+        ood_series.push(Series {
+            label: name.into(),
+            x: ood.steps.iter().map(|&s| s as f64).collect(),
+            y: per_eval.iter().map(|p| p.0).collect(),
+            band: Some((per_eval.iter().map(|p| p.0 - 0.25 * p.1).collect(), per_eval.iter().map(|p| p.0 + 0.25 * p.1).collect())),
+            points: false,
+        });
+    }
+    for (s, file, title) in [
+        (full_series, "n_context_full.png", "Three-factor sine, full range (95 % CI)"),
+        (ood_series, "n_context_ood.png", "Three-factor sine, OOD (0.25 std over patterns)"),
+    ] {
+        line_plot(&o.out.join(file), &Plot { title, x_label: "meta-steps", y_label: "MSE", log_y: true }, &s)?;
+    }
+    let mut r = Table::new(
+        &format!("Three-context recombination loss ({steps} meta-steps, amplitude in [1.5, 5], mean ± 95 % CI)"),
+        &["recombination loop", "self-adapted", "zero-shot recombination", "paper zero-shot"],
+    );
+    let family = SineFamily::ThreeFactor;
+    let names: Vec<String> = family.names().iter().map(|s| s.to_string()).collect();
+    let eval = eval_set(family, 10, o.eval_tasks().min(200), EVAL_SEED, None)?;
+    for (on, paper) in [(true, paper::RECOMBINATION_LOOP.0), (false, paper::RECOMBINATION_LOOP.1)] {
+        let cfg = three_context_recombination(on);
+        let runs = vec![RunSpec { label: "3".into(), sampler: sampler(family, 10, None, 0.0) }];
+        let c = train(&cfg, runs, steps, steps, &eval, &format!("3[A][Y][P] loop {}", if on { "on" } else { "off" }))?;
+        let z = zero_shot_eval(&c.learner, family, &cfg.group_factors(&names), o.eval_tasks())?;
+        let (a, b) = (summarize(&z.self_adapted), summarize(&z.restricted));
+        r.row(vec![if on { "on" } else { "off" }.into(), pm(a.mean, a.ci95), pm(b.mean, b.ci95), f4(paper)]);
+    }
+    Ok(vec![t, r])
+}

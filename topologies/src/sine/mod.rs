@@ -1,0 +1,91 @@
+//! `dmcm sine <experiment>`: the paper's sine-regression results from our own runs,
+//! each printed beside the paper's figure and written as CSV and PNG under `--out`.
+
+pub mod experiments;
+pub mod paper;
+pub mod plot;
+pub mod report;
+pub mod timing;
+pub mod train;
+
+use clap::{Args, Subcommand};
+use std::path::PathBuf;
+
+#[derive(Subcommand, Clone, Debug)]
+pub enum Experiment {
+    /// Loss vs meta-steps for MAML, ANIL, CAVIA, DMCM, full range and a 40 % range (Fig. 3).
+    Curves(Opts),
+    /// Average loss at 2000 and 4000 meta-steps over random exclusion patterns (Fig. 4).
+    Ood(Opts),
+    /// Zero-shot recombination table and prediction plots (Fig. 5), two and three contexts.
+    ZeroShot(Opts),
+    /// Clean / 10 % / 20 % mislabeled tasks for DMCM and CAVIA.
+    Mislabeled(Opts),
+    /// 1 to 4 contexts on the three-factor sine, full range and OOD; recombination loop on/off.
+    NContext(Opts),
+    /// Seconds to train 400 meta-steps and adapt 300 sines (N-context setting).
+    Timing(Opts),
+}
+
+#[derive(Args, Clone, Debug)]
+pub struct Opts {
+    /// Output folder for CSV and PNG files.
+    #[arg(long, default_value = "out/sine")]
+    pub out: PathBuf,
+    /// A small version: fewer meta-steps, tasks and patterns.
+    #[arg(long)]
+    pub quick: bool,
+    /// Override the number of meta-steps.
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// Override the number of exclusion patterns (ood, n-context).
+    #[arg(long)]
+    pub patterns: Option<usize>,
+    /// Override the number of evaluation tasks (default 500, the paper's).
+    #[arg(long)]
+    pub eval_tasks: Option<usize>,
+    /// Print the tables as JSON instead.
+    #[arg(long)]
+    pub json: bool,
+}
+
+impl Opts {
+    pub fn steps(&self, full: u64, quick: u64) -> u64 {
+        self.steps.unwrap_or(if self.quick { quick } else { full })
+    }
+    pub fn patterns(&self, full: usize, quick: usize) -> usize {
+        self.patterns.unwrap_or(if self.quick { quick } else { full })
+    }
+    pub fn eval_tasks(&self) -> usize {
+        self.eval_tasks.unwrap_or(if self.quick { 200 } else { dmcm_actors::meta::eval::EVAL_TASKS })
+    }
+}
+
+/// Runs one experiment; returns its tables (already printed unless `--json`).
+pub fn run(exp: &Experiment) -> anyhow::Result<Vec<report::Table>> {
+    let (opts, f): (&Opts, fn(&Opts) -> anyhow::Result<Vec<report::Table>>) = match exp {
+        Experiment::Curves(o) => (o, experiments::curves),
+        Experiment::Ood(o) => (o, experiments::ood),
+        Experiment::ZeroShot(o) => (o, experiments::zero_shot),
+        Experiment::Mislabeled(o) => (o, experiments::mislabeled),
+        Experiment::NContext(o) => (o, experiments::n_context),
+        Experiment::Timing(o) => (o, timing::timing),
+    };
+    std::fs::create_dir_all(&opts.out)?;
+    // Tiny tensors: libtorch's intra-op threads cost more than they give.
+    let threads = std::env::var("DMCM_TORCH_THREADS").ok().and_then(|v| v.parse().ok()).unwrap_or(1);
+    tch::set_num_threads(threads);
+    let tables = f(opts)?;
+    for t in &tables {
+        let name: String =
+            t.title.chars().take_while(|c| *c != '(').filter_map(|c| if c.is_alphanumeric() { Some(c.to_ascii_lowercase()) } else if c == ' ' { Some('_') } else { None }).collect();
+        t.write_csv(&opts.out.join(format!("{}.csv", name.trim_matches('_'))))?;
+        if !opts.json {
+            t.print();
+        }
+    }
+    if opts.json {
+        println!("{}", serde_json::to_string_pretty(&tables)?);
+    }
+    Ok(tables)
+}
