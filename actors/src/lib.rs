@@ -4,6 +4,7 @@
 //! tasks, `task_stats` reduces them.
 
 pub mod load_source;
+pub mod meta_learner;
 pub mod sine_source;
 pub mod task_stats;
 

@@ -2,7 +2,9 @@
 //! and the field; so are references to actors or streams that do not exist.
 
 use crate::registry::ActorKind;
-use dmcm_actors::{load_source::LoadSourceConfig, sine_source::SineSourceConfig, task_stats::TaskStatsConfig};
+use dmcm_actors::{
+    load_source::LoadSourceConfig, meta_learner::MetaLearnerConfig, sine_source::SineSourceConfig, task_stats::TaskStatsConfig,
+};
 use dmcm_common::actor::{InputSpec, Supervision, Wiring};
 use dmcm_common::topics;
 use serde::Deserialize;
@@ -42,6 +44,7 @@ struct ActorEntry {
     sine_source: Option<SineSourceConfig>,
     load_source: Option<LoadSourceConfig>,
     task_stats: Option<TaskStatsConfig>,
+    meta_learner: Option<MetaLearnerConfig>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -108,6 +111,9 @@ impl Topology {
             }
             if let Some(c) = &entry.task_stats {
                 present.push(ActorKind::TaskStats(c.clone()));
+            }
+            if let Some(c) = &entry.meta_learner {
+                present.push(ActorKind::MetaLearner(Box::new(c.clone())));
             }
             if present.len() != 1 {
                 let all = ActorKind::NAMES.join(", ");

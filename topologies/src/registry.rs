@@ -1,6 +1,7 @@
 //! Every actor kind a topology can name, and how to run it.
 
 use dmcm_actors::load_source::{LoadSource, LoadSourceConfig};
+use dmcm_actors::meta_learner::{MetaLearner, MetaLearnerConfig};
 use dmcm_actors::sine_source::{SineSource, SineSourceConfig};
 use dmcm_actors::task_stats::{TaskStats, TaskStatsConfig};
 use dmcm_common::actor::{run_supervised, Actor, ActorError, OutputSpec, Wiring};
@@ -12,16 +13,18 @@ pub enum ActorKind {
     SineSource(SineSourceConfig),
     LoadSource(LoadSourceConfig),
     TaskStats(TaskStatsConfig),
+    MetaLearner(Box<MetaLearnerConfig>),
 }
 
 impl ActorKind {
-    pub const NAMES: &'static [&'static str] = &[SineSource::KIND, LoadSource::KIND, TaskStats::KIND];
+    pub const NAMES: &'static [&'static str] = &[SineSource::KIND, LoadSource::KIND, TaskStats::KIND, MetaLearner::KIND];
 
     pub fn name(&self) -> &'static str {
         match self {
             ActorKind::SineSource(_) => SineSource::KIND,
             ActorKind::LoadSource(_) => LoadSource::KIND,
             ActorKind::TaskStats(_) => TaskStats::KIND,
+            ActorKind::MetaLearner(_) => MetaLearner::KIND,
         }
     }
 
@@ -30,6 +33,7 @@ impl ActorKind {
             ActorKind::SineSource(c) => SineSource::outputs(c),
             ActorKind::LoadSource(c) => LoadSource::outputs(c),
             ActorKind::TaskStats(c) => TaskStats::outputs(c),
+            ActorKind::MetaLearner(c) => MetaLearner::outputs(c),
         }
     }
 
@@ -39,6 +43,7 @@ impl ActorKind {
             ActorKind::SineSource(c) => run_supervised::<SineSource>(c.clone(), wiring, bus).await,
             ActorKind::LoadSource(c) => run_supervised::<LoadSource>(c.clone(), wiring, bus).await,
             ActorKind::TaskStats(c) => run_supervised::<TaskStats>(c.clone(), wiring, bus).await,
+            ActorKind::MetaLearner(c) => run_supervised::<MetaLearner>((**c).clone(), wiring, bus).await,
         }
     }
 }

@@ -374,10 +374,10 @@ impl Learner {
                 let adapted: Vec<Vec<Tensor>> = tch::no_grad(|| {
                     let mut ctx: Vec<Tensor> = zeros.iter().map(Tensor::shallow_clone).collect();
                     let mut adapted = Vec::with_capacity(n);
-                    for i in 0..n {
+                    for (i, task) in train.iter().enumerate() {
                         let s = i % k;
                         ctx[s] = zeros[s].shallow_clone();
-                        ctx = self.adapt_contexts(&train[i].x, &train[i].y, ctx, &self.only(s), steps);
+                        ctx = self.adapt_contexts(&task.x, &task.y, ctx, &self.only(s), steps);
                         adapted.push(ctx.iter().map(Tensor::shallow_clone).collect());
                     }
                     adapted

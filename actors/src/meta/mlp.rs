@@ -144,6 +144,7 @@ fn context_bias(ctx: &Tensor, cw: &Tensor) -> Tensor {
     ctx.matmul(&cw.squeeze_dim(1)).unsqueeze(2)
 }
 
+#[allow(clippy::needless_range_loop)] // l indexes weights, biases, contexts and masks alike
 pub fn forward(weights: &Weights, x: &Tensor, layer_ctx: &[Option<Tensor>]) -> Forward {
     let layers = weights.w.len();
     let mut inputs = Vec::with_capacity(layers);

@@ -61,9 +61,11 @@ impl Opts {
     }
 }
 
+type ExperimentFn = fn(&Opts) -> anyhow::Result<Vec<report::Table>>;
+
 /// Runs one experiment; returns its tables (already printed unless `--json`).
 pub fn run(exp: &Experiment) -> anyhow::Result<Vec<report::Table>> {
-    let (opts, f): (&Opts, fn(&Opts) -> anyhow::Result<Vec<report::Table>>) = match exp {
+    let (opts, f): (&Opts, ExperimentFn) = match exp {
         Experiment::Curves(o) => (o, experiments::curves),
         Experiment::Ood(o) => (o, experiments::ood),
         Experiment::ZeroShot(o) => (o, experiments::zero_shot),

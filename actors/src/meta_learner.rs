@@ -1,0 +1,295 @@
+//! The meta-learner actor: trains a `meta::Learner` from a task sampler, publishes
+//! metrics every few meta-steps and model checkpoints (safetensors weights + Adam state)
+//! on its `checkpoint` stream, and writes the last good checkpoint to disk. A checkpoint
+//! resumes training bit-identically. A non-finite loss stops training with a diagnostic;
+//! the weights and the file stay those of the last good step.
+//!
+//! The learner lives on a `Worker` thread (tch tensors are `Send`, not `Sync`).
+
+use crate::meta::eval::{eval_set, summarize, EVAL_SEED};
+use crate::meta::{Learner, MetaConfig, MetaError, SineConfig, SineSampler, TaskSampler};
+use dmcm_common::actor::{from_snapshot, Actor, ActorError, Ctx, Flow, OutputSpec, Outputs, Worker};
+use dmcm_common::bus::Qos;
+use dmcm_common::schema::{Message, ModelCheckpoint};
+use dmcm_common::topics::Plane;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+pub const CHECKPOINT_STREAM: &str = "checkpoint";
+
+/// Where tasks come from. (The Go1 pool of collected tasks joins here.)
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "snake_case")]
+pub enum SourceConfig {
+    /// Generative sine tasks, in process.
+    Sine(SineConfig),
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MetaLearnerConfig {
+    pub meta: MetaConfig,
+    pub source: SourceConfig,
+    /// Meta-steps to train in total (a resumed run counts the steps it resumed from).
+    pub steps: u64,
+    #[serde(default = "default_metrics_every")]
+    pub metrics_every: u64,
+    /// Publish (and write) a checkpoint every this many meta-steps, and at the end.
+    #[serde(default = "default_checkpoint_every")]
+    pub checkpoint_every: u64,
+    /// The last good checkpoint is kept here (written atomically).
+    #[serde(default)]
+    pub checkpoint_path: Option<PathBuf>,
+    /// Start from this checkpoint file instead of fresh weights.
+    #[serde(default)]
+    pub resume_from: Option<PathBuf>,
+    /// Tasks of the final evaluation (the paper's fixed set; 0 skips it).
+    #[serde(default = "default_eval_tasks")]
+    pub eval_tasks: usize,
+    /// libtorch intra-op threads (the sine network's tensors are too small for more).
+    #[serde(default = "default_threads")]
+    pub torch_threads: i32,
+    /// Fault injection for tests: the targets of this meta-step's tasks become NaN.
+    #[serde(default)]
+    pub inject_nan_at_step: Option<u64>,
+}
+
+fn default_metrics_every() -> u64 {
+    10
+}
+fn default_checkpoint_every() -> u64 {
+    100
+}
+fn default_threads() -> i32 {
+    1
+}
+fn default_eval_tasks() -> usize {
+    crate::meta::eval::EVAL_TASKS
+}
+
+/// Wraps a sampler to poison one step's targets (NaN), for the non-finite-loss path.
+struct Poisoned {
+    inner: Box<dyn TaskSampler>,
+    armed: Arc<AtomicBool>,
+}
+
+impl Poisoned {
+    fn poison(&self, mut t: crate::meta::SampledTask) -> crate::meta::SampledTask {
+        if self.armed.load(Ordering::Relaxed) {
+            t.test.y.iter_mut().for_each(|v| *v = f32::NAN);
+        }
+        t
+    }
+}
+
+impl TaskSampler for Poisoned {
+    fn factor_names(&self) -> Vec<String> {
+        self.inner.factor_names()
+    }
+    fn dims(&self) -> (usize, usize) {
+        self.inner.dims()
+    }
+    fn first(&mut self, rng: &mut rand_chacha::ChaCha8Rng) -> crate::meta::SampledTask {
+        let t = self.inner.first(rng);
+        self.poison(t)
+    }
+    fn next(&mut self, prev: &crate::meta::SampledTask, changed: &[usize], rng: &mut rand_chacha::ChaCha8Rng) -> crate::meta::SampledTask {
+        let t = self.inner.next(prev, changed, rng);
+        self.poison(t)
+    }
+    fn test_data(&mut self, factors: &[f64], rng: &mut rand_chacha::ChaCha8Rng) -> Option<crate::meta::TaskData> {
+        self.inner.test_data(factors, rng)
+    }
+}
+
+struct Training {
+    learner: Learner,
+    samplers: Vec<Box<dyn TaskSampler>>,
+    names: Vec<String>,
+    poison: Arc<AtomicBool>,
+}
+
+/// What survives a restart: the last checkpoint and the losses so far.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+struct Progress {
+    checkpoint: Option<ModelCheckpoint>,
+    last_loss: Option<f64>,
+    stopped: Option<String>,
+    resumed_at: u64,
+}
+
+pub struct MetaLearner {
+    cfg: MetaLearnerConfig,
+    worker: Worker<Option<Training>>,
+    step: u64,
+    progress: Progress,
+}
+
+fn err(e: MetaError) -> ActorError {
+    ActorError::Failed(e.to_string())
+}
+
+pub fn read_checkpoint(path: &Path) -> Result<ModelCheckpoint, ActorError> {
+    let bytes = std::fs::read(path).map_err(|e| ActorError::Config(format!("reading checkpoint {}: {e}", path.display())))?;
+    rmp_serde::from_slice(&bytes).map_err(|e| ActorError::Config(format!("checkpoint {} does not decode: {e}", path.display())))
+}
+
+/// Writes next to the target and renames, so a crash never leaves half a checkpoint.
+pub fn write_checkpoint(path: &Path, ck: &ModelCheckpoint) -> Result<(), ActorError> {
+    let bytes = rmp_serde::to_vec_named(ck).map_err(|e| ActorError::Failed(format!("encoding checkpoint: {e}")))?;
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| ActorError::Failed(format!("creating {}: {e}", dir.display())))?;
+    }
+    let tmp = path.with_extension("partial");
+    std::fs::write(&tmp, bytes)
+        .and_then(|_| std::fs::rename(&tmp, path))
+        .map_err(|e| ActorError::Failed(format!("writing checkpoint {}: {e}", path.display())))
+}
+
+fn build(cfg: &MetaLearnerConfig, from: Option<&ModelCheckpoint>) -> Result<Training, ActorError> {
+    let SourceConfig::Sine(sine) = &cfg.source;
+    let sampler: Box<dyn TaskSampler> = Box::new(SineSampler::new(sine.clone(), None));
+    let names = sampler.factor_names();
+    let learner = match from {
+        Some(ck) => {
+            let (l, trained_on) = Learner::from_checkpoint(ck).map_err(|e| ActorError::Config(e.to_string()))?;
+            if trained_on != names {
+                return Err(ActorError::Config(format!("checkpoint was trained on factors {trained_on:?}, the source has {names:?}")));
+            }
+            l
+        }
+        None => Learner::new(cfg.meta.clone(), &names, sampler.dims(), 1).map_err(|e| ActorError::Config(e.to_string()))?,
+    };
+    let poison = Arc::new(AtomicBool::new(false));
+    let samplers: Vec<Box<dyn TaskSampler>> = vec![Box::new(Poisoned { inner: sampler, armed: poison.clone() })];
+    Ok(Training { learner, samplers, names, poison })
+}
+
+impl MetaLearner {
+    async fn publish_checkpoint(&mut self, out: &Outputs) -> Result<(), ActorError> {
+        let ck = self
+            .worker
+            .call(|t| t.as_ref().map(|t| t.learner.checkpoint(&t.names)))
+            .await?
+            .ok_or_else(|| ActorError::Failed("no learner".into()))?
+            .map_err(err)?;
+        if let Some(path) = &self.cfg.checkpoint_path {
+            write_checkpoint(path, &ck)?;
+        }
+        out.send(CHECKPOINT_STREAM, &ck).await?;
+        self.progress.checkpoint = Some(ck);
+        Ok(())
+    }
+}
+
+impl Actor for MetaLearner {
+    type Config = MetaLearnerConfig;
+    const KIND: &'static str = "meta_learner";
+
+    fn outputs(_cfg: &Self::Config) -> Vec<OutputSpec> {
+        vec![OutputSpec::new(CHECKPOINT_STREAM, Plane::Model, ModelCheckpoint::VERSION, Qos::Reliable { depth: 4 })]
+    }
+
+    fn new(cfg: &Self::Config, ctx: &Ctx) -> Result<Self, ActorError> {
+        let resume = cfg.resume_from.as_deref().map(read_checkpoint).transpose()?;
+        let training = build(cfg, resume.as_ref())?;
+        let step = training.learner.step;
+        let threads = cfg.torch_threads.max(1);
+        let worker = Worker::spawn(&format!("{}-learner", ctx.id), move || {
+            tch::set_num_threads(threads);
+            Some(training)
+        })?;
+        Ok(Self { cfg: cfg.clone(), worker, step, progress: Progress { resumed_at: step, ..Progress::default() } })
+    }
+
+    async fn produce(&mut self, out: &Outputs) -> Result<Flow, ActorError> {
+        if self.step >= self.cfg.steps || self.progress.stopped.is_some() {
+            return Ok(Flow::Done);
+        }
+        let chunk = self.cfg.metrics_every.max(1).min(self.cfg.steps - self.step);
+        let poison = self.cfg.inject_nan_at_step;
+        let (outcome, step) = self
+            .worker
+            .call(move |t| {
+                let Some(t) = t.as_mut() else { return (Err(MetaError::Config("no learner".into())), 0) };
+                let mut last = None;
+                for _ in 0..chunk {
+                    let at = t.learner.step;
+                    t.poison.store(poison == Some(at), Ordering::Relaxed);
+                    match t.learner.meta_step(&mut t.samplers) {
+                        Ok(l) => last = Some(l),
+                        Err(e) => return (Err(e), at),
+                    }
+                }
+                (Ok(last), t.learner.step)
+            })
+            .await?;
+        match outcome {
+            Ok(Some(loss)) => {
+                self.step = step;
+                let (basic, recomb) = (loss.basic[0], loss.recombination[0]);
+                self.progress.last_loss = Some(basic + recomb);
+                out.metrics(step, &[("meta_loss", basic), ("recombination_loss", recomb)]).await?;
+                if step.is_multiple_of(self.cfg.checkpoint_every.max(1)) || step >= self.cfg.steps {
+                    self.publish_checkpoint(out).await?;
+                }
+                Ok(Flow::More)
+            }
+            Ok(None) => Ok(Flow::Done),
+            Err(e @ MetaError::NonFinite { .. }) => {
+                tracing::error!(actor = "meta_learner", error = %e, "training stopped; the last good checkpoint is kept");
+                out.metrics(step, &[("non_finite_loss", 1.0)]).await?;
+                self.step = step;
+                self.progress.stopped = Some(e.to_string());
+                Ok(Flow::Done)
+            }
+            Err(e) => Err(err(e)),
+        }
+    }
+
+    async fn finish(&mut self, _out: &Outputs) -> Result<serde_json::Value, ActorError> {
+        let eval_tasks = self.cfg.eval_tasks;
+        let SourceConfig::Sine(sine) = self.cfg.source.clone();
+        let eval = self
+            .worker
+            .call(move |t| -> Result<Option<(f64, f64)>, MetaError> {
+                let Some(t) = t.as_ref() else { return Ok(None) };
+                if eval_tasks == 0 {
+                    return Ok(None);
+                }
+                let set = eval_set(sine.family, sine.shots, eval_tasks, EVAL_SEED, None)?;
+                let s = summarize(&t.learner.evaluate(&set.train, &set.test)?[0]);
+                Ok(Some((s.mean, s.ci95)))
+            })
+            .await?
+            .map_err(err)?;
+        let timing = self.worker.call(|t| t.as_ref().map(|t| t.learner.timing.clone())).await?;
+        Ok(serde_json::json!({
+            "method": self.cfg.meta.method.name(),
+            "steps": self.step,
+            "resumed_at": self.progress.resumed_at,
+            "last_loss": self.progress.last_loss,
+            "eval_mse": eval.map(|e| e.0),
+            "eval_ci95": eval.map(|e| e.1),
+            "checkpoint_step": self.progress.checkpoint.as_ref().map(|c| c.step),
+            "stopped": self.progress.stopped,
+            "timing": timing,
+        }))
+    }
+
+    fn snapshot(&self) -> Option<serde_json::Value> {
+        serde_json::to_value(&self.progress).ok()
+    }
+
+    fn restore(&mut self, snapshot: serde_json::Value) -> Result<(), ActorError> {
+        self.progress = from_snapshot(snapshot)?;
+        if let Some(ck) = self.progress.checkpoint.clone() {
+            let training = build(&self.cfg, Some(&ck))?;
+            self.step = training.learner.step;
+            self.worker = Worker::spawn("meta-learner-restored", move || Some(training))?;
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,104 @@
+//! The meta-learner actor in a topology: it trains, publishes metrics and checkpoints on
+//! the bus, keeps the last good checkpoint on disk, resumes from it, and stops cleanly
+//! (keeping that checkpoint) when the loss turns non-finite.
+
+use dmcm::{run_in_process, Topology};
+use dmcm_actors::meta::Learner;
+use dmcm_actors::meta_learner::read_checkpoint;
+use dmcm_common::bus::{InProcessBus, Qos, SharedBus};
+use dmcm_common::codec;
+use dmcm_common::schema::ModelCheckpoint;
+use std::path::Path;
+use std::sync::Arc;
+use std::time::Duration;
+
+fn topology(dir: &Path, extra: &str) -> String {
+    format!(
+        r#"
+run = "meta"
+[[actor]]
+name = "learner"
+[actor.meta_learner]
+steps = 20
+metrics_every = 5
+checkpoint_every = 10
+checkpoint_path = "{ck}"
+eval_tasks = 50
+{extra}
+[actor.meta_learner.source.sine]
+family = "two_factor"
+shots = 5
+[actor.meta_learner.meta]
+method = "dmcm"
+inner_steps = 3
+inner_lr = 0.1
+tasks_per_step = 12
+warmup = 4
+recombination = true
+eval_rounds = 2
+seed = 4
+contexts = [
+  {{ name = "amplitude", dim = 3, factors = ["A"] }},
+  {{ name = "phase", dim = 3, factors = ["P"] }},
+]
+"#,
+        ck = dir.join("learner.ckpt").display()
+    )
+}
+
+async fn run(text: &str) -> (dmcm::RunReport, Vec<ModelCheckpoint>) {
+    let t = Topology::parse(Path::new("meta.toml"), text).unwrap();
+    let bus: SharedBus = Arc::new(InProcessBus::new());
+    let mut sub = bus.subscribe("dmcm/meta/model/**", Qos::Reliable { depth: 64 }).await.unwrap();
+    let report = run_in_process(&t, bus).await.unwrap();
+    let mut cks = vec![];
+    while let Ok(Some(m)) = tokio::time::timeout(Duration::from_millis(200), sub.recv()).await {
+        cks.push(codec::open(&m.payload).unwrap().decode::<ModelCheckpoint>().unwrap());
+    }
+    (report, cks)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn trains_publishes_checkpoints_and_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    let (report, cks) = run(&topology(dir.path(), "")).await;
+    let s = &report.actors["learner"].summary;
+    assert_eq!(s["steps"], 20, "{s}");
+    assert!(s["eval_mse"].as_f64().unwrap().is_finite(), "{s}");
+    assert_eq!(cks.iter().map(|c| c.step).collect::<Vec<_>>(), vec![10, 20], "checkpoints on the bus");
+    let on_disk = read_checkpoint(&dir.path().join("learner.ckpt")).unwrap();
+    assert_eq!(on_disk, cks[1], "the file holds the newest checkpoint");
+    let (learner, factors) = Learner::from_checkpoint(&cks[0]).unwrap();
+    assert_eq!((learner.step, factors), (10, vec!["A".to_string(), "P".to_string()]));
+
+    // Resuming from step 20 and training to 30 continues the same run.
+    let resume = format!("resume_from = \"{}\"", dir.path().join("learner.ckpt").display());
+    let text = topology(dir.path(), &resume).replace("steps = 20", "steps = 30");
+    let (report, cks) = run(&text).await;
+    let s = &report.actors["learner"].summary;
+    assert_eq!((s["resumed_at"].as_u64(), s["steps"].as_u64()), (Some(20), Some(30)), "{s}");
+    assert_eq!(cks.last().map(|c| c.step), Some(30));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_non_finite_loss_stops_training_and_keeps_the_last_good_checkpoint() {
+    let dir = tempfile::tempdir().unwrap();
+    let (report, cks) = run(&topology(dir.path(), "inject_nan_at_step = 13")).await;
+    let s = &report.actors["learner"].summary;
+    let why = s["stopped"].as_str().expect("a diagnostic");
+    assert!(why.contains("meta-step 13") && why.contains("non-finite"), "{why}");
+    assert_eq!(s["steps"], 13, "{s}");
+    assert_eq!(cks.iter().map(|c| c.step).collect::<Vec<_>>(), vec![10]);
+    let on_disk = read_checkpoint(&dir.path().join("learner.ckpt")).unwrap();
+    assert_eq!(on_disk.step, 10, "the last good checkpoint stays on disk");
+    let (learner, _) = Learner::from_checkpoint(&on_disk).unwrap();
+    assert!(learner.weights.all().iter().all(|t| f64::try_from(t.isfinite().all().to_kind(tch::Kind::Double)).unwrap() == 1.0));
+}
+
+#[test]
+fn an_unknown_setting_names_its_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = topology(dir.path(), "").replace("inner_lr = 0.1", "inner_lr = 0.1\ninner_rate = 3");
+    let err = Topology::parse(Path::new("meta.toml"), &text).err().unwrap().to_string();
+    assert!(err.contains("meta.toml") && err.contains("inner_rate"), "{err}");
+}

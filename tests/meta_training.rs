@@ -1,0 +1,160 @@
+//! The meta-learner's bookkeeping: chains change exactly the scheduled factor,
+//! recombination joins only contexts never adapted together, training lowers the
+//! evaluation loss, and a checkpoint resumes bit-identically.
+
+use dmcm_actors::meta::eval::{eval_set, summarize, EVAL_SEED};
+use dmcm_actors::meta::{presets, Learner, MetaConfig, Method, Region, SineConfig, SineFamily, SineSampler, TaskSampler};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+fn names(f: SineFamily) -> Vec<String> {
+    f.names().iter().map(|s| s.to_string()).collect()
+}
+
+fn samplers(family: SineFamily, shots: usize) -> Vec<Box<dyn TaskSampler>> {
+    // Tiny tensors: libtorch's intra-op threads only contend here.
+    tch::set_num_threads(1);
+    vec![Box::new(SineSampler::new(SineConfig { family, shots, mislabel: 0.0 }, None))]
+}
+
+#[test]
+fn chains_change_exactly_the_scheduled_factor() {
+    for (family, region) in [
+        (SineFamily::TwoFactor, None),
+        (SineFamily::ThreeFactor, Some(Region::per_factor(3, 4, 2, &mut ChaCha8Rng::seed_from_u64(3)))),
+        (SineFamily::FourFactor, None),
+    ] {
+        let k = family.names().len();
+        let mut s = SineSampler::new(SineConfig { family, shots: 5, mislabel: 0.0 }, region.clone());
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let mut prev = s.first(&mut rng);
+        for i in 1..200 {
+            let changed = i % k;
+            let next = s.next(&prev, &[changed], &mut rng);
+            for f in 0..k {
+                assert_eq!(next.factors[f] != prev.factors[f], f == changed, "{family:?} task {i} factor {f}");
+            }
+            if let Some(r) = &region {
+                let cell: Vec<usize> = (0..k)
+                    .map(|f| {
+                        let (lo, hi) = family.ranges()[f];
+                        (((next.factors[f] - lo) / (hi - lo) * 4.0).floor() as usize).min(3)
+                    })
+                    .collect();
+                assert!(r.cells.contains(&cell), "{cell:?} is outside the training region");
+            }
+            prev = next;
+        }
+    }
+}
+
+#[test]
+fn mislabeled_chain_tasks_change_another_factor() {
+    let mut s = SineSampler::new(SineConfig { family: SineFamily::TwoFactor, shots: 5, mislabel: 1.0 }, None);
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let prev = s.first(&mut rng);
+    let next = s.next(&prev, &[0], &mut rng);
+    assert!(next.mislabeled);
+    assert_eq!(next.factors[0], prev.factors[0], "the labelled factor stayed");
+    assert_ne!(next.factors[1], prev.factors[1], "another one changed");
+}
+
+#[test]
+fn recombination_joins_contexts_never_adapted_together() {
+    for k in [2usize, 3, 4] {
+        // Instance (context j, adapted at task t) is live from t until context j is next
+        // adapted, at t + k (the schedule adapts context i % k at task i).
+        let n = 60;
+        for i in (k - 1) * (k + 1)..n {
+            let sources = Learner::recombination_sources(i, k).expect("enough history");
+            assert_eq!(sources.len(), k - 1);
+            let mut joined = vec![(i % k, i)];
+            for &(j, t) in &sources {
+                assert_eq!(t % k, j, "task {t} adapted context {}, not {j}", t % k);
+                joined.push((j, t));
+            }
+            let mut ctxs: Vec<usize> = joined.iter().map(|p| p.0).collect();
+            ctxs.sort();
+            assert_eq!(ctxs, (0..k).collect::<Vec<_>>(), "one instance of every context");
+            for m in 0..n {
+                let live = joined.iter().filter(|&&(_, t)| t <= m && m < t + k).count();
+                assert!(live <= 1, "K={k}, i={i}: {joined:?} share task {m}");
+            }
+        }
+        assert!(Learner::recombination_sources((k - 1) * (k + 1) - 1, k).is_none());
+    }
+}
+
+fn short(mut c: MetaConfig) -> MetaConfig {
+    c.seed = 5;
+    c
+}
+
+#[test]
+fn seeded_training_lowers_the_evaluation_loss() {
+    let family = SineFamily::TwoFactor;
+    let eval = eval_set(family, 10, 100, EVAL_SEED, None).unwrap();
+    for m in [Method::Cavia, Method::Dmcm] {
+        let mut cfg = short(presets::sine(m));
+        cfg.eval_rounds = 2;
+        cfg.meta_lr = 0.003;
+        let mut l = Learner::new(cfg, &names(family), (1, 1), 1).unwrap();
+        let before = summarize(&l.evaluate(&eval.train, &eval.test).unwrap()[0]).mean;
+        let mut s = samplers(family, 10);
+        for _ in 0..150 {
+            l.meta_step(&mut s).unwrap();
+        }
+        let after = summarize(&l.evaluate(&eval.train, &eval.test).unwrap()[0]).mean;
+        assert!(after < 0.5 * before, "{m:?}: evaluation MSE {before} -> {after}");
+    }
+}
+
+#[test]
+fn checkpoint_resumes_with_identical_losses() {
+    for (m, recombination) in [(Method::Cavia, false), (Method::Dmcm, true), (Method::Maml, false)] {
+        let family = SineFamily::TwoFactor;
+        let mut cfg = short(presets::sine(m));
+        cfg.recombination = recombination;
+        cfg.tasks_per_step = 14;
+        let mut a = Learner::new(cfg, &names(family), (1, 1), 1).unwrap();
+        let mut s = samplers(family, 5);
+        for _ in 0..3 {
+            a.meta_step(&mut s).unwrap();
+        }
+        let ck = a.checkpoint(&names(family)).unwrap();
+        let rest: Vec<_> = (0..3).map(|_| a.meta_step(&mut s).unwrap()).collect();
+        let (mut b, trained_on) = Learner::from_checkpoint(&ck).unwrap();
+        assert_eq!(trained_on, names(family));
+        assert_eq!(b.step, 3);
+        let mut s2 = samplers(family, 5);
+        let again: Vec<_> = (0..3).map(|_| b.meta_step(&mut s2).unwrap()).collect();
+        assert_eq!(rest, again, "{m:?}: losses after resume differ");
+        assert!(rest[0].basic[0] > 0.0);
+    }
+}
+
+#[test]
+fn a_corrupt_checkpoint_is_refused_with_the_reason() {
+    let family = SineFamily::TwoFactor;
+    let l = Learner::new(presets::sine(Method::Cavia), &names(family), (1, 1), 1).unwrap();
+    let mut ck = l.checkpoint(&names(family)).unwrap();
+    ck.safetensors.truncate(ck.safetensors.len() / 2);
+    let err = Learner::from_checkpoint(&ck).err().expect("refused").to_string();
+    assert!(err.contains("safetensors"), "{err}");
+}
+
+#[test]
+fn runs_side_by_side_match_runs_alone() {
+    // Two runs in one graph give the same losses as each alone (gradients stay apart).
+    let family = SineFamily::TwoFactor;
+    let cfg = short(presets::sine(Method::Cavia));
+    let mut both = Learner::new(cfg.clone(), &names(family), (1, 1), 2).unwrap();
+    let mut s2: Vec<Box<dyn TaskSampler>> = [samplers(family, 5), samplers(family, 5)].into_iter().flatten().collect();
+    let mut alone = Learner::new(cfg, &names(family), (1, 1), 1).unwrap();
+    let mut s1 = samplers(family, 5);
+    for _ in 0..3 {
+        let a = both.meta_step(&mut s2).unwrap();
+        let b = alone.meta_step(&mut s1).unwrap();
+        assert!((a.basic[0] - b.basic[0]).abs() < 1e-5, "{a:?} vs {b:?}");
+    }
+}
