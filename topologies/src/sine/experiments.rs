@@ -312,3 +312,38 @@ pub fn n_context(o: &Opts) -> Result<Vec<Table>> {
     }
     Ok(vec![t, r])
 }
+
+/// Gradients through carried contexts or not: the same DMCM runs in both modes, loss
+/// and wall time side by side (the paper leaves this open).
+pub fn carry(o: &Opts) -> Result<Vec<Table>> {
+    let mut t = Table::new(
+        "Carried contexts: detached vs differentiable (mean ± 95 % CI)",
+        &["setting", "meta-steps", "carry", "eval MSE", "train s", "s per 100 steps"],
+    );
+    let two = presets::sine(Method::Dmcm);
+    let three = presets::n_context("3[A][Y][P]", false).context("preset")?;
+    for (label, family, cfg, steps) in [
+        ("two-factor, paper sine setting", SineFamily::TwoFactor, two, o.steps(3000, 200)),
+        // Five times the cost per step (45 tasks x 20 inner steps): a fifth of the steps.
+        ("three-factor, 3[A][Y][P]", SineFamily::ThreeFactor, three, (o.steps(3000, 200) / 5).max(1)),
+    ] {
+        let eval = eval_set(family, 10, o.eval_tasks(), EVAL_SEED, None)?;
+        for carry in [dmcm_actors::meta::Carry::Detached, dmcm_actors::meta::Carry::Differentiable] {
+            let c = MetaConfig { carry, ..cfg.clone() };
+            let runs = vec![RunSpec { label: "run".into(), sampler: sampler(family, 10, None, 0.0) }];
+            let curve = train(&c, runs, steps, steps, &eval, &format!("{label} {carry:?}"))?;
+            let e = curve.evals[0].last().copied().context("evaluated")?;
+            let tm = &curve.learner.timing;
+            let train_s = tm.sampling_s + tm.forward_s + tm.backward_s + tm.optimizer_s;
+            t.row(vec![
+                label.into(),
+                steps.to_string(),
+                format!("{carry:?}").to_lowercase(),
+                pm(e.mean, e.ci95),
+                format!("{train_s:.1}"),
+                format!("{:.2}", 100.0 * train_s / steps as f64),
+            ]);
+        }
+    }
+    Ok(vec![t])
+}

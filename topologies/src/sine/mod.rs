@@ -23,6 +23,8 @@ pub enum Experiment {
     Mislabeled(Opts),
     /// 1 to 4 contexts on the three-factor sine, full range and OOD; recombination loop on/off.
     NContext(Opts),
+    /// DMCM with and without gradients through carried contexts: loss and time.
+    Carry(Opts),
     /// Seconds to train 400 meta-steps and adapt 300 sines (N-context setting).
     Timing(Opts),
 }
@@ -71,6 +73,7 @@ pub fn run(exp: &Experiment) -> anyhow::Result<Vec<report::Table>> {
         Experiment::ZeroShot(o) => (o, experiments::zero_shot),
         Experiment::Mislabeled(o) => (o, experiments::mislabeled),
         Experiment::NContext(o) => (o, experiments::n_context),
+        Experiment::Carry(o) => (o, experiments::carry),
         Experiment::Timing(o) => (o, timing::timing),
     };
     std::fs::create_dir_all(&opts.out)?;

@@ -2,7 +2,7 @@
 
 use anyhow::{Context, Result};
 use dmcm_actors::meta::eval::{summarize, EvalSet, Summary};
-use dmcm_actors::meta::{Learner, MetaConfig, SineSampler, TaskSampler};
+use dmcm_actors::meta::{Learner, MetaConfig, MetaError, SineSampler, TaskSampler};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::time::Instant;
 
@@ -20,6 +20,8 @@ pub struct Curve {
     pub labels: Vec<String>,
     pub seconds: f64,
     pub learner: Learner,
+    /// The meta-step whose loss was not finite, if training stopped there.
+    pub diverged: Option<u64>,
 }
 
 pub fn progress(len: u64, what: &str) -> ProgressBar {
@@ -51,13 +53,34 @@ pub fn train(cfg: &MetaConfig, runs: Vec<RunSpec>, steps: u64, eval_every: u64, 
     record(&learner, &mut evals)?;
     let pb = progress(steps, what);
     let start = Instant::now();
+    let mut diverged = None;
     for s in 1..=steps {
-        learner.meta_step(&mut samplers).with_context(|| format!("{what}: meta-step {s}"))?;
+        match learner.meta_step(&mut samplers) {
+            Ok(_) => {}
+            // A diverging method is a result, not a crash: the rest of its curve is NaN.
+            Err(e @ MetaError::NonFinite { .. }) => {
+                tracing::warn!("{what}: {e}");
+                diverged = Some(s);
+                break;
+            }
+            Err(e) => return Err(e).with_context(|| format!("{what}: meta-step {s}")),
+        }
         pb.inc(1);
         if s % eval_every.max(1) == 0 || s == steps {
             record(&learner, &mut evals)?;
         }
     }
     pb.finish_and_clear();
-    Ok(Curve { steps: curve_steps, evals, labels, seconds: start.elapsed().as_secs_f64(), learner })
+    if let Some(at) = diverged {
+        let nan = Summary { mean: f64::NAN, ci95: f64::NAN, n: 0 };
+        let mut s = at;
+        while s <= steps {
+            if s % eval_every.max(1) == 0 || s == steps {
+                curve_steps.push(s);
+                evals.iter_mut().for_each(|e| e.push(nan));
+            }
+            s += 1;
+        }
+    }
+    Ok(Curve { steps: curve_steps, evals, labels, seconds: start.elapsed().as_secs_f64(), learner, diverged })
 }
