@@ -14,13 +14,15 @@ build: setup
 test: setup
 	$(CARGO) test --workspace
 
-# The main job, until the Go1 and learner actors exist: the sine pipeline in one
-# process, recorded to MCAP, with its report and the recording's channel table.
+# The main job, until the Go1 collectors and the policy actors exist: the meta-learner
+# actor trains DMCM on sine tasks in one process (metrics and checkpoints recorded to
+# MCAP), then a quick zero-shot recombination experiment writes tables and plots.
 run: setup
-	@mkdir -p $(OUT)
-	$(CARGO) run --release -- run data/topologies/sine.toml --record $(OUT)/sine.mcap --json > $(OUT)/report.json
-	$(CARGO) run --release -- inspect $(OUT)/sine.mcap | tee $(OUT)/recording.txt
-	@echo "report: $(OUT)/report.json, recording: $(OUT)/sine.mcap"
+	@mkdir -p $(OUT)/sine
+	$(CARGO) run --release -- run data/topologies/sine-meta.toml --record $(OUT)/sine-meta.mcap --json > $(OUT)/report.json
+	$(CARGO) run --release -- inspect $(OUT)/sine-meta.mcap | tee $(OUT)/recording.txt
+	$(CARGO) run --release -- sine zero-shot --quick --out $(OUT)/sine | tee $(OUT)/sine/zero-shot.txt
+	@echo "report: $(OUT)/report.json, recording: $(OUT)/sine-meta.mcap, tables and plots: $(OUT)/sine/"
 
 bench: setup
 	$(CARGO) run --release -- bench bus

@@ -27,6 +27,7 @@ fn curve_series(c: &Curve, run: usize, label: &str) -> Series {
         y: e.iter().map(|s| s.mean).collect(),
         band: Some((e.iter().map(|s| s.mean - s.ci95).collect(), e.iter().map(|s| s.mean + s.ci95).collect())),
         points: false,
+        color: None,
     }
 }
 
@@ -115,6 +116,7 @@ pub fn ood(o: &Opts) -> Result<Vec<Table>> {
                 y: v.iter().map(|p| p.0).collect(),
                 band: Some((v.iter().map(|p| p.0 - p.1).collect(), v.iter().map(|p| p.0 + p.1).collect())),
                 points: false,
+                color: None,
             };
             at_half.push(series(&h));
             at_end.push(series(&e));
@@ -150,11 +152,10 @@ fn zero_shot_eval(l: &Learner, family: SineFamily, groups: &[Vec<usize>], tasks:
     })
 }
 
-/// Prediction plots like Fig. 5: truth, self-adapted and zero-shot predictions.
+/// Prediction plots like Fig. 5: the truth and the zero-shot prediction of three tasks.
 fn prediction_plot(o: &Opts, l: &Learner, family: SineFamily, groups: &[Vec<usize>], file: &str, title: &str) -> Result<()> {
     let target = eval_set(family, 10, 3, EVAL_SEED + 5, Some(1.5))?;
     let sources = zero_shot_sources(&target, groups, 10, EVAL_SEED + 5, Some(1.5))?;
-    let own = l.predict(&l.adapt(&target.train), &target.test.x);
     let joined: Vec<tch::Tensor> = sources
         .iter()
         .enumerate()
@@ -165,15 +166,24 @@ fn prediction_plot(o: &Opts, l: &Learner, family: SineFamily, groups: &[Vec<usiz
         .collect();
     let zero = l.predict(&Adapted::Contexts(joined), &target.test.x);
     let v = |t: &tch::Tensor| Vec::<f64>::try_from(t.to_kind(tch::Kind::Double).flatten(0, -1)).unwrap_or_default();
-    let (x, y, own, zero) = (v(&target.test.x), v(&target.test.y), v(&own), v(&zero));
+    let (x, y, zero) = (v(&target.test.x), v(&target.test.y), v(&zero));
     let n = 100;
     let mut series = vec![];
     for i in 0..3 {
         let r = i * n..(i + 1) * n;
-        let s = |label: String, y: &[f64]| Series { label, x: x[r.clone()].to_vec(), y: y[r.clone()].to_vec(), band: None, points: false };
-        series.push(s(format!("task {i}: truth"), &y));
-        series.push(s(format!("task {i}: zero-shot"), &zero));
-        series.push(s(format!("task {i}: self-adapted"), &own));
+        let s = |label: String, y: &[f64], points: bool| {
+            let every = if points { 4 } else { 1 };
+            Series {
+                label,
+                x: x[r.clone()].iter().step_by(every).cloned().collect(),
+                y: y[r.clone()].iter().step_by(every).cloned().collect(),
+                band: None,
+                points,
+                color: Some(i),
+            }
+        };
+        series.push(s(format!("task {i}: truth (line)"), &y, false));
+        series.push(s(format!("task {i}: zero-shot (dots)"), &zero, true));
     }
     line_plot(&o.out.join(file), &Plot { title, x_label: "x", y_label: "y", log_y: false }, &series)
 }
@@ -287,6 +297,7 @@ pub fn n_context(o: &Opts) -> Result<Vec<Table>> {
             y: per_eval.iter().map(|p| p.0).collect(),
             band: Some((per_eval.iter().map(|p| p.0 - 0.25 * p.1).collect(), per_eval.iter().map(|p| p.0 + 0.25 * p.1).collect())),
             points: false,
+            color: None,
         });
     }
     for (s, file, title) in [

@@ -40,6 +40,8 @@ pub struct Series {
     pub band: Option<(Vec<f64>, Vec<f64>)>,
     /// Draw points instead of a line.
     pub points: bool,
+    /// Colour index (default: the series' position), to give related series one colour.
+    pub color: Option<usize>,
 }
 
 pub struct Plot<'a> {
@@ -97,7 +99,7 @@ pub fn line_plot(path: &Path, plot: &Plot, series: &[Series]) -> Result<()> {
             let mut chart = $chart;
             chart.configure_mesh().x_desc(plot.x_label).y_desc(plot.y_label).draw().map_err(|e| err(&e))?;
             for (i, s) in series.iter().enumerate() {
-                let c = color(i);
+                let c = color(s.color.unwrap_or(i));
                 if let Some((lo, hi)) = &s.band {
                     let mut poly: Vec<(f64, f64)> = s.x.iter().cloned().zip(hi.iter().cloned()).collect();
                     poly.extend(s.x.iter().cloned().zip(lo.iter().cloned()).rev());
