@@ -7,7 +7,8 @@
 //! The learner lives on a `Worker` thread (tch tensors are `Send`, not `Sync`).
 
 use crate::meta::eval::{eval_set, summarize, EVAL_SEED};
-use crate::meta::{Learner, MetaConfig, MetaError, SineConfig, SineSampler, TaskSampler};
+use crate::meta::{Learner, MetaConfig, MetaError, Region, SineConfig, SineFamily, SineSampler, TaskSampler};
+use rand::SeedableRng;
 use dmcm_common::actor::{from_snapshot, Actor, ActorError, Ctx, Flow, OutputSpec, Outputs, Worker};
 use dmcm_common::bus::Qos;
 use dmcm_common::schema::{Message, ModelCheckpoint};
@@ -24,7 +25,50 @@ pub const CHECKPOINT_STREAM: &str = "checkpoint";
 #[serde(deny_unknown_fields, rename_all = "snake_case")]
 pub enum SourceConfig {
     /// Generative sine tasks, in process.
-    Sine(SineConfig),
+    Sine(SineSourceConfig),
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SineSourceConfig {
+    pub family: SineFamily,
+    /// Points per task, for the inner loop and again for the meta-loss.
+    pub shots: usize,
+    /// Probability of a wrong task label.
+    #[serde(default)]
+    pub mislabel: f64,
+    /// Train on part of the factor space only (OOD experiments).
+    #[serde(default)]
+    pub region: Option<RegionConfig>,
+}
+
+/// The paper's two OOD splits, drawn from `seed`.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "snake_case")]
+pub enum RegionConfig {
+    /// A `grid` x `grid` split of (A, P) with `excluded` random cells left out.
+    ExcludeCells { grid: usize, excluded: usize, seed: u64 },
+    /// Each factor in `intervals` parts of which `used` random ones are kept.
+    PerFactor { intervals: usize, used: usize, seed: u64 },
+}
+
+impl SineSourceConfig {
+    pub fn sine(&self) -> SineConfig {
+        SineConfig { family: self.family, shots: self.shots, mislabel: self.mislabel }
+    }
+}
+
+impl RegionConfig {
+    pub fn region(&self, factors: usize) -> Region {
+        match *self {
+            RegionConfig::ExcludeCells { grid, excluded, seed } => {
+                Region::exclude_cells(grid, excluded, &mut rand_chacha::ChaCha8Rng::seed_from_u64(seed))
+            }
+            RegionConfig::PerFactor { intervals, used, seed } => {
+                Region::per_factor(factors, intervals, used, &mut rand_chacha::ChaCha8Rng::seed_from_u64(seed))
+            }
+        }
+    }
 }
 
 #[derive(Clone, Debug, Deserialize)]
@@ -149,8 +193,15 @@ pub fn write_checkpoint(path: &Path, ck: &ModelCheckpoint) -> Result<(), ActorEr
 }
 
 fn build(cfg: &MetaLearnerConfig, from: Option<&ModelCheckpoint>) -> Result<Training, ActorError> {
-    let SourceConfig::Sine(sine) = &cfg.source;
-    let sampler: Box<dyn TaskSampler> = Box::new(SineSampler::new(sine.clone(), None));
+    let SourceConfig::Sine(src) = &cfg.source;
+    let factors = src.family.names().len();
+    if let Some(RegionConfig::ExcludeCells { .. }) = &src.region {
+        if factors != 2 {
+            return Err(ActorError::Config(format!("exclude_cells splits two factors; {:?} has {factors}", src.family)));
+        }
+    }
+    let region = src.region.as_ref().map(|r| r.region(factors));
+    let sampler: Box<dyn TaskSampler> = Box::new(SineSampler::new(src.sine(), region));
     let names = sampler.factor_names();
     let learner = match from {
         Some(ck) => {
@@ -251,7 +302,8 @@ impl Actor for MetaLearner {
 
     async fn finish(&mut self, _out: &Outputs) -> Result<serde_json::Value, ActorError> {
         let eval_tasks = self.cfg.eval_tasks;
-        let SourceConfig::Sine(sine) = self.cfg.source.clone();
+        let SourceConfig::Sine(src) = self.cfg.source.clone();
+        let sine = src.sine();
         let eval = self
             .worker
             .call(move |t| -> Result<Option<(f64, f64)>, MetaError> {
