@@ -45,9 +45,12 @@ pub fn sine(method: Method) -> MetaConfig {
 }
 
 /// The zero-shot setting: two contexts of 3 at the input, inner lr 0.08 x 0.92 per step,
-/// 30 inner steps, B = 10, 25 tasks, S_adapt = 3, recombination on.
+/// 30 inner steps, B = 10, 25 tasks, S_adapt = 3, recombination on. Gradients flow
+/// through carried contexts: the recombination loss needs them (after 1000 meta-steps it
+/// is 0.47 with them and 2.1 without, `README.md`, "Carried contexts").
 pub fn zero_shot() -> MetaConfig {
     MetaConfig {
+        carry: Carry::Differentiable,
         inner_steps: 30,
         inner_lr: 0.08,
         inner_lr_decay: 0.92,

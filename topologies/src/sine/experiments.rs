@@ -228,6 +228,10 @@ pub fn zero_shot(o: &Opts) -> Result<Vec<Table>> {
 fn three_context_recombination(loop_on: bool) -> MetaConfig {
     let mut c = presets::n_context("3[A][Y][P]", false).expect("known configuration");
     c.recombination = loop_on;
+    // As in the zero-shot preset: the loop needs gradients through carried contexts.
+    if loop_on {
+        c.carry = dmcm_actors::meta::Carry::Differentiable;
+    }
     c
 }
 
@@ -269,7 +273,8 @@ pub fn n_context(o: &Opts) -> Result<Vec<Table>> {
         &["configuration", "full range", "OOD"],
     );
     let (mut full_series, mut ood_series) = (vec![], vec![]);
-    for name in presets::N_CONTEXT {
+    let configurations: &[&str] = if o.loop_only { &[] } else { &presets::N_CONTEXT };
+    for &name in configurations {
         let family = if name.starts_with('4') { SineFamily::FourFactor } else { SineFamily::ThreeFactor };
         let factors = family.names().len();
         let eval = eval_set(family, 10, o.eval_tasks(), EVAL_SEED, None)?;
@@ -304,7 +309,9 @@ pub fn n_context(o: &Opts) -> Result<Vec<Table>> {
         (full_series, "n_context_full.png", "Three-factor sine, full range (95 % CI)"),
         (ood_series, "n_context_ood.png", "Three-factor sine, OOD (0.25 std over patterns)"),
     ] {
-        line_plot(&o.out.join(file), &Plot { title, x_label: "meta-steps", y_label: "MSE", log_y: true }, &s)?;
+        if !s.is_empty() {
+            line_plot(&o.out.join(file), &Plot { title, x_label: "meta-steps", y_label: "MSE", log_y: true }, &s)?;
+        }
     }
     let mut r = Table::new(
         &format!("Three-context recombination loss ({steps} meta-steps, amplitude in [1.5, 5], mean ± 95 % CI)"),
@@ -321,7 +328,7 @@ pub fn n_context(o: &Opts) -> Result<Vec<Table>> {
         let (a, b) = (summarize(&z.self_adapted), summarize(&z.restricted));
         r.row(vec![if on { "on" } else { "off" }.into(), pm(a.mean, a.ci95), pm(b.mean, b.ci95), f4(paper)]);
     }
-    Ok(vec![t, r])
+    Ok(if o.loop_only { vec![r] } else { vec![t, r] })
 }
 
 /// Gradients through carried contexts or not: the same DMCM runs in both modes, loss

@@ -46,6 +46,9 @@ pub struct Opts {
     /// Override the number of evaluation tasks (default 500, the paper's).
     #[arg(long)]
     pub eval_tasks: Option<usize>,
+    /// n-context: only the three-context recombination loop comparison.
+    #[arg(long)]
+    pub loop_only: bool,
     /// Print the tables as JSON instead.
     #[arg(long)]
     pub json: bool,
