@@ -193,12 +193,14 @@ pub fn zero_shot(o: &Opts) -> Result<Vec<Table>> {
     let steps = o.steps(6000, 300);
     let tasks = o.eval_tasks();
     let mut t = Table::new(
-        &format!("Zero-shot recombination ({steps} meta-steps, {tasks} tasks, mean ± 95 % CI)"),
+        &format!("Zero-shot recombination ({steps} meta-steps, three contexts {}; {tasks} tasks, mean ± 95 % CI)", (steps / 2).max(1)),
         &["contexts", "case", "ours", "paper"],
     );
-    for (label, family, cfg) in [
-        ("2 [A][P]", SineFamily::TwoFactor, presets::zero_shot()),
-        ("3 [A][Y][P]", SineFamily::ThreeFactor, three_context_recombination(true)),
+    // The three-context setting costs about 8x per meta-step (45 tasks x 20 inner steps,
+    // one graph over the chain): half the steps.
+    for (label, family, cfg, steps) in [
+        ("2 [A][P]", SineFamily::TwoFactor, presets::zero_shot(), steps),
+        ("3 [A][Y][P]", SineFamily::ThreeFactor, three_context_recombination(true), (steps / 2).max(1)),
     ] {
         let names: Vec<String> = family.names().iter().map(|s| s.to_string()).collect();
         let eval = eval_set(family, 10, tasks.min(200), EVAL_SEED, None)?;
