@@ -33,10 +33,11 @@ fn family(label: &str) -> SineFamily {
 pub fn timing(o: &Opts) -> Result<Vec<Table>> {
     let steps = o.steps(400, 40);
     let mut t = Table::new(
-        &format!("Timing ({steps} meta-steps, 300 adapted sines; this CPU vs the paper's RTX 3080Ti)"),
+        &format!("Timing ({steps} meta-steps, variants {}, scaled to 400; 300 adapted sines; this CPU vs the paper's RTX 3080Ti)", (steps / 4).max(5)),
         &[
             "method",
             "variant",
+            "steps",
             "train s",
             "train s per 400",
             "paper train s",
@@ -57,6 +58,8 @@ pub fn timing(o: &Opts) -> Result<Vec<Table>> {
         }
     }
     for (label, variant, cfg) in cases {
+        // The variants only show where time goes: a quarter of the steps, scaled.
+        let steps = if variant == "paper fidelity" { steps } else { (steps / 4).max(5) };
         let fam = family(label);
         let names: Vec<String> = fam.names().iter().map(|s| s.to_string()).collect();
         let mut samplers: Vec<Box<dyn TaskSampler>> =
@@ -83,6 +86,7 @@ pub fn timing(o: &Opts) -> Result<Vec<Table>> {
         t.row(vec![
             label.into(),
             variant.into(),
+            steps.to_string(),
             format!("{train_s:.2}"),
             format!("{per400:.1}"),
             format!("{paper_train:.0}"),
