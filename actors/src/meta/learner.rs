@@ -496,6 +496,14 @@ impl Learner {
     /// only context j's factors with the target), the contexts are joined, and the
     /// target's test points are predicted with no adaptation on the target.
     pub fn zero_shot(&self, sources: &[PackedTasks], target: &PackedTasks) -> Result<Vec<Vec<f64>>, MetaError> {
+        let joined = self.zero_shot_contexts(sources)?;
+        let out = self.predict(&Adapted::Contexts(joined), &target.x);
+        self.per_run(&task_mse(&out, &target.y))
+    }
+
+    /// The joined contexts of zero-shot recombination: context j from adapting on
+    /// `sources[j]`, one set per target task.
+    pub fn zero_shot_contexts(&self, sources: &[PackedTasks]) -> Result<Vec<Tensor>, MetaError> {
         if sources.len() != self.spec.contexts.len() || self.cfg.method != Method::Dmcm {
             return Err(MetaError::Config(format!(
                 "zero-shot recombination needs DMCM and one source set per context ({} given, {} contexts)",
@@ -511,8 +519,7 @@ impl Learner {
                 Adapted::Weights(_) => Err(MetaError::Config("DMCM adapts contexts".into())),
             })
             .collect::<Result<_, _>>()?;
-        let out = self.predict(&Adapted::Contexts(joined), &target.x);
-        self.per_run(&task_mse(&out, &target.y))
+        Ok(joined)
     }
 
     fn per_run(&self, mse: &Tensor) -> Result<Vec<Vec<f64>>, MetaError> {

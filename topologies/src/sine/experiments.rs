@@ -31,6 +31,18 @@ fn curve_series(c: &Curve, run: usize, label: &str) -> Series {
     }
 }
 
+/// A line of means with a band of `k` spreads from (mean, spread) pairs.
+fn spread_series(label: &str, x: Vec<f64>, pairs: &[(f64, f64)], k: f64) -> Series {
+    Series {
+        label: label.into(),
+        x,
+        y: pairs.iter().map(|p| p.0).collect(),
+        band: Some((pairs.iter().map(|p| p.0 - k * p.1).collect(), pairs.iter().map(|p| p.0 + k * p.1).collect())),
+        points: false,
+        color: None,
+    }
+}
+
 fn mean_std(v: &[f64]) -> (f64, f64) {
     let n = v.len().max(1) as f64;
     let m = v.iter().sum::<f64>() / n;
@@ -110,16 +122,8 @@ pub fn ood(o: &Opts) -> Result<Vec<Table>> {
                 h.push(a);
                 e.push(b);
             }
-            let series = |v: &[(f64, f64)]| Series {
-                label: m.name().into(),
-                x: xs.clone(),
-                y: v.iter().map(|p| p.0).collect(),
-                band: Some((v.iter().map(|p| p.0 - p.1).collect(), v.iter().map(|p| p.0 + p.1).collect())),
-                points: false,
-                color: None,
-            };
-            at_half.push(series(&h));
-            at_end.push(series(&e));
+            at_half.push(spread_series(m.name(), xs.clone(), &h, 1.0));
+            at_end.push(spread_series(m.name(), xs, &e, 1.0));
         }
         for (s, at) in [(at_half, half), (at_end, steps)] {
             let title = format!("{shots}-shot sine: loss at {at} meta-steps vs excluded range");
@@ -156,14 +160,7 @@ fn zero_shot_eval(l: &Learner, family: SineFamily, groups: &[Vec<usize>], tasks:
 fn prediction_plot(o: &Opts, l: &Learner, family: SineFamily, groups: &[Vec<usize>], file: &str, title: &str) -> Result<()> {
     let target = eval_set(family, 10, 3, EVAL_SEED + 5, Some(1.5))?;
     let sources = zero_shot_sources(&target, groups, 10, EVAL_SEED + 5, Some(1.5))?;
-    let joined: Vec<tch::Tensor> = sources
-        .iter()
-        .enumerate()
-        .map(|(j, s)| match l.adapt(&s.train) {
-            Adapted::Contexts(c) => c[j].shallow_clone(),
-            Adapted::Weights(_) => unreachable!("DMCM adapts contexts"),
-        })
-        .collect();
+    let joined = l.zero_shot_contexts(&sources.iter().map(|s| s.train.shallow()).collect::<Vec<_>>())?;
     let zero = l.predict(&Adapted::Contexts(joined), &target.test.x);
     let v = |t: &tch::Tensor| Vec::<f64>::try_from(t.to_kind(tch::Kind::Double).flatten(0, -1)).unwrap_or_default();
     let (x, y, zero) = (v(&target.test.x), v(&target.test.y), v(&zero));
@@ -298,14 +295,7 @@ pub fn n_context(o: &Opts) -> Result<Vec<Table>> {
         full_series.push(curve_series(&full, 0, name));
         let per_eval: Vec<(f64, f64)> =
             (0..ood.steps.len()).map(|i| mean_std(&ood.evals.iter().map(|r| r[i].mean).collect::<Vec<_>>())).collect();
-        ood_series.push(Series {
-            label: name.into(),
-            x: ood.steps.iter().map(|&s| s as f64).collect(),
-            y: per_eval.iter().map(|p| p.0).collect(),
-            band: Some((per_eval.iter().map(|p| p.0 - 0.25 * p.1).collect(), per_eval.iter().map(|p| p.0 + 0.25 * p.1).collect())),
-            points: false,
-            color: None,
-        });
+        ood_series.push(spread_series(name, ood.steps.iter().map(|&s| s as f64).collect(), &per_eval, 0.25));
     }
     for (s, file, title) in [
         (full_series, "n_context_full.png", "Three-factor sine, full range (95 % CI)"),
