@@ -10,4 +10,5 @@ pub mod task_stats;
 
 mod rng;
 
+pub mod go1;
 pub mod meta;

@@ -88,6 +88,11 @@ pub struct MetaConfig {
     /// Test-time rounds of sequential adaptation over the K contexts (S_adapt).
     #[serde(default = "one_usize")]
     pub eval_rounds: usize,
+    /// DMCM at test time: reset each context to zero before its turn in every round, as
+    /// the training chain resets the context of the factor that changed (otherwise a
+    /// round continues from the previous round's values).
+    #[serde(default)]
+    pub eval_reset: bool,
     #[serde(default)]
     pub seed: u64,
 }

@@ -469,6 +469,9 @@ impl Learner {
                     let mut ctx = zero_contexts(&self.spec, self.runs as i64, m, self.kind);
                     for _ in 0..self.cfg.eval_rounds {
                         for j in 0..self.spec.contexts.len() {
+                            if self.cfg.eval_reset {
+                                ctx[j] = ctx[j].zeros_like();
+                            }
                             ctx = self.adapt_contexts(&train.x, &train.y, ctx, &self.only(j), steps);
                         }
                     }

@@ -23,6 +23,7 @@ fn base(method: Method, inner_lr: f64) -> MetaConfig {
         carry: Carry::Detached,
         chains: 1,
         eval_rounds: 1,
+        eval_reset: false,
         seed: 0,
     }
 }

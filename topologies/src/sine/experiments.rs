@@ -5,7 +5,7 @@
 use super::paper;
 use super::plot::{line_plot, Plot, Series};
 use super::report::{f4, pm, Table};
-use super::train::{train, Curve, RunSpec};
+use super::train::{train, train_observed, Curve, RunSpec};
 use super::Opts;
 use anyhow::{Context, Result};
 use dmcm_actors::meta::eval::{eval_set, summarize, zero_shot_sources, EvalSet, EVAL_SEED};
@@ -143,17 +143,98 @@ struct ZeroShot {
     restricted: Vec<f64>,
 }
 
-fn zero_shot_eval(l: &Learner, family: SineFamily, groups: &[Vec<usize>], tasks: usize) -> Result<ZeroShot> {
+/// Self-adapted and zero-shot losses on `tasks` fixed targets, with test-time rounds that
+/// continue from the previous round (`reset` false) or reset each context before its turn.
+fn zero_shot_eval(l: &mut Learner, family: SineFamily, groups: &[Vec<usize>], tasks: usize, reset: bool) -> Result<ZeroShot> {
     let target = eval_set(family, 10, tasks, EVAL_SEED, None)?;
     let sources = zero_shot_sources(&target, groups, 10, EVAL_SEED, None)?;
     let restricted = eval_set(family, 10, tasks, EVAL_SEED, Some(1.5))?;
     let restricted_sources = zero_shot_sources(&restricted, groups, 10, EVAL_SEED, Some(1.5))?;
     let train = |s: &[EvalSet]| s.iter().map(|e| e.train.shallow()).collect::<Vec<_>>();
-    Ok(ZeroShot {
-        self_adapted: l.evaluate(&target.train, &target.test)?.remove(0),
-        full: l.zero_shot(&train(&sources), &target.test)?.remove(0),
-        restricted: l.zero_shot(&train(&restricted_sources), &restricted.test)?.remove(0),
-    })
+    let was = std::mem::replace(&mut l.cfg.eval_reset, reset);
+    let z = (|| -> Result<ZeroShot> {
+        Ok(ZeroShot {
+            self_adapted: l.evaluate(&target.train, &target.test)?.remove(0),
+            full: l.zero_shot(&train(&sources), &target.test)?.remove(0),
+            restricted: l.zero_shot(&train(&restricted_sources), &restricted.test)?.remove(0),
+        })
+    })();
+    l.cfg.eval_reset = was;
+    z
+}
+
+const ROUNDS: [(bool, &str); 2] = [(false, "rounds continue"), (true, "reset each round")];
+
+/// Zero-shot recombination (Appendix "Zero-shot", Fig. 5 and the learning curve with the
+/// recombination loop), two contexts [A][P] and three [A][Y][P] (`--contexts` picks one).
+pub fn zero_shot(o: &Opts) -> Result<Vec<Table>> {
+    let steps = o.steps(6000, 300);
+    let tasks = o.eval_tasks();
+    let chains = o.chains.unwrap_or(1);
+    let mut t = Table::new(
+        &format!("Zero-shot recombination ({steps} meta-steps, three contexts {}; {chains} chain(s) per meta-step; {tasks} tasks, mean ± 95 % CI)", (steps / 2).max(1)),
+        &["contexts", "case", "ours, rounds continue", "ours, reset each round", "paper"],
+    );
+    let mut curve = Table::new(
+        "Zero-shot along training (100 tasks, amplitude in [1.5, 5] for recombination)",
+        &["contexts", "test-time rounds", "meta-step", "self-adapted", "recombination"],
+    );
+    // The three-context setting costs about 8x per meta-step (45 tasks x 20 inner steps,
+    // one graph over the chain): half the steps.
+    let all = [
+        ("2 [A][P]", SineFamily::TwoFactor, presets::zero_shot(), steps),
+        ("3 [A][Y][P]", SineFamily::ThreeFactor, three_context_recombination(true), (steps / 2).max(1)),
+    ];
+    for (label, family, mut cfg, steps) in all.into_iter().filter(|c| o.contexts.is_none_or(|k| c.0.starts_with(&k.to_string()))) {
+        cfg.chains = chains;
+        let names: Vec<String> = family.names().iter().map(|s| s.to_string()).collect();
+        let groups = cfg.group_factors(&names);
+        let eval = eval_set(family, 10, tasks.min(200), EVAL_SEED, None)?;
+        let runs = vec![RunSpec { label: label.into(), sampler: sampler(family, 10, None, 0.0) }];
+        let every = (steps / 10).max(1);
+        let mut series: Vec<Series> = vec![];
+        for (_, name) in ROUNDS {
+            for what in ["self-adapted", "recombination"] {
+                series.push(Series { label: format!("{what}, {name}"), x: vec![], y: vec![], band: None, points: false, color: None });
+            }
+        }
+        let mut observe = |l: &mut Learner| -> Result<()> {
+            for (i, (reset, name)) in ROUNDS.into_iter().enumerate() {
+                let z = zero_shot_eval(l, family, &groups, 100, reset)?;
+                let (a, b) = (summarize(&z.self_adapted).mean, summarize(&z.restricted).mean);
+                curve.row(vec![label.into(), name.into(), l.step.to_string(), f4(a), f4(b)]);
+                for (j, v) in [a, b].into_iter().enumerate() {
+                    series[2 * i + j].x.push(l.step as f64);
+                    series[2 * i + j].y.push(v);
+                }
+            }
+            Ok(())
+        };
+        let mut c = train_observed(&cfg, runs, steps, every, &eval, &format!("DMCM {label} + loop"), &mut observe)?;
+        let k = &label[..1];
+        line_plot(
+            &o.out.join(format!("zero_shot_{k}ctx_training.png")),
+            &Plot { title: &format!("DMCM {label} with the recombination loop"), x_label: "meta-step", y_label: "MSE (100 tasks)", log_y: true },
+            &series,
+        )?;
+        let z: Vec<ZeroShot> = ROUNDS.iter().map(|&(reset, _)| zero_shot_eval(&mut c.learner, family, &groups, tasks, reset)).collect::<Result<_>>()?;
+        let paper: Vec<String> = if label.starts_with('2') {
+            paper::ZERO_SHOT.iter().map(|&(_, m, ci)| pm(m, ci)).collect()
+        } else {
+            vec!["-".into(), "-".into(), f4(paper::RECOMBINATION_LOOP.0)]
+        };
+        let cases = ["self-adapted", "recombination, full range", "recombination, amplitude in [1.5, 5]"];
+        for (i, (case, p)) in cases.into_iter().zip(paper).enumerate() {
+            let cell = |z: &ZeroShot| {
+                let v = [&z.self_adapted, &z.full, &z.restricted][i];
+                let s = summarize(v);
+                pm(s.mean, s.ci95)
+            };
+            t.row(vec![label.into(), case.into(), cell(&z[0]), cell(&z[1]), p]);
+        }
+        prediction_plot(o, &c.learner, family, &groups, &format!("zero_shot_{k}ctx.png"), &format!("DMCM {label}: zero-shot predictions (Fig. 5)"))?;
+    }
+    Ok(vec![t, curve])
 }
 
 /// Prediction plots like Fig. 5: the truth and the zero-shot prediction of three tasks.
@@ -186,43 +267,6 @@ fn prediction_plot(o: &Opts, l: &Learner, family: SineFamily, groups: &[Vec<usiz
 }
 
 /// The zero-shot table (two contexts) and prediction plots for two and three contexts.
-pub fn zero_shot(o: &Opts) -> Result<Vec<Table>> {
-    let steps = o.steps(6000, 300);
-    let tasks = o.eval_tasks();
-    let mut t = Table::new(
-        &format!("Zero-shot recombination ({steps} meta-steps, three contexts {}; {tasks} tasks, mean ± 95 % CI)", (steps / 2).max(1)),
-        &["contexts", "case", "ours", "paper"],
-    );
-    // The three-context setting costs about 8x per meta-step (45 tasks x 20 inner steps,
-    // one graph over the chain): half the steps.
-    for (label, family, cfg, steps) in [
-        ("2 [A][P]", SineFamily::TwoFactor, presets::zero_shot(), steps),
-        ("3 [A][Y][P]", SineFamily::ThreeFactor, three_context_recombination(true), (steps / 2).max(1)),
-    ] {
-        let names: Vec<String> = family.names().iter().map(|s| s.to_string()).collect();
-        let eval = eval_set(family, 10, tasks.min(200), EVAL_SEED, None)?;
-        let runs = vec![RunSpec { label: label.into(), sampler: sampler(family, 10, None, 0.0) }];
-        let c = train(&cfg, runs, steps, steps, &eval, &format!("DMCM {label} + loop"))?;
-        let groups = cfg.group_factors(&names);
-        let z = zero_shot_eval(&c.learner, family, &groups, tasks)?;
-        let paper: Vec<String> = if label.starts_with('2') {
-            paper::ZERO_SHOT.iter().map(|&(_, m, ci)| pm(m, ci)).collect()
-        } else {
-            vec!["-".into(), "-".into(), f4(paper::RECOMBINATION_LOOP.0)]
-        };
-        for ((case, v), p) in [("self-adapted", &z.self_adapted), ("recombination, full range", &z.full), ("recombination, amplitude in [1.5, 5]", &z.restricted)]
-            .into_iter()
-            .zip(paper)
-        {
-            let s = summarize(v);
-            t.row(vec![label.into(), case.into(), pm(s.mean, s.ci95), p]);
-        }
-        let file = format!("zero_shot_{}ctx.png", &label[..1]);
-        prediction_plot(o, &c.learner, family, &groups, &file, &format!("DMCM {label}: zero-shot predictions (Fig. 5)"))?;
-    }
-    Ok(vec![t])
-}
-
 /// Three contexts (3[A][Y][P]) in the N-context setting, with or without the loop.
 fn three_context_recombination(loop_on: bool) -> MetaConfig {
     let mut c = presets::n_context("3[A][Y][P]", false).expect("known configuration");
@@ -307,7 +351,7 @@ pub fn n_context(o: &Opts) -> Result<Vec<Table>> {
     }
     let mut r = Table::new(
         &format!("Three-context recombination loss ({steps} meta-steps, amplitude in [1.5, 5], mean ± 95 % CI)"),
-        &["recombination loop", "self-adapted", "zero-shot recombination", "paper zero-shot"],
+        &["recombination loop", "self-adapted", "zero-shot, rounds continue", "zero-shot, reset each round", "paper zero-shot"],
     );
     let family = SineFamily::ThreeFactor;
     let names: Vec<String> = family.names().iter().map(|s| s.to_string()).collect();
@@ -315,10 +359,12 @@ pub fn n_context(o: &Opts) -> Result<Vec<Table>> {
     for (on, paper) in [(true, paper::RECOMBINATION_LOOP.0), (false, paper::RECOMBINATION_LOOP.1)] {
         let cfg = three_context_recombination(on);
         let runs = vec![RunSpec { label: "3".into(), sampler: sampler(family, 10, None, 0.0) }];
-        let c = train(&cfg, runs, steps, steps, &eval, &format!("3[A][Y][P] loop {}", if on { "on" } else { "off" }))?;
-        let z = zero_shot_eval(&c.learner, family, &cfg.group_factors(&names), o.eval_tasks())?;
-        let (a, b) = (summarize(&z.self_adapted), summarize(&z.restricted));
-        r.row(vec![if on { "on" } else { "off" }.into(), pm(a.mean, a.ci95), pm(b.mean, b.ci95), f4(paper)]);
+        let mut c = train(&cfg, runs, steps, steps, &eval, &format!("3[A][Y][P] loop {}", if on { "on" } else { "off" }))?;
+        let groups = cfg.group_factors(&names);
+        let z = zero_shot_eval(&mut c.learner, family, &groups, o.eval_tasks(), false)?;
+        let zr = zero_shot_eval(&mut c.learner, family, &groups, o.eval_tasks(), true)?;
+        let (a, b, br) = (summarize(&z.self_adapted), summarize(&z.restricted), summarize(&zr.restricted));
+        r.row(vec![if on { "on" } else { "off" }.into(), pm(a.mean, a.ci95), pm(b.mean, b.ci95), pm(br.mean, br.ci95), f4(paper)]);
     }
     Ok(if o.loop_only { vec![r] } else { vec![t, r] })
 }

@@ -49,6 +49,12 @@ pub struct Opts {
     /// n-context: only the three-context recombination loop comparison.
     #[arg(long)]
     pub loop_only: bool,
+    /// zero-shot: only the setting with this many contexts (2 or 3).
+    #[arg(long)]
+    pub contexts: Option<usize>,
+    /// zero-shot: independent DMCM chains side by side per meta-step (the paper: 1).
+    #[arg(long)]
+    pub chains: Option<usize>,
     /// Print the tables as JSON instead.
     #[arg(long)]
     pub json: bool,

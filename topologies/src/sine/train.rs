@@ -36,13 +36,28 @@ pub fn progress(len: u64, what: &str) -> ProgressBar {
 /// Trains `steps` meta-steps, evaluating on `eval` at step 0 and every `eval_every`
 /// steps (and at the end).
 pub fn train(cfg: &MetaConfig, runs: Vec<RunSpec>, steps: u64, eval_every: u64, eval: &EvalSet, what: &str) -> Result<Curve> {
+    train_observed(cfg, runs, steps, eval_every, eval, what, &mut |_| Ok(()))
+}
+
+/// `train`, also calling `observe` with the learner at every evaluation (for measures
+/// beyond the evaluation loss, such as zero-shot recombination along training).
+pub fn train_observed(
+    cfg: &MetaConfig,
+    runs: Vec<RunSpec>,
+    steps: u64,
+    eval_every: u64,
+    eval: &EvalSet,
+    what: &str,
+    observe: &mut dyn FnMut(&mut Learner) -> Result<()>,
+) -> Result<Curve> {
     let names = runs[0].sampler.factor_names();
     let labels = runs.iter().map(|r| r.label.clone()).collect();
     let mut samplers: Vec<Box<dyn TaskSampler>> = runs.into_iter().map(|r| Box::new(r.sampler) as Box<dyn TaskSampler>).collect();
     let mut learner = Learner::new(cfg.clone(), &names, (1, 1), samplers.len())?;
     let mut curve_steps = Vec::new();
     let mut evals: Vec<Vec<Summary>> = vec![Vec::new(); samplers.len()];
-    let mut record = |l: &Learner, evals: &mut Vec<Vec<Summary>>| -> Result<()> {
+    let mut record = |l: &mut Learner, evals: &mut Vec<Vec<Summary>>| -> Result<()> {
+        observe(l)?;
         let losses = l.evaluate(&eval.train, &eval.test)?;
         for (r, v) in losses.iter().enumerate() {
             evals[r].push(summarize(v));
@@ -50,7 +65,7 @@ pub fn train(cfg: &MetaConfig, runs: Vec<RunSpec>, steps: u64, eval_every: u64, 
         curve_steps.push(l.step);
         Ok(())
     };
-    record(&learner, &mut evals)?;
+    record(&mut learner, &mut evals)?;
     let pb = progress(steps, what);
     let start = Instant::now();
     let mut diverged = None;
@@ -67,7 +82,7 @@ pub fn train(cfg: &MetaConfig, runs: Vec<RunSpec>, steps: u64, eval_every: u64, 
         }
         pb.inc(1);
         if s % eval_every.max(1) == 0 || s == steps {
-            record(&learner, &mut evals)?;
+            record(&mut learner, &mut evals)?;
         }
     }
     pb.finish_and_clear();

@@ -1,0 +1,17 @@
+//! The Go1 world in MuJoCo: our MJCF (`data/go1/go1.xml`), the terrain sets, robot
+//! properties, the PD controller, the naive walking policy and rollouts that turn into
+//! factor-labelled tasks.
+
+pub mod kinematics;
+pub mod pd;
+pub mod policy;
+pub mod properties;
+pub mod rollout;
+pub mod scene;
+pub mod terrain;
+pub mod world;
+
+pub use policy::{Command, NaiveTrot, Policy, TrotParams};
+pub use properties::{PropertySet, RobotProperties};
+pub use terrain::{Terrain, TerrainKind, TerrainSet, TerrainSpec};
+pub use world::{State, World, WorldError};

@@ -1,0 +1,75 @@
+//! The joint PD controller with its action delay: tau = Kp (q_des - q) - Kd qdot, clipped
+//! to the torque limit, at every physics step, with q_des as commanded `delay` physics
+//! steps earlier.
+
+use std::collections::VecDeque;
+
+#[derive(Clone, Debug)]
+pub struct Pd {
+    pub kp: f64,
+    pub kd: f64,
+    pub limit: f64,
+    /// Targets commanded at the last `delay` physics steps (oldest first).
+    pending: VecDeque<[f64; 12]>,
+    delay: usize,
+}
+
+impl Pd {
+    pub fn new(kp: f64, kd: f64, limit: f64, delay: usize, initial: [f64; 12]) -> Pd {
+        let mut pd = Pd { kp, kd, limit, pending: VecDeque::with_capacity(delay + 1), delay };
+        pd.reset(initial);
+        pd
+    }
+
+    /// Forgets past commands: the delay line holds `initial`.
+    pub fn reset(&mut self, initial: [f64; 12]) {
+        self.pending.clear();
+        self.pending.extend(std::iter::repeat_n(initial, self.delay));
+    }
+
+    pub fn delay_steps(&self) -> usize {
+        self.delay
+    }
+
+    /// The target applied now when `commanded` is the newest command.
+    pub fn applied(&mut self, commanded: &[f64; 12]) -> [f64; 12] {
+        self.pending.push_back(*commanded);
+        self.pending.pop_front().unwrap_or(*commanded)
+    }
+
+    /// Joint torques for this physics step.
+    pub fn torque(&mut self, commanded: &[f64; 12], q: &[f64; 12], qd: &[f64; 12]) -> [f64; 12] {
+        let target = self.applied(commanded);
+        let mut tau = [0.0; 12];
+        for j in 0..12 {
+            tau[j] = (self.kp * (target[j] - q[j]) - self.kd * qd[j]).clamp(-self.limit, self.limit);
+        }
+        tau
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_delay_of_d_steps_applies_the_target_d_steps_later() {
+        let mut pd = Pd::new(20.0, 0.5, 30.0, 3, [0.0; 12]);
+        let applied: Vec<f64> = (1..=6).map(|k| pd.applied(&[k as f64; 12])[0]).collect();
+        assert_eq!(applied, vec![0.0, 0.0, 0.0, 1.0, 2.0, 3.0]);
+        let mut none = Pd::new(20.0, 0.5, 30.0, 0, [0.0; 12]);
+        assert_eq!(none.applied(&[7.0; 12])[0], 7.0);
+    }
+
+    #[test]
+    fn torques_are_pd_and_clipped() {
+        let mut pd = Pd::new(20.0, 0.5, 10.0, 0, [0.0; 12]);
+        let mut q = [0.0; 12];
+        q[1] = 0.1;
+        let mut qd = [0.0; 12];
+        qd[2] = 2.0;
+        let tau = pd.torque(&[0.0, 0.0, 0.0, 5.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], &q, &qd);
+        assert!((tau[1] + 2.0).abs() < 1e-12 && (tau[2] + 1.0).abs() < 1e-12);
+        assert_eq!(tau[3], 10.0, "clipped at the limit");
+    }
+}

@@ -1,0 +1,143 @@
+//! Policies map what the robot senses (and a velocity command) to joint targets at 50 Hz.
+//! `NaiveTrot` is the data-collection policy: a trot that walks forward on most terrains,
+//! imperfectly, at the paper's low gains (Kp 20). A trained network implements the same
+//! trait later.
+
+use super::kinematics::{inverse, jacobian, FRONT, LEG_OFFSET, SIDE};
+use super::world::{State, CONTROL_DT};
+use serde::{Deserialize, Serialize};
+
+/// Desired base velocity: forward, sideways (m/s), yaw rate (rad/s).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Command {
+    pub vx: f64,
+    pub vy: f64,
+    pub yaw_rate: f64,
+}
+
+pub trait Policy: Send {
+    /// Called after every reset of the world (a new episode).
+    fn reset(&mut self);
+    /// Joint targets for the next control step.
+    fn act(&mut self, state: &State, command: &Command) -> [f64; 12];
+}
+
+/// The trot's settings. Why each feedback term is there: an open-loop position trot makes
+/// no progress at Kp 20 (FACTS.md §6): the stance legs sag and the feet slip. Feed-forward
+/// stance forces (gravity shared by the stance feet, mapped through the leg Jacobian and
+/// added to the targets as tau / Kp) carry the weight; a Raibert-style touchdown offset
+/// from the velocity error keeps the speed; leg-length changes against roll hold the
+/// trunk level; a stride difference between the sides holds the heading.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrotParams {
+    /// Gait frequency (Hz) and stance fraction of the cycle.
+    pub frequency: f64,
+    pub duty: f64,
+    /// Swing foot lift (m) and nominal hip-to-foot height (m).
+    pub lift: f64,
+    pub height: f64,
+    /// Share of the body weight carried by the feed-forward stance forces.
+    pub weight_share: f64,
+    /// The Kp the feed-forward offsets assume (the policy does not know the robot's).
+    pub nominal_kp: f64,
+    /// Robot mass the feed-forward assumes (kg).
+    pub nominal_mass: f64,
+    /// Touchdown offset per unit forward and sideways velocity error (m per m/s).
+    pub velocity_gain: f64,
+    pub lateral_gain: f64,
+    /// Leg-length change per radian of pitch and of roll (m/rad).
+    pub pitch_gain: f64,
+    pub roll_gain: f64,
+    /// Stride difference per rad/s of yaw-rate error (m per rad/s).
+    pub yaw_gain: f64,
+    /// Yaw-rate correction per radian of heading drift (integrated from the gyro).
+    pub heading_gain: f64,
+}
+
+impl Default for TrotParams {
+    fn default() -> Self {
+        Self {
+            frequency: 3.0,
+            duty: 0.5,
+            lift: 0.08,
+            height: 0.25,
+            weight_share: 0.9,
+            nominal_kp: 20.0,
+            nominal_mass: 12.743,
+            velocity_gain: 0.2,
+            lateral_gain: 0.0,
+            pitch_gain: 0.0,
+            roll_gain: 0.2,
+            yaw_gain: 0.2,
+            heading_gain: 1.0,
+        }
+    }
+}
+
+/// Trot phase offsets (FR, FL, RR, RL): diagonal pairs together.
+const PHASE: [f64; 4] = [0.0, 0.5, 0.5, 0.0];
+
+pub struct NaiveTrot {
+    pub params: TrotParams,
+    t: f64,
+    /// Heading drift from the command, integrated from the yaw rate (rad).
+    heading: f64,
+}
+
+impl NaiveTrot {
+    pub fn new(params: TrotParams) -> Self {
+        Self { params, t: 0.0, heading: 0.0 }
+    }
+}
+
+impl Policy for NaiveTrot {
+    fn reset(&mut self) {
+        self.t = 0.0;
+        self.heading = 0.0;
+    }
+
+    fn act(&mut self, s: &State, cmd: &Command) -> [f64; 12] {
+        let p = &self.params;
+        let g = s.gravity;
+        let roll = g[1].atan2(-g[2]);
+        let pitch = (-g[0]).atan2(-g[2]);
+        let yaw_err = s.ang_vel[2] - cmd.yaw_rate + p.heading_gain * self.heading;
+        let stride = cmd.vx * p.duty / p.frequency;
+        let side_step = p.lateral_gain * (s.lin_vel[1] - cmd.vy);
+        let mut q_des = [0.0; 12];
+        let mut stance = [false; 4];
+        for leg in 0..4 {
+            let phase = (p.frequency * self.t + PHASE[leg]).rem_euclid(1.0);
+            let dz = p.pitch_gain * pitch * FRONT[leg] + p.roll_gain * roll * SIDE[leg];
+            let l = stride + SIDE[leg] * p.yaw_gain * yaw_err * p.duty / p.frequency;
+            let touchdown = 0.5 * l + p.velocity_gain * (s.lin_vel[0] - cmd.vx);
+            let z0 = -(p.height + dz);
+            let (x, y, z) = if phase < p.duty {
+                let u = phase / p.duty;
+                stance[leg] = true;
+                (touchdown - l * u, side_step * (1.0 - 2.0 * u), z0)
+            } else {
+                // Cycloid forward, a raised cosine up and down.
+                let u = (phase - p.duty) / (1.0 - p.duty);
+                let w = 2.0 * std::f64::consts::PI * u;
+                (touchdown - l + l * (u - w.sin() / (2.0 * std::f64::consts::PI)), -side_step + 2.0 * side_step * u, z0 + 0.5 * p.lift * (1.0 - w.cos()))
+            };
+            let q = inverse([x, LEG_OFFSET * SIDE[leg] + y, z], SIDE[leg]);
+            q_des[3 * leg..3 * leg + 3].copy_from_slice(&q);
+        }
+        let n = stance.iter().filter(|&&b| b).count().max(1) as f64;
+        let fz = p.weight_share * p.nominal_mass * 9.81 / n;
+        for leg in (0..4).filter(|&l| stance[l]) {
+            let q = [s.q[3 * leg], s.q[3 * leg + 1], s.q[3 * leg + 2]];
+            let j = jacobian(q, SIDE[leg]);
+            // The foot pushes down with fz: tau = J^T (0, 0, -fz), sent as a target offset.
+            for c in 0..3 {
+                q_des[3 * leg + c] += j[2][c] * -fz / p.nominal_kp;
+            }
+        }
+        self.t += CONTROL_DT;
+        self.heading += (s.ang_vel[2] - cmd.yaw_rate) * CONTROL_DT;
+        q_des
+    }
+}

@@ -1,0 +1,356 @@
+//! The terrain sets (`data/go1/terrains.toml`) and a deterministic generator: a terrain
+//! is a function of (set, id, seed). Waves, slopes and noise are heightfields; stairs are
+//! boxes, because a heightfield turns a sharp step into a ramp one cell wide.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::fmt::Write;
+use std::sync::OnceLock;
+
+const TABLE: &str = include_str!("../../../data/go1/terrains.toml");
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TerrainKind {
+    Flat,
+    Wavy,
+    SlopeUp,
+    SlopeDown,
+    StairsUp,
+    StairsDown,
+    Rough,
+}
+
+impl TerrainKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Flat => "flat",
+            Self::Wavy => "wavy",
+            Self::SlopeUp => "slope_up",
+            Self::SlopeDown => "slope_down",
+            Self::StairsUp => "stairs_up",
+            Self::StairsDown => "stairs_down",
+            Self::Rough => "rough",
+        }
+    }
+}
+
+/// Which table: the dynamics-model set (44) or the RL set (58).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TerrainSet {
+    Dynamics,
+    Rl,
+}
+
+impl TerrainSet {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Dynamics => "dynamics",
+            Self::Rl => "rl",
+        }
+    }
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Family {
+    kind: TerrainKind,
+    levels: Vec<f64>,
+    #[serde(default)]
+    wavelengths: Vec<f64>,
+}
+
+/// Course geometry shared by every terrain.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Layout {
+    pub x_min: f64,
+    pub x_max: f64,
+    pub half_width: f64,
+    pub cell: f64,
+    pub run_up: f64,
+    pub tread: f64,
+    pub friction: [f64; 2],
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Table {
+    dynamics: Vec<Family>,
+    rl: Vec<Family>,
+    layout: Layout,
+}
+
+/// One row of a terrain set.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TerrainSpec {
+    pub set: TerrainSet,
+    pub id: u32,
+    pub kind: TerrainKind,
+    pub level: f64,
+    /// Waves only (m).
+    pub wavelength: Option<f64>,
+    /// Rank of the level in its family, 1 = easiest.
+    pub difficulty: u32,
+}
+
+impl TerrainSpec {
+    /// A stable name, e.g. `stairs_up-0.09` or `wavy-0.04x2`.
+    pub fn label(&self) -> String {
+        match self.wavelength {
+            Some(w) => format!("{}-{}x{}", self.kind.name(), self.level, w),
+            None if self.kind == TerrainKind::Flat => format!("flat-{}", self.difficulty),
+            None => format!("{}-{}", self.kind.name(), self.level),
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum TerrainError {
+    #[error("data/go1/terrains.toml: {0}")]
+    Table(String),
+    #[error("terrain {id} is not in the {set} set (it has {len} terrains, ids 0..{len})")]
+    UnknownId { set: &'static str, id: u32, len: usize },
+}
+
+fn table() -> Result<&'static (Vec<TerrainSpec>, Vec<TerrainSpec>, Layout), TerrainError> {
+    static T: OnceLock<Result<(Vec<TerrainSpec>, Vec<TerrainSpec>, Layout), String>> = OnceLock::new();
+    T.get_or_init(|| {
+        let t: Table = toml::from_str(TABLE).map_err(|e| e.to_string())?;
+        let expand = |set: TerrainSet, fams: &[Family]| {
+            let mut out = Vec::new();
+            for f in fams {
+                let waves: Vec<Option<f64>> =
+                    if f.wavelengths.is_empty() { vec![None] } else { f.wavelengths.iter().map(|&w| Some(w)).collect() };
+                for (rank, &level) in f.levels.iter().enumerate() {
+                    for &wavelength in &waves {
+                        let id = out.len() as u32;
+                        out.push(TerrainSpec { set, id, kind: f.kind, level, wavelength, difficulty: rank as u32 + 1 });
+                    }
+                }
+            }
+            out
+        };
+        Ok((expand(TerrainSet::Dynamics, &t.dynamics), expand(TerrainSet::Rl, &t.rl), t.layout))
+    })
+    .as_ref()
+    .map_err(|e| TerrainError::Table(e.clone()))
+}
+
+/// Every terrain of a set, in id order.
+pub fn terrain_set(set: TerrainSet) -> Result<&'static [TerrainSpec], TerrainError> {
+    let (d, r, _) = table()?;
+    Ok(match set {
+        TerrainSet::Dynamics => d,
+        TerrainSet::Rl => r,
+    })
+}
+
+pub fn layout() -> Result<&'static Layout, TerrainError> {
+    Ok(&table()?.2)
+}
+
+pub fn spec(set: TerrainSet, id: u32) -> Result<&'static TerrainSpec, TerrainError> {
+    let all = terrain_set(set)?;
+    all.get(id as usize).ok_or(TerrainError::UnknownId { set: set.name(), id, len: all.len() })
+}
+
+/// A heightfield over the course: `rows x cols` heights (m), row-major, y-major rows.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Heightfield {
+    pub rows: usize,
+    pub cols: usize,
+    pub x0: f64,
+    pub y0: f64,
+    pub cell: f64,
+    pub heights: Vec<f64>,
+}
+
+impl Heightfield {
+    fn at(&self, x: f64, y: f64) -> f64 {
+        let fx = ((x - self.x0) / self.cell).clamp(0.0, (self.cols - 1) as f64);
+        let fy = ((y - self.y0) / self.cell).clamp(0.0, (self.rows - 1) as f64);
+        let (c, r) = ((fx.floor() as usize).min(self.cols - 2), (fy.floor() as usize).min(self.rows - 2));
+        let (tx, ty) = (fx - c as f64, fy - r as f64);
+        let h = |r: usize, c: usize| self.heights[r * self.cols + c];
+        (1.0 - ty) * ((1.0 - tx) * h(r, c) + tx * h(r, c + 1)) + ty * ((1.0 - tx) * h(r + 1, c) + tx * h(r + 1, c + 1))
+    }
+}
+
+/// An axis-aligned box: centre and half sizes (m).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Block {
+    pub center: [f64; 3],
+    pub half: [f64; 3],
+}
+
+/// A generated terrain.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Terrain {
+    pub spec: TerrainSpec,
+    pub seed: u64,
+    /// Sliding friction of every terrain surface.
+    pub friction: f64,
+    pub heightfield: Option<Heightfield>,
+    pub blocks: Vec<Block>,
+}
+
+fn smoothstep(a: f64, b: f64, x: f64) -> f64 {
+    let t = ((x - a) / (b - a)).clamp(0.0, 1.0);
+    t * t * (3.0 - 2.0 * t)
+}
+
+impl Terrain {
+    pub fn generate(set: TerrainSet, id: u32, seed: u64) -> Result<Terrain, TerrainError> {
+        let spec = spec(set, id)?.clone();
+        let lay = layout()?;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ ((id as u64) << 32) ^ ((set as u64) << 60));
+        let friction = rng.random_range(lay.friction[0]..=lay.friction[1]);
+        let cols = ((lay.x_max - lay.x_min) / lay.cell).round() as usize + 1;
+        let rows = (2.0 * lay.half_width / lay.cell).round() as usize + 1;
+        let grid = |f: &mut dyn FnMut(f64, f64) -> f64| {
+            let mut heights = Vec::with_capacity(rows * cols);
+            for r in 0..rows {
+                for c in 0..cols {
+                    let (x, y) = (lay.x_min + c as f64 * lay.cell, -lay.half_width + r as f64 * lay.cell);
+                    heights.push(f(x, y));
+                }
+            }
+            Some(Heightfield { rows, cols, x0: lay.x_min, y0: -lay.half_width, cell: lay.cell, heights })
+        };
+        // Waves and noise fade in over the first metre so the robot starts level.
+        let fade = |x: f64, y: f64| smoothstep(0.5, 1.0, (x * x + y * y).sqrt());
+        let ramp = |x: f64| (x - lay.run_up).max(0.0);
+        let level = spec.level;
+        let (heightfield, blocks) = match spec.kind {
+            TerrainKind::Flat => (None, vec![]),
+            TerrainKind::Wavy => {
+                let w = spec.wavelength.unwrap_or(1.0);
+                let k = 2.0 * std::f64::consts::PI / w;
+                (grid(&mut |x, y| fade(x, y) * 0.5 * level * ((k * x).sin() + (k * y).sin())), vec![])
+            }
+            TerrainKind::SlopeUp => (grid(&mut |x, _| level * ramp(x)), vec![]),
+            TerrainKind::SlopeDown => (grid(&mut |x, _| -level * ramp(x)), vec![]),
+            TerrainKind::Rough => {
+                // Uniform noise on a grid twice as coarse, interpolated (as legged_gym's).
+                let coarse = Heightfield {
+                    rows: rows / 2 + 2,
+                    cols: cols / 2 + 2,
+                    x0: lay.x_min,
+                    y0: -lay.half_width,
+                    cell: 2.0 * lay.cell,
+                    heights: (0..(rows / 2 + 2) * (cols / 2 + 2)).map(|_| rng.random_range(-level..=level)).collect(),
+                };
+                (grid(&mut |x, y| fade(x, y) * coarse.at(x, y)), vec![])
+            }
+            TerrainKind::StairsUp | TerrainKind::StairsDown => (None, stairs(&spec, lay)),
+        };
+        Ok(Terrain { spec, seed, friction, heightfield, blocks })
+    }
+
+    /// Ground height under (x, y): the highest surface there.
+    pub fn height_at(&self, x: f64, y: f64) -> f64 {
+        let mut h = match &self.heightfield {
+            Some(hf) => hf.at(x, y),
+            None => 0.0,
+        };
+        for b in &self.blocks {
+            if (x - b.center[0]).abs() <= b.half[0] && (y - b.center[1]).abs() <= b.half[1] {
+                h = h.max(b.center[2] + b.half[2]);
+            }
+        }
+        h
+    }
+
+    /// MJCF for the scene builder: (assets, world geoms). Every surface has class
+    /// `terrain` and this terrain's friction; a plane under the course catches a robot
+    /// that walks off it.
+    pub fn mjcf(&self) -> (String, String) {
+        let (mut assets, mut geoms) = (String::new(), String::new());
+        let fr = format!("{:.4} 0.005 0.0001", self.friction);
+        let mut floor = 0.0f64;
+        if let Some(hf) = &self.heightfield {
+            let lo = hf.heights.iter().cloned().fold(f64::INFINITY, f64::min);
+            let hi = hf.heights.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+            let span = (hi - lo).max(1e-4);
+            let _ = write!(assets, r#"<hfield name="terrain" nrow="{}" ncol="{}" size="{} {} {} 0.1" elevation=""#, hf.rows, hf.cols,
+                0.5 * (hf.cols - 1) as f64 * hf.cell, 0.5 * (hf.rows - 1) as f64 * hf.cell, span);
+            for (i, h) in hf.heights.iter().enumerate() {
+                let _ = write!(assets, "{}{:.4}", if i == 0 { "" } else { " " }, (h - lo) / span);
+            }
+            assets.push_str(r#""/>"#);
+            let cx = hf.x0 + 0.5 * (hf.cols - 1) as f64 * hf.cell;
+            let cy = hf.y0 + 0.5 * (hf.rows - 1) as f64 * hf.cell;
+            let _ = write!(geoms, r#"<geom name="terrain" class="terrain" type="hfield" hfield="terrain" pos="{cx} {cy} {lo}" friction="{fr}"/>"#);
+            floor = lo;
+        }
+        for (i, b) in self.blocks.iter().enumerate() {
+            let _ = write!(
+                geoms,
+                r#"<geom name="step{i}" class="terrain" type="box" pos="{} {} {}" size="{} {} {}" friction="{fr}"/>"#,
+                b.center[0], b.center[1], b.center[2], b.half[0], b.half[1], b.half[2]
+            );
+        }
+        let _ = write!(geoms, r#"<geom name="floor" class="terrain" type="plane" size="60 60 0.1" pos="0 0 {floor}" friction="{fr}"/>"#);
+        (assets, geoms)
+    }
+}
+
+/// A flight of steps along +x from the run-up to the course end: up from the ground, or
+/// down from a platform the robot starts on.
+fn stairs(spec: &TerrainSpec, lay: &Layout) -> Vec<Block> {
+    let n = ((lay.x_max - lay.run_up) / lay.tread).floor() as usize;
+    let rise = spec.level;
+    let up = spec.kind == TerrainKind::StairsUp;
+    let hw = lay.half_width;
+    let block = |x0: f64, x1: f64, top: f64| Block { center: [0.5 * (x0 + x1), 0.0, 0.5 * top], half: [0.5 * (x1 - x0), hw, 0.5 * top] };
+    let mut out = Vec::with_capacity(n + 1);
+    if !up {
+        out.push(block(lay.x_min, lay.run_up, n as f64 * rise));
+    }
+    for k in 0..n {
+        let top = if up { (k + 1) as f64 * rise } else { (n - k - 1) as f64 * rise };
+        if top > 0.0 {
+            let x0 = lay.run_up + k as f64 * lay.tread;
+            out.push(block(x0, x0 + lay.tread, top));
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_sets_have_the_papers_sizes() {
+        assert_eq!(terrain_set(TerrainSet::Dynamics).unwrap().len(), 44);
+        assert_eq!(terrain_set(TerrainSet::Rl).unwrap().len(), 58);
+        let steepest = terrain_set(TerrainSet::Rl).unwrap().iter().filter(|s| s.kind == TerrainKind::StairsUp).map(|s| s.level).fold(0.0, f64::max);
+        assert_eq!(steepest, 0.27);
+        assert!(matches!(spec(TerrainSet::Dynamics, 44), Err(TerrainError::UnknownId { .. })));
+    }
+
+    #[test]
+    fn terrains_are_deterministic_and_seeded() {
+        for id in 0..44 {
+            let a = Terrain::generate(TerrainSet::Dynamics, id, 5).unwrap();
+            assert_eq!(a, Terrain::generate(TerrainSet::Dynamics, id, 5).unwrap());
+        }
+        let rough = |s| Terrain::generate(TerrainSet::Dynamics, 43, s).unwrap();
+        assert_ne!(rough(1).heightfield, rough(2).heightfield);
+    }
+
+    #[test]
+    fn stairs_rise_by_their_level_at_each_tread() {
+        let id = terrain_set(TerrainSet::Dynamics).unwrap().iter().find(|s| s.label() == "stairs_up-0.09").unwrap().id;
+        let t = Terrain::generate(TerrainSet::Dynamics, id, 0).unwrap();
+        assert_eq!(t.height_at(0.0, 0.0), 0.0);
+        assert!((t.height_at(1.0 + 0.31 * 2.5, 0.3) - 0.27).abs() < 1e-9);
+        let down = Terrain::generate(TerrainSet::Dynamics, id + 6, 0).unwrap();
+        assert_eq!(down.spec.kind, TerrainKind::StairsDown);
+        assert!(down.height_at(0.0, 0.0) > down.height_at(5.0, 0.0));
+    }
+}

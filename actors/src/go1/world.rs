@@ -1,0 +1,163 @@
+//! One simulated Go1 on one terrain with one robot's properties: MuJoCo physics at the
+//! model's timestep, the PD controller at every physics step, control at 50 Hz.
+
+use super::kinematics::HOME_LEG;
+use super::pd::Pd;
+use super::properties::RobotProperties;
+use super::scene::{scene_xml, SceneError};
+use super::terrain::Terrain;
+use mujoco_rs::prelude::{MjData, MjModel};
+use std::sync::Arc;
+
+/// Control period (s): 50 Hz.
+pub const CONTROL_DT: f64 = 0.02;
+/// State size: q 12, qdot 12, projected gravity 3, base linear and angular velocity 3 + 3.
+pub const STATE_DIM: usize = 33;
+
+#[derive(Debug, thiserror::Error)]
+pub enum WorldError {
+    #[error(transparent)]
+    Scene(#[from] SceneError),
+    #[error("MuJoCo could not compile the scene: {0}")]
+    Compile(String),
+    #[error("the model's timestep {0} s does not divide the 0.02 s control period")]
+    Timestep(f64),
+    #[error("the scene has no home keyframe")]
+    Keyframe,
+}
+
+/// What the robot senses, in the trunk frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct State {
+    pub q: [f64; 12],
+    pub qd: [f64; 12],
+    /// Unit gravity direction in the trunk frame ((0, 0, -1) when level).
+    pub gravity: [f64; 3],
+    pub lin_vel: [f64; 3],
+    pub ang_vel: [f64; 3],
+}
+
+impl State {
+    /// The 33 numbers of a sample, in the paper's order.
+    pub fn write(&self, out: &mut Vec<f32>) {
+        for v in self.q.iter().chain(&self.qd).chain(&self.gravity).chain(&self.lin_vel).chain(&self.ang_vel) {
+            out.push(*v as f32);
+        }
+    }
+}
+
+/// Rotates world vector `v` into the frame of unit quaternion `q` (w, x, y, z).
+pub fn to_body(q: [f64; 4], v: [f64; 3]) -> [f64; 3] {
+    let [w, x, y, z] = q;
+    // R^T v, R from the quaternion.
+    let r = [
+        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - z * w), 2.0 * (x * z + y * w)],
+        [2.0 * (x * y + z * w), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - x * w)],
+        [2.0 * (x * z - y * w), 2.0 * (y * z + x * w), 1.0 - 2.0 * (x * x + y * y)],
+    ];
+    [0, 1, 2].map(|c| r[0][c] * v[0] + r[1][c] * v[1] + r[2][c] * v[2])
+}
+
+pub struct World {
+    pub data: MjData<Arc<MjModel>>,
+    pub pd: Pd,
+    pub terrain: Terrain,
+    pub props: RobotProperties,
+    substeps: usize,
+}
+
+impl World {
+    pub fn new(terrain: Terrain, props: RobotProperties) -> Result<World, WorldError> {
+        let xml = scene_xml(&terrain, &props)?;
+        let model = Arc::new(MjModel::from_xml_string(&xml).map_err(|e| WorldError::Compile(e.to_string()))?);
+        let dt = model.opt().timestep;
+        let substeps = (CONTROL_DT / dt).round() as usize;
+        if substeps == 0 || ((substeps as f64) * dt - CONTROL_DT).abs() > 1e-9 {
+            return Err(WorldError::Timestep(dt));
+        }
+        let delay_steps = (props.action_delay_s / dt).round() as usize;
+        let pd = Pd::new(props.kp, props.kd, props.torque_limit, delay_steps, home_pose());
+        let mut w = World { data: MjData::new(model), pd, terrain, props, substeps };
+        w.reset()?;
+        Ok(w)
+    }
+
+    /// Back to the home keyframe at the start of the course, targets at the home pose.
+    pub fn reset(&mut self) -> Result<(), WorldError> {
+        self.data.reset_keyframe(0).map_err(|_| WorldError::Keyframe)?;
+        self.pd.reset(home_pose());
+        self.data.forward();
+        Ok(())
+    }
+
+    pub fn physics_dt(&self) -> f64 {
+        self.data.model().opt().timestep
+    }
+
+    pub fn substeps(&self) -> usize {
+        self.substeps
+    }
+
+    /// One control step: `q_des` goes to the PD controller (through its delay), which
+    /// sets the joint torques at each of the physics steps.
+    pub fn step(&mut self, q_des: &[f64; 12]) {
+        for _ in 0..self.substeps {
+            self.physics_step(q_des);
+        }
+    }
+
+    fn physics_step(&mut self, q_des: &[f64; 12]) {
+        let (q, qd) = self.joints();
+        let tau = self.pd.torque(q_des, &q, &qd);
+        self.data.ctrl_mut().copy_from_slice(&tau);
+        self.data.step();
+    }
+
+    fn joints(&self) -> ([f64; 12], [f64; 12]) {
+        let (mut q, mut qd) = ([0.0; 12], [0.0; 12]);
+        q.copy_from_slice(&self.data.qpos()[7..19]);
+        qd.copy_from_slice(&self.data.qvel()[6..18]);
+        (q, qd)
+    }
+
+    pub fn state(&self) -> State {
+        let (q, qd) = self.joints();
+        let qp = self.data.qpos();
+        let qv = self.data.qvel();
+        let quat = [qp[3], qp[4], qp[5], qp[6]];
+        State {
+            q,
+            qd,
+            gravity: to_body(quat, [0.0, 0.0, -1.0]),
+            // The free joint's linear velocity is in the world frame, its angular one in the body's.
+            lin_vel: to_body(quat, [qv[0], qv[1], qv[2]]),
+            ang_vel: [qv[3], qv[4], qv[5]],
+        }
+    }
+
+    /// Trunk position in the world.
+    pub fn base_position(&self) -> [f64; 3] {
+        let qp = self.data.qpos();
+        [qp[0], qp[1], qp[2]]
+    }
+
+    /// Trunk height over the ground under it.
+    pub fn clearance(&self) -> f64 {
+        let [x, y, z] = self.base_position();
+        z - self.terrain.height_at(x, y)
+    }
+
+    /// Fallen: tilted past 60 degrees, or the trunk within 12 cm of the ground.
+    pub fn fallen(&self) -> bool {
+        self.state().gravity[2] > -0.5 || self.clearance() < 0.12
+    }
+}
+
+/// The home pose of all four legs.
+pub fn home_pose() -> [f64; 12] {
+    let mut q = [0.0; 12];
+    for leg in 0..4 {
+        q[3 * leg..3 * leg + 3].copy_from_slice(&HOME_LEG);
+    }
+    q
+}

@@ -1,0 +1,75 @@
+//! The Go1 world: our MJCF against the robot's facts, standing under PD, the naive
+//! policy walking, and each robot property changing the dynamics the expected way.
+
+use dmcm_actors::go1::rollout::rollout;
+use dmcm_actors::go1::world::home_pose;
+use dmcm_actors::go1::{Command, NaiveTrot, RobotProperties, Terrain, TerrainKind, TerrainSet, TrotParams, World};
+
+fn flat() -> Terrain {
+    Terrain::generate(TerrainSet::Dynamics, 0, 0).unwrap()
+}
+
+fn terrain(label: &str) -> Terrain {
+    let id = dmcm_actors::go1::terrain::terrain_set(TerrainSet::Dynamics).unwrap().iter().find(|s| s.label() == label).unwrap().id;
+    Terrain::generate(TerrainSet::Dynamics, id, 0).unwrap()
+}
+
+/// Trunk heights over `seconds` of holding the home pose.
+fn stand(props: RobotProperties, seconds: f64) -> (World, Vec<f64>) {
+    let mut w = World::new(flat(), props).unwrap();
+    let mut heights = vec![];
+    for _ in 0..(seconds / 0.02) as usize {
+        w.step(&home_pose());
+        heights.push(w.base_position()[2]);
+    }
+    (w, heights)
+}
+
+#[test]
+fn the_mjcf_matches_the_robots_facts() {
+    let w = World::new(flat(), RobotProperties::default()).unwrap();
+    let m = w.data.model();
+    let total: f64 = m.body_mass().iter().sum();
+    assert!((total - 12.743).abs() < 1e-3, "total mass {total}");
+    assert_eq!((m.ffi().nq, m.ffi().nv, m.ffi().nu), (19, 18, 12));
+    // Thigh and shank: the calf body sits 0.213 below the thigh, the foot 0.213 below the knee.
+    let calf = m.body("FR_calf").unwrap().id;
+    assert!((m.body_pos()[calf][2] + 0.213).abs() < 1e-9);
+    let foot = m.site("FR").unwrap().id;
+    assert!((m.site_pos()[foot][2] + 0.213).abs() < 1e-9);
+    assert!((w.physics_dt() - 0.005).abs() < 1e-12 && w.substeps() == 4);
+}
+
+#[test]
+fn it_stands_under_pd_at_the_home_pose() {
+    let (w, h) = stand(RobotProperties::default(), 10.0);
+    let settled = &h[50..];
+    let (lo, hi) = settled.iter().fold((f64::MAX, f64::MIN), |(a, b), &x| (a.min(x), b.max(x)));
+    assert!(hi - lo < 0.02, "trunk height varied {:.4} m over 9 s ({lo:.3}..{hi:.3})", hi - lo);
+    assert!(lo > 0.15 && !w.fallen(), "trunk at {lo:.3} m");
+}
+
+fn walk(t: Terrain, seconds: f64) -> dmcm_actors::go1::rollout::RolloutStats {
+    let mut w = World::new(t, RobotProperties::default()).unwrap();
+    let mut p = NaiveTrot::new(TrotParams::default());
+    let cmd = Command { vx: 0.5, ..Default::default() };
+    let s = rollout(&mut w, &mut p, &cmd, (seconds / 0.02) as u64, false).unwrap().1;
+    eprintln!("{} over {seconds} s: {s:?}", w.terrain.spec.label());
+    s
+}
+
+#[test]
+fn the_naive_policy_walks_on_flat_ground() {
+    let s = walk(flat(), 40.0);
+    assert_eq!(s.falls, 0, "{s:?}");
+    assert!(s.distance_m >= 4.0, "{s:?}");
+}
+
+#[test]
+fn the_naive_policy_walks_on_waves() {
+    let t = terrain("wavy-0.04x2");
+    assert_eq!(t.spec.kind, TerrainKind::Wavy);
+    let s = walk(t, 40.0);
+    assert_eq!(s.falls, 0, "{s:?}");
+    assert!(s.distance_m >= 1.0, "{s:?}");
+}
