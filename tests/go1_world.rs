@@ -73,3 +73,61 @@ fn the_naive_policy_walks_on_waves() {
     assert_eq!(s.falls, 0, "{s:?}");
     assert!(s.distance_m >= 1.0, "{s:?}");
 }
+
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len() as f64
+}
+
+#[test]
+fn a_heavier_payload_gives_a_lower_trunk() {
+    let (_, light) = stand(RobotProperties::default(), 3.0);
+    let (_, heavy) = stand(RobotProperties { payload_kg: 4.0, ..Default::default() }, 3.0);
+    let (a, b) = (mean(&light[100..]), mean(&heavy[100..]));
+    assert!(b < a - 0.005, "trunk at {a:.4} m with no payload, {b:.4} m with 4 kg");
+}
+
+/// Mean |q_des - q| over the last two seconds of standing.
+fn tracking_error(props: RobotProperties) -> f64 {
+    let mut w = World::new(flat(), props).unwrap();
+    let mut err = vec![];
+    for k in 0..150 {
+        w.step(&home_pose());
+        if k >= 50 {
+            let s = w.state();
+            err.push(s.q.iter().zip(home_pose()).map(|(q, d)| (q - d).abs()).sum::<f64>() / 12.0);
+        }
+    }
+    mean(&err)
+}
+
+#[test]
+fn a_lower_kp_gives_a_larger_tracking_error() {
+    let soft = tracking_error(RobotProperties { kp: 15.5, ..Default::default() });
+    let stiff = tracking_error(RobotProperties { kp: 24.5, ..Default::default() });
+    assert!(soft > stiff * 1.2, "tracking error {soft:.4} rad at Kp 15.5, {stiff:.4} rad at Kp 24.5");
+}
+
+#[test]
+fn an_action_delay_shifts_the_applied_target() {
+    // 10 ms at the 5 ms physics step: the PD controller sees each target 2 steps late.
+    let mut w = World::new(flat(), RobotProperties { action_delay_s: 0.01, ..Default::default() }).unwrap();
+    assert_eq!(w.pd.delay_steps(), 2);
+    let home = home_pose();
+    let mut bent = home;
+    bent[2] = -2.0;
+    let applied: Vec<f64> = (0..4).map(|_| w.pd.applied(&bent)[2]).collect();
+    assert_eq!(applied, vec![home[2], home[2], -2.0, -2.0]);
+    let none = World::new(flat(), RobotProperties::default()).unwrap();
+    assert_eq!(none.pd.delay_steps(), 0);
+}
+
+#[test]
+fn a_lower_torque_limit_clips_the_torques() {
+    let limit = 3.0;
+    let (w, weak) = stand(RobotProperties { torque_limit: limit, ..Default::default() }, 2.0);
+    let peak = w.data.ctrl().iter().fold(0.0f64, |m, t| m.max(t.abs()));
+    assert!(peak <= limit + 1e-9, "torque {peak} over the limit {limit}");
+    let (_, strong) = stand(RobotProperties::default(), 2.0);
+    // The knees need about 5 N m to hold the trunk: at 3 N m they give way.
+    assert!(weak.last().unwrap() < &(strong.last().unwrap() - 0.02), "{:?} vs {:?}", weak.last(), strong.last());
+}
