@@ -10,5 +10,6 @@ pub mod task_stats;
 
 mod rng;
 
+pub mod collector;
 pub mod go1;
 pub mod meta;

@@ -3,7 +3,7 @@
 
 use crate::registry::ActorKind;
 use dmcm_actors::{
-    load_source::LoadSourceConfig, meta_learner::MetaLearnerConfig, sine_source::SineSourceConfig, task_stats::TaskStatsConfig,
+    collector::CollectorConfig, load_source::LoadSourceConfig, meta_learner::MetaLearnerConfig, sine_source::SineSourceConfig, task_stats::TaskStatsConfig,
 };
 use dmcm_common::actor::{InputSpec, Supervision, Wiring};
 use dmcm_common::topics;
@@ -45,6 +45,7 @@ struct ActorEntry {
     load_source: Option<LoadSourceConfig>,
     task_stats: Option<TaskStatsConfig>,
     meta_learner: Option<MetaLearnerConfig>,
+    collector: Option<CollectorConfig>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -114,6 +115,9 @@ impl Topology {
             }
             if let Some(c) = &entry.meta_learner {
                 present.push(ActorKind::MetaLearner(Box::new(c.clone())));
+            }
+            if let Some(c) = &entry.collector {
+                present.push(ActorKind::Collector(Box::new(c.clone())));
             }
             if present.len() != 1 {
                 let all = ActorKind::NAMES.join(", ");

@@ -5,6 +5,7 @@
 pub mod bench;
 pub mod doctor;
 pub mod file;
+pub mod go1_cli;
 pub mod registry;
 pub mod runner;
 pub mod sine;

@@ -152,6 +152,19 @@ enum Command {
         #[command(subcommand)]
         experiment: dmcm::sine::Experiment,
     },
+    /// Run a collection topology in this process and write its tasks to an MCAP dataset.
+    Collect {
+        topology: PathBuf,
+        #[arg(long, default_value = "out/dataset.mcap")]
+        out: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Terrains of the Go1 world.
+    Terrain {
+        #[command(subcommand)]
+        what: TerrainCommand,
+    },
     /// Benchmarks.
     Bench {
         #[command(subcommand)]
@@ -160,7 +173,45 @@ enum Command {
 }
 
 #[derive(Subcommand)]
+enum TerrainCommand {
+    /// Write a top view of one terrain as a PNG height map.
+    Preview {
+        id: u32,
+        /// dynamics (44 terrains) or rl (58).
+        #[arg(long, default_value = "dynamics", value_parser = parse_set)]
+        set: dmcm_actors::go1::TerrainSet,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// List a terrain set.
+    List {
+        #[arg(long, default_value = "dynamics", value_parser = parse_set)]
+        set: dmcm_actors::go1::TerrainSet,
+    },
+}
+
+fn parse_set(s: &str) -> Result<dmcm_actors::go1::TerrainSet, String> {
+    match s {
+        "dynamics" => Ok(dmcm_actors::go1::TerrainSet::Dynamics),
+        "rl" => Ok(dmcm_actors::go1::TerrainSet::Rl),
+        _ => Err(format!("`{s}` is not a terrain set (dynamics, rl)")),
+    }
+}
+
+#[derive(Subcommand)]
 enum BenchCommand {
+    /// Collector control steps per second per thread vs a bare MuJoCo loop (same model,
+    /// same substeps, the same PD targets), for 1 and 2 threads.
+    Sim {
+        #[arg(long, default_value_t = 2000)]
+        steps: u64,
+        #[arg(long, default_value_t = 5)]
+        reps: usize,
+        #[arg(long)]
+        json: bool,
+    },
     /// Task-message throughput: in-process, our zenoh path, raw zenoh.
     Bus {
         #[arg(long, default_value_t = 2000)]
@@ -307,7 +358,9 @@ async fn main() -> Result<()> {
         }
         Command::Inspect { file, json } => {
             let channels = bus::inspect(&file).with_context(|| format!("inspecting {}", file.display()))?;
-            let value = serde_json::json!({ "file": file, "channels": channels });
+            let tasks = bus::read_tasks(&file).with_context(|| format!("reading tasks of {}", file.display()))?;
+            let per_factor = bus::tasks_per_factor(tasks.iter().map(|(_, t)| t));
+            let value = serde_json::json!({ "file": file, "channels": channels, "tasks": tasks.len(), "tasks_per_factor": per_factor });
             print(json, &value, || {
                 let mut s =
                     format!("{:<56} {:<22} {:>9} {:>14} {:>10}\n", "channel", "schema", "messages", "bytes", "seconds");
@@ -315,6 +368,10 @@ async fn main() -> Result<()> {
                     let secs = (c.last_ns.saturating_sub(c.first_ns)) as f64 / 1e9;
                     s +=
                         &format!("{:<56} {:<22} {:>9} {:>14} {:>10.3}\n", c.topic, c.schema, c.messages, c.bytes, secs);
+                }
+                for (factor, values) in &per_factor {
+                    s += &format!("tasks per {factor}: {} values, {} to {} tasks each\n", values.len(),
+                        values.values().min().unwrap_or(&0), values.values().max().unwrap_or(&0));
                 }
                 s
             })
@@ -372,6 +429,54 @@ async fn main() -> Result<()> {
                     "zenoh tcp loopback (raw)", b.zenoh_raw.mb_per_s, b.zenoh_raw.messages_per_s,
                     100.0 * b.zenoh_vs_raw
                 )
+            })
+        }
+        Command::Collect { topology, out, json } => {
+            let topology = Topology::load(&topology)?;
+            if let Some(dir) = out.parent() {
+                std::fs::create_dir_all(dir)?;
+            }
+            let recorder = Recorder::create(&out)?;
+            let bus: SharedBus = Arc::new(Recorded::new(Arc::new(InProcessBus::new()), recorder.tap()));
+            runner::stop_on_ctrl_c(bus.clone(), topology.run.clone());
+            let pb = spinner(&format!("collecting {}", topology.run));
+            let report = run_in_process(&topology, bus.clone()).await;
+            pb.finish_and_clear();
+            drop(bus);
+            recorder.finish()?;
+            let report = report?;
+            let summary = dmcm::go1_cli::summarize_dataset(&out)?;
+            let value = serde_json::json!({ "dataset": out, "run": report, "summary": summary });
+            print(json, &value, || format!("{}{}: {}", report_text(&report), out.display(), dmcm::go1_cli::dataset_text(&summary)))
+        }
+        Command::Terrain { what: TerrainCommand::Preview { id, set, seed, out } } => {
+            let out = out.unwrap_or_else(|| PathBuf::from(format!("out/terrain-{}-{id:02}.png", set.name())));
+            if let Some(dir) = out.parent() {
+                std::fs::create_dir_all(dir)?;
+            }
+            let t = dmcm::go1_cli::terrain_preview(set, id, seed, &out)?;
+            println!("{} terrain {id} ({}, friction {:.2}): {}", set.name(), t.spec.label(), t.friction, out.display());
+            Ok(())
+        }
+        Command::Terrain { what: TerrainCommand::List { set } } => {
+            for s in dmcm_actors::go1::terrain::terrain_set(set)? {
+                println!("{:>3}  {:<12} level {:<6} difficulty {}  {}", s.id, s.kind.name(), s.level, s.difficulty, s.label());
+            }
+            Ok(())
+        }
+        Command::Bench { what: BenchCommand::Sim { steps, reps, json } } => {
+            let pb = spinner("bench sim");
+            let b = tokio::task::spawn_blocking(move || dmcm::go1_cli::bench_sim(&[1, 2], steps, reps.max(1))).await??;
+            pb.finish_and_clear();
+            print(json, &b, || {
+                let mut s = format!(
+                    "{} at {} s physics, {} substeps, {} control steps x {} reps (medians, per thread)\n{:<8} {:>18} {:>14} {:>8}\n",
+                    b.terrain, b.physics_dt, b.substeps, b.control_steps, b.reps, "threads", "collector steps/s", "bare steps/s", "ratio"
+                );
+                for r in &b.rates {
+                    s += &format!("{:<8} {:>18.0} {:>14.0} {:>7.1} %\n", r.threads, r.collector_steps_per_s, r.bare_steps_per_s, 100.0 * r.ratio);
+                }
+                s
             })
         }
         Command::Bench { what: BenchCommand::BusSink { listen, messages, raw } } => {

@@ -1,5 +1,6 @@
 //! Every actor kind a topology can name, and how to run it.
 
+use dmcm_actors::collector::{Collector, CollectorConfig};
 use dmcm_actors::load_source::{LoadSource, LoadSourceConfig};
 use dmcm_actors::meta_learner::{MetaLearner, MetaLearnerConfig};
 use dmcm_actors::sine_source::{SineSource, SineSourceConfig};
@@ -14,10 +15,11 @@ pub enum ActorKind {
     LoadSource(LoadSourceConfig),
     TaskStats(TaskStatsConfig),
     MetaLearner(Box<MetaLearnerConfig>),
+    Collector(Box<CollectorConfig>),
 }
 
 impl ActorKind {
-    pub const NAMES: &'static [&'static str] = &[SineSource::KIND, LoadSource::KIND, TaskStats::KIND, MetaLearner::KIND];
+    pub const NAMES: &'static [&'static str] = &[SineSource::KIND, LoadSource::KIND, TaskStats::KIND, MetaLearner::KIND, Collector::KIND];
 
     pub fn name(&self) -> &'static str {
         match self {
@@ -25,6 +27,7 @@ impl ActorKind {
             ActorKind::LoadSource(_) => LoadSource::KIND,
             ActorKind::TaskStats(_) => TaskStats::KIND,
             ActorKind::MetaLearner(_) => MetaLearner::KIND,
+            ActorKind::Collector(_) => Collector::KIND,
         }
     }
 
@@ -34,6 +37,7 @@ impl ActorKind {
             ActorKind::LoadSource(c) => LoadSource::outputs(c),
             ActorKind::TaskStats(c) => TaskStats::outputs(c),
             ActorKind::MetaLearner(c) => MetaLearner::outputs(c),
+            ActorKind::Collector(c) => Collector::outputs(c),
         }
     }
 
@@ -44,6 +48,7 @@ impl ActorKind {
             ActorKind::LoadSource(c) => run_supervised::<LoadSource>(c.clone(), wiring, bus).await,
             ActorKind::TaskStats(c) => run_supervised::<TaskStats>(c.clone(), wiring, bus).await,
             ActorKind::MetaLearner(c) => run_supervised::<MetaLearner>((**c).clone(), wiring, bus).await,
+            ActorKind::Collector(c) => run_supervised::<Collector>((**c).clone(), wiring, bus).await,
         }
     }
 }

@@ -5,21 +5,10 @@
 
 use super::policy::{Command, Policy};
 use super::world::{World, STATE_DIM};
-use serde::{Deserialize, Serialize};
+pub use dmcm_common::schema::RolloutStats;
+use std::time::Instant;
 
 pub const INPUT_DIM: usize = STATE_DIM + 12;
-
-/// What happened in a rollout.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct RolloutStats {
-    pub control_steps: u64,
-    pub samples: u64,
-    pub falls: u64,
-    /// Forward progress (+x) summed over the episodes (m).
-    pub distance_m: f64,
-    /// Longest forward progress of one episode (m).
-    pub best_episode_m: f64,
-}
 
 /// Samples of one rollout, row-major.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -39,6 +28,7 @@ impl Samples {
 
 /// Runs `steps` control steps from a reset and returns the samples and statistics.
 pub fn rollout(world: &mut World, policy: &mut dyn Policy, command: &Command, steps: u64, record: bool) -> Result<(Samples, RolloutStats), super::WorldError> {
+    let clock = Instant::now();
     world.reset()?;
     policy.reset();
     let mut stats = RolloutStats { control_steps: steps, ..Default::default() };
@@ -76,5 +66,6 @@ pub fn rollout(world: &mut World, policy: &mut dyn Policy, command: &Command, st
         state = next;
     }
     finish(world.base_position()[0], &mut stats, start_x);
+    stats.sim_wall_s = clock.elapsed().as_secs_f64();
     Ok((out, stats))
 }

@@ -5,12 +5,14 @@
 //! both; [`Recorded`] wraps any bus and writes every published message to MCAP;
 //! [`replay`] feeds an MCAP file back through any bus.
 
+mod dataset;
 mod in_process;
 mod record;
 mod replay;
 mod zenoh_bus;
 mod zenoh_config;
 
+pub use dataset::{read_tasks, tasks_per_factor, DatasetError};
 pub use in_process::InProcessBus;
 pub use record::{inspect, ChannelStats, McapError, Recorded, Recorder, RecorderStats, Tap};
 pub use replay::{replay, Pace, ReplayStats};

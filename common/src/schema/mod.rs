@@ -13,7 +13,7 @@ pub use checkpoint::ModelCheckpoint;
 pub use control::{ActorResult, Control};
 pub use factors::FactorLabels;
 pub use metrics::Metrics;
-pub use task::Task;
+pub use task::{RolloutStats, Task};
 
 use serde::{de::DeserializeOwned, Serialize};
 

@@ -13,6 +13,24 @@ pub struct Task {
     pub inputs: F32Array,
     /// `[samples, target_dim]`
     pub targets: F32Array,
+    /// How the rollout behind a collected task went (none for generated tasks).
+    #[serde(default)]
+    pub rollout: Option<RolloutStats>,
+}
+
+/// What happened in a simulated rollout.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct RolloutStats {
+    pub control_steps: u64,
+    /// Transitions kept (a fall's reset is not one).
+    pub samples: u64,
+    pub falls: u64,
+    /// Forward progress (+x) summed over the episodes (m).
+    pub distance_m: f64,
+    /// Longest forward progress of one episode (m).
+    pub best_episode_m: f64,
+    /// Wall time of the simulation (s).
+    pub sim_wall_s: f64,
 }
 
 impl Message for Task {

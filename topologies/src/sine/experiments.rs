@@ -146,12 +146,19 @@ struct ZeroShot {
 /// Self-adapted and zero-shot losses on `tasks` fixed targets, with test-time rounds that
 /// continue from the previous round (`reset` false) or reset each context before its turn.
 fn zero_shot_eval(l: &mut Learner, family: SineFamily, groups: &[Vec<usize>], tasks: usize, reset: bool) -> Result<ZeroShot> {
+    let rounds = l.cfg.eval_rounds;
+    zero_shot_eval_rounds(l, family, groups, tasks, reset, rounds)
+}
+
+/// `zero_shot_eval` with `rounds` test-time rounds instead of the config's S_adapt.
+fn zero_shot_eval_rounds(l: &mut Learner, family: SineFamily, groups: &[Vec<usize>], tasks: usize, reset: bool, rounds: usize) -> Result<ZeroShot> {
     let target = eval_set(family, 10, tasks, EVAL_SEED, None)?;
     let sources = zero_shot_sources(&target, groups, 10, EVAL_SEED, None)?;
     let restricted = eval_set(family, 10, tasks, EVAL_SEED, Some(1.5))?;
     let restricted_sources = zero_shot_sources(&restricted, groups, 10, EVAL_SEED, Some(1.5))?;
     let train = |s: &[EvalSet]| s.iter().map(|e| e.train.shallow()).collect::<Vec<_>>();
     let was = std::mem::replace(&mut l.cfg.eval_reset, reset);
+    let was_rounds = std::mem::replace(&mut l.cfg.eval_rounds, rounds);
     let z = (|| -> Result<ZeroShot> {
         Ok(ZeroShot {
             self_adapted: l.evaluate(&target.train, &target.test)?.remove(0),
@@ -160,6 +167,7 @@ fn zero_shot_eval(l: &mut Learner, family: SineFamily, groups: &[Vec<usize>], ta
         })
     })();
     l.cfg.eval_reset = was;
+    l.cfg.eval_rounds = was_rounds;
     z
 }
 
@@ -173,7 +181,7 @@ pub fn zero_shot(o: &Opts) -> Result<Vec<Table>> {
     let chains = o.chains.unwrap_or(1);
     let mut t = Table::new(
         &format!("Zero-shot recombination ({steps} meta-steps, three contexts {}; {chains} chain(s) per meta-step; {tasks} tasks, mean ± 95 % CI)", (steps / 2).max(1)),
-        &["contexts", "case", "ours, rounds continue", "ours, reset each round", "paper"],
+        &["contexts", "case", "ours, rounds continue", "ours, reset each round", "ours, reset, 10 rounds", "paper"],
     );
     let mut curve = Table::new(
         "Zero-shot along training (100 tasks, amplitude in [1.5, 5] for recombination)",
@@ -217,7 +225,11 @@ pub fn zero_shot(o: &Opts) -> Result<Vec<Table>> {
             &Plot { title: &format!("DMCM {label} with the recombination loop"), x_label: "meta-step", y_label: "MSE (100 tasks)", log_y: true },
             &series,
         )?;
-        let z: Vec<ZeroShot> = ROUNDS.iter().map(|&(reset, _)| zero_shot_eval(&mut c.learner, family, &groups, tasks, reset)).collect::<Result<_>>()?;
+        let mut z: Vec<ZeroShot> = ROUNDS.iter().map(|&(reset, _)| zero_shot_eval(&mut c.learner, family, &groups, tasks, reset)).collect::<Result<_>>()?;
+        z.push(zero_shot_eval_rounds(&mut c.learner, family, &groups, tasks, true, 10)?);
+        // The trained model, for evaluations that should not need the training again.
+        let ck = c.learner.checkpoint(&names)?;
+        dmcm_actors::meta_learner::write_checkpoint(&o.out.join(format!("zero_shot_{k}ctx.ckpt")), &ck)?;
         let paper: Vec<String> = if label.starts_with('2') {
             paper::ZERO_SHOT.iter().map(|&(_, m, ci)| pm(m, ci)).collect()
         } else {
@@ -230,7 +242,7 @@ pub fn zero_shot(o: &Opts) -> Result<Vec<Table>> {
                 let s = summarize(v);
                 pm(s.mean, s.ci95)
             };
-            t.row(vec![label.into(), case.into(), cell(&z[0]), cell(&z[1]), p]);
+            t.row(vec![label.into(), case.into(), cell(&z[0]), cell(&z[1]), cell(&z[2]), p]);
         }
         prediction_plot(o, &c.learner, family, &groups, &format!("zero_shot_{k}ctx.png"), &format!("DMCM {label}: zero-shot predictions (Fig. 5)"))?;
     }

@@ -1,0 +1,275 @@
+//! The collector: runs naive-policy rollouts of the Go1 over a grid of (terrain,
+//! robot-property set) tasks and publishes each as a factor-labelled task. The grid is
+//! split deterministically (collector i of n takes tasks i, i + n, ...), task ids are
+//! stable, and progress survives a restart (the supervisor's snapshot, or ids already in
+//! a recorded dataset), so nothing is collected twice. Several worlds run on threads.
+
+use crate::go1::rollout::{rollout, Samples, INPUT_DIM};
+use crate::go1::terrain::{terrain_set, TerrainSet};
+use crate::go1::world::STATE_DIM;
+use crate::go1::{Command, NaiveTrot, PropertySet, RobotProperties, Terrain, TrotParams, World};
+use dmcm_common::actor::{from_snapshot, run_blocking, Actor, ActorError, Ctx, Flow, OutputSpec, Outputs};
+use dmcm_common::bus::{read_tasks, Qos};
+use dmcm_common::schema::{factors::Factor, F32Array, FactorLabels, Message, RolloutStats, Task};
+use dmcm_common::topics::Plane;
+use serde::{Deserialize, Serialize};
+use std::collections::{HashSet, VecDeque};
+use std::path::PathBuf;
+
+pub const TASK_STREAM: &str = "task";
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CollectorConfig {
+    #[serde(default = "default_terrain_set")]
+    pub terrain_set: TerrainSet,
+    /// Terrain ids of the grid (default: the whole set).
+    #[serde(default)]
+    pub terrains: Option<Vec<u32>>,
+    #[serde(default = "default_property_set")]
+    pub property_set: PropertySet,
+    /// Property sets per terrain: indices 0..n of `property_set`.
+    pub property_sets: u32,
+    #[serde(default)]
+    pub seed: u64,
+    /// Control steps per task (50 Hz; the paper's 2000 = 40 s).
+    #[serde(default = "default_steps")]
+    pub control_steps: u64,
+    /// This collector's share of the grid: index `worker` of `workers`.
+    #[serde(default)]
+    pub worker: u32,
+    #[serde(default = "one")]
+    pub workers: u32,
+    /// Worlds simulated side by side, one per thread.
+    #[serde(default = "one")]
+    pub threads: u32,
+    /// Forward velocity command (m/s).
+    #[serde(default = "default_vx")]
+    pub command_vx: f64,
+    #[serde(default)]
+    pub policy: TrotParams,
+    /// A dataset recorded earlier: tasks whose ids it holds are not collected again.
+    #[serde(default)]
+    pub skip_recorded: Option<PathBuf>,
+    /// Fault injection for tests: the first incarnation fails after publishing this many.
+    #[serde(default)]
+    pub fail_after: Option<u64>,
+}
+
+fn default_terrain_set() -> TerrainSet {
+    TerrainSet::Dynamics
+}
+fn default_property_set() -> PropertySet {
+    PropertySet::Training
+}
+fn default_steps() -> u64 {
+    2000
+}
+fn one() -> u32 {
+    1
+}
+fn default_vx() -> f64 {
+    0.5
+}
+
+/// One cell of the grid.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GridTask {
+    pub index: u64,
+    pub task_id: String,
+    pub terrain: u32,
+    pub property_index: u32,
+}
+
+/// This collector's tasks, in grid order: every (terrain, property set) whose grid index
+/// is `worker` modulo `workers`.
+pub fn my_tasks(cfg: &CollectorConfig) -> Result<Vec<GridTask>, ActorError> {
+    let all = terrain_set(cfg.terrain_set).map_err(|e| ActorError::Config(e.to_string()))?;
+    let terrains: Vec<u32> = match &cfg.terrains {
+        Some(t) => t.clone(),
+        None => all.iter().map(|s| s.id).collect(),
+    };
+    if let Some(bad) = terrains.iter().find(|&&t| t as usize >= all.len()) {
+        return Err(ActorError::Config(format!("collector: terrain {bad} is not in the {} set (ids 0..{})", cfg.terrain_set.name(), all.len())));
+    }
+    let mut out = Vec::new();
+    for (ti, &terrain) in terrains.iter().enumerate() {
+        for p in 0..cfg.property_sets {
+            let index = ti as u64 * cfg.property_sets as u64 + p as u64;
+            if index % cfg.workers as u64 == cfg.worker as u64 {
+                let (pid, _) = cfg.property_set.sample(p, cfg.seed);
+                let task_id = format!("go1/{}/t{terrain:02}/{pid}", cfg.terrain_set.name());
+                out.push(GridTask { index, task_id, terrain, property_index: p });
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// Runs one grid task and builds its message.
+pub fn collect(cfg: &CollectorConfig, g: &GridTask) -> Result<Task, ActorError> {
+    let fail = |e: &dyn std::fmt::Display| ActorError::Failed(format!("{}: {e}", g.task_id));
+    let terrain = Terrain::generate(cfg.terrain_set, g.terrain, cfg.seed).map_err(|e| fail(&e))?;
+    let (pid, props) = cfg.property_set.sample(g.property_index, cfg.seed);
+    let labels = labels(&terrain, &pid, &props);
+    let mut world = World::new(terrain, props).map_err(|e| fail(&e))?;
+    let mut policy = NaiveTrot::new(cfg.policy);
+    let cmd = Command { vx: cfg.command_vx, ..Default::default() };
+    let (samples, stats) = rollout(&mut world, &mut policy, &cmd, cfg.control_steps, true).map_err(|e| fail(&e))?;
+    task_message(g.task_id.clone(), labels, &samples, stats).map_err(|e| fail(&e))
+}
+
+fn labels(t: &Terrain, pid: &str, p: &RobotProperties) -> FactorLabels {
+    let s = &t.spec;
+    FactorLabels {
+        factors: vec![
+            Factor {
+                name: "terrain".into(),
+                value_id: format!("{}/{:02}/{}", s.set.name(), s.id, s.label()),
+                values: vec![s.id as f64, s.level, s.wavelength.unwrap_or(0.0), s.difficulty as f64, t.friction],
+            },
+            Factor { name: "robot".into(), value_id: pid.into(), values: p.values() },
+        ],
+    }
+}
+
+fn task_message(task_id: String, factors: FactorLabels, s: &Samples, stats: RolloutStats) -> Result<Task, dmcm_common::schema::array::ShapeError> {
+    let n = s.len() as u32;
+    Ok(Task {
+        task_id,
+        factors,
+        inputs: F32Array::new(vec![n, INPUT_DIM as u32], &s.inputs)?,
+        targets: F32Array::new(vec![n, STATE_DIM as u32], &s.targets)?,
+        rollout: Some(stats),
+    })
+}
+
+/// Progress carried over a restart: how many of this collector's tasks are out.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+struct Progress {
+    next: usize,
+    published: u64,
+    falls: u64,
+    samples: u64,
+    sim_wall_s: f64,
+}
+
+impl Collector {
+    /// Grid position of the first task not published; tasks go out in grid order.
+    fn first_unpublished(&self) -> usize {
+        self.tasks.iter().position(|g| !self.skip.contains(&g.task_id)).unwrap_or(self.tasks.len())
+    }
+}
+
+pub struct Collector {
+    cfg: CollectorConfig,
+    tasks: Vec<GridTask>,
+    /// Ids published (by this run or in `skip_recorded`).
+    skip: HashSet<String>,
+    /// Collected, not yet published: one goes out per `produce`, so the snapshot taken
+    /// after it never misses a published task.
+    pending: VecDeque<Task>,
+    progress: Progress,
+    incarnation: u32,
+}
+
+impl Actor for Collector {
+    type Config = CollectorConfig;
+    const KIND: &'static str = "collector";
+
+    fn outputs(_cfg: &Self::Config) -> Vec<OutputSpec> {
+        vec![OutputSpec::new(TASK_STREAM, Plane::Data, Task::VERSION, Qos::TASKS)]
+    }
+
+    fn new(cfg: &Self::Config, ctx: &Ctx) -> Result<Self, ActorError> {
+        if cfg.workers == 0 || cfg.worker >= cfg.workers {
+            return Err(ActorError::Config(format!("collector: worker {} of {} (needs worker < workers)", cfg.worker, cfg.workers)));
+        }
+        if cfg.threads == 0 || cfg.control_steps == 0 || cfg.property_sets == 0 {
+            return Err(ActorError::Config("collector: threads, control_steps and property_sets must be positive".into()));
+        }
+        let skip = match &cfg.skip_recorded {
+            None => HashSet::new(),
+            Some(path) => match read_tasks(path) {
+                Ok(tasks) => tasks.into_iter().map(|(_, t)| t.task_id).collect(),
+                // A first run has no dataset yet.
+                Err(_) if !path.exists() => HashSet::new(),
+                Err(e) => return Err(ActorError::Config(format!("collector: skip_recorded: {e}"))),
+            },
+        };
+        Ok(Self {
+            cfg: cfg.clone(),
+            tasks: my_tasks(cfg)?,
+            skip,
+            pending: VecDeque::new(),
+            progress: Progress::default(),
+            incarnation: ctx.incarnation,
+        })
+    }
+
+    async fn produce(&mut self, out: &Outputs) -> Result<Flow, ActorError> {
+        if self.incarnation == 0 && self.cfg.fail_after == Some(self.progress.published) {
+            return Err(ActorError::Failed(format!("collector: injected fault after {} tasks", self.progress.published)));
+        }
+        if self.pending.is_empty() {
+            // The next tasks not published yet, one world per thread.
+            let batch: Vec<GridTask> = self.tasks[self.progress.next.min(self.tasks.len())..]
+                .iter()
+                .filter(|g| !self.skip.contains(&g.task_id))
+                .take(self.cfg.threads as usize)
+                .cloned()
+                .collect();
+            if batch.is_empty() {
+                return Ok(Flow::Done);
+            }
+            let cfg = self.cfg.clone();
+            let results: Vec<Result<Task, ActorError>> = run_blocking(move || {
+                std::thread::scope(|s| {
+                    let handles: Vec<_> = batch.iter().map(|g| s.spawn(|| collect(&cfg, g))).collect();
+                    handles
+                        .into_iter()
+                        .map(|h| h.join().unwrap_or_else(|_| Err(ActorError::Failed("a collector thread panicked".into()))))
+                        .collect()
+                })
+            })
+            .await?;
+            for task in results {
+                self.pending.push_back(task?);
+            }
+        }
+        if let Some(task) = self.pending.pop_front() {
+            out.send(TASK_STREAM, &task).await?;
+            let st = task.rollout.unwrap_or_default();
+            self.progress.published += 1;
+            self.progress.falls += st.falls;
+            self.progress.samples += st.samples;
+            self.progress.sim_wall_s += st.sim_wall_s;
+            self.skip.insert(task.task_id);
+            self.progress.next = self.first_unpublished();
+        }
+        Ok(Flow::More)
+    }
+
+    async fn finish(&mut self, _out: &Outputs) -> Result<serde_json::Value, ActorError> {
+        let p = &self.progress;
+        let steps = p.published * self.cfg.control_steps;
+        Ok(serde_json::json!({
+            "published": p.published,
+            "grid_tasks": self.tasks.len(),
+            "falls": p.falls,
+            "samples": p.samples,
+            "control_steps_per_s_per_thread": if p.sim_wall_s > 0.0 { steps as f64 / p.sim_wall_s } else { 0.0 },
+        }))
+    }
+
+    fn snapshot(&self) -> Option<serde_json::Value> {
+        serde_json::to_value(&self.progress).ok()
+    }
+
+    fn restore(&mut self, snapshot: serde_json::Value) -> Result<(), ActorError> {
+        self.progress = from_snapshot(snapshot)?;
+        let done = self.progress.next.min(self.tasks.len());
+        self.skip.extend(self.tasks[..done].iter().map(|g| g.task_id.clone()));
+        Ok(())
+    }
+}
