@@ -1,0 +1,101 @@
+//! Collection: Go1 rollouts become labelled tasks of the paper's shapes, the grid splits
+//! between collectors without overlap, and a collector restarted mid-grid repeats nothing.
+
+use dmcm::{run_in_process, Topology};
+use dmcm_actors::collector::{collect, my_tasks, CollectorConfig};
+use dmcm_common::bus::{read_tasks, InProcessBus, Recorded, Recorder, SharedBus};
+use dmcm_common::codec;
+use dmcm_common::schema::Task;
+use std::collections::BTreeSet;
+use std::sync::Arc;
+
+fn cfg(text: &str) -> CollectorConfig {
+    toml::from_str(text).unwrap()
+}
+
+#[test]
+fn a_collected_task_has_the_papers_shapes_and_round_trips_through_the_codec() {
+    let c = cfg("terrains = [5]\nproperty_sets = 1\ncontrol_steps = 100");
+    let g = &my_tasks(&c).unwrap()[0];
+    let task = collect(&c, g).unwrap();
+    let n = task.targets.shape[0];
+    assert_eq!(task.inputs.shape, vec![n, 45]);
+    assert_eq!(task.targets.shape, vec![n, 33]);
+    let st = task.rollout.unwrap();
+    assert_eq!(st.samples as u32 + st.falls as u32, 100, "{st:?}");
+    // Each sample's target is the next sample's state: the rollout is contiguous.
+    let (x, y) = (task.inputs.to_vec(), task.targets.to_vec());
+    if st.falls == 0 {
+        assert_eq!(&y[..33], &x[45..45 + 33]);
+    }
+    let terrain = task.factors.get("terrain").unwrap();
+    assert!(terrain.value_id.starts_with("dynamics/05/wavy"), "{}", terrain.value_id);
+    assert_eq!(task.factors.get("robot").unwrap().values.len(), 7);
+    let bytes = codec::encode(&task, "go1/collector", 0, 0).unwrap();
+    let (_, back) = codec::decode::<Task>(&bytes).unwrap();
+    assert_eq!(back, task);
+}
+
+#[test]
+fn the_grid_splits_between_collectors_without_overlap() {
+    let ids = |w: u32, n: u32| -> Vec<String> {
+        my_tasks(&cfg(&format!("terrains = [0, 7, 30]\nproperty_sets = 5\nworker = {w}\nworkers = {n}"))).unwrap().into_iter().map(|g| g.task_id).collect()
+    };
+    let whole: BTreeSet<String> = ids(0, 1).into_iter().collect();
+    assert_eq!(whole.len(), 15);
+    let parts: Vec<Vec<String>> = (0..3).map(|w| ids(w, 3)).collect();
+    let union: BTreeSet<String> = parts.iter().flatten().cloned().collect();
+    assert_eq!(union, whole);
+    assert_eq!(parts.iter().map(Vec::len).sum::<usize>(), 15, "no task in two parts");
+    assert_eq!(ids(1, 3), parts[1], "the split is deterministic");
+}
+
+const TOPOLOGY: &str = r#"
+run = "collect"
+[[actor]]
+name = "go1"
+[actor.collector]
+terrains = [0, 5]
+property_sets = 3
+control_steps = 60
+threads = 2
+FAULT
+[actor.restart]
+max_restarts = 2
+backoff_ms = 10
+[[actor]]
+name = "stats"
+inputs = ["go1.task"]
+[actor.task_stats]
+"#;
+
+async fn run_recorded(fault: &str, dir: &std::path::Path) -> (dmcm::RunReport, Vec<Task>) {
+    let t = Topology::parse(std::path::Path::new("collect.toml"), &TOPOLOGY.replace("FAULT", fault)).unwrap();
+    let path = dir.join(format!("{}.mcap", if fault.is_empty() { "clean" } else { "faulty" }));
+    let recorder = Recorder::create(&path).unwrap();
+    let bus: SharedBus = Arc::new(Recorded::new(Arc::new(InProcessBus::new()), recorder.tap()));
+    let report = run_in_process(&t, bus.clone()).await.unwrap();
+    drop(bus);
+    recorder.finish().unwrap();
+    (report, read_tasks(&path).unwrap().into_iter().map(|(_, t)| t).collect())
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_collector_restarted_mid_grid_repeats_no_task() {
+    let dir = tempfile::tempdir().unwrap();
+    let (clean, clean_tasks) = run_recorded("", dir.path()).await;
+    let (faulty, tasks) = run_recorded("fail_after = 3", dir.path()).await;
+    assert_eq!((clean.actors["go1"].restarts, faulty.actors["go1"].restarts), (0, 1));
+    let ids: Vec<&str> = tasks.iter().map(|t| t.task_id.as_str()).collect();
+    let unique: BTreeSet<&str> = ids.iter().copied().collect();
+    assert_eq!(ids.len(), 6, "{ids:?}");
+    assert_eq!(unique.len(), 6, "duplicates in {ids:?}");
+    let clean_ids: BTreeSet<&str> = clean_tasks.iter().map(|t| t.task_id.as_str()).collect();
+    assert_eq!(unique, clean_ids);
+    // Same seed, same rollouts: the restart changed no data.
+    for t in &tasks {
+        let c = clean_tasks.iter().find(|c| c.task_id == t.task_id).unwrap();
+        assert_eq!(c.targets, t.targets);
+    }
+    assert_eq!(faulty.actors["stats"].received, 6);
+}
