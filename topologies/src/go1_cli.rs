@@ -21,13 +21,22 @@ pub struct DatasetSummary {
     pub mean_distance_m: f64,
     pub duplicate_ids: usize,
     pub per_factor: BTreeMap<String, BTreeMap<String, u64>>,
+    /// Per terrain value: (tasks, falls, mean distance walked in m).
+    pub per_terrain: BTreeMap<String, (u64, u64, f64)>,
 }
 
 pub fn summarize_dataset(path: &Path) -> Result<DatasetSummary> {
     let tasks = read_tasks(path).with_context(|| format!("reading {}", path.display()))?;
     let mut ids = std::collections::HashSet::new();
     let (mut samples, mut falls, mut dist) = (0, 0, 0.0);
+    let mut per_terrain: BTreeMap<String, (u64, u64, f64)> = BTreeMap::new();
     for (_, t) in &tasks {
+        if let (Some(f), Some(r)) = (t.factors.get("terrain"), t.rollout) {
+            let e = per_terrain.entry(f.value_id.clone()).or_default();
+            e.0 += 1;
+            e.1 += r.falls;
+            e.2 += r.distance_m;
+        }
         ids.insert(t.task_id.clone());
         let r = t.rollout.unwrap_or_default();
         samples += t.targets.shape.first().copied().unwrap_or(0) as u64;
@@ -41,6 +50,7 @@ pub fn summarize_dataset(path: &Path) -> Result<DatasetSummary> {
         mean_distance_m: if tasks.is_empty() { 0.0 } else { dist / tasks.len() as f64 },
         duplicate_ids: tasks.len() - ids.len(),
         per_factor: tasks_per_factor(tasks.iter().map(|(_, t)| t)),
+        per_terrain: per_terrain.into_iter().map(|(k, (n, f, d))| (k, (n, f, d / n.max(1) as f64))).collect(),
     })
 }
 
@@ -49,6 +59,12 @@ pub fn dataset_text(s: &DatasetSummary) -> String {
         "{} tasks, {} samples, {} falls, {:.2} m walked per task on average, {} duplicate ids\n",
         s.tasks, s.samples, s.falls, s.mean_distance_m, s.duplicate_ids
     );
+    if !s.per_terrain.is_empty() {
+        out += &format!("{:<40} {:>6} {:>6} {:>12}\n", "terrain", "tasks", "falls", "m per task");
+        for (t, (n, f, d)) in &s.per_terrain {
+            out += &format!("{t:<40} {n:>6} {f:>6} {d:>12.2}\n");
+        }
+    }
     for (factor, values) in &s.per_factor {
         out += &format!("tasks per {factor} ({} values):\n", values.len());
         for (v, n) in values {
@@ -58,12 +74,12 @@ pub fn dataset_text(s: &DatasetSummary) -> String {
     out
 }
 
-/// A top view of the course, 4 px per heightfield cell, colour by height (blue low,
-/// red high); the start (origin) is marked white.
-pub fn terrain_preview(set: TerrainSet, id: u32, seed: u64, out: &Path) -> Result<Terrain> {
+/// A top view of the course, `px_per_cell` pixels per heightfield cell, colour by height
+/// (blue low, red high); the start (origin) is marked white.
+pub fn terrain_preview(set: TerrainSet, id: u32, seed: u64, px_per_cell: f64, out: &Path) -> Result<Terrain> {
     let t = Terrain::generate(set, id, seed)?;
     let lay = dmcm_actors::go1::terrain::layout()?;
-    let px = 4.0 / lay.cell;
+    let px = px_per_cell.clamp(0.25, 16.0) / lay.cell;
     let (w, h) = (((lay.x_max - lay.x_min) * px) as u32, ((2.0 * lay.half_width) * px) as u32);
     let area = BitMapBackend::new(out, (w, h)).into_drawing_area();
     let heights: Vec<f64> = (0..h * w)
@@ -77,7 +93,7 @@ pub fn terrain_preview(set: TerrainSet, id: u32, seed: u64, out: &Path) -> Resul
         area.draw_pixel(((i as u32 % w) as i32, (i as u32 / w) as i32), &c).map_err(|e| anyhow::anyhow!("{e}"))?;
     }
     let origin = (((0.0 - lay.x_min) * px) as i32, (lay.half_width * px) as i32);
-    area.draw(&Circle::new(origin, 6, WHITE.filled())).map_err(|e| anyhow::anyhow!("{e}"))?;
+    area.draw(&Circle::new(origin, (1.5 * px * lay.cell) as i32 + 1, WHITE.filled())).map_err(|e| anyhow::anyhow!("{e}"))?;
     area.present().map_err(|e| anyhow::anyhow!("{}: {e}", out.display()))?;
     Ok(t)
 }

@@ -182,6 +182,9 @@ enum TerrainCommand {
         set: dmcm_actors::go1::TerrainSet,
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// Pixels per 0.1 m heightfield cell.
+        #[arg(long, default_value_t = 4.0)]
+        px: f64,
         #[arg(long)]
         out: Option<PathBuf>,
     },
@@ -449,12 +452,12 @@ async fn main() -> Result<()> {
             let value = serde_json::json!({ "dataset": out, "run": report, "summary": summary });
             print(json, &value, || format!("{}{}: {}", report_text(&report), out.display(), dmcm::go1_cli::dataset_text(&summary)))
         }
-        Command::Terrain { what: TerrainCommand::Preview { id, set, seed, out } } => {
+        Command::Terrain { what: TerrainCommand::Preview { id, set, seed, px, out } } => {
             let out = out.unwrap_or_else(|| PathBuf::from(format!("out/terrain-{}-{id:02}.png", set.name())));
             if let Some(dir) = out.parent() {
                 std::fs::create_dir_all(dir)?;
             }
-            let t = dmcm::go1_cli::terrain_preview(set, id, seed, &out)?;
+            let t = dmcm::go1_cli::terrain_preview(set, id, seed, px, &out)?;
             println!("{} terrain {id} ({}, friction {:.2}): {}", set.name(), t.spec.label(), t.friction, out.display());
             Ok(())
         }
