@@ -65,10 +65,10 @@ impl Default for TrotParams {
             weight_share: 0.9,
             nominal_kp: 20.0,
             nominal_mass: 12.743,
-            velocity_gain: 0.2,
+            velocity_gain: 0.15,
             lateral_gain: 0.0,
-            pitch_gain: 0.0,
-            roll_gain: 0.2,
+            pitch_gain: 0.05,
+            roll_gain: 0.15,
             yaw_gain: 0.2,
             heading_gain: 1.0,
         }
