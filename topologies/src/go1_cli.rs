@@ -138,13 +138,14 @@ fn one_thread(terrain: &Terrain, steps: u64, reps: usize) -> Result<(Vec<f64>, V
         // The bare loop: the same targets through the same PD and MuJoCo steps.
         world.reset()?;
         let sub = world.substeps();
+        let (kp, kd, limit) = (world.props.kp, world.props.kd, world.props.torque_limit);
         let t0 = Instant::now();
         for q_des in &policy.sent {
             for _ in 0..sub {
                 let (q, qd) = (&world.data.qpos()[7..19], &world.data.qvel()[6..18]);
                 let mut tau = [0.0; 12];
                 for j in 0..12 {
-                    tau[j] = (20.0 * (q_des[j] - q[j]) - 0.5 * qd[j]).clamp(-30.0, 30.0);
+                    tau[j] = (kp * (q_des[j] - q[j]) - kd * qd[j]).clamp(-limit, limit);
                 }
                 world.data.ctrl_mut().copy_from_slice(&tau);
                 world.data.step();
