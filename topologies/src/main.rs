@@ -375,6 +375,12 @@ async fn main() -> Result<()> {
                 for (factor, values) in &per_factor {
                     s += &format!("tasks per {factor}: {} values, {} to {} tasks each\n", values.len(),
                         values.values().min().unwrap_or(&0), values.values().max().unwrap_or(&0));
+                    // Every value when they fit on a screen (the terrains do; 350 robots do not).
+                    if values.len() <= 60 {
+                        for (v, n) in values {
+                            s += &format!("  {v:<40} {n}\n");
+                        }
+                    }
                 }
                 s
             })
