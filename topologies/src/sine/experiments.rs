@@ -62,12 +62,12 @@ pub fn curves(o: &Opts) -> Result<Vec<Table>> {
     for shots in [10, 5] {
         let eval = eval_set(SineFamily::TwoFactor, shots, o.eval_tasks(), EVAL_SEED, None)?;
         let (mut full, mut part) = (vec![], vec![]);
-        for m in METHODS {
+        for m in METHODS.into_iter().filter(|&m| o.wants(m)) {
             let runs = vec![
                 RunSpec { label: "full".into(), sampler: sampler(SineFamily::TwoFactor, shots, None, 0.0) },
                 RunSpec { label: "40 %".into(), sampler: sampler(SineFamily::TwoFactor, shots, Some(region.clone()), 0.0) },
             ];
-            let c = train(&presets::sine(m), runs, steps, every, &eval, &format!("{} {shots}-shot", m.name()))?;
+            let c = train(&o.preset(m), runs, steps, every, &eval, &format!("{} {shots}-shot", m.name()))?;
             for (r, label) in c.labels.iter().enumerate() {
                 for (s, e) in c.steps.iter().zip(&c.evals[r]) {
                     points.row(vec![shots.to_string(), m.name().into(), label.clone(), s.to_string(), f4(e.mean), f4(e.ci95)]);
@@ -104,9 +104,9 @@ pub fn ood(o: &Opts) -> Result<Vec<Table>> {
         let eval = eval_set(SineFamily::TwoFactor, shots, o.eval_tasks(), EVAL_SEED, None)?;
         let mut at_half: Vec<Series> = vec![];
         let mut at_end: Vec<Series> = vec![];
-        for m in METHODS {
+        for m in METHODS.into_iter().filter(|&m| o.wants(m)) {
             let (mut xs, mut h, mut e) = (vec![], vec![], vec![]);
-            for excluded in [10, 15, 20] {
+            for excluded in [10usize, 15, 20].into_iter().filter(|&e| o.excluded.is_empty() || o.excluded.contains(&(e as u32 * 4))) {
                 let runs = (0..patterns)
                     .map(|p| {
                         let mut rng = ChaCha8Rng::seed_from_u64(1000 * excluded as u64 + p as u64);
@@ -114,7 +114,7 @@ pub fn ood(o: &Opts) -> Result<Vec<Table>> {
                         RunSpec { label: format!("pattern {p}"), sampler: sampler(SineFamily::TwoFactor, shots, Some(region), 0.0) }
                     })
                     .collect();
-                let c = train(&presets::sine(m), runs, steps, half, &eval, &format!("{} {shots}-shot {}%", m.name(), excluded * 4))?;
+                let c = train(&o.preset(m), runs, steps, half, &eval, &format!("{} {shots}-shot {}%", m.name(), excluded * 4))?;
                 let pick = |i: usize| mean_std(&c.evals.iter().map(|r| r[i].mean).collect::<Vec<_>>());
                 let (a, b) = (pick(1), pick(c.steps.len() - 1));
                 t.row(vec![shots.to_string(), format!("{} %", excluded * 4), m.name().into(), pm(a.0, a.1), pm(b.0, b.1)]);
@@ -298,12 +298,12 @@ pub fn mislabeled(o: &Opts) -> Result<Vec<Table>> {
         &format!("Mislabeled tasks ({steps} meta-steps, 10-shot, mean ± 95 % CI)"),
         &["method", "clean", "10 %", "20 %", "increase at 20 %", "paper clean / 10 % / 20 %"],
     );
-    for m in [Method::Dmcm, Method::Cavia] {
+    for m in [Method::Dmcm, Method::Cavia].into_iter().filter(|&m| o.wants(m)) {
         let runs = [0.0, 0.1, 0.2]
             .iter()
             .map(|&p| RunSpec { label: format!("{p}"), sampler: sampler(SineFamily::TwoFactor, 10, None, p) })
             .collect();
-        let c = train(&presets::sine(m), runs, steps, steps, &eval, &format!("{} mislabeled", m.name()))?;
+        let c = train(&o.preset(m), runs, steps, steps, &eval, &format!("{} mislabeled", m.name()))?;
         let last: Vec<_> = c.evals.iter().map(|r| *r.last().expect("evaluated at the end")).collect();
         let paper = paper::MISLABELED.iter().find(|(n, _)| *n == m.name()).map(|(_, v)| *v).context("paper row")?;
         t.row(vec![

@@ -55,6 +55,15 @@ pub struct Opts {
     /// zero-shot: independent DMCM chains side by side per meta-step (the paper: 1).
     #[arg(long)]
     pub chains: Option<usize>,
+    /// curves, ood, mislabeled: only these methods (e.g. `cavia,dmcm`).
+    #[arg(long, value_delimiter = ',')]
+    pub methods: Vec<String>,
+    /// ood: only these excluded fractions in percent (40, 60, 80).
+    #[arg(long, value_delimiter = ',')]
+    pub excluded: Vec<u32>,
+    /// DMCM at test time: reset each context before its turn in every round.
+    #[arg(long)]
+    pub eval_reset: bool,
     /// Print the tables as JSON instead.
     #[arg(long)]
     pub json: bool,
@@ -67,6 +76,18 @@ impl Opts {
     pub fn patterns(&self, full: usize, quick: usize) -> usize {
         self.patterns.unwrap_or(if self.quick { quick } else { full })
     }
+    /// Whether `--methods` (empty: all) includes this method.
+    pub fn wants(&self, m: dmcm_actors::meta::Method) -> bool {
+        self.methods.is_empty() || self.methods.iter().any(|n| n.eq_ignore_ascii_case(m.name()))
+    }
+
+    /// The paper's preset for `m`, with `--eval-reset` applied.
+    pub fn preset(&self, m: dmcm_actors::meta::Method) -> dmcm_actors::meta::MetaConfig {
+        let mut c = dmcm_actors::meta::presets::sine(m);
+        c.eval_reset = self.eval_reset && m == dmcm_actors::meta::Method::Dmcm;
+        c
+    }
+
     pub fn eval_tasks(&self) -> usize {
         self.eval_tasks.unwrap_or(if self.quick { 200 } else { dmcm_actors::meta::eval::EVAL_TASKS })
     }
