@@ -98,4 +98,12 @@ async fn a_collector_restarted_mid_grid_repeats_no_task() {
         assert_eq!(c.targets, t.targets);
     }
     assert_eq!(faulty.actors["stats"].received, 6);
+    // Labelled tasks of the paper's shapes: 60 control steps, 45 inputs, 33 targets.
+    for t in &tasks {
+        let n = t.targets.shape[0];
+        assert!(n > 0 && n <= 60 && t.inputs.shape == vec![n, 45] && t.targets.shape == vec![n, 33], "{}: {:?}", t.task_id, t.inputs.shape);
+        let terrain = &t.factors.get("terrain").unwrap().value_id;
+        assert!(terrain.starts_with("dynamics/00/") || terrain.starts_with("dynamics/05/"), "{terrain}");
+        assert!(t.factors.get("robot").unwrap().value_id.starts_with("training-"));
+    }
 }
