@@ -6,7 +6,7 @@
 //! which is what makes a resumed checkpoint continue bit-identically.
 
 use super::config::{Carry, MetaConfig, Method};
-use super::mlp::{backward, context_grads, forward, layer_contexts, no_contexts, task_mse, zero_contexts, MlpSpec, Want, Weights};
+use super::mlp::{backward_scaled, context_grads, forward, layer_contexts, no_contexts, task_mse, zero_contexts, MlpSpec, Want, Weights};
 use super::params::{init_weights, Adam, TensorsError};
 use super::sampler::{SampledTask, TaskData, TaskSampler};
 use rand::SeedableRng;
@@ -171,14 +171,14 @@ impl Learner {
         let mut lr = self.cfg.inner_lr;
         for _ in 0..steps {
             let f = forward(&self.weights, x, &layer_contexts(&self.spec, &ctx));
-            let g = backward(&self.weights, &f, y, Want::Contexts);
+            let g = backward_scaled(&self.weights, &f, y, Want::Contexts, lr);
             let grads = context_grads(&self.spec, &g);
             for (k, a) in adapt.iter().enumerate() {
                 let gk = if self.cfg.first_order { grads[k].detach() } else { grads[k].shallow_clone() };
                 match a {
                     Adapt::Frozen => {}
-                    Adapt::All => ctx[k] = &ctx[k] - gk * lr,
-                    Adapt::Masked(m) => ctx[k] = &ctx[k] - gk * m * lr,
+                    Adapt::All => ctx[k] = &ctx[k] - gk,
+                    Adapt::Masked(m) => ctx[k] = &ctx[k] - gk * m,
                 }
             }
             lr *= self.cfg.inner_lr_decay;
@@ -193,14 +193,14 @@ impl Learner {
         let mut lr = self.cfg.inner_lr;
         for _ in 0..steps {
             let f = forward(&cur, x, &none);
-            let g = backward(&cur, &f, y, want);
+            let g = backward_scaled(&cur, &f, y, want, lr);
             for l in 0..self.spec.layers() {
                 let fo = |t: &Tensor| if self.cfg.first_order { t.detach() } else { t.shallow_clone() };
                 if let Some(gw) = &g.w[l] {
-                    cur.w[l] = &cur.w[l] - fo(gw) * lr;
+                    cur.w[l] = &cur.w[l] - fo(gw);
                 }
                 if let Some(gb) = &g.b[l] {
-                    cur.b[l] = &cur.b[l] - fo(gb) * lr;
+                    cur.b[l] = &cur.b[l] - fo(gb);
                 }
             }
             lr *= self.cfg.inner_lr_decay;

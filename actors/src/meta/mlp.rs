@@ -157,9 +157,9 @@ pub fn forward(weights: &Weights, x: &Tensor, layer_ctx: &[Option<Tensor>]) -> F
         }
         inputs.push(a);
         if l + 1 < layers {
-            let mask = z.gt(0.0).to_kind(z.kind());
-            a = &z * &mask;
-            masks.push(mask);
+            // A boolean mask multiplies as 0 / 1 in the backward; one op fewer per layer.
+            masks.push(z.gt(0.0));
+            a = z.relu();
         } else {
             a = z;
         }
@@ -192,10 +192,16 @@ pub struct Grads {
 }
 
 pub fn backward(weights: &Weights, fwd: &Forward, y: &Tensor, want: Want) -> Grads {
+    backward_scaled(weights, fwd, y, want, 1.0)
+}
+
+/// `backward` with every gradient multiplied by `scale` (an inner step's learning rate:
+/// the step is then one subtraction per tensor, and the scale costs no extra op).
+pub fn backward_scaled(weights: &Weights, fwd: &Forward, y: &Tensor, want: Want, scale: f64) -> Grads {
     let layers = weights.w.len();
     let size = fwd.out.size();
     let per_task = (size[2] * size[3]) as f64;
-    let mut delta = (&fwd.out - y) * (2.0 / per_task);
+    let mut delta = (&fwd.out - y) * (2.0 * scale / per_task);
     let lowest = match want {
         Want::Head => layers - 1,
         Want::AllWeights => 0,
