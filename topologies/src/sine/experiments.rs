@@ -283,10 +283,13 @@ fn prediction_plot(o: &Opts, l: &Learner, family: SineFamily, groups: &[Vec<usiz
 fn three_context_recombination(loop_on: bool) -> MetaConfig {
     let mut c = presets::n_context("3[A][Y][P]", false).expect("known configuration");
     c.recombination = loop_on;
-    // As in the zero-shot preset: the loop needs gradients through carried contexts.
+    // As in the zero-shot preset: the loop needs gradients through carried contexts, and
+    // test-time rounds reset each context (loop on vs off: 0.29 vs 3.29 that way, 0.91
+    // vs 3.48 with rounds that continue, 1500 meta-steps).
     if loop_on {
         c.carry = dmcm_actors::meta::Carry::Differentiable;
     }
+    c.eval_reset = true;
     c
 }
 
