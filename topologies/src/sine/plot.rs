@@ -97,7 +97,14 @@ pub fn line_plot(path: &Path, plot: &Plot, series: &[Series]) -> Result<()> {
     macro_rules! draw {
         ($chart:expr) => {{
             let mut chart = $chart;
-            chart.configure_mesh().x_desc(plot.x_label).y_desc(plot.y_label).draw().map_err(|e| err(&e))?;
+            chart
+                .configure_mesh()
+                .x_desc(plot.x_label)
+                .y_desc(plot.y_label)
+                .x_label_formatter(&|v| short(*v))
+                .y_label_formatter(&|v| short(*v))
+                .draw()
+                .map_err(|e| err(&e))?;
             for (i, s) in series.iter().enumerate() {
                 let c = color(s.color.unwrap_or(i));
                 if let Some((lo, hi)) = &s.band {
@@ -131,4 +138,19 @@ pub fn line_plot(path: &Path, plot: &Plot, series: &[Series]) -> Result<()> {
     }
     root.present().map_err(|e| err(&e))?;
     Ok(())
+}
+
+/// An axis label without float noise: 0.6 rather than 0.6000000000000001.
+fn short(v: f64) -> String {
+    let a = v.abs();
+    if a == 0.0 {
+        "0".into()
+    } else if a >= 100.0 {
+        format!("{v:.0}")
+    } else if a >= 1.0 {
+        format!("{}", (v * 100.0).round() / 100.0)
+    } else {
+        let digits = (-a.log10()).ceil() as usize + 1;
+        format!("{v:.digits$}").trim_end_matches('0').trim_end_matches('.').to_string()
+    }
 }
