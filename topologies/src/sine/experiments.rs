@@ -279,6 +279,37 @@ fn prediction_plot(o: &Opts, l: &Learner, family: SineFamily, groups: &[Vec<usiz
 }
 
 /// The zero-shot table (two contexts) and prediction plots for two and three contexts.
+/// A trained DMCM model's zero-shot recombination against the number of test-time rounds,
+/// with rounds that reset each context and rounds that continue.
+pub fn zero_shot_rounds(o: &Opts) -> Result<Vec<Table>> {
+    let path = o.checkpoint.as_ref().context("zero-shot-rounds needs --checkpoint (the .ckpt `dmcm sine zero-shot` writes)")?;
+    let ck = dmcm_actors::meta_learner::read_checkpoint(path)?;
+    let (mut l, names) = Learner::from_checkpoint(&ck)?;
+    let family = match names.len() {
+        2 => SineFamily::TwoFactor,
+        3 => SineFamily::ThreeFactor,
+        4 => SineFamily::FourFactor,
+        n => anyhow::bail!("{}: a model of {n} factors is not a sine model", path.display()),
+    };
+    let groups = l.cfg.group_factors(&names);
+    let tasks = o.eval_tasks();
+    let mut t = Table::new(
+        &format!("Zero-shot vs test-time rounds ({}, step {}, {tasks} tasks, mean ± 95 % CI)", path.display(), l.step),
+        &["rounds", "test-time rounds", "self-adapted", "recombination, full range", "recombination, amplitude in [1.5, 5]"],
+    );
+    for &rounds in &o.rounds {
+        for (reset, name) in ROUNDS {
+            let z = zero_shot_eval_rounds(&mut l, family, &groups, tasks, reset, rounds.max(1))?;
+            let c = |v: &[f64]| {
+                let s = summarize(v);
+                pm(s.mean, s.ci95)
+            };
+            t.row(vec![rounds.to_string(), name.into(), c(&z.self_adapted), c(&z.full), c(&z.restricted)]);
+        }
+    }
+    Ok(vec![t])
+}
+
 /// Three contexts (3[A][Y][P]) in the N-context setting, with or without the loop.
 fn three_context_recombination(loop_on: bool) -> MetaConfig {
     let mut c = presets::n_context("3[A][Y][P]", false).expect("known configuration");

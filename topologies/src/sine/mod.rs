@@ -23,6 +23,9 @@ pub enum Experiment {
     Mislabeled(Opts),
     /// 1 to 4 contexts on the three-factor sine, full range and OOD; recombination loop on/off.
     NContext(Opts),
+    /// Zero-shot recombination of a trained model (`--checkpoint`, as `zero-shot` saves
+    /// it) against the number of test-time rounds (`--rounds`).
+    ZeroShotRounds(Opts),
     /// DMCM with and without gradients through carried contexts: loss and time.
     Carry(Opts),
     /// Seconds to train 400 meta-steps and adapt 300 sines (N-context setting).
@@ -64,6 +67,12 @@ pub struct Opts {
     /// DMCM at test time: reset each context before its turn in every round.
     #[arg(long)]
     pub eval_reset: bool,
+    /// zero-shot-rounds: the trained model to evaluate.
+    #[arg(long)]
+    pub checkpoint: Option<PathBuf>,
+    /// zero-shot-rounds: the numbers of test-time rounds to compare.
+    #[arg(long, value_delimiter = ',', default_value = "1,3,5,10,20")]
+    pub rounds: Vec<usize>,
     /// Print the tables as JSON instead.
     #[arg(long)]
     pub json: bool,
@@ -101,6 +110,7 @@ pub fn run(exp: &Experiment) -> anyhow::Result<Vec<report::Table>> {
         Experiment::Curves(o) => (o, experiments::curves),
         Experiment::Ood(o) => (o, experiments::ood),
         Experiment::ZeroShot(o) => (o, experiments::zero_shot),
+        Experiment::ZeroShotRounds(o) => (o, experiments::zero_shot_rounds),
         Experiment::Mislabeled(o) => (o, experiments::mislabeled),
         Experiment::NContext(o) => (o, experiments::n_context),
         Experiment::Carry(o) => (o, experiments::carry),
