@@ -307,6 +307,10 @@ pub fn zero_shot_rounds(o: &Opts) -> Result<Vec<Table>> {
             t.row(vec![rounds.to_string(), name.into(), c(&z.self_adapted), c(&z.full), c(&z.restricted)]);
         }
     }
+    // Fig. 5 from this model: reset rounds, ten of them.
+    (l.cfg.eval_reset, l.cfg.eval_rounds) = (true, 10);
+    let k = names.len();
+    prediction_plot(o, &l, family, &groups, &format!("zero_shot_{k}ctx_10_rounds.png"), &format!("DMCM, {k} contexts: zero-shot predictions, 10 reset rounds (Fig. 5)"))?;
     Ok(vec![t])
 }
 
