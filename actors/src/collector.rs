@@ -155,9 +155,12 @@ struct Progress {
 }
 
 impl Collector {
-    /// Grid position of the first task not published; tasks go out in grid order.
-    fn first_unpublished(&self) -> usize {
-        self.tasks.iter().position(|g| !self.skip.contains(&g.task_id)).unwrap_or(self.tasks.len())
+    /// Moves `next` past published tasks: tasks go out in grid order, so everything
+    /// before it is done (amortised O(1) per task).
+    fn advance(&mut self) {
+        while self.progress.next < self.tasks.len() && self.skip.contains(&self.tasks[self.progress.next].task_id) {
+            self.progress.next += 1;
+        }
     }
 }
 
@@ -211,6 +214,7 @@ impl Actor for Collector {
         if self.incarnation == 0 && self.cfg.fail_after == Some(self.progress.published) {
             return Err(ActorError::Failed(format!("collector: injected fault after {} tasks", self.progress.published)));
         }
+        self.advance();
         if self.pending.is_empty() {
             // The next tasks not published yet, one world per thread.
             let batch: Vec<GridTask> = self.tasks[self.progress.next.min(self.tasks.len())..]
@@ -245,7 +249,7 @@ impl Actor for Collector {
             self.progress.samples += st.samples;
             self.progress.sim_wall_s += st.sim_wall_s;
             self.skip.insert(task.task_id);
-            self.progress.next = self.first_unpublished();
+            self.advance();
         }
         Ok(Flow::More)
     }
