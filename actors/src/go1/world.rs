@@ -149,7 +149,8 @@ impl World {
 
     /// Fallen: tilted past 60 degrees, or the trunk within 12 cm of the ground.
     pub fn fallen(&self) -> bool {
-        self.state().gravity[2] > -0.5 || self.clearance() < 0.12
+        let qp = self.data.qpos();
+        to_body([qp[3], qp[4], qp[5], qp[6]], [0.0, 0.0, -1.0])[2] > -0.5 || self.clearance() < 0.12
     }
 }
 
