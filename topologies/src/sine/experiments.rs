@@ -143,32 +143,42 @@ struct ZeroShot {
     restricted: Vec<f64>,
 }
 
-/// Self-adapted and zero-shot losses on `tasks` fixed targets, with test-time rounds that
-/// continue from the previous round (`reset` false) or reset each context before its turn.
-fn zero_shot_eval(l: &mut Learner, family: SineFamily, groups: &[Vec<usize>], tasks: usize, reset: bool) -> Result<ZeroShot> {
-    let rounds = l.cfg.eval_rounds;
-    zero_shot_eval_rounds(l, family, groups, tasks, reset, rounds)
+/// The fixed zero-shot evaluation sets: targets, and for each context group the source
+/// tasks it is adapted on, over the full amplitude range and over [1.5, 5]. Built once
+/// and evaluated as often as wanted.
+struct ZeroShotSets {
+    target: EvalSet,
+    sources: Vec<EvalSet>,
+    restricted: EvalSet,
+    restricted_sources: Vec<EvalSet>,
 }
 
-/// `zero_shot_eval` with `rounds` test-time rounds instead of the config's S_adapt.
-fn zero_shot_eval_rounds(l: &mut Learner, family: SineFamily, groups: &[Vec<usize>], tasks: usize, reset: bool, rounds: usize) -> Result<ZeroShot> {
-    let target = eval_set(family, 10, tasks, EVAL_SEED, None)?;
-    let sources = zero_shot_sources(&target, groups, 10, EVAL_SEED, None)?;
-    let restricted = eval_set(family, 10, tasks, EVAL_SEED, Some(1.5))?;
-    let restricted_sources = zero_shot_sources(&restricted, groups, 10, EVAL_SEED, Some(1.5))?;
-    let train = |s: &[EvalSet]| s.iter().map(|e| e.train.shallow()).collect::<Vec<_>>();
-    let was = std::mem::replace(&mut l.cfg.eval_reset, reset);
-    let was_rounds = std::mem::replace(&mut l.cfg.eval_rounds, rounds);
-    let z = (|| -> Result<ZeroShot> {
-        Ok(ZeroShot {
-            self_adapted: l.evaluate(&target.train, &target.test)?.remove(0),
-            full: l.zero_shot(&train(&sources), &target.test)?.remove(0),
-            restricted: l.zero_shot(&train(&restricted_sources), &restricted.test)?.remove(0),
-        })
-    })();
-    l.cfg.eval_reset = was;
-    l.cfg.eval_rounds = was_rounds;
-    z
+impl ZeroShotSets {
+    fn new(family: SineFamily, groups: &[Vec<usize>], tasks: usize) -> Result<Self> {
+        let target = eval_set(family, 10, tasks, EVAL_SEED, None)?;
+        let sources = zero_shot_sources(&target, groups, 10, EVAL_SEED, None)?;
+        let restricted = eval_set(family, 10, tasks, EVAL_SEED, Some(1.5))?;
+        let restricted_sources = zero_shot_sources(&restricted, groups, 10, EVAL_SEED, Some(1.5))?;
+        Ok(Self { target, sources, restricted, restricted_sources })
+    }
+
+    /// Self-adapted and zero-shot losses with `rounds` test-time rounds that continue from
+    /// the previous round (`reset` false) or reset each context before its turn.
+    fn eval(&self, l: &mut Learner, reset: bool, rounds: usize) -> Result<ZeroShot> {
+        let train = |s: &[EvalSet]| s.iter().map(|e| e.train.shallow()).collect::<Vec<_>>();
+        let was = std::mem::replace(&mut l.cfg.eval_reset, reset);
+        let was_rounds = std::mem::replace(&mut l.cfg.eval_rounds, rounds);
+        let z = (|| -> Result<ZeroShot> {
+            Ok(ZeroShot {
+                self_adapted: l.evaluate(&self.target.train, &self.target.test)?.remove(0),
+                full: l.zero_shot(&train(&self.sources), &self.target.test)?.remove(0),
+                restricted: l.zero_shot(&train(&self.restricted_sources), &self.restricted.test)?.remove(0),
+            })
+        })();
+        l.cfg.eval_reset = was;
+        l.cfg.eval_rounds = was_rounds;
+        z
+    }
 }
 
 const ROUNDS: [(bool, &str); 2] = [(false, "rounds continue"), (true, "reset each round")];
@@ -206,9 +216,11 @@ pub fn zero_shot(o: &Opts) -> Result<Vec<Table>> {
                 series.push(Series { label: format!("{what}, {name}"), x: vec![], y: vec![], band: None, points: false, color: None });
             }
         }
+        let along = ZeroShotSets::new(family, &groups, 100)?;
         let mut observe = |l: &mut Learner| -> Result<()> {
             for (i, (reset, name)) in ROUNDS.into_iter().enumerate() {
-                let z = zero_shot_eval(l, family, &groups, 100, reset)?;
+                let rounds = l.cfg.eval_rounds;
+                let z = along.eval(l, reset, rounds)?;
                 let (a, b) = (summarize(&z.self_adapted).mean, summarize(&z.restricted).mean);
                 curve.row(vec![label.into(), name.into(), l.step.to_string(), f4(a), f4(b)]);
                 for (j, v) in [a, b].into_iter().enumerate() {
@@ -225,8 +237,10 @@ pub fn zero_shot(o: &Opts) -> Result<Vec<Table>> {
             &Plot { title: &format!("DMCM {label} with the recombination loop"), x_label: "meta-step", y_label: "MSE (100 tasks)", log_y: true },
             &series,
         )?;
-        let mut z: Vec<ZeroShot> = ROUNDS.iter().map(|&(reset, _)| zero_shot_eval(&mut c.learner, family, &groups, tasks, reset)).collect::<Result<_>>()?;
-        z.push(zero_shot_eval_rounds(&mut c.learner, family, &groups, tasks, true, 10)?);
+        let sets = ZeroShotSets::new(family, &groups, tasks)?;
+        let s_adapt = c.learner.cfg.eval_rounds;
+        let mut z: Vec<ZeroShot> = ROUNDS.iter().map(|&(reset, _)| sets.eval(&mut c.learner, reset, s_adapt)).collect::<Result<_>>()?;
+        z.push(sets.eval(&mut c.learner, true, 10)?);
         // The trained model, for evaluations that should not need the training again.
         let ck = c.learner.checkpoint(&names)?;
         dmcm_actors::meta_learner::write_checkpoint(&o.out.join(format!("zero_shot_{k}ctx.ckpt")), &ck)?;
@@ -297,9 +311,10 @@ pub fn zero_shot_rounds(o: &Opts) -> Result<Vec<Table>> {
         &format!("Zero-shot vs test-time rounds ({}, step {}, {tasks} tasks, mean ± 95 % CI)", path.display(), l.step),
         &["rounds", "test-time rounds", "self-adapted", "recombination, full range", "recombination, amplitude in [1.5, 5]"],
     );
+    let sets = ZeroShotSets::new(family, &groups, tasks)?;
     for &rounds in &o.rounds {
         for (reset, name) in ROUNDS {
-            let z = zero_shot_eval_rounds(&mut l, family, &groups, tasks, reset, rounds.max(1))?;
+            let z = sets.eval(&mut l, reset, rounds.max(1))?;
             let c = |v: &[f64]| {
                 let s = summarize(v);
                 pm(s.mean, s.ci95)
@@ -411,8 +426,10 @@ pub fn n_context(o: &Opts) -> Result<Vec<Table>> {
         let runs = vec![RunSpec { label: "3".into(), sampler: sampler(family, 10, None, 0.0) }];
         let mut c = train(&cfg, runs, steps, steps, &eval, &format!("3[A][Y][P] loop {}", if on { "on" } else { "off" }))?;
         let groups = cfg.group_factors(&names);
-        let z = zero_shot_eval(&mut c.learner, family, &groups, o.eval_tasks(), false)?;
-        let zr = zero_shot_eval(&mut c.learner, family, &groups, o.eval_tasks(), true)?;
+        let sets = ZeroShotSets::new(family, &groups, o.eval_tasks())?;
+        let s_adapt = c.learner.cfg.eval_rounds;
+        let z = sets.eval(&mut c.learner, false, s_adapt)?;
+        let zr = sets.eval(&mut c.learner, true, s_adapt)?;
         let (a, b, br) = (summarize(&z.self_adapted), summarize(&z.restricted), summarize(&zr.restricted));
         r.row(vec![if on { "on" } else { "off" }.into(), pm(a.mean, a.ci95), pm(b.mean, b.ci95), pm(br.mean, br.ci95), f4(paper)]);
     }
