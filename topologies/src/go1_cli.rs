@@ -135,21 +135,12 @@ fn one_thread(terrain: &Terrain, steps: u64, reps: usize) -> Result<(Vec<f64>, V
         let (samples, _) = rollout(&mut world, &mut policy, &cmd, steps, true)?;
         coll.push(steps as f64 / t0.elapsed().as_secs_f64());
         std::hint::black_box(samples);
-        // The bare loop: the same targets through the same PD and MuJoCo steps.
+        // The bare loop: the same targets through the world's own PD and MuJoCo steps,
+        // without policy, state, fall checks or recording.
         world.reset()?;
-        let sub = world.substeps();
-        let (kp, kd, limit) = (world.props.kp, world.props.kd, world.props.torque_limit);
         let t0 = Instant::now();
         for q_des in &policy.sent {
-            for _ in 0..sub {
-                let (q, qd) = (&world.data.qpos()[7..19], &world.data.qvel()[6..18]);
-                let mut tau = [0.0; 12];
-                for j in 0..12 {
-                    tau[j] = (kp * (q_des[j] - q[j]) - kd * qd[j]).clamp(-limit, limit);
-                }
-                world.data.ctrl_mut().copy_from_slice(&tau);
-                world.data.step();
-            }
+            world.step(q_des);
         }
         bare.push(policy.sent.len() as f64 / t0.elapsed().as_secs_f64());
     }
