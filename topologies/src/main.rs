@@ -236,6 +236,27 @@ enum BenchCommand {
     },
 }
 
+/// Runs a topology in this process on the in-process bus, recording everything to
+/// `record` if given (the file is finished before the report is returned).
+async fn run_here(topology: &Topology, record: Option<&std::path::Path>, doing: &str) -> Result<runner::RunReport> {
+    let base: SharedBus = Arc::new(InProcessBus::new());
+    let recorder = record.map(Recorder::create).transpose()?;
+    let bus: SharedBus = match &recorder {
+        Some(r) => Arc::new(Recorded::new(base, r.tap())),
+        None => base,
+    };
+    runner::stop_on_ctrl_c(bus.clone(), topology.run.clone());
+    let pb = spinner(&format!("{doing} {}", topology.run));
+    let report = run_in_process(topology, bus.clone()).await;
+    pb.finish_and_clear();
+    drop(bus);
+    if let Some(r) = recorder {
+        let stats = r.finish()?;
+        tracing::info!(messages = stats.messages, bytes = stats.bytes, "recording written");
+    }
+    Ok(report?)
+}
+
 fn print(json: bool, value: &impl serde::Serialize, text: impl FnOnce() -> String) -> Result<()> {
     if json {
         println!("{}", serde_json::to_string(value)?);
@@ -272,22 +293,7 @@ async fn main() -> Result<()> {
     match Cli::parse().command {
         Command::Run { topology, record, json } => {
             let topology = Topology::load(&topology)?;
-            let base: SharedBus = Arc::new(InProcessBus::new());
-            let recorder = record.as_deref().map(Recorder::create).transpose()?;
-            let bus: SharedBus = match &recorder {
-                Some(r) => Arc::new(Recorded::new(base, r.tap())),
-                None => base,
-            };
-            runner::stop_on_ctrl_c(bus.clone(), topology.run.clone());
-            let pb = spinner(&format!("running {}", topology.run));
-            let report = run_in_process(&topology, bus.clone()).await;
-            pb.finish_and_clear();
-            drop(bus);
-            if let Some(r) = recorder {
-                let stats = r.finish()?;
-                tracing::info!(messages = stats.messages, bytes = stats.bytes, "recording written");
-            }
-            let report = report?;
+            let report = run_here(&topology, record.as_deref(), "running").await?;
             print(json, &report, || report_text(&report))
         }
         Command::Actor { name, topology, zenoh, json } => {
@@ -445,15 +451,7 @@ async fn main() -> Result<()> {
             if let Some(dir) = out.parent() {
                 std::fs::create_dir_all(dir)?;
             }
-            let recorder = Recorder::create(&out)?;
-            let bus: SharedBus = Arc::new(Recorded::new(Arc::new(InProcessBus::new()), recorder.tap()));
-            runner::stop_on_ctrl_c(bus.clone(), topology.run.clone());
-            let pb = spinner(&format!("collecting {}", topology.run));
-            let report = run_in_process(&topology, bus.clone()).await;
-            pb.finish_and_clear();
-            drop(bus);
-            recorder.finish()?;
-            let report = report?;
+            let report = run_here(&topology, Some(&out), "collecting").await?;
             let summary = dmcm::go1_cli::summarize_dataset(&out)?;
             let value = serde_json::json!({ "dataset": out, "run": report, "summary": summary });
             print(json, &value, || format!("{}{}: {}", report_text(&report), out.display(), dmcm::go1_cli::dataset_text(&summary)))
