@@ -39,7 +39,11 @@ fn a_collected_task_has_the_papers_shapes_and_round_trips_through_the_codec() {
 #[test]
 fn the_grid_splits_between_collectors_without_overlap() {
     let ids = |w: u32, n: u32| -> Vec<String> {
-        my_tasks(&cfg(&format!("terrains = [0, 7, 30]\nproperty_sets = 5\nworker = {w}\nworkers = {n}"))).unwrap().into_iter().map(|g| g.task_id).collect()
+        my_tasks(&cfg(&format!("terrains = [0, 7, 30]\nproperty_sets = 5\nworker = {w}\nworkers = {n}")))
+            .unwrap()
+            .into_iter()
+            .map(|g| g.task_id)
+            .collect()
     };
     let whole: BTreeSet<String> = ids(0, 1).into_iter().collect();
     assert_eq!(whole.len(), 15);
@@ -101,7 +105,12 @@ async fn a_collector_restarted_mid_grid_repeats_no_task() {
     // Labelled tasks of the paper's shapes: 60 control steps, 45 inputs, 33 targets.
     for t in &tasks {
         let n = t.targets.shape[0];
-        assert!(n > 0 && n <= 60 && t.inputs.shape == vec![n, 45] && t.targets.shape == vec![n, 33], "{}: {:?}", t.task_id, t.inputs.shape);
+        assert!(
+            n > 0 && n <= 60 && t.inputs.shape == vec![n, 45] && t.targets.shape == vec![n, 33],
+            "{}: {:?}",
+            t.task_id,
+            t.inputs.shape
+        );
         let terrain = &t.factors.get("terrain").unwrap().value_id;
         assert!(terrain.starts_with("dynamics/00/") || terrain.starts_with("dynamics/05/"), "{terrain}");
         assert!(t.factors.get("robot").unwrap().value_id.starts_with("training-"));

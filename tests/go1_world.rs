@@ -10,7 +10,12 @@ fn flat() -> Terrain {
 }
 
 fn terrain(label: &str) -> Terrain {
-    let id = dmcm_actors::go1::terrain::terrain_set(TerrainSet::Dynamics).unwrap().iter().find(|s| s.label() == label).unwrap().id;
+    let id = dmcm_actors::go1::terrain::terrain_set(TerrainSet::Dynamics)
+        .unwrap()
+        .iter()
+        .find(|s| s.label() == label)
+        .unwrap()
+        .id;
     Terrain::generate(TerrainSet::Dynamics, id, 0).unwrap()
 }
 

@@ -4,7 +4,10 @@
 
 use dmcm_actors::meta::mlp::{backward, context_grads, forward, layer_contexts, task_mse, ContextSlot, MlpSpec, Want};
 use dmcm_actors::meta::params::init_weights;
-use dmcm_actors::meta::{presets, Adapted, Carry, ContextGroup, Learner, MetaConfig, Method, SineConfig, SineFamily, SineSampler, TaskSampler};
+use dmcm_actors::meta::{
+    presets, Adapted, Carry, ContextGroup, Learner, MetaConfig, Method, SineConfig, SineFamily, SineSampler,
+    TaskSampler,
+};
 use tch::{Kind, Tensor};
 
 fn rand(shape: &[i64], seed: i64) -> Tensor {
@@ -24,13 +27,21 @@ fn explicit_backward_equals_autograd() {
         input: 2,
         hidden: vec![5, 4],
         output: 2,
-        contexts: vec![ContextSlot { dim: 3, layer: 0 }, ContextSlot { dim: 2, layer: 1 }, ContextSlot { dim: 2, layer: 1 }],
+        contexts: vec![
+            ContextSlot { dim: 3, layer: 0 },
+            ContextSlot { dim: 2, layer: 1 },
+            ContextSlot { dim: 2, layer: 1 },
+        ],
     };
     let w = init_weights(&spec, 2, 7, Kind::Double);
     let x = rand(&[2, 3, 6, 2], 1);
     let y = rand(&[2, 3, 6, 2], 2);
-    let ctx: Vec<Tensor> =
-        spec.contexts.iter().enumerate().map(|(i, c)| rand(&[2, 3, c.dim as i64], 10 + i as i64).set_requires_grad(true)).collect();
+    let ctx: Vec<Tensor> = spec
+        .contexts
+        .iter()
+        .enumerate()
+        .map(|(i, c)| rand(&[2, 3, c.dim as i64], 10 + i as i64).set_requires_grad(true))
+        .collect();
     let f = forward(&w, &x, &layer_contexts(&spec, &ctx));
     let loss = task_mse(&f.out, &y).sum(None);
     let mut inputs: Vec<&Tensor> = w.all();
@@ -87,7 +98,10 @@ fn check_meta_gradient(cfg: MetaConfig, family: SineFamily) {
             at(orig, &mut learner, &mut samplers);
             let fd = (up - down) / (2.0 * eps);
             let ad = f64::try_from(grad.get(e)).unwrap();
-            assert!((fd - ad).abs() <= 1e-5 * fd.abs().max(1.0), "param {pi} entry {e}: autograd {ad}, finite difference {fd}");
+            assert!(
+                (fd - ad).abs() <= 1e-5 * fd.abs().max(1.0),
+                "param {pi} entry {e}: autograd {ad}, finite difference {fd}"
+            );
         }
     }
 }
@@ -130,7 +144,8 @@ fn first_order_gradient_treats_adapted_context_as_constant() {
     // Rebuild the same task and adapted context, then differentiate the test loss alone.
     let mut rng = Learner::step_rng(cfg.seed, 0, 0);
     let task = samplers[0].first(&mut rng);
-    let pack = |d: &dmcm_actors::meta::TaskData| dmcm_actors::meta::learner::pack(&[vec![d]], (1, 1), Kind::Double).unwrap();
+    let pack =
+        |d: &dmcm_actors::meta::TaskData| dmcm_actors::meta::learner::pack(&[vec![d]], (1, 1), Kind::Double).unwrap();
     let (train, test) = (pack(&task.train), pack(&task.test));
     let Adapted::Contexts(phi) = fo.adapt(&train) else { panic!("CAVIA adapts contexts") };
     let phi: Vec<Tensor> = phi.iter().map(Tensor::detach).collect();

@@ -92,7 +92,11 @@ async fn a_non_finite_loss_stops_training_and_keeps_the_last_good_checkpoint() {
     let on_disk = read_checkpoint(&dir.path().join("learner.ckpt")).unwrap();
     assert_eq!(on_disk.step, 10, "the last good checkpoint stays on disk");
     let (learner, _) = Learner::from_checkpoint(&on_disk).unwrap();
-    assert!(learner.weights.all().iter().all(|t| f64::try_from(t.isfinite().all().to_kind(tch::Kind::Double)).unwrap() == 1.0));
+    assert!(learner
+        .weights
+        .all()
+        .iter()
+        .all(|t| f64::try_from(t.isfinite().all().to_kind(tch::Kind::Double)).unwrap() == 1.0));
 }
 
 #[test]

@@ -3,7 +3,9 @@
 //! evaluation loss, and a checkpoint resumes bit-identically.
 
 use dmcm_actors::meta::eval::{eval_set, summarize, EVAL_SEED};
-use dmcm_actors::meta::{presets, Learner, MetaConfig, Method, Region, SineConfig, SineFamily, SineSampler, TaskSampler};
+use dmcm_actors::meta::{
+    presets, Learner, MetaConfig, Method, Region, SineConfig, SineFamily, SineSampler, TaskSampler,
+};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 

@@ -90,7 +90,11 @@ pub fn my_tasks(cfg: &CollectorConfig) -> Result<Vec<GridTask>, ActorError> {
         None => all.iter().map(|s| s.id).collect(),
     };
     if let Some(bad) = terrains.iter().find(|&&t| t as usize >= all.len()) {
-        return Err(ActorError::Config(format!("collector: terrain {bad} is not in the {} set (ids 0..{})", cfg.terrain_set.name(), all.len())));
+        return Err(ActorError::Config(format!(
+            "collector: terrain {bad} is not in the {} set (ids 0..{})",
+            cfg.terrain_set.name(),
+            all.len()
+        )));
     }
     let mut out = Vec::new();
     for (ti, &terrain) in terrains.iter().enumerate() {
@@ -133,7 +137,12 @@ fn labels(t: &Terrain, pid: &str, p: &RobotProperties) -> FactorLabels {
     }
 }
 
-fn task_message(task_id: String, factors: FactorLabels, s: &Samples, stats: RolloutStats) -> Result<Task, dmcm_common::schema::array::ShapeError> {
+fn task_message(
+    task_id: String,
+    factors: FactorLabels,
+    s: &Samples,
+    stats: RolloutStats,
+) -> Result<Task, dmcm_common::schema::array::ShapeError> {
     let n = s.len() as u32;
     Ok(Task {
         task_id,
@@ -186,10 +195,15 @@ impl Actor for Collector {
 
     fn new(cfg: &Self::Config, ctx: &Ctx) -> Result<Self, ActorError> {
         if cfg.workers == 0 || cfg.worker >= cfg.workers {
-            return Err(ActorError::Config(format!("collector: worker {} of {} (needs worker < workers)", cfg.worker, cfg.workers)));
+            return Err(ActorError::Config(format!(
+                "collector: worker {} of {} (needs worker < workers)",
+                cfg.worker, cfg.workers
+            )));
         }
         if cfg.threads == 0 || cfg.control_steps == 0 || cfg.property_sets == 0 {
-            return Err(ActorError::Config("collector: threads, control_steps and property_sets must be positive".into()));
+            return Err(ActorError::Config(
+                "collector: threads, control_steps and property_sets must be positive".into(),
+            ));
         }
         let skip = match &cfg.skip_recorded {
             None => HashSet::new(),
@@ -212,7 +226,10 @@ impl Actor for Collector {
 
     async fn produce(&mut self, out: &Outputs) -> Result<Flow, ActorError> {
         if self.incarnation == 0 && self.cfg.fail_after == Some(self.progress.published) {
-            return Err(ActorError::Failed(format!("collector: injected fault after {} tasks", self.progress.published)));
+            return Err(ActorError::Failed(format!(
+                "collector: injected fault after {} tasks",
+                self.progress.published
+            )));
         }
         self.advance();
         if self.pending.is_empty() {
@@ -232,7 +249,9 @@ impl Actor for Collector {
                     let handles: Vec<_> = batch.iter().map(|g| s.spawn(|| collect(&cfg, g))).collect();
                     handles
                         .into_iter()
-                        .map(|h| h.join().unwrap_or_else(|_| Err(ActorError::Failed("a collector thread panicked".into()))))
+                        .map(|h| {
+                            h.join().unwrap_or_else(|_| Err(ActorError::Failed("a collector thread panicked".into())))
+                        })
                         .collect()
                 })
             })

@@ -8,11 +8,11 @@
 
 use crate::meta::eval::{eval_set, summarize, EVAL_SEED};
 use crate::meta::{Learner, MetaConfig, MetaError, Region, SineConfig, SineFamily, SineSampler, TaskSampler};
-use rand::SeedableRng;
 use dmcm_common::actor::{from_snapshot, Actor, ActorError, Ctx, Flow, OutputSpec, Outputs, Worker};
 use dmcm_common::bus::Qos;
 use dmcm_common::schema::{Message, ModelCheckpoint};
 use dmcm_common::topics::Plane;
+use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -139,7 +139,12 @@ impl TaskSampler for Poisoned {
         let t = self.inner.first(rng);
         self.poison(t)
     }
-    fn next(&mut self, prev: &crate::meta::SampledTask, changed: &[usize], rng: &mut rand_chacha::ChaCha8Rng) -> crate::meta::SampledTask {
+    fn next(
+        &mut self,
+        prev: &crate::meta::SampledTask,
+        changed: &[usize],
+        rng: &mut rand_chacha::ChaCha8Rng,
+    ) -> crate::meta::SampledTask {
         let t = self.inner.next(prev, changed, rng);
         self.poison(t)
     }
@@ -176,8 +181,10 @@ fn err(e: MetaError) -> ActorError {
 }
 
 pub fn read_checkpoint(path: &Path) -> Result<ModelCheckpoint, ActorError> {
-    let bytes = std::fs::read(path).map_err(|e| ActorError::Config(format!("reading checkpoint {}: {e}", path.display())))?;
-    rmp_serde::from_slice(&bytes).map_err(|e| ActorError::Config(format!("checkpoint {} does not decode: {e}", path.display())))
+    let bytes =
+        std::fs::read(path).map_err(|e| ActorError::Config(format!("reading checkpoint {}: {e}", path.display())))?;
+    rmp_serde::from_slice(&bytes)
+        .map_err(|e| ActorError::Config(format!("checkpoint {} does not decode: {e}", path.display())))
 }
 
 /// Writes next to the target and renames, so a crash never leaves half a checkpoint.
@@ -197,7 +204,10 @@ fn build(cfg: &MetaLearnerConfig, from: Option<&ModelCheckpoint>) -> Result<Trai
     let factors = src.family.names().len();
     if let Some(RegionConfig::ExcludeCells { .. }) = &src.region {
         if factors != 2 {
-            return Err(ActorError::Config(format!("exclude_cells splits two factors; {:?} has {factors}", src.family)));
+            return Err(ActorError::Config(format!(
+                "exclude_cells splits two factors; {:?} has {factors}",
+                src.family
+            )));
         }
     }
     let region = src.region.as_ref().map(|r| r.region(factors));
@@ -207,11 +217,15 @@ fn build(cfg: &MetaLearnerConfig, from: Option<&ModelCheckpoint>) -> Result<Trai
         Some(ck) => {
             let (l, trained_on) = Learner::from_checkpoint(ck).map_err(|e| ActorError::Config(e.to_string()))?;
             if trained_on != names {
-                return Err(ActorError::Config(format!("checkpoint was trained on factors {trained_on:?}, the source has {names:?}")));
+                return Err(ActorError::Config(format!(
+                    "checkpoint was trained on factors {trained_on:?}, the source has {names:?}"
+                )));
             }
             l
         }
-        None => Learner::new(cfg.meta.clone(), &names, sampler.dims(), 1).map_err(|e| ActorError::Config(e.to_string()))?,
+        None => {
+            Learner::new(cfg.meta.clone(), &names, sampler.dims(), 1).map_err(|e| ActorError::Config(e.to_string()))?
+        }
     };
     let poison = Arc::new(AtomicBool::new(false));
     let samplers: Vec<Box<dyn TaskSampler>> = vec![Box::new(Poisoned { inner: sampler, armed: poison.clone() })];

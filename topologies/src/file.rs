@@ -3,7 +3,8 @@
 
 use crate::registry::ActorKind;
 use dmcm_actors::{
-    collector::CollectorConfig, load_source::LoadSourceConfig, meta_learner::MetaLearnerConfig, sine_source::SineSourceConfig, task_stats::TaskStatsConfig,
+    collector::CollectorConfig, load_source::LoadSourceConfig, meta_learner::MetaLearnerConfig,
+    sine_source::SineSourceConfig, task_stats::TaskStatsConfig,
 };
 use dmcm_common::actor::{InputSpec, Supervision, Wiring};
 use dmcm_common::topics;

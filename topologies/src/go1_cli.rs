@@ -89,11 +89,16 @@ pub fn terrain_preview(set: TerrainSet, id: u32, seed: u64, px_per_cell: f64, ou
     let span = (hi - lo).max(1e-6);
     for (i, z) in heights.iter().enumerate() {
         let u = (z - lo) / span;
-        let c = RGBColor((255.0 * u) as u8, (80.0 + 100.0 * (1.0 - (2.0 * u - 1.0).abs())) as u8, (255.0 * (1.0 - u)) as u8);
+        let c = RGBColor(
+            (255.0 * u) as u8,
+            (80.0 + 100.0 * (1.0 - (2.0 * u - 1.0).abs())) as u8,
+            (255.0 * (1.0 - u)) as u8,
+        );
         area.draw_pixel(((i as u32 % w) as i32, (i as u32 / w) as i32), &c).map_err(|e| anyhow::anyhow!("{e}"))?;
     }
     let origin = (((0.0 - lay.x_min) * px) as i32, (lay.half_width * px) as i32);
-    area.draw(&Circle::new(origin, (1.5 * px * lay.cell) as i32 + 1, WHITE.filled())).map_err(|e| anyhow::anyhow!("{e}"))?;
+    area.draw(&Circle::new(origin, (1.5 * px * lay.cell) as i32 + 1, WHITE.filled()))
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
     area.present().map_err(|e| anyhow::anyhow!("{}: {e}", out.display()))?;
     Ok(t)
 }
@@ -181,5 +186,12 @@ pub fn bench_sim(threads: &[usize], steps: u64, reps: usize) -> Result<SimBench>
         let (c, b) = (median(c), median(b));
         rates.push(SimRate { threads: n, collector_steps_per_s: c, bare_steps_per_s: b, ratio: c / b });
     }
-    Ok(SimBench { terrain: terrain.spec.label(), physics_dt: probe.physics_dt(), substeps: probe.substeps(), control_steps: steps, reps, rates })
+    Ok(SimBench {
+        terrain: terrain.spec.label(),
+        physics_dt: probe.physics_dt(),
+        substeps: probe.substeps(),
+        control_steps: steps,
+        reps,
+        rates,
+    })
 }

@@ -379,8 +379,12 @@ async fn main() -> Result<()> {
                         &format!("{:<56} {:<22} {:>9} {:>14} {:>10.3}\n", c.topic, c.schema, c.messages, c.bytes, secs);
                 }
                 for (factor, values) in &per_factor {
-                    s += &format!("tasks per {factor}: {} values, {} to {} tasks each\n", values.len(),
-                        values.values().min().unwrap_or(&0), values.values().max().unwrap_or(&0));
+                    s += &format!(
+                        "tasks per {factor}: {} values, {} to {} tasks each\n",
+                        values.len(),
+                        values.values().min().unwrap_or(&0),
+                        values.values().max().unwrap_or(&0)
+                    );
                     // Every value when they fit on a screen (the terrains do; 350 robots do not).
                     if values.len() <= 60 {
                         for (v, n) in values {
@@ -454,7 +458,9 @@ async fn main() -> Result<()> {
             let report = run_here(&topology, Some(&out), "collecting").await?;
             let summary = dmcm::go1_cli::summarize_dataset(&out)?;
             let value = serde_json::json!({ "dataset": out, "run": report, "summary": summary });
-            print(json, &value, || format!("{}{}: {}", report_text(&report), out.display(), dmcm::go1_cli::dataset_text(&summary)))
+            print(json, &value, || {
+                format!("{}{}: {}", report_text(&report), out.display(), dmcm::go1_cli::dataset_text(&summary))
+            })
         }
         Command::Terrain { what: TerrainCommand::Preview { id, set, seed, px, out } } => {
             let out = out.unwrap_or_else(|| PathBuf::from(format!("out/terrain-{}-{id:02}.png", set.name())));
@@ -467,13 +473,21 @@ async fn main() -> Result<()> {
         }
         Command::Terrain { what: TerrainCommand::List { set } } => {
             for s in dmcm_actors::go1::terrain::terrain_set(set)? {
-                println!("{:>3}  {:<12} level {:<6} difficulty {}  {}", s.id, s.kind.name(), s.level, s.difficulty, s.label());
+                println!(
+                    "{:>3}  {:<12} level {:<6} difficulty {}  {}",
+                    s.id,
+                    s.kind.name(),
+                    s.level,
+                    s.difficulty,
+                    s.label()
+                );
             }
             Ok(())
         }
         Command::Bench { what: BenchCommand::Sim { steps, reps, json } } => {
             let pb = spinner("bench sim");
-            let b = tokio::task::spawn_blocking(move || dmcm::go1_cli::bench_sim(&[1, 2], steps, reps.max(1))).await??;
+            let b =
+                tokio::task::spawn_blocking(move || dmcm::go1_cli::bench_sim(&[1, 2], steps, reps.max(1))).await??;
             pb.finish_and_clear();
             print(json, &b, || {
                 let mut s = format!(
@@ -481,7 +495,13 @@ async fn main() -> Result<()> {
                     b.terrain, b.physics_dt, b.substeps, b.control_steps, b.reps, "threads", "collector steps/s", "bare steps/s", "ratio"
                 );
                 for r in &b.rates {
-                    s += &format!("{:<8} {:>18.0} {:>14.0} {:>7.1} %\n", r.threads, r.collector_steps_per_s, r.bare_steps_per_s, 100.0 * r.ratio);
+                    s += &format!(
+                        "{:<8} {:>18.0} {:>14.0} {:>7.1} %\n",
+                        r.threads,
+                        r.collector_steps_per_s,
+                        r.bare_steps_per_s,
+                        100.0 * r.ratio
+                    );
                 }
                 s
             })

@@ -19,7 +19,8 @@ pub enum ActorKind {
 }
 
 impl ActorKind {
-    pub const NAMES: &'static [&'static str] = &[SineSource::KIND, LoadSource::KIND, TaskStats::KIND, MetaLearner::KIND, Collector::KIND];
+    pub const NAMES: &'static [&'static str] =
+        &[SineSource::KIND, LoadSource::KIND, TaskStats::KIND, MetaLearner::KIND, Collector::KIND];
 
     pub fn name(&self) -> &'static str {
         match self {

@@ -121,7 +121,11 @@ impl Policy for NaiveTrot {
                 // Cycloid forward, a raised cosine up and down.
                 let u = (phase - p.duty) / (1.0 - p.duty);
                 let w = 2.0 * std::f64::consts::PI * u;
-                (touchdown - l + l * (u - w.sin() / (2.0 * std::f64::consts::PI)), -side_step + 2.0 * side_step * u, z0 + 0.5 * p.lift * (1.0 - w.cos()))
+                (
+                    touchdown - l + l * (u - w.sin() / (2.0 * std::f64::consts::PI)),
+                    -side_step + 2.0 * side_step * u,
+                    z0 + 0.5 * p.lift * (1.0 - w.cos()),
+                )
             };
             let q = inverse([x, LEG_OFFSET * SIDE[leg] + y, z], SIDE[leg]);
             q_des[3 * leg..3 * leg + 3].copy_from_slice(&q);

@@ -121,7 +121,9 @@ impl PropertySet {
     /// stable id such as `training-0042-s7`.
     pub fn sample(self, index: u32, seed: u64) -> (String, RobotProperties) {
         let r = self.ranges();
-        let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (index as u64) ^ ((self as u64) << 40));
+        let mut rng = ChaCha8Rng::seed_from_u64(
+            seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (index as u64) ^ ((self as u64) << 40),
+        );
         let mut u = |[lo, hi]: [f64; 2]| if hi > lo { rng.random_range(lo..=hi) } else { lo };
         let p = RobotProperties {
             payload_kg: u(r.payload_kg),

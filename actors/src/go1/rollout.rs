@@ -27,7 +27,13 @@ impl Samples {
 }
 
 /// Runs `steps` control steps from a reset and returns the samples and statistics.
-pub fn rollout(world: &mut World, policy: &mut dyn Policy, command: &Command, steps: u64, record: bool) -> Result<(Samples, RolloutStats), super::WorldError> {
+pub fn rollout(
+    world: &mut World,
+    policy: &mut dyn Policy,
+    command: &Command,
+    steps: u64,
+    record: bool,
+) -> Result<(Samples, RolloutStats), super::WorldError> {
     let clock = Instant::now();
     world.reset()?;
     policy.reset();

@@ -122,8 +122,11 @@ fn table() -> Result<&'static (Vec<TerrainSpec>, Vec<TerrainSpec>, Layout), Terr
         let expand = |set: TerrainSet, fams: &[Family]| {
             let mut out = Vec::new();
             for f in fams {
-                let waves: Vec<Option<f64>> =
-                    if f.wavelengths.is_empty() { vec![None] } else { f.wavelengths.iter().map(|&w| Some(w)).collect() };
+                let waves: Vec<Option<f64>> = if f.wavelengths.is_empty() {
+                    vec![None]
+                } else {
+                    f.wavelengths.iter().map(|&w| Some(w)).collect()
+                };
                 for (rank, &level) in f.levels.iter().enumerate() {
                     for &wavelength in &waves {
                         let id = out.len() as u32;
@@ -275,15 +278,25 @@ impl Terrain {
             let lo = hf.heights.iter().cloned().fold(f64::INFINITY, f64::min);
             let hi = hf.heights.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
             let span = (hi - lo).max(1e-4);
-            let _ = write!(assets, r#"<hfield name="terrain" nrow="{}" ncol="{}" size="{} {} {} 0.1" elevation=""#, hf.rows, hf.cols,
-                0.5 * (hf.cols - 1) as f64 * hf.cell, 0.5 * (hf.rows - 1) as f64 * hf.cell, span);
+            let _ = write!(
+                assets,
+                r#"<hfield name="terrain" nrow="{}" ncol="{}" size="{} {} {} 0.1" elevation=""#,
+                hf.rows,
+                hf.cols,
+                0.5 * (hf.cols - 1) as f64 * hf.cell,
+                0.5 * (hf.rows - 1) as f64 * hf.cell,
+                span
+            );
             for (i, h) in hf.heights.iter().enumerate() {
                 let _ = write!(assets, "{}{:.4}", if i == 0 { "" } else { " " }, (h - lo) / span);
             }
             assets.push_str(r#""/>"#);
             let cx = hf.x0 + 0.5 * (hf.cols - 1) as f64 * hf.cell;
             let cy = hf.y0 + 0.5 * (hf.rows - 1) as f64 * hf.cell;
-            let _ = write!(geoms, r#"<geom name="terrain" class="terrain" type="hfield" hfield="terrain" pos="{cx} {cy} {lo}" friction="{fr}"/>"#);
+            let _ = write!(
+                geoms,
+                r#"<geom name="terrain" class="terrain" type="hfield" hfield="terrain" pos="{cx} {cy} {lo}" friction="{fr}"/>"#
+            );
             floor = lo;
         }
         for (i, b) in self.blocks.iter().enumerate() {
@@ -293,7 +306,10 @@ impl Terrain {
                 b.center[0], b.center[1], b.center[2], b.half[0], b.half[1], b.half[2]
             );
         }
-        let _ = write!(geoms, r#"<geom name="floor" class="terrain" type="plane" size="60 60 0.1" pos="0 0 {floor}" friction="{fr}"/>"#);
+        let _ = write!(
+            geoms,
+            r#"<geom name="floor" class="terrain" type="plane" size="60 60 0.1" pos="0 0 {floor}" friction="{fr}"/>"#
+        );
         (assets, geoms)
     }
 }
@@ -305,7 +321,10 @@ fn stairs(spec: &TerrainSpec, lay: &Layout) -> Vec<Block> {
     let rise = spec.level;
     let up = spec.kind == TerrainKind::StairsUp;
     let hw = lay.half_width;
-    let block = |x0: f64, x1: f64, top: f64| Block { center: [0.5 * (x0 + x1), 0.0, 0.5 * top], half: [0.5 * (x1 - x0), hw, 0.5 * top] };
+    let block = |x0: f64, x1: f64, top: f64| Block {
+        center: [0.5 * (x0 + x1), 0.0, 0.5 * top],
+        half: [0.5 * (x1 - x0), hw, 0.5 * top],
+    };
     let mut out = Vec::with_capacity(n + 1);
     if !up {
         out.push(block(lay.x_min, lay.run_up, n as f64 * rise));
@@ -328,7 +347,12 @@ mod tests {
     fn the_sets_have_the_papers_sizes() {
         assert_eq!(terrain_set(TerrainSet::Dynamics).unwrap().len(), 44);
         assert_eq!(terrain_set(TerrainSet::Rl).unwrap().len(), 58);
-        let steepest = terrain_set(TerrainSet::Rl).unwrap().iter().filter(|s| s.kind == TerrainKind::StairsUp).map(|s| s.level).fold(0.0, f64::max);
+        let steepest = terrain_set(TerrainSet::Rl)
+            .unwrap()
+            .iter()
+            .filter(|s| s.kind == TerrainKind::StairsUp)
+            .map(|s| s.level)
+            .fold(0.0, f64::max);
         assert_eq!(steepest, 0.27);
         assert!(matches!(spec(TerrainSet::Dynamics, 44), Err(TerrainError::UnknownId { .. })));
     }

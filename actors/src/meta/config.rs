@@ -93,6 +93,15 @@ pub struct MetaConfig {
     /// round continues from the previous round's values).
     #[serde(default)]
     pub eval_reset: bool,
+    /// DMCM at test time: the order (context names) in which each round adapts the
+    /// contexts; empty: the order of `contexts`.
+    #[serde(default)]
+    pub eval_order: Vec<String>,
+    /// At test time, keep per task the contexts of the round with the lowest loss on the
+    /// task's own adaptation points, so that a round that overshoots cannot spoil a good
+    /// fit (it uses no data beyond the adaptation points).
+    #[serde(default)]
+    pub eval_keep_best: bool,
     #[serde(default)]
     pub seed: u64,
 }
@@ -153,20 +162,45 @@ impl MetaConfig {
         let mut seen = vec![false; factor_names.len()];
         for c in &self.contexts {
             for f in &c.factors {
-                let i = factor_names
-                    .iter()
-                    .position(|n| n == f)
-                    .ok_or_else(|| format!("context {} names factor {f:?}; the sampler has {factor_names:?}", c.name))?;
+                let i = factor_names.iter().position(|n| n == f).ok_or_else(|| {
+                    format!("context {} names factor {f:?}; the sampler has {factor_names:?}", c.name)
+                })?;
                 if seen[i] {
                     return Err(format!("factor {f} belongs to two contexts"));
                 }
                 seen[i] = true;
             }
         }
+        self.test_order()?;
         if !(self.inner_lr.is_finite() && self.meta_lr.is_finite() && self.meta_lr > 0.0) {
             return Err("learning rates must be finite and the meta lr positive".into());
         }
         self.spec(1, 1).check()
+    }
+
+    /// Context indices in the order test-time rounds adapt them (`eval_order`).
+    pub fn test_order(&self) -> Result<Vec<usize>, String> {
+        if self.eval_order.is_empty() {
+            return Ok((0..self.contexts.len()).collect());
+        }
+        let names: Vec<&str> = self.contexts.iter().map(|c| c.name.as_str()).collect();
+        let order: Vec<usize> = self
+            .eval_order
+            .iter()
+            .map(|n| {
+                names
+                    .iter()
+                    .position(|c| c == n)
+                    .ok_or_else(|| format!("eval_order names context {n:?}; the contexts are {names:?}"))
+            })
+            .collect::<Result<_, _>>()?;
+        let mut sorted = order.clone();
+        sorted.sort_unstable();
+        sorted.dedup();
+        if sorted.len() != names.len() || order.len() != names.len() {
+            return Err(format!("eval_order {:?} must name each of the contexts {names:?} once", self.eval_order));
+        }
+        Ok(order)
     }
 
     /// Factor indices that change when each context's task factors change. A factor no

@@ -55,7 +55,13 @@ fn pack_one(data: &[TaskData], kind: Kind) -> Result<PackedTasks, MetaError> {
 }
 
 /// Tasks with the given factors: `shots` random adaptation points each, grid test points.
-pub fn eval_set_from(family: SineFamily, factors: Vec<Vec<f64>>, shots: usize, seed: u64, kind: Kind) -> Result<EvalSet, MetaError> {
+pub fn eval_set_from(
+    family: SineFamily,
+    factors: Vec<Vec<f64>>,
+    shots: usize,
+    seed: u64,
+    kind: Kind,
+) -> Result<EvalSet, MetaError> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5EED);
     let train: Vec<TaskData> = factors.iter().map(|f| family.random_points(f, shots, &mut rng)).collect();
     let test: Vec<TaskData> = factors.iter().map(|f| family.grid_points(f, TEST_POINTS)).collect();
@@ -63,7 +69,13 @@ pub fn eval_set_from(family: SineFamily, factors: Vec<Vec<f64>>, shots: usize, s
 }
 
 /// The fixed evaluation set: `tasks` tasks from `seed`.
-pub fn eval_set(family: SineFamily, shots: usize, tasks: usize, seed: u64, min_amplitude: Option<f64>) -> Result<EvalSet, MetaError> {
+pub fn eval_set(
+    family: SineFamily,
+    shots: usize,
+    tasks: usize,
+    seed: u64,
+    min_amplitude: Option<f64>,
+) -> Result<EvalSet, MetaError> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let factors = (0..tasks).map(|_| draw_factors(family, min_amplitude, &mut rng)).collect();
     eval_set_from(family, factors, shots, seed, Kind::Float)

@@ -6,7 +6,10 @@
 //! which is what makes a resumed checkpoint continue bit-identically.
 
 use super::config::{Carry, MetaConfig, Method};
-use super::mlp::{backward_scaled, context_grads, forward, layer_contexts, no_contexts, task_mse, zero_contexts, MlpSpec, Want, Weights};
+use super::mlp::{
+    backward_scaled, context_grads, forward, layer_contexts, no_contexts, task_mse, zero_contexts, MlpSpec, Want,
+    Weights,
+};
 use super::params::{init_weights, Adam, TensorsError};
 use super::sampler::{SampledTask, TaskData, TaskSampler};
 use rand::SeedableRng;
@@ -134,7 +137,12 @@ fn elapsed(t: &mut Instant) -> f64 {
 }
 
 impl Learner {
-    pub fn new(cfg: MetaConfig, factor_names: &[String], dims: (usize, usize), runs: usize) -> Result<Learner, MetaError> {
+    pub fn new(
+        cfg: MetaConfig,
+        factor_names: &[String],
+        dims: (usize, usize),
+        runs: usize,
+    ) -> Result<Learner, MetaError> {
         Self::with_kind(cfg, factor_names, dims, runs, Kind::Float)
     }
 
@@ -167,18 +175,26 @@ impl Learner {
         ChaCha8Rng::seed_from_u64(mix)
     }
 
-    fn adapt_contexts(&self, x: &Tensor, y: &Tensor, mut ctx: Vec<Tensor>, adapt: &[Adapt], steps: usize) -> Vec<Tensor> {
+    fn adapt_contexts(
+        &self,
+        x: &Tensor,
+        y: &Tensor,
+        mut ctx: Vec<Tensor>,
+        adapt: &[Adapt],
+        steps: usize,
+    ) -> Vec<Tensor> {
         let mut lr = self.cfg.inner_lr;
         for _ in 0..steps {
             let f = forward(&self.weights, x, &layer_contexts(&self.spec, &ctx));
-            let g = backward_scaled(&self.weights, &f, y, Want::Contexts, lr);
+            // Scaled by minus the learning rate: the step below is an addition.
+            let g = backward_scaled(&self.weights, &f, y, Want::Contexts, -lr);
             let grads = context_grads(&self.spec, &g);
             for (k, a) in adapt.iter().enumerate() {
                 let gk = if self.cfg.first_order { grads[k].detach() } else { grads[k].shallow_clone() };
                 match a {
                     Adapt::Frozen => {}
-                    Adapt::All => ctx[k] = &ctx[k] - gk,
-                    Adapt::Masked(m) => ctx[k] = &ctx[k] - gk * m,
+                    Adapt::All => ctx[k] = &ctx[k] + gk,
+                    Adapt::Masked(m) => ctx[k] = &ctx[k] + gk * m,
                 }
             }
             lr *= self.cfg.inner_lr_decay;
@@ -193,14 +209,14 @@ impl Learner {
         let mut lr = self.cfg.inner_lr;
         for _ in 0..steps {
             let f = forward(&cur, x, &none);
-            let g = backward_scaled(&cur, &f, y, want, lr);
+            let g = backward_scaled(&cur, &f, y, want, -lr);
             for l in 0..self.spec.layers() {
                 let fo = |t: &Tensor| if self.cfg.first_order { t.detach() } else { t.shallow_clone() };
                 if let Some(gw) = &g.w[l] {
-                    cur.w[l] = &cur.w[l] - fo(gw);
+                    cur.w[l] = &cur.w[l] + fo(gw);
                 }
                 if let Some(gb) = &g.b[l] {
-                    cur.b[l] = &cur.b[l] - fo(gb);
+                    cur.b[l] = &cur.b[l] + fo(gb);
                 }
             }
             lr *= self.cfg.inner_lr_decay;
@@ -230,7 +246,10 @@ impl Learner {
         }
     }
 
-    fn step_independent(&mut self, samplers: &mut [Box<dyn TaskSampler>]) -> Result<(Tensor, Option<Tensor>), MetaError> {
+    fn step_independent(
+        &mut self,
+        samplers: &mut [Box<dyn TaskSampler>],
+    ) -> Result<(Tensor, Option<Tensor>), MetaError> {
         let mut clock = Instant::now();
         let n = self.cfg.tasks_per_step;
         let tasks: Vec<Vec<SampledTask>> = samplers
@@ -241,8 +260,16 @@ impl Learner {
                 (0..n).map(|_| s.first(&mut rng)).collect()
             })
             .collect();
-        let train = pack(&tasks.iter().map(|r| r.iter().map(|t| &t.train).collect()).collect::<Vec<_>>(), self.dims(), self.kind)?;
-        let test = pack(&tasks.iter().map(|r| r.iter().map(|t| &t.test).collect()).collect::<Vec<_>>(), self.dims(), self.kind)?;
+        let train = pack(
+            &tasks.iter().map(|r| r.iter().map(|t| &t.train).collect()).collect::<Vec<_>>(),
+            self.dims(),
+            self.kind,
+        )?;
+        let test = pack(
+            &tasks.iter().map(|r| r.iter().map(|t| &t.test).collect()).collect::<Vec<_>>(),
+            self.dims(),
+            self.kind,
+        )?;
         self.timing.sampling_s += elapsed(&mut clock);
         let mse = match self.cfg.method {
             Method::Cavia => {
@@ -330,10 +357,15 @@ impl Learner {
         let (n, b, k, c) = (self.cfg.tasks_per_step, self.cfg.warmup, self.groups.len(), self.cfg.chains);
         let (chains, recomb) = self.draw_chains(samplers)?;
         let at = |i: usize, test: bool| -> Vec<Vec<&TaskData>> {
-            chains.iter().map(|run| run.iter().map(|ch| if test { &ch[i].test } else { &ch[i].train }).collect()).collect()
+            chains
+                .iter()
+                .map(|run| run.iter().map(|ch| if test { &ch[i].test } else { &ch[i].train }).collect())
+                .collect()
         };
-        let train: Vec<PackedTasks> = (0..n).map(|i| pack(&at(i, false), self.dims(), self.kind)).collect::<Result<_, _>>()?;
-        let test: Vec<PackedTasks> = (0..n).map(|i| pack(&at(i, true), self.dims(), self.kind)).collect::<Result<_, _>>()?;
+        let train: Vec<PackedTasks> =
+            (0..n).map(|i| pack(&at(i, false), self.dims(), self.kind)).collect::<Result<_, _>>()?;
+        let test: Vec<PackedTasks> =
+            (0..n).map(|i| pack(&at(i, true), self.dims(), self.kind)).collect::<Result<_, _>>()?;
         // Tasks whose recombination data exist in every run and chain (the same
         // positions everywhere, since the schedule is shared).
         let recomb_at: Vec<usize> =
@@ -386,19 +418,32 @@ impl Learner {
                 let init: Vec<Tensor> = (0..k)
                     .map(|j| {
                         let parts: Vec<Tensor> = (b..n)
-                            .map(|i| if i % k == j || i == 0 { zeros[j].shallow_clone() } else { adapted[i - 1][j].shallow_clone() })
+                            .map(|i| {
+                                if i % k == j || i == 0 {
+                                    zeros[j].shallow_clone()
+                                } else {
+                                    adapted[i - 1][j].shallow_clone()
+                                }
+                            })
                             .collect();
                         Tensor::cat(&parts, 1)
                     })
                     .collect();
                 let masks: Vec<Adapt> = (0..k)
                     .map(|j| {
-                        let m: Vec<f64> = (b..n).flat_map(|i| std::iter::repeat_n(((i % k) == j) as u8 as f64, c)).collect();
+                        let m: Vec<f64> =
+                            (b..n).flat_map(|i| std::iter::repeat_n(((i % k) == j) as u8 as f64, c)).collect();
                         Adapt::Masked(Tensor::from_slice(&m).view([1, ((n - b) * c) as i64, 1]).to_kind(self.kind))
                     })
                     .collect();
                 let cat = |p: &[PackedTasks], y: bool| {
-                    Tensor::cat(&p[b..n].iter().map(|t| if y { t.y.shallow_clone() } else { t.x.shallow_clone() }).collect::<Vec<_>>(), 1)
+                    Tensor::cat(
+                        &p[b..n]
+                            .iter()
+                            .map(|t| if y { t.y.shallow_clone() } else { t.x.shallow_clone() })
+                            .collect::<Vec<_>>(),
+                        1,
+                    )
                 };
                 let ctx = self.adapt_contexts(&cat(&train, false), &cat(&train, true), init, &masks, steps);
                 let out = forward(&self.weights, &cat(&test, false), &layer_contexts(&self.spec, &ctx)).out;
@@ -464,21 +509,48 @@ impl Learner {
             let m = train.x.size()[1];
             let steps = self.cfg.inner_steps;
             match self.cfg.method {
-                Method::Maml | Method::Anil => Adapted::Weights(self.adapt_weights(&train.x, &train.y, steps * self.cfg.eval_rounds)),
+                Method::Maml | Method::Anil => {
+                    Adapted::Weights(self.adapt_weights(&train.x, &train.y, steps * self.cfg.eval_rounds))
+                }
                 _ => {
+                    // Checked when the learner was built; the config may change since.
+                    let order = self.cfg.test_order().unwrap_or_else(|_| (0..self.spec.contexts.len()).collect());
                     let mut ctx = zero_contexts(&self.spec, self.runs as i64, m, self.kind);
+                    let mut best: Option<(Vec<Tensor>, Tensor)> = None;
                     for _ in 0..self.cfg.eval_rounds {
-                        for j in 0..self.spec.contexts.len() {
+                        for &j in &order {
                             if self.cfg.eval_reset {
                                 ctx[j] = ctx[j].zeros_like();
                             }
                             ctx = self.adapt_contexts(&train.x, &train.y, ctx, &self.only(j), steps);
                         }
+                        if self.cfg.eval_keep_best {
+                            best = Some(self.keep_better(best, &ctx, train));
+                        }
                     }
-                    Adapted::Contexts(ctx)
+                    Adapted::Contexts(best.map_or(ctx, |(b, _)| b))
                 }
             }
         })
+    }
+
+    /// Per task, whichever of `best` and `ctx` fits the adaptation points better, with
+    /// its loss `[R, M]`.
+    fn keep_better(
+        &self,
+        best: Option<(Vec<Tensor>, Tensor)>,
+        ctx: &[Tensor],
+        train: &PackedTasks,
+    ) -> (Vec<Tensor>, Tensor) {
+        let loss = task_mse(&forward(&self.weights, &train.x, &layer_contexts(&self.spec, ctx)).out, &train.y);
+        match best {
+            None => (ctx.iter().map(Tensor::shallow_clone).collect(), loss),
+            Some((b, bl)) => {
+                let better = loss.lt_tensor(&bl).unsqueeze(-1);
+                let kept = b.iter().zip(ctx).map(|(b, c)| c.where_self(&better, b)).collect();
+                (kept, loss.minimum(&bl))
+            }
+        }
     }
 
     /// Predictions `[R, M, n, out]` at `x` after `adapted`.

@@ -107,8 +107,9 @@ impl Weights {
 pub struct Forward {
     /// Input of each layer: x, then each hidden activation.
     pub inputs: Vec<Tensor>,
-    /// ReLU masks of the hidden layers (constants).
-    pub masks: Vec<Tensor>,
+    /// Hidden activations, detached: ReLU's mask is where they are positive (a constant,
+    /// applied by `threshold_backward`, ReLU's own fused backward).
+    pub active: Vec<Tensor>,
     pub out: Tensor,
 }
 
@@ -144,11 +145,11 @@ fn context_bias(ctx: &Tensor, cw: &Tensor) -> Tensor {
     ctx.matmul(&cw.squeeze_dim(1)).unsqueeze(2)
 }
 
-#[allow(clippy::needless_range_loop)] // l indexes weights, biases, contexts and masks alike
+#[allow(clippy::needless_range_loop)] // l indexes weights, biases and contexts alike
 pub fn forward(weights: &Weights, x: &Tensor, layer_ctx: &[Option<Tensor>]) -> Forward {
     let layers = weights.w.len();
     let mut inputs = Vec::with_capacity(layers);
-    let mut masks = Vec::with_capacity(layers - 1);
+    let mut active = Vec::with_capacity(layers - 1);
     let mut a = x.shallow_clone();
     for l in 0..layers {
         let mut z = apply(&a, &weights.w[l]) + &weights.b[l];
@@ -157,14 +158,13 @@ pub fn forward(weights: &Weights, x: &Tensor, layer_ctx: &[Option<Tensor>]) -> F
         }
         inputs.push(a);
         if l + 1 < layers {
-            // A boolean mask multiplies as 0 / 1 in the backward; one op fewer per layer.
-            masks.push(z.gt(0.0));
             a = z.relu();
+            active.push(a.detach());
         } else {
             a = z;
         }
     }
-    Forward { inputs, masks, out: a }
+    Forward { inputs, active, out: a }
 }
 
 /// Mean squared error of each task: `[R, T]`.
@@ -195,8 +195,9 @@ pub fn backward(weights: &Weights, fwd: &Forward, y: &Tensor, want: Want) -> Gra
     backward_scaled(weights, fwd, y, want, 1.0)
 }
 
-/// `backward` with every gradient multiplied by `scale` (an inner step's learning rate:
-/// the step is then one subtraction per tensor, and the scale costs no extra op).
+/// `backward` with every gradient multiplied by `scale`. An inner step passes minus its
+/// learning rate: the step is then one addition per tensor (a subtraction would cost a
+/// negation per tensor in the outer backward), and the scale costs no extra op.
 pub fn backward_scaled(weights: &Weights, fwd: &Forward, y: &Tensor, want: Want, scale: f64) -> Grads {
     let layers = weights.w.len();
     let size = fwd.out.size();
@@ -220,7 +221,7 @@ pub fn backward_scaled(weights: &Weights, fwd: &Forward, y: &Tensor, want: Want,
             }
         }
         if l > lowest {
-            delta = apply(&delta, &weights.w[l].transpose(-1, -2)) * &fwd.masks[l - 1];
+            delta = fwd.active[l - 1].threshold_backward(&apply(&delta, &weights.w[l].transpose(-1, -2)), 0.0);
         }
     }
     g

@@ -29,7 +29,8 @@ pub fn init_weights(spec: &MlpSpec, runs: usize, seed: u64, kind: Kind) -> Weigh
             v
         };
         let r = runs as i64;
-        let make = |v: Vec<f64>, shape: [i64; 4]| Tensor::from_slice(&v).view(shape).to_kind(kind).set_requires_grad(true);
+        let make =
+            |v: Vec<f64>, shape: [i64; 4]| Tensor::from_slice(&v).view(shape).to_kind(kind).set_requires_grad(true);
         w.push(make(draw(fan_in * fan_out), [r, 1, fan_in as i64, fan_out as i64]));
         ctx_w.push((rows > 0).then(|| make(draw(rows * fan_out), [r, 1, rows as i64, fan_out as i64])));
         b.push(make(draw(fan_out), [r, 1, 1, fan_out as i64]));
@@ -48,7 +49,12 @@ pub struct Adam {
 
 impl Adam {
     pub fn new(lr: f64, params: &[&Tensor]) -> Adam {
-        Adam { lr, step: 0, m: params.iter().map(|p| p.zeros_like()).collect(), v: params.iter().map(|p| p.zeros_like()).collect() }
+        Adam {
+            lr,
+            step: 0,
+            m: params.iter().map(|p| p.zeros_like()).collect(),
+            v: params.iter().map(|p| p.zeros_like()).collect(),
+        }
     }
 
     /// One update from the gradients left by `backward()`; clears them.
@@ -134,11 +140,14 @@ pub fn from_safetensors(bytes: &[u8], names: &[String]) -> Result<Vec<Tensor>, T
     names
         .iter()
         .map(|name| {
-            let view = st.tensor(name).map_err(|e| TensorsError::Tensor { name: name.clone(), reason: e.to_string() })?;
+            let view =
+                st.tensor(name).map_err(|e| TensorsError::Tensor { name: name.clone(), reason: e.to_string() })?;
             let kind = match view.dtype() {
                 Dtype::F32 => Kind::Float,
                 Dtype::F64 => Kind::Double,
-                d => return Err(TensorsError::Tensor { name: name.clone(), reason: format!("unsupported dtype {d:?}") }),
+                d => {
+                    return Err(TensorsError::Tensor { name: name.clone(), reason: format!("unsupported dtype {d:?}") })
+                }
             };
             let shape: Vec<i64> = view.shape().iter().map(|&d| d as i64).collect();
             Tensor::f_from_data_size(view.data(), &shape, kind)

@@ -24,6 +24,8 @@ fn base(method: Method, inner_lr: f64) -> MetaConfig {
         chains: 1,
         eval_rounds: 1,
         eval_reset: false,
+        eval_order: vec![],
+        eval_keep_best: false,
         seed: 0,
     }
 }
@@ -48,9 +50,15 @@ pub fn sine(method: Method) -> MetaConfig {
 /// The zero-shot setting: two contexts of 3 at the input, inner lr 0.08 x 0.92 per step,
 /// 30 inner steps, B = 10, 25 tasks, S_adapt = 3, recombination on. Gradients flow
 /// through carried contexts: the recombination loss needs them (after 1000 meta-steps it
-/// is 0.47 with them and 2.1 without, `README.md`, "Carried contexts"). Each test-time
-/// round resets the context whose turn it is, as the chain does: zero-shot recombination
-/// on amplitude [1.5, 5] is 0.24 that way and 0.60 with rounds that continue (2000 steps).
+/// is 0.47 with them and 2.1 without, `README.md`, "Carried contexts").
+///
+/// Test time (the paper leaves it open beyond S_adapt): each round resets the context
+/// whose turn it is, as the chain does; phase is adapted before amplitude (an amplitude
+/// fitted while the phase context is still zero absorbs phase); and each task keeps its
+/// best round, because a reset phase context next to a large adapted amplitude can
+/// overshoot and spoil a fit. Each choice was made on tasks drawn apart from the fixed
+/// evaluation set; on the 4000-step model zero-shot on amplitude [1.5, 5] goes from
+/// 1.40 (continuing, amplitude first) to 0.130 (reset) to 0.093 (all three).
 pub fn zero_shot() -> MetaConfig {
     MetaConfig {
         carry: Carry::Differentiable,
@@ -60,6 +68,8 @@ pub fn zero_shot() -> MetaConfig {
         recombination: true,
         eval_rounds: 3,
         eval_reset: true,
+        eval_order: vec!["phase".into(), "amplitude".into()],
+        eval_keep_best: true,
         ..sine(Method::Dmcm)
     }
 }

@@ -22,12 +22,22 @@ pub fn read_tasks(path: &Path) -> Result<Vec<(String, Task)>, DatasetError> {
     let mut out = Vec::new();
     for (index, msg) in mcap::MessageStream::new(&bytes).map_err(merr)?.enumerate() {
         let msg = msg.map_err(merr)?;
-        let decode_err = |source| DatasetError::Decode { path: path.into(), index: index as u64, topic: msg.channel.topic.clone(), source };
+        let decode_err = |source| DatasetError::Decode {
+            path: path.into(),
+            index: index as u64,
+            topic: msg.channel.topic.clone(),
+            source,
+        };
         let env = codec::open(&msg.data).map_err(decode_err)?;
         if env.is::<Task>() {
             let task: Task = env.decode().map_err(decode_err)?;
             let h = env.header();
-            let invalid = |reason: String| CodecError::Invalid { schema: h.schema.clone(), sender: h.sender.clone(), seq: h.seq, reason };
+            let invalid = |reason: String| CodecError::Invalid {
+                schema: h.schema.clone(),
+                sender: h.sender.clone(),
+                seq: h.seq,
+                reason,
+            };
             task.inputs.validate().map_err(|e| decode_err(invalid(format!("inputs: {e}"))))?;
             task.targets.validate().map_err(|e| decode_err(invalid(format!("targets: {e}"))))?;
             out.push((msg.channel.topic.clone(), task));

@@ -53,9 +53,13 @@ fn mean_std(v: &[f64]) -> (f64, f64) {
 pub fn curves(o: &Opts) -> Result<Vec<Table>> {
     let steps = o.steps(6000, 300);
     let every = (steps / 24).max(1);
-    let mut points = Table::new("Sine curves (every evaluation)", &["shots", "method", "range", "meta-step", "mse", "ci95"]);
+    let mut points =
+        Table::new("Sine curves (every evaluation)", &["shots", "method", "range", "meta-step", "mse", "ci95"]);
     let mut summary = Table::new(
-        &format!("Sine loss after {steps} meta-steps (two factors, {} tasks, mean ± 95 % CI; paper Fig. 3)", o.eval_tasks()),
+        &format!(
+            "Sine loss after {steps} meta-steps (two factors, {} tasks, mean ± 95 % CI; paper Fig. 3)",
+            o.eval_tasks()
+        ),
         &["shots", "method", "full range", "40 % range", "paper, full range"],
     );
     let region = Region::exclude_cells(5, 15, &mut ChaCha8Rng::seed_from_u64(1));
@@ -65,16 +69,30 @@ pub fn curves(o: &Opts) -> Result<Vec<Table>> {
         for m in METHODS.into_iter().filter(|&m| o.wants(m)) {
             let runs = vec![
                 RunSpec { label: "full".into(), sampler: sampler(SineFamily::TwoFactor, shots, None, 0.0) },
-                RunSpec { label: "40 %".into(), sampler: sampler(SineFamily::TwoFactor, shots, Some(region.clone()), 0.0) },
+                RunSpec {
+                    label: "40 %".into(),
+                    sampler: sampler(SineFamily::TwoFactor, shots, Some(region.clone()), 0.0),
+                },
             ];
             let c = train(&o.preset(m), runs, steps, every, &eval, &format!("{} {shots}-shot", m.name()))?;
             for (r, label) in c.labels.iter().enumerate() {
                 for (s, e) in c.steps.iter().zip(&c.evals[r]) {
-                    points.row(vec![shots.to_string(), m.name().into(), label.clone(), s.to_string(), f4(e.mean), f4(e.ci95)]);
+                    points.row(vec![
+                        shots.to_string(),
+                        m.name().into(),
+                        label.clone(),
+                        s.to_string(),
+                        f4(e.mean),
+                        f4(e.ci95),
+                    ]);
                 }
             }
             let last = |r: usize| c.evals[r].last().map_or("-".into(), |e| pm(e.mean, e.ci95));
-            let paper = if shots == 10 { paper::lookup(&paper::CLEAN_MSE, m.name()).map_or("-".into(), f4) } else { "-".into() };
+            let paper = if shots == 10 {
+                paper::lookup(&paper::CLEAN_MSE, m.name()).map_or("-".into(), f4)
+            } else {
+                "-".into()
+            };
             summary.row(vec![shots.to_string(), m.name().into(), last(0), last(1), paper]);
             full.push(curve_series(&c, 0, m.name()));
             part.push(curve_series(&c, 1, m.name()));
@@ -106,18 +124,36 @@ pub fn ood(o: &Opts) -> Result<Vec<Table>> {
         let mut at_end: Vec<Series> = vec![];
         for m in METHODS.into_iter().filter(|&m| o.wants(m)) {
             let (mut xs, mut h, mut e) = (vec![], vec![], vec![]);
-            for excluded in [10usize, 15, 20].into_iter().filter(|&e| o.excluded.is_empty() || o.excluded.contains(&(e as u32 * 4))) {
+            for excluded in
+                [10usize, 15, 20].into_iter().filter(|&e| o.excluded.is_empty() || o.excluded.contains(&(e as u32 * 4)))
+            {
                 let runs = (0..patterns)
                     .map(|p| {
                         let mut rng = ChaCha8Rng::seed_from_u64(1000 * excluded as u64 + p as u64);
                         let region = Region::exclude_cells(5, excluded, &mut rng);
-                        RunSpec { label: format!("pattern {p}"), sampler: sampler(SineFamily::TwoFactor, shots, Some(region), 0.0) }
+                        RunSpec {
+                            label: format!("pattern {p}"),
+                            sampler: sampler(SineFamily::TwoFactor, shots, Some(region), 0.0),
+                        }
                     })
                     .collect();
-                let c = train(&o.preset(m), runs, steps, half, &eval, &format!("{} {shots}-shot {}%", m.name(), excluded * 4))?;
+                let c = train(
+                    &o.preset(m),
+                    runs,
+                    steps,
+                    half,
+                    &eval,
+                    &format!("{} {shots}-shot {}%", m.name(), excluded * 4),
+                )?;
                 let pick = |i: usize| mean_std(&c.evals.iter().map(|r| r[i].mean).collect::<Vec<_>>());
                 let (a, b) = (pick(1), pick(c.steps.len() - 1));
-                t.row(vec![shots.to_string(), format!("{} %", excluded * 4), m.name().into(), pm(a.0, a.1), pm(b.0, b.1)]);
+                t.row(vec![
+                    shots.to_string(),
+                    format!("{} %", excluded * 4),
+                    m.name().into(),
+                    pm(a.0, a.1),
+                    pm(b.0, b.1),
+                ]);
                 xs.push((excluded * 4) as f64);
                 h.push(a);
                 e.push(b);
@@ -162,12 +198,12 @@ impl ZeroShotSets {
         Ok(Self { target, sources, restricted, restricted_sources })
     }
 
-    /// Self-adapted and zero-shot losses with `rounds` test-time rounds that continue from
-    /// the previous round (`reset` false) or reset each context before its turn.
-    fn eval(&self, l: &mut Learner, reset: bool, rounds: usize) -> Result<ZeroShot> {
+    /// Self-adapted and zero-shot losses with `rounds` test-time rounds read as `reading`
+    /// says.
+    fn eval(&self, l: &mut Learner, reading: Reading, rounds: usize) -> Result<ZeroShot> {
         let train = |s: &[EvalSet]| s.iter().map(|e| e.train.shallow()).collect::<Vec<_>>();
-        let was = std::mem::replace(&mut l.cfg.eval_reset, reset);
-        let was_rounds = std::mem::replace(&mut l.cfg.eval_rounds, rounds);
+        let was = (l.cfg.eval_reset, l.cfg.eval_keep_best, l.cfg.eval_rounds);
+        (l.cfg.eval_reset, l.cfg.eval_keep_best, l.cfg.eval_rounds) = (reading.reset, reading.keep_best, rounds);
         let z = (|| -> Result<ZeroShot> {
             Ok(ZeroShot {
                 self_adapted: l.evaluate(&self.target.train, &self.target.test)?.remove(0),
@@ -175,13 +211,37 @@ impl ZeroShotSets {
                 restricted: l.zero_shot(&train(&self.restricted_sources), &self.restricted.test)?.remove(0),
             })
         })();
-        l.cfg.eval_reset = was;
-        l.cfg.eval_rounds = was_rounds;
+        (l.cfg.eval_reset, l.cfg.eval_keep_best, l.cfg.eval_rounds) = was;
         z
     }
 }
 
-const ROUNDS: [(bool, &str); 2] = [(false, "rounds continue"), (true, "reset each round")];
+/// How test-time rounds are read: continuing from the previous round or resetting each
+/// context before its turn, and whether each task keeps its best round (lowest loss on
+/// its own adaptation points).
+#[derive(Clone, Copy)]
+struct Reading {
+    name: &'static str,
+    reset: bool,
+    keep_best: bool,
+}
+
+impl ZeroShotSets {
+    /// One row per restricted target: its factors, its sources' factors, its loss.
+    fn restricted_rows(&self, z: &ZeroShot, rounds: usize, reading: &str, t: &mut Table) {
+        let fmt = |f: &[f64]| f.iter().map(|v| format!("{v:.3}")).collect::<Vec<_>>().join(" ");
+        for (i, target) in self.restricted.factors.iter().enumerate() {
+            let sources = self.restricted_sources.iter().map(|s| fmt(&s.factors[i])).collect::<Vec<_>>().join(" | ");
+            t.row(vec![rounds.to_string(), reading.into(), fmt(target), sources, format!("{:.5}", z.restricted[i])]);
+        }
+    }
+}
+
+const READINGS: [Reading; 3] = [
+    Reading { name: "rounds continue", reset: false, keep_best: false },
+    Reading { name: "reset each round", reset: true, keep_best: false },
+    Reading { name: "reset, best round", reset: true, keep_best: true },
+];
 
 /// Zero-shot recombination (Appendix "Zero-shot", Fig. 5 and the learning curve with the
 /// recombination loop), two contexts [A][P] and three [A][Y][P] (`--contexts` picks one).
@@ -191,7 +251,7 @@ pub fn zero_shot(o: &Opts) -> Result<Vec<Table>> {
     let chains = o.chains.unwrap_or(1);
     let mut t = Table::new(
         &format!("Zero-shot recombination ({steps} meta-steps, three contexts {}; {chains} chain(s) per meta-step; {tasks} tasks, mean ± 95 % CI)", (steps / 2).max(1)),
-        &["contexts", "case", "ours, rounds continue", "ours, reset each round", "ours, reset, 10 rounds", "paper"],
+        &["contexts", "case", "ours, rounds continue", "ours, reset each round", "ours, reset, best round", "ours, same, 10 rounds", "paper"],
     );
     let mut curve = Table::new(
         "Zero-shot along training (100 tasks, amplitude in [1.5, 5] for recombination)",
@@ -203,7 +263,9 @@ pub fn zero_shot(o: &Opts) -> Result<Vec<Table>> {
         ("2 [A][P]", SineFamily::TwoFactor, presets::zero_shot(), steps),
         ("3 [A][Y][P]", SineFamily::ThreeFactor, three_context_recombination(true), (steps / 2).max(1)),
     ];
-    for (label, family, mut cfg, steps) in all.into_iter().filter(|c| o.contexts.is_none_or(|k| c.0.starts_with(&k.to_string()))) {
+    for (label, family, mut cfg, steps) in
+        all.into_iter().filter(|c| o.contexts.is_none_or(|k| c.0.starts_with(&k.to_string())))
+    {
         cfg.chains = chains;
         let names: Vec<String> = family.names().iter().map(|s| s.to_string()).collect();
         let groups = cfg.group_factors(&names);
@@ -211,18 +273,25 @@ pub fn zero_shot(o: &Opts) -> Result<Vec<Table>> {
         let runs = vec![RunSpec { label: label.into(), sampler: sampler(family, 10, None, 0.0) }];
         let every = (steps / 10).max(1);
         let mut series: Vec<Series> = vec![];
-        for (_, name) in ROUNDS {
+        for r in READINGS {
             for what in ["self-adapted", "recombination"] {
-                series.push(Series { label: format!("{what}, {name}"), x: vec![], y: vec![], band: None, points: false, color: None });
+                series.push(Series {
+                    label: format!("{what}, {}", r.name),
+                    x: vec![],
+                    y: vec![],
+                    band: None,
+                    points: false,
+                    color: None,
+                });
             }
         }
         let along = ZeroShotSets::new(family, &groups, 100)?;
         let mut observe = |l: &mut Learner| -> Result<()> {
-            for (i, (reset, name)) in ROUNDS.into_iter().enumerate() {
+            for (i, r) in READINGS.into_iter().enumerate() {
                 let rounds = l.cfg.eval_rounds;
-                let z = along.eval(l, reset, rounds)?;
+                let z = along.eval(l, r, rounds)?;
                 let (a, b) = (summarize(&z.self_adapted).mean, summarize(&z.restricted).mean);
-                curve.row(vec![label.into(), name.into(), l.step.to_string(), f4(a), f4(b)]);
+                curve.row(vec![label.into(), r.name.into(), l.step.to_string(), f4(a), f4(b)]);
                 for (j, v) in [a, b].into_iter().enumerate() {
                     series[2 * i + j].x.push(l.step as f64);
                     series[2 * i + j].y.push(v);
@@ -234,13 +303,19 @@ pub fn zero_shot(o: &Opts) -> Result<Vec<Table>> {
         let k = &label[..1];
         line_plot(
             &o.out.join(format!("zero_shot_{k}ctx_training.png")),
-            &Plot { title: &format!("DMCM {label} with the recombination loop"), x_label: "meta-step", y_label: "MSE (100 tasks)", log_y: true },
+            &Plot {
+                title: &format!("DMCM {label} with the recombination loop"),
+                x_label: "meta-step",
+                y_label: "MSE (100 tasks)",
+                log_y: true,
+            },
             &series,
         )?;
         let sets = ZeroShotSets::new(family, &groups, tasks)?;
         let s_adapt = c.learner.cfg.eval_rounds;
-        let mut z: Vec<ZeroShot> = ROUNDS.iter().map(|&(reset, _)| sets.eval(&mut c.learner, reset, s_adapt)).collect::<Result<_>>()?;
-        z.push(sets.eval(&mut c.learner, true, 10)?);
+        let mut z: Vec<ZeroShot> =
+            READINGS.iter().map(|&r| sets.eval(&mut c.learner, r, s_adapt)).collect::<Result<_>>()?;
+        z.push(sets.eval(&mut c.learner, READINGS[2], 10)?);
         // The trained model, for evaluations that should not need the training again.
         let ck = c.learner.checkpoint(&names)?;
         dmcm_actors::meta_learner::write_checkpoint(&o.out.join(format!("zero_shot_{k}ctx.ckpt")), &ck)?;
@@ -256,15 +331,29 @@ pub fn zero_shot(o: &Opts) -> Result<Vec<Table>> {
                 let s = summarize(v);
                 pm(s.mean, s.ci95)
             };
-            t.row(vec![label.into(), case.into(), cell(&z[0]), cell(&z[1]), cell(&z[2]), p]);
+            t.row(vec![label.into(), case.into(), cell(&z[0]), cell(&z[1]), cell(&z[2]), cell(&z[3]), p]);
         }
-        prediction_plot(o, &c.learner, family, &groups, &format!("zero_shot_{k}ctx.png"), &format!("DMCM {label}: zero-shot predictions (Fig. 5)"))?;
+        prediction_plot(
+            o,
+            &c.learner,
+            family,
+            &groups,
+            &format!("zero_shot_{k}ctx.png"),
+            &format!("DMCM {label}: zero-shot predictions (Fig. 5)"),
+        )?;
     }
     Ok(vec![t, curve])
 }
 
 /// Prediction plots like Fig. 5: the truth and the zero-shot prediction of three tasks.
-fn prediction_plot(o: &Opts, l: &Learner, family: SineFamily, groups: &[Vec<usize>], file: &str, title: &str) -> Result<()> {
+fn prediction_plot(
+    o: &Opts,
+    l: &Learner,
+    family: SineFamily,
+    groups: &[Vec<usize>],
+    file: &str,
+    title: &str,
+) -> Result<()> {
     let target = eval_set(family, 10, 3, EVAL_SEED + 5, Some(1.5))?;
     let sources = zero_shot_sources(&target, groups, 10, EVAL_SEED + 5, Some(1.5))?;
     let joined = l.zero_shot_contexts(&sources.iter().map(|s| s.train.shallow()).collect::<Vec<_>>())?;
@@ -296,9 +385,16 @@ fn prediction_plot(o: &Opts, l: &Learner, family: SineFamily, groups: &[Vec<usiz
 /// A trained DMCM model's zero-shot recombination against the number of test-time rounds,
 /// with rounds that reset each context and rounds that continue.
 pub fn zero_shot_rounds(o: &Opts) -> Result<Vec<Table>> {
-    let path = o.checkpoint.as_ref().context("zero-shot-rounds needs --checkpoint (the .ckpt `dmcm sine zero-shot` writes)")?;
+    let path = o
+        .checkpoint
+        .as_ref()
+        .context("zero-shot-rounds needs --checkpoint (the .ckpt `dmcm sine zero-shot` writes)")?;
     let ck = dmcm_actors::meta_learner::read_checkpoint(path)?;
     let (mut l, names) = Learner::from_checkpoint(&ck)?;
+    if !o.eval_order.is_empty() {
+        l.cfg.eval_order = o.eval_order.clone();
+        l.cfg.test_order().map_err(anyhow::Error::msg)?;
+    }
     let family = match names.len() {
         2 => SineFamily::TwoFactor,
         3 => SineFamily::ThreeFactor,
@@ -309,23 +405,43 @@ pub fn zero_shot_rounds(o: &Opts) -> Result<Vec<Table>> {
     let tasks = o.eval_tasks();
     let mut t = Table::new(
         &format!("Zero-shot vs test-time rounds ({}, step {}, {tasks} tasks, mean ± 95 % CI)", path.display(), l.step),
-        &["rounds", "test-time rounds", "self-adapted", "recombination, full range", "recombination, amplitude in [1.5, 5]"],
+        &[
+            "rounds",
+            "test-time rounds",
+            "self-adapted",
+            "recombination, full range",
+            "recombination, amplitude in [1.5, 5]",
+        ],
     );
     let sets = ZeroShotSets::new(family, &groups, tasks)?;
+    let mut per_task = Table::new(
+        "",
+        &["rounds", "test-time rounds", "target factors", "source factors per context", "recombination"],
+    );
     for &rounds in &o.rounds {
-        for (reset, name) in ROUNDS {
-            let z = sets.eval(&mut l, reset, rounds.max(1))?;
+        for r in READINGS {
+            let z = sets.eval(&mut l, r, rounds.max(1))?;
+            sets.restricted_rows(&z, rounds, r.name, &mut per_task);
             let c = |v: &[f64]| {
                 let s = summarize(v);
                 pm(s.mean, s.ci95)
             };
-            t.row(vec![rounds.to_string(), name.into(), c(&z.self_adapted), c(&z.full), c(&z.restricted)]);
+            t.row(vec![rounds.to_string(), r.name.into(), c(&z.self_adapted), c(&z.full), c(&z.restricted)]);
         }
     }
+    // Per target task (amplitude in [1.5, 5]): where the recombination error comes from.
+    per_task.write_csv(&o.out.join("zeroshot_tasks_restricted.csv"))?;
     // Fig. 5 from this model: reset rounds, ten of them.
     (l.cfg.eval_reset, l.cfg.eval_rounds) = (true, 10);
     let k = names.len();
-    prediction_plot(o, &l, family, &groups, &format!("zero_shot_{k}ctx_10_rounds.png"), &format!("DMCM, {k} contexts: zero-shot predictions, 10 reset rounds (Fig. 5)"))?;
+    prediction_plot(
+        o,
+        &l,
+        family,
+        &groups,
+        &format!("zero_shot_{k}ctx_10_rounds.png"),
+        &format!("DMCM, {k} contexts: zero-shot predictions, 10 reset rounds (Fig. 5)"),
+    )?;
     Ok(vec![t])
 }
 
@@ -389,7 +505,14 @@ pub fn n_context(o: &Opts) -> Result<Vec<Table>> {
         let full_cfg = presets::n_context(name, false).context("preset")?;
         let ood_cfg = presets::n_context(name, true).context("preset")?;
         let every = (steps / 10).max(1);
-        let full = train(&full_cfg, vec![RunSpec { label: "full".into(), sampler: sampler(family, 10, None, 0.0) }], steps, every, &eval, &format!("{name} full"))?;
+        let full = train(
+            &full_cfg,
+            vec![RunSpec { label: "full".into(), sampler: sampler(family, 10, None, 0.0) }],
+            steps,
+            every,
+            &eval,
+            &format!("{name} full"),
+        )?;
         let runs = (0..patterns)
             .map(|p| {
                 let region = Region::per_factor(factors, 4, 2, &mut ChaCha8Rng::seed_from_u64(500 + p as u64));
@@ -416,7 +539,13 @@ pub fn n_context(o: &Opts) -> Result<Vec<Table>> {
     }
     let mut r = Table::new(
         &format!("Three-context recombination loss ({steps} meta-steps, amplitude in [1.5, 5], mean ± 95 % CI)"),
-        &["recombination loop", "self-adapted", "zero-shot, rounds continue", "zero-shot, reset each round", "paper zero-shot"],
+        &[
+            "recombination loop",
+            "self-adapted",
+            "zero-shot, rounds continue",
+            "zero-shot, reset each round",
+            "paper zero-shot",
+        ],
     );
     let family = SineFamily::ThreeFactor;
     let names: Vec<String> = family.names().iter().map(|s| s.to_string()).collect();
@@ -424,14 +553,21 @@ pub fn n_context(o: &Opts) -> Result<Vec<Table>> {
     for (on, paper) in [(true, paper::RECOMBINATION_LOOP.0), (false, paper::RECOMBINATION_LOOP.1)] {
         let cfg = three_context_recombination(on);
         let runs = vec![RunSpec { label: "3".into(), sampler: sampler(family, 10, None, 0.0) }];
-        let mut c = train(&cfg, runs, steps, steps, &eval, &format!("3[A][Y][P] loop {}", if on { "on" } else { "off" }))?;
+        let mut c =
+            train(&cfg, runs, steps, steps, &eval, &format!("3[A][Y][P] loop {}", if on { "on" } else { "off" }))?;
         let groups = cfg.group_factors(&names);
         let sets = ZeroShotSets::new(family, &groups, o.eval_tasks())?;
         let s_adapt = c.learner.cfg.eval_rounds;
-        let z = sets.eval(&mut c.learner, false, s_adapt)?;
-        let zr = sets.eval(&mut c.learner, true, s_adapt)?;
+        let z = sets.eval(&mut c.learner, READINGS[0], s_adapt)?;
+        let zr = sets.eval(&mut c.learner, READINGS[1], s_adapt)?;
         let (a, b, br) = (summarize(&z.self_adapted), summarize(&z.restricted), summarize(&zr.restricted));
-        r.row(vec![if on { "on" } else { "off" }.into(), pm(a.mean, a.ci95), pm(b.mean, b.ci95), pm(br.mean, br.ci95), f4(paper)]);
+        r.row(vec![
+            if on { "on" } else { "off" }.into(),
+            pm(a.mean, a.ci95),
+            pm(b.mean, b.ci95),
+            pm(br.mean, br.ci95),
+            f4(paper),
+        ]);
     }
     Ok(if o.loop_only { vec![r] } else { vec![t, r] })
 }

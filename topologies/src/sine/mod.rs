@@ -58,7 +58,8 @@ pub struct Opts {
     /// zero-shot: independent DMCM chains side by side per meta-step (the paper: 1).
     #[arg(long)]
     pub chains: Option<usize>,
-    /// curves, ood, mislabeled: only these methods (e.g. `cavia,dmcm`).
+    /// curves, ood, mislabeled: only these methods (e.g. `cavia,dmcm`); timing: only
+    /// these rows (`maml`, `dmcm(2)`, ...).
     #[arg(long, value_delimiter = ',')]
     pub methods: Vec<String>,
     /// ood: only these excluded fractions in percent (40, 60, 80).
@@ -67,6 +68,13 @@ pub struct Opts {
     /// DMCM at test time: reset each context before its turn in every round.
     #[arg(long)]
     pub eval_reset: bool,
+    /// DMCM at test time: adapt the contexts in this order in every round (context
+    /// names, e.g. `phase,amplitude`); zero-shot-rounds: overrides the checkpoint's.
+    #[arg(long, value_delimiter = ',')]
+    pub eval_order: Vec<String>,
+    /// At test time, keep per task the round with the lowest loss on its own points.
+    #[arg(long)]
+    pub keep_best: bool,
     /// zero-shot-rounds: the trained model to evaluate.
     #[arg(long)]
     pub checkpoint: Option<PathBuf>,
@@ -90,10 +98,16 @@ impl Opts {
         self.methods.is_empty() || self.methods.iter().any(|n| n.eq_ignore_ascii_case(m.name()))
     }
 
-    /// The paper's preset for `m`, with `--eval-reset` applied.
+    /// The paper's preset for `m`, with `--eval-reset`, `--eval-order` and `--keep-best` applied.
     pub fn preset(&self, m: dmcm_actors::meta::Method) -> dmcm_actors::meta::MetaConfig {
         let mut c = dmcm_actors::meta::presets::sine(m);
-        c.eval_reset = self.eval_reset && m == dmcm_actors::meta::Method::Dmcm;
+        let dmcm = m == dmcm_actors::meta::Method::Dmcm;
+        c.eval_reset = self.eval_reset && dmcm;
+        c.eval_keep_best =
+            self.keep_best && m != dmcm_actors::meta::Method::Maml && m != dmcm_actors::meta::Method::Anil;
+        if dmcm && !self.eval_order.is_empty() {
+            c.eval_order = self.eval_order.clone();
+        }
         c
     }
 
@@ -122,8 +136,20 @@ pub fn run(exp: &Experiment) -> anyhow::Result<Vec<report::Table>> {
     tch::set_num_threads(threads);
     let tables = f(opts)?;
     for t in &tables {
-        let name: String =
-            t.title.chars().take_while(|c| *c != '(').filter_map(|c| if c.is_alphanumeric() { Some(c.to_ascii_lowercase()) } else if c == ' ' { Some('_') } else { None }).collect();
+        let name: String = t
+            .title
+            .chars()
+            .take_while(|c| *c != '(')
+            .filter_map(|c| {
+                if c.is_alphanumeric() {
+                    Some(c.to_ascii_lowercase())
+                } else if c == ' ' {
+                    Some('_')
+                } else {
+                    None
+                }
+            })
+            .collect();
         t.write_csv(&opts.out.join(format!("{}.csv", name.trim_matches('_'))))?;
         if !opts.json {
             t.print();

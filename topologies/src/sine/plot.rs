@@ -114,13 +114,16 @@ pub fn line_plot(path: &Path, plot: &Plot, series: &[Series]) -> Result<()> {
                         poly.into_iter().map(|(x, y)| (x, if plot.log_y { y.max(y0) } else { y })).collect();
                     chart.draw_series(std::iter::once(Polygon::new(poly, c.mix(0.18)))).map_err(|e| err(&e))?;
                 }
-                let pts: Vec<(f64, f64)> = s.x.iter().cloned().zip(s.y.iter().cloned()).filter(|(_, y)| y.is_finite()).collect();
+                let pts: Vec<(f64, f64)> =
+                    s.x.iter().cloned().zip(s.y.iter().cloned()).filter(|(_, y)| y.is_finite()).collect();
                 let drawn = if s.points {
                     chart.draw_series(pts.iter().map(|&p| Circle::new(p, 4, c.filled()))).map_err(|e| err(&e))?
                 } else {
                     chart.draw_series(LineSeries::new(pts, c.stroke_width(2))).map_err(|e| err(&e))?
                 };
-                drawn.label(s.label.clone()).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(3)));
+                drawn
+                    .label(s.label.clone())
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(3)));
             }
             chart
                 .configure_series_labels()

@@ -22,7 +22,15 @@ impl Table {
 
     pub fn print(&self) {
         let widths: Vec<usize> = (0..self.headers.len())
-            .map(|c| self.rows.iter().filter_map(|r| r.get(c)).map(|s| s.chars().count()).chain([self.headers[c].len()]).max().unwrap_or(0))
+            .map(|c| {
+                self.rows
+                    .iter()
+                    .filter_map(|r| r.get(c))
+                    .map(|s| s.chars().count())
+                    .chain([self.headers[c].len()])
+                    .max()
+                    .unwrap_or(0)
+            })
             .collect();
         let line = |cells: &[String]| {
             cells.iter().zip(&widths).map(|(c, w)| format!("{c:<w$}")).collect::<Vec<_>>().join("  ")
@@ -36,7 +44,13 @@ impl Table {
     }
 
     pub fn write_csv(&self, path: &Path) -> Result<()> {
-        let esc = |s: &String| if s.contains(',') || s.contains('"') { format!("\"{}\"", s.replace('"', "\"\"")) } else { s.clone() };
+        let esc = |s: &String| {
+            if s.contains(',') || s.contains('"') {
+                format!("\"{}\"", s.replace('"', "\"\""))
+            } else {
+                s.clone()
+            }
+        };
         let mut out = self.headers.iter().map(esc).collect::<Vec<_>>().join(",") + "\n";
         for r in &self.rows {
             out += &(r.iter().map(esc).collect::<Vec<_>>().join(",") + "\n");

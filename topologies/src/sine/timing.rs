@@ -5,8 +5,12 @@ use super::report::{f4, Table};
 use super::{paper, Opts};
 use anyhow::Result;
 use dmcm_actors::meta::eval::eval_set;
-use dmcm_actors::meta::{presets, Carry, Learner, MetaConfig, Method, SineConfig, SineFamily, SineSampler, TaskSampler};
+use dmcm_actors::meta::{
+    presets, Carry, Learner, MetaConfig, Method, SineConfig, SineFamily, SineSampler, TaskSampler,
+};
 use std::time::Instant;
+
+const TWO_THREADS: &str = "2 libtorch threads";
 
 fn configs() -> Vec<(&'static str, MetaConfig)> {
     let n = |name: &str| presets::n_context(name, false).expect("known configuration");
@@ -50,16 +54,27 @@ pub fn timing(o: &Opts) -> Result<Vec<Table>> {
         ],
     );
     let mut cases: Vec<(&str, &str, MetaConfig)> = vec![];
-    for (label, cfg) in configs() {
+    for (label, cfg) in configs()
+        .into_iter()
+        .filter(|(label, _)| o.methods.is_empty() || o.methods.iter().any(|m| m.eq_ignore_ascii_case(label)))
+    {
         cases.push((label, "paper fidelity", cfg.clone()));
         if cfg.method == Method::Dmcm {
             cases.push((label, "gradient through carry", MetaConfig { carry: Carry::Differentiable, ..cfg.clone() }));
             cases.push((label, "4 chains side by side", MetaConfig { chains: 4, ..cfg.clone() }));
+        } else {
+            cases.push((label, TWO_THREADS, cfg.clone()));
         }
     }
     for (label, variant, cfg) in cases {
-        // The variants only show where time goes: a quarter of the steps, scaled.
-        let steps = if variant == "paper fidelity" { steps } else { (steps / 4).max(5) };
+        // The variants only show where time goes: a quarter of the steps, scaled. The
+        // batched methods' per-task weight products are big enough to split over both
+        // cores; everything else runs on one libtorch thread (tiny ops lose to threading).
+        let steps = if variant == "paper fidelity" || variant == TWO_THREADS { steps } else { (steps / 4).max(5) };
+        let threads = tch::get_num_threads();
+        if variant == TWO_THREADS {
+            tch::set_num_threads(2);
+        }
         let fam = family(label);
         let names: Vec<String> = fam.names().iter().map(|s| s.to_string()).collect();
         let mut samplers: Vec<Box<dyn TaskSampler>> =
@@ -77,6 +92,7 @@ pub fn timing(o: &Opts) -> Result<Vec<Table>> {
         let start = Instant::now();
         let _ = learner.adapt(&eval.train);
         let adapt_s = start.elapsed().as_secs_f64();
+        tch::set_num_threads(threads);
         let tm = &learner.timing;
         let per400 = train_s * 400.0 / steps as f64;
         let tasks = if cfg.method == Method::Dmcm { cfg.chains } else { 1 };
@@ -95,7 +111,13 @@ pub fn timing(o: &Opts) -> Result<Vec<Table>> {
             format!("{:.1}", 1e6 * train_s / tm.inner_steps.max(1) as f64 / tasks as f64),
             {
                 let all = (torch + tm.sampling_s) / 100.0;
-                format!("{:.0} / {:.0} / {:.0} / {:.1}", tm.forward_s / all, tm.backward_s / all, tm.optimizer_s / all, tm.sampling_s / all)
+                format!(
+                    "{:.0} / {:.0} / {:.0} / {:.1}",
+                    tm.forward_s / all,
+                    tm.backward_s / all,
+                    tm.optimizer_s / all,
+                    tm.sampling_s / all
+                )
             },
             f4(adapt_s),
             format!("{paper_adapt:.2}"),

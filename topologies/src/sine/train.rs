@@ -35,7 +35,14 @@ pub fn progress(len: u64, what: &str) -> ProgressBar {
 
 /// Trains `steps` meta-steps, evaluating on `eval` at step 0 and every `eval_every`
 /// steps (and at the end).
-pub fn train(cfg: &MetaConfig, runs: Vec<RunSpec>, steps: u64, eval_every: u64, eval: &EvalSet, what: &str) -> Result<Curve> {
+pub fn train(
+    cfg: &MetaConfig,
+    runs: Vec<RunSpec>,
+    steps: u64,
+    eval_every: u64,
+    eval: &EvalSet,
+    what: &str,
+) -> Result<Curve> {
     train_observed(cfg, runs, steps, eval_every, eval, what, &mut |_| Ok(()))
 }
 
@@ -52,7 +59,8 @@ pub fn train_observed(
 ) -> Result<Curve> {
     let names = runs[0].sampler.factor_names();
     let labels = runs.iter().map(|r| r.label.clone()).collect();
-    let mut samplers: Vec<Box<dyn TaskSampler>> = runs.into_iter().map(|r| Box::new(r.sampler) as Box<dyn TaskSampler>).collect();
+    let mut samplers: Vec<Box<dyn TaskSampler>> =
+        runs.into_iter().map(|r| Box::new(r.sampler) as Box<dyn TaskSampler>).collect();
     let mut learner = Learner::new(cfg.clone(), &names, (1, 1), samplers.len())?;
     let mut curve_steps = Vec::new();
     let mut evals: Vec<Vec<Summary>> = vec![Vec::new(); samplers.len()];
