@@ -112,6 +112,46 @@ fn seeded_training_lowers_the_evaluation_loss() {
 }
 
 #[test]
+fn keeping_the_best_round_never_fits_the_adaptation_points_worse() {
+    let family = SineFamily::TwoFactor;
+    let eval = eval_set(family, 10, 100, EVAL_SEED, None).unwrap();
+    let mut cfg = short(presets::zero_shot());
+    (cfg.inner_steps, cfg.tasks_per_step, cfg.eval_rounds, cfg.eval_keep_best) = (10, 14, 4, false);
+    // A large step, so that some rounds overshoot (what keeping the best round is for).
+    (cfg.inner_lr, cfg.inner_lr_decay) = (0.5, 1.0);
+    let mut l = Learner::new(cfg, &names(family), (1, 1), 1).unwrap();
+    let mut s = samplers(family, 10);
+    for _ in 0..20 {
+        l.meta_step(&mut s).unwrap();
+    }
+    // Evaluated on the adaptation points themselves: what the best round is chosen by.
+    let last = l.evaluate(&eval.train, &eval.train).unwrap().remove(0);
+    l.cfg.eval_keep_best = true;
+    let best = l.evaluate(&eval.train, &eval.train).unwrap().remove(0);
+    for (i, (b, a)) in best.iter().zip(&last).enumerate() {
+        assert!(*b <= a + 1e-6, "task {i}: best round {b} fits worse than the last round {a}");
+    }
+    assert!(best.iter().zip(&last).any(|(b, a)| b < &(a * 0.99)), "no task had a better earlier round");
+}
+
+#[test]
+fn test_time_order_follows_eval_order_and_rejects_unknown_names() {
+    let family = SineFamily::TwoFactor;
+    let eval = eval_set(family, 10, 20, EVAL_SEED, None).unwrap();
+    let mut cfg = short(presets::zero_shot());
+    cfg.eval_order = vec![];
+    let mut l = Learner::new(cfg.clone(), &names(family), (1, 1), 1).unwrap();
+    let default_order = l.evaluate(&eval.train, &eval.test).unwrap();
+    l.cfg.eval_order = vec!["phase".into(), "amplitude".into()];
+    assert_ne!(l.evaluate(&eval.train, &eval.test).unwrap(), default_order, "the order changed nothing");
+    cfg.eval_order = vec!["phase".into(), "amp".into()];
+    let err = Learner::new(cfg.clone(), &names(family), (1, 1), 1).err().expect("an unknown context name is refused");
+    assert!(err.to_string().contains("\"amp\""), "{err}");
+    cfg.eval_order = vec!["phase".into(), "phase".into()];
+    assert!(Learner::new(cfg, &names(family), (1, 1), 1).is_err(), "a repeated context is refused");
+}
+
+#[test]
 fn checkpoint_resumes_with_identical_losses() {
     for (m, recombination) in [(Method::Cavia, false), (Method::Dmcm, true), (Method::Maml, false)] {
         let family = SineFamily::TwoFactor;
