@@ -32,7 +32,11 @@ fn base(method: Method, inner_lr: f64) -> MetaConfig {
 
 /// Two-factor sine (A, P): meta lr 0.001, 10 inner steps, 25 tasks, hidden 40-40;
 /// inner lr 0.1 (0.001 for MAML); CAVIA 6 context parameters; DMCM 3 per context,
-/// B = 10, S_adapt = 10, no recombination.
+/// B = 10, S_adapt = 10, no recombination. "All four algorithms use the same number of
+/// meta-gradient updates, DMCM applies additional inner-loop sequences before the
+/// warm-up stage": DMCM's chain is the B warm-up tasks plus the 25 tasks of the
+/// meta-loss, N = 35 (with N = 25, 15 tasks of meta-loss, its OOD loss at 60 % excluded
+/// was 0.065 against 0.046, 30 patterns, 4000 steps).
 pub fn sine(method: Method) -> MetaConfig {
     match method {
         Method::Maml => base(method, 0.001),
@@ -41,6 +45,7 @@ pub fn sine(method: Method) -> MetaConfig {
         Method::Dmcm => MetaConfig {
             contexts: vec![ctx("amplitude", 3, 0, &["A"]), ctx("phase", 3, 0, &["P"])],
             warmup: 10,
+            tasks_per_step: 35,
             eval_rounds: 10,
             ..base(method, 0.1)
         },
@@ -65,6 +70,9 @@ pub fn zero_shot() -> MetaConfig {
         inner_steps: 30,
         inner_lr: 0.08,
         inner_lr_decay: 0.92,
+        // "Each meta-update aggregates over 25 tasks", with no word of extra warm-up
+        // sequences here: the chain is 25 tasks, B = 10 of them warm-up.
+        tasks_per_step: 25,
         recombination: true,
         eval_rounds: 3,
         eval_reset: true,

@@ -431,16 +431,17 @@ pub fn zero_shot_rounds(o: &Opts) -> Result<Vec<Table>> {
     }
     // Per target task (amplitude in [1.5, 5]): where the recombination error comes from.
     per_task.write_csv(&o.out.join("zeroshot_tasks_restricted.csv"))?;
-    // Fig. 5 from this model: reset rounds, ten of them.
-    (l.cfg.eval_reset, l.cfg.eval_rounds) = (true, 10);
+    // Fig. 5 from this model, read as the zero-shot preset does: the paper's three
+    // rounds, each context reset before its turn, each task keeping its best round.
+    (l.cfg.eval_reset, l.cfg.eval_rounds, l.cfg.eval_keep_best) = (true, 3, true);
     let k = names.len();
     prediction_plot(
         o,
         &l,
         family,
         &groups,
-        &format!("zero_shot_{k}ctx_10_rounds.png"),
-        &format!("DMCM, {k} contexts: zero-shot predictions, 10 reset rounds (Fig. 5)"),
+        &format!("zero_shot_{k}ctx_best_round.png"),
+        &format!("DMCM, {k} contexts: zero-shot predictions, best of 3 reset rounds (Fig. 5)"),
     )?;
     Ok(vec![t])
 }
