@@ -115,8 +115,11 @@ pub enum TerrainError {
     UnknownId { set: &'static str, id: u32, len: usize },
 }
 
-fn table() -> Result<&'static (Vec<TerrainSpec>, Vec<TerrainSpec>, Layout), TerrainError> {
-    static T: OnceLock<Result<(Vec<TerrainSpec>, Vec<TerrainSpec>, Layout), String>> = OnceLock::new();
+/// The dynamics set, the RL set and the course layout, parsed once.
+type Sets = (Vec<TerrainSpec>, Vec<TerrainSpec>, Layout);
+
+fn table() -> Result<&'static Sets, TerrainError> {
+    static T: OnceLock<Result<Sets, String>> = OnceLock::new();
     T.get_or_init(|| {
         let t: Table = toml::from_str(TABLE).map_err(|e| e.to_string())?;
         let expand = |set: TerrainSet, fams: &[Family]| {

@@ -12,7 +12,7 @@ pub enum DatasetError {
     #[error(transparent)]
     Mcap(#[from] McapError),
     #[error("{path}: message {index} on {topic}: {source}")]
-    Decode { path: PathBuf, index: u64, topic: String, source: CodecError },
+    Decode { path: PathBuf, index: u64, topic: String, source: Box<CodecError> },
 }
 
 /// Every task message of the file, in recorded order, with its topic.
@@ -26,7 +26,7 @@ pub fn read_tasks(path: &Path) -> Result<Vec<(String, Task)>, DatasetError> {
             path: path.into(),
             index: index as u64,
             topic: msg.channel.topic.clone(),
-            source,
+            source: Box::new(source),
         };
         let env = codec::open(&msg.data).map_err(decode_err)?;
         if env.is::<Task>() {
