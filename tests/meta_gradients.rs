@@ -147,7 +147,7 @@ fn first_order_gradient_treats_adapted_context_as_constant() {
     let pack =
         |d: &dmcm_actors::meta::TaskData| dmcm_actors::meta::learner::pack(&[vec![d]], (1, 1), Kind::Double).unwrap();
     let (train, test) = (pack(&task.train), pack(&task.test));
-    let Adapted::Contexts(phi) = fo.adapt(&train) else { panic!("CAVIA adapts contexts") };
+    let Adapted::Contexts(phi) = fo.adapt(&train).unwrap() else { panic!("CAVIA adapts contexts") };
     let phi: Vec<Tensor> = phi.iter().map(Tensor::detach).collect();
     let w0 = &fo.weights.w[0];
     let f = forward(&fo.weights, &test.x, &layer_contexts(&fo.spec, &phi));

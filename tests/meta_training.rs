@@ -144,6 +144,9 @@ fn test_time_order_follows_eval_order_and_rejects_unknown_names() {
     let default_order = l.evaluate(&eval.train, &eval.test).unwrap();
     l.cfg.eval_order = vec!["phase".into(), "amplitude".into()];
     assert_ne!(l.evaluate(&eval.train, &eval.test).unwrap(), default_order, "the order changed nothing");
+    l.cfg.eval_order = vec!["phase".into(), "shift".into()];
+    let err = l.evaluate(&eval.train, &eval.test).expect_err("an order set after building is checked too");
+    assert!(err.to_string().contains("\"shift\""), "{err}");
     cfg.eval_order = vec!["phase".into(), "amp".into()];
     let err = Learner::new(cfg.clone(), &names(family), (1, 1), 1).err().expect("an unknown context name is refused");
     assert!(err.to_string().contains("\"amp\""), "{err}");

@@ -503,9 +503,12 @@ impl Learner {
 
     /// Test-time adaptation on `[1 or R, M, n, d]` points: CAVIA and MAML/ANIL take
     /// `inner_steps` steps (times `eval_rounds`); DMCM adapts its contexts one after the
-    /// other, `inner_steps` each, over `eval_rounds` rounds. No graph is kept.
-    pub fn adapt(&self, train: &PackedTasks) -> Adapted {
-        tch::no_grad(|| {
+    /// other, `inner_steps` each, over `eval_rounds` rounds. No graph is kept. Fails on an
+    /// `eval_order` that does not name the contexts (the config is public and may have
+    /// changed since the learner was built).
+    pub fn adapt(&self, train: &PackedTasks) -> Result<Adapted, MetaError> {
+        let order = self.cfg.test_order().map_err(MetaError::Config)?;
+        Ok(tch::no_grad(|| {
             let m = train.x.size()[1];
             let steps = self.cfg.inner_steps;
             match self.cfg.method {
@@ -513,8 +516,6 @@ impl Learner {
                     Adapted::Weights(self.adapt_weights(&train.x, &train.y, steps * self.cfg.eval_rounds))
                 }
                 _ => {
-                    // Checked when the learner was built; the config may change since.
-                    let order = self.cfg.test_order().unwrap_or_else(|_| (0..self.spec.contexts.len()).collect());
                     let mut ctx = zero_contexts(&self.spec, self.runs as i64, m, self.kind);
                     let mut best: Option<(Vec<Tensor>, Tensor)> = None;
                     for _ in 0..self.cfg.eval_rounds {
@@ -531,7 +532,7 @@ impl Learner {
                     Adapted::Contexts(best.map_or(ctx, |(b, _)| b))
                 }
             }
-        })
+        }))
     }
 
     /// Per task, whichever of `best` and `ctx` fits the adaptation points better, with
@@ -563,7 +564,7 @@ impl Learner {
 
     /// MSE of every task after adaptation on `train`, evaluated on `test`: `[run][task]`.
     pub fn evaluate(&self, train: &PackedTasks, test: &PackedTasks) -> Result<Vec<Vec<f64>>, MetaError> {
-        let adapted = self.adapt(train);
+        let adapted = self.adapt(train)?;
         self.per_run(&task_mse(&self.predict(&adapted, &test.x), &test.y))
     }
 
@@ -589,7 +590,7 @@ impl Learner {
         let joined: Vec<Tensor> = sources
             .iter()
             .enumerate()
-            .map(|(j, src)| match self.adapt(src) {
+            .map(|(j, src)| match self.adapt(src)? {
                 Adapted::Contexts(ctx) => Ok(ctx[j].shallow_clone()),
                 Adapted::Weights(_) => Err(MetaError::Config("DMCM adapts contexts".into())),
             })

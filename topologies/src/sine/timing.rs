@@ -90,7 +90,7 @@ pub fn timing(o: &Opts) -> Result<Vec<Table>> {
         let train_s = start.elapsed().as_secs_f64();
         let eval = eval_set(fam, 10, 300, 7, None)?;
         let start = Instant::now();
-        let _ = learner.adapt(&eval.train);
+        learner.adapt(&eval.train)?;
         let adapt_s = start.elapsed().as_secs_f64();
         tch::set_num_threads(threads);
         let tm = &learner.timing;
