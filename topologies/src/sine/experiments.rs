@@ -214,6 +214,15 @@ impl ZeroShotSets {
         (l.cfg.eval_reset, l.cfg.eval_keep_best, l.cfg.eval_rounds) = was;
         z
     }
+
+    /// One row per restricted target: its factors, its sources' factors, its loss.
+    fn restricted_rows(&self, z: &ZeroShot, rounds: usize, reading: &str, t: &mut Table) {
+        let fmt = |f: &[f64]| f.iter().map(|v| format!("{v:.3}")).collect::<Vec<_>>().join(" ");
+        for (i, target) in self.restricted.factors.iter().enumerate() {
+            let sources = self.restricted_sources.iter().map(|s| fmt(&s.factors[i])).collect::<Vec<_>>().join(" | ");
+            t.row(vec![rounds.to_string(), reading.into(), fmt(target), sources, format!("{:.5}", z.restricted[i])]);
+        }
+    }
 }
 
 /// How test-time rounds are read: continuing from the previous round or resetting each
@@ -224,17 +233,6 @@ struct Reading {
     name: &'static str,
     reset: bool,
     keep_best: bool,
-}
-
-impl ZeroShotSets {
-    /// One row per restricted target: its factors, its sources' factors, its loss.
-    fn restricted_rows(&self, z: &ZeroShot, rounds: usize, reading: &str, t: &mut Table) {
-        let fmt = |f: &[f64]| f.iter().map(|v| format!("{v:.3}")).collect::<Vec<_>>().join(" ");
-        for (i, target) in self.restricted.factors.iter().enumerate() {
-            let sources = self.restricted_sources.iter().map(|s| fmt(&s.factors[i])).collect::<Vec<_>>().join(" | ");
-            t.row(vec![rounds.to_string(), reading.into(), fmt(target), sources, format!("{:.5}", z.restricted[i])]);
-        }
-    }
 }
 
 const READINGS: [Reading; 3] = [
