@@ -26,6 +26,14 @@ if ! installed; then
     echo "dmcm set-up: pip is missing for $PYTHON. Install it (Debian: apt-get install python3-pip) and run again." >&2
     exit 1
   fi
+  # The wheels unpack to about 5 GB and pip stages the downloads beside them: refuse early
+  # with a clear message instead of failing halfway with ENOSPC.
+  need_gb=8
+  free_kb="$(df -Pk "$root" | awk 'NR == 2 { print $4 }')"
+  if [ -n "$free_kb" ] && [ "$free_kb" -lt $((need_gb * 1024 * 1024)) ]; then
+    echo "dmcm set-up: only $((free_kb / 1024 / 1024)) GB free on the disk holding $root; installing torch and mujoco needs about $need_gb GB (and the cargo build about 8 GB more). Free some space and run again." >&2
+    exit 1
+  fi
   echo "dmcm set-up: installing torch==$TORCH_VERSION and mujoco==$MUJOCO_VERSION from PyPI into .deps/ (about 5 GB, once)" >&2
   rm -rf "$py.partial"
   "$PYTHON" -m pip install --quiet --disable-pip-version-check --no-cache-dir --target "$py.partial" \
