@@ -7,7 +7,12 @@
 //! The learner lives on a `Worker` thread (tch tensors are `Send`, not `Sync`).
 
 use crate::meta::eval::{eval_set, summarize, EVAL_SEED};
-use crate::meta::{Learner, MetaConfig, MetaError, Region, SineConfig, SineFamily, SineSampler, TaskSampler};
+use crate::meta::{
+    evaluate_pool, Learner, MetaConfig, MetaError, Normalizer, Region, SineConfig, SineFamily, SineSampler, TaskPool,
+    TaskSampler,
+};
+use crate::meta::pool_eval::POOL_EVAL_SEED;
+use dmcm_common::bus::read_tasks;
 use dmcm_common::actor::{from_snapshot, Actor, ActorError, Ctx, Flow, OutputSpec, Outputs, Worker};
 use dmcm_common::bus::Qos;
 use dmcm_common::schema::{Message, ModelCheckpoint};
@@ -20,12 +25,37 @@ use std::sync::Arc;
 
 pub const CHECKPOINT_STREAM: &str = "checkpoint";
 
-/// Where tasks come from. (The Go1 pool of collected tasks joins here.)
+/// Where tasks come from.
 #[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields, rename_all = "snake_case")]
 pub enum SourceConfig {
     /// Generative sine tasks, in process.
     Sine(SineSourceConfig),
+    /// A pool of collected tasks (a `dmcm collect` dataset, e.g. Go1 rollouts).
+    Pool(PoolSourceConfig),
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PoolSourceConfig {
+    /// The MCAP file `dmcm collect` wrote; it must hold a full grid of factor values.
+    pub dataset: PathBuf,
+    /// Samples per task drawn for the inner loop, and as many others for the meta-loss
+    /// (the paper: 700).
+    pub points: usize,
+    /// Evaluate on this other collection (normalised like the training pool) instead of
+    /// fresh points of the training tasks.
+    #[serde(default)]
+    pub eval_dataset: Option<PathBuf>,
+}
+
+impl PoolSourceConfig {
+    /// The pool of `path`, normalised with `norm` (`None`: its own statistics).
+    pub fn load(&self, path: &Path, norm: Option<Normalizer>) -> Result<TaskPool, ActorError> {
+        let tasks = read_tasks(path).map_err(|e| ActorError::Config(e.to_string()))?;
+        TaskPool::new(tasks.into_iter().map(|(_, t)| t).collect(), self.points, norm)
+            .map_err(|e| ActorError::Config(format!("{}: {e}", path.display())))
+    }
 }
 
 #[derive(Clone, Debug, Deserialize)]
@@ -158,6 +188,15 @@ struct Training {
     samplers: Vec<Box<dyn TaskSampler>>,
     names: Vec<String>,
     poison: Arc<AtomicBool>,
+    /// What the final evaluation reads.
+    eval: EvalSource,
+}
+
+enum EvalSource {
+    /// The paper's fixed sine set.
+    Sine(SineConfig),
+    /// Targets drawn from a pool (the training pool, or a separate collection).
+    Pool(TaskPool),
 }
 
 /// What survives a restart: the last checkpoint and the losses so far.
@@ -199,8 +238,7 @@ pub fn write_checkpoint(path: &Path, ck: &ModelCheckpoint) -> Result<(), ActorEr
         .map_err(|e| ActorError::Failed(format!("writing checkpoint {}: {e}", path.display())))
 }
 
-fn build(cfg: &MetaLearnerConfig, from: Option<&ModelCheckpoint>) -> Result<Training, ActorError> {
-    let SourceConfig::Sine(src) = &cfg.source;
+fn sine_sampler(src: &SineSourceConfig) -> Result<Box<dyn TaskSampler>, ActorError> {
     let factors = src.family.names().len();
     if let Some(RegionConfig::ExcludeCells { .. }) = &src.region {
         if factors != 2 {
@@ -211,14 +249,39 @@ fn build(cfg: &MetaLearnerConfig, from: Option<&ModelCheckpoint>) -> Result<Trai
         }
     }
     let region = src.region.as_ref().map(|r| r.region(factors));
-    let sampler: Box<dyn TaskSampler> = Box::new(SineSampler::new(src.sine(), region));
+    Ok(Box::new(SineSampler::new(src.sine(), region)))
+}
+
+fn build(cfg: &MetaLearnerConfig, from: Option<&ModelCheckpoint>) -> Result<Training, ActorError> {
+    let resumed = from
+        .map(|ck| Learner::from_checkpoint(ck).map_err(|e| ActorError::Config(e.to_string())))
+        .transpose()?;
+    let (sampler, eval): (Box<dyn TaskSampler>, EvalSource) = match &cfg.source {
+        SourceConfig::Sine(src) => (sine_sampler(src)?, EvalSource::Sine(src.sine())),
+        SourceConfig::Pool(src) => {
+            // A resumed model keeps the normalisation it was trained with.
+            let norm = resumed.as_ref().and_then(|(l, _)| l.normalizer.clone());
+            let pool = src.load(&src.dataset, norm)?;
+            let eval = match &src.eval_dataset {
+                Some(path) => src.load(path, Some(pool.norm.clone()))?,
+                None => pool.clone(),
+            };
+            (Box::new(pool), EvalSource::Pool(eval))
+        }
+    };
     let names = sampler.factor_names();
-    let learner = match from {
-        Some(ck) => {
-            let (l, trained_on) = Learner::from_checkpoint(ck).map_err(|e| ActorError::Config(e.to_string()))?;
+    let mut learner = match resumed {
+        Some((l, trained_on)) => {
             if trained_on != names {
                 return Err(ActorError::Config(format!(
                     "checkpoint was trained on factors {trained_on:?}, the source has {names:?}"
+                )));
+            }
+            if l.dims() != sampler.dims() {
+                return Err(ActorError::Config(format!(
+                    "checkpoint's network maps {:?} values, the source's points have {:?}",
+                    l.dims(),
+                    sampler.dims()
                 )));
             }
             l
@@ -227,9 +290,37 @@ fn build(cfg: &MetaLearnerConfig, from: Option<&ModelCheckpoint>) -> Result<Trai
             Learner::new(cfg.meta.clone(), &names, sampler.dims(), 1).map_err(|e| ActorError::Config(e.to_string()))?
         }
     };
+    if let EvalSource::Pool(pool) = &eval {
+        learner.normalizer = Some(pool.norm.clone());
+    }
     let poison = Arc::new(AtomicBool::new(false));
     let samplers: Vec<Box<dyn TaskSampler>> = vec![Box::new(Poisoned { inner: sampler, armed: poison.clone() })];
-    Ok(Training { learner, samplers, names, poison })
+    Ok(Training { learner, samplers, names, poison, eval })
+}
+
+/// The final evaluation as the report's JSON fields.
+fn final_eval(t: &mut Training, tasks: usize) -> Result<serde_json::Value, MetaError> {
+    if tasks == 0 {
+        return Ok(serde_json::json!({}));
+    }
+    match &mut t.eval {
+        EvalSource::Sine(sine) => {
+            let set = eval_set(sine.family, sine.shots, tasks, EVAL_SEED, None)?;
+            let s = summarize(&t.learner.evaluate(&set.train, &set.test)?[0]);
+            Ok(serde_json::json!({ "eval_mse": s.mean, "eval_ci95": s.ci95 }))
+        }
+        EvalSource::Pool(pool) => {
+            let e = evaluate_pool(&t.learner, pool, tasks, POOL_EVAL_SEED)?;
+            Ok(serde_json::json!({
+                "eval_mse": e.self_adapted.mean,
+                "eval_ci95": e.self_adapted.ci95,
+                "eval_recombined_mse": e.recombined.map(|s| s.mean),
+                "eval_recombined_ci95": e.recombined.map(|s| s.ci95),
+                "eval_random_context_mse": e.random_context.map(|s| s.mean),
+                "eval_random_context_ci95": e.random_context.map(|s| s.ci95),
+            }))
+        }
+    }
 }
 
 impl MetaLearner {
@@ -316,33 +407,28 @@ impl Actor for MetaLearner {
 
     async fn finish(&mut self, _out: &Outputs) -> Result<serde_json::Value, ActorError> {
         let eval_tasks = self.cfg.eval_tasks;
-        let SourceConfig::Sine(src) = self.cfg.source.clone();
-        let sine = src.sine();
         let eval = self
             .worker
-            .call(move |t| -> Result<Option<(f64, f64)>, MetaError> {
-                let Some(t) = t.as_ref() else { return Ok(None) };
-                if eval_tasks == 0 {
-                    return Ok(None);
-                }
-                let set = eval_set(sine.family, sine.shots, eval_tasks, EVAL_SEED, None)?;
-                let s = summarize(&t.learner.evaluate(&set.train, &set.test)?[0]);
-                Ok(Some((s.mean, s.ci95)))
-            })
+            .call(move |t| t.as_mut().map(|t| final_eval(t, eval_tasks)).transpose())
             .await?
-            .map_err(err)?;
+            .map_err(err)?
+            .unwrap_or_else(|| serde_json::json!({}));
         let timing = self.worker.call(|t| t.as_ref().map(|t| t.learner.timing.clone())).await?;
-        Ok(serde_json::json!({
+        let mut report = serde_json::json!({
             "method": self.cfg.meta.method.name(),
             "steps": self.step,
             "resumed_at": self.progress.resumed_at,
             "last_loss": self.progress.last_loss,
-            "eval_mse": eval.map(|e| e.0),
-            "eval_ci95": eval.map(|e| e.1),
+            "eval_mse": null,
+            "eval_ci95": null,
             "checkpoint_step": self.progress.checkpoint.as_ref().map(|c| c.step),
             "stopped": self.progress.stopped,
             "timing": timing,
-        }))
+        });
+        if let (Some(r), serde_json::Value::Object(e)) = (report.as_object_mut(), eval) {
+            r.extend(e);
+        }
+        Ok(report)
     }
 
     fn snapshot(&self) -> Option<serde_json::Value> {

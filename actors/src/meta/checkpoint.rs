@@ -3,6 +3,7 @@
 
 use super::config::MetaConfig;
 use super::learner::{Learner, MetaError};
+use super::pool::Normalizer;
 use super::params::{from_safetensors, to_safetensors};
 use dmcm_common::schema::ModelCheckpoint;
 use serde::{Deserialize, Serialize};
@@ -16,6 +17,8 @@ struct Bookkeeping {
     runs: usize,
     double: bool,
     adam_step: u64,
+    #[serde(default)]
+    normalizer: Option<Normalizer>,
 }
 
 fn names(learner: &Learner) -> Vec<String> {
@@ -31,6 +34,7 @@ impl Learner {
             runs: self.runs,
             double: self.kind == Kind::Double,
             adam_step: self.adam.step,
+            normalizer: self.normalizer.clone(),
         };
         let mut named: Vec<(String, &Tensor)> = self.weights.named();
         let base = names(self);
@@ -77,6 +81,7 @@ impl Learner {
             learner.adam.v[i] = pair[1].shallow_clone();
         }
         learner.adam.step = book.adam_step;
+        learner.normalizer = book.normalizer;
         learner.step = ck.step;
         Ok((learner, book.factor_names))
     }

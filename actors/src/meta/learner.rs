@@ -11,6 +11,7 @@ use super::mlp::{
     Weights,
 };
 use super::params::{init_weights, Adam, TensorsError};
+use super::pool::Normalizer;
 use super::sampler::{SampledTask, TaskData, TaskSampler};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -88,6 +89,9 @@ pub struct Learner {
     pub kind: Kind,
     pub step: u64,
     pub timing: Timing,
+    /// How the data was normalised (a pool of collected tasks); saved in checkpoints so
+    /// that a model's predictions map back to physical units.
+    pub normalizer: Option<Normalizer>,
     groups: Vec<Vec<usize>>,
 }
 
@@ -162,7 +166,18 @@ impl Learner {
         let weights = init_weights(&spec, runs, cfg.seed, kind);
         let adam = Adam::new(cfg.meta_lr, &weights.all());
         let groups = cfg.group_factors(factor_names);
-        Ok(Learner { cfg, spec, weights, adam, runs, kind, step: 0, timing: Timing::default(), groups })
+        Ok(Learner {
+            cfg,
+            spec,
+            weights,
+            adam,
+            runs,
+            kind,
+            step: 0,
+            timing: Timing::default(),
+            normalizer: None,
+            groups,
+        })
     }
 
     pub fn dims(&self) -> (usize, usize) {

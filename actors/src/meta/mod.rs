@@ -9,9 +9,13 @@ pub mod eval;
 pub mod learner;
 pub mod mlp;
 pub mod params;
+pub mod pool;
+pub mod pool_eval;
 pub mod presets;
 pub mod sampler;
 
 pub use config::{Carry, ContextGroup, MetaConfig, Method};
 pub use learner::{Adapted, Learner, MetaError, PackedTasks, StepLoss, Timing};
+pub use pool::{Normalizer, PoolError, TaskPool};
+pub use pool_eval::{evaluate_pool, PoolEval};
 pub use sampler::{Region, SampledTask, SineConfig, SineFamily, SineSampler, TaskData, TaskSampler};

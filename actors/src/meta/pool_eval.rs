@@ -1,0 +1,109 @@
+//! Evaluation on a pool of collected tasks (the paper's Go1 dynamics-model loss): a fixed
+//! draw of target tasks (fixed seed), each with its own adaptation and test points, read
+//! three ways:
+//! - self-adapted: every context adapted on the target's own points;
+//! - recombined (DMCM): context j adapted on another task that shares only context j's
+//!   factors with the target, no adaptation on the target (zero-shot);
+//! - random contexts (DMCM): context j from a task that differs from the target in
+//!   context j's factors; recombined minus random is the paper's "loss gap between
+//!   proper context sharing and randomly assigned context" (negative: the contexts carry
+//!   their factor).
+
+use super::config::Method;
+use super::eval::{summarize, Summary};
+use super::learner::{pack, Learner, MetaError, PackedTasks};
+use super::pool::TaskPool;
+use super::sampler::{TaskData, TaskSampler};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+pub const POOL_EVAL_SEED: u64 = 20_250_700;
+/// Targets adapted in one batch (bounds memory: a batch holds every target's points
+/// through every layer).
+const CHUNK: usize = 25;
+
+#[derive(Clone, Debug, Serialize)]
+pub struct PoolEval {
+    pub self_adapted: Summary,
+    pub recombined: Option<Summary>,
+    pub random_context: Option<Summary>,
+}
+
+struct Target {
+    train: TaskData,
+    test: TaskData,
+    /// Per context: points of a task sharing exactly that context's factors.
+    shared: Vec<TaskData>,
+    /// Per context: points of a task differing in that context's factors.
+    random: Vec<TaskData>,
+}
+
+/// A cell equal to `cell` in the factors `keep` and different in every other factor.
+fn other_cell(cell: &[usize], keep: &[usize], sizes: &[usize], rng: &mut ChaCha8Rng) -> Vec<usize> {
+    cell.iter()
+        .enumerate()
+        .map(|(f, &v)| if keep.contains(&f) { v } else { (v + rng.random_range(1..sizes[f])) % sizes[f] })
+        .collect()
+}
+
+fn draw_targets(learner: &Learner, pool: &mut TaskPool, n: usize, seed: u64) -> Vec<Target> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let sizes: Vec<usize> = pool.values().iter().map(Vec::len).collect();
+    let groups = learner.cfg.group_factors(&pool.factor_names());
+    let as_f = |c: &[usize]| c.iter().map(|&v| v as f64).collect::<Vec<f64>>();
+    (0..n)
+        .map(|_| {
+            let cell: Vec<usize> = sizes.iter().map(|&s| rng.random_range(0..s)).collect();
+            let own = as_f(&cell);
+            let (train, test) = (pool.test_data(&own, &mut rng), pool.test_data(&own, &mut rng));
+            let mut shared = Vec::new();
+            let mut random = Vec::new();
+            for g in &groups {
+                shared.push(pool.test_data(&as_f(&other_cell(&cell, g, &sizes, &mut rng)), &mut rng));
+                // Keep the other factors, change this context's: a context from the wrong value.
+                let mut wrong = cell.clone();
+                for &f in g {
+                    wrong[f] = (cell[f] + rng.random_range(1..sizes[f])) % sizes[f];
+                }
+                random.push(pool.test_data(&as_f(&wrong), &mut rng));
+            }
+            let some = |d: Option<TaskData>| d.unwrap_or(TaskData { x: vec![], y: vec![], n: 0 });
+            Target {
+                train: some(train),
+                test: some(test),
+                shared: shared.into_iter().map(some).collect(),
+                random: random.into_iter().map(some).collect(),
+            }
+        })
+        .collect()
+}
+
+fn pack_all(learner: &Learner, data: &[&TaskData]) -> Result<PackedTasks, MetaError> {
+    pack(&[data.to_vec()], learner.dims(), learner.kind)
+}
+
+/// The three readings over `tasks` targets drawn with `seed`.
+pub fn evaluate_pool(learner: &Learner, pool: &mut TaskPool, tasks: usize, seed: u64) -> Result<PoolEval, MetaError> {
+    let targets = draw_targets(learner, pool, tasks, seed);
+    let dmcm = learner.cfg.method == Method::Dmcm;
+    let k = learner.spec.contexts.len();
+    let (mut own, mut recombined, mut random) = (Vec::new(), Vec::new(), Vec::new());
+    for chunk in targets.chunks(CHUNK) {
+        let train = pack_all(learner, &chunk.iter().map(|t| &t.train).collect::<Vec<_>>())?;
+        let test = pack_all(learner, &chunk.iter().map(|t| &t.test).collect::<Vec<_>>())?;
+        own.extend(learner.evaluate(&train, &test)?.remove(0));
+        if dmcm {
+            let sources = |pick: fn(&Target) -> &Vec<TaskData>| -> Result<Vec<PackedTasks>, MetaError> {
+                (0..k).map(|j| pack_all(learner, &chunk.iter().map(|t| &pick(t)[j]).collect::<Vec<_>>())).collect()
+            };
+            recombined.extend(learner.zero_shot(&sources(|t| &t.shared)?, &test)?.remove(0));
+            random.extend(learner.zero_shot(&sources(|t| &t.random)?, &test)?.remove(0));
+        }
+    }
+    Ok(PoolEval {
+        self_adapted: summarize(&own),
+        recombined: dmcm.then(|| summarize(&recombined)),
+        random_context: dmcm.then(|| summarize(&random)),
+    })
+}

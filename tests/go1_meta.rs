@@ -1,0 +1,246 @@
+//! The meta-learner on a pool of collected tasks: the pool's chains, its refusals, its
+//! normalisation, DMCM learning disentangled contexts from a pool, and the Go1 path end
+//! to end (collect a small grid, record it, meta-train on the recording, resume).
+
+use dmcm::{run_in_process, Topology};
+use dmcm_actors::meta::{evaluate_pool, Learner, MetaConfig, PoolError, TaskPool, TaskSampler};
+use dmcm_common::bus::{read_tasks, InProcessBus, Recorded, Recorder, SharedBus};
+use dmcm_common::schema::factors::Factor;
+use dmcm_common::schema::{F32Array, FactorLabels, Task};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::sync::Arc;
+
+const SAMPLES: usize = 200;
+
+/// A task of a synthetic two-factor family: y = a_t * sin(x0) + b_r, with 2 inputs (x1
+/// is noise the model must ignore) and 1 target; terrain t sets a, robot r sets b.
+fn task(t: usize, r: usize, rng: &mut ChaCha8Rng) -> Task {
+    let (a, b) = ([0.5, 1.5, 3.0][t % 3] + t as f32 * 0.01, [-1.0, 0.0, 1.2][r % 3] + r as f32 * 0.01);
+    let mut x = Vec::new();
+    let mut y = Vec::new();
+    for _ in 0..SAMPLES {
+        let (x0, x1) = (rng.random_range(-3.0..3.0f32), rng.random_range(-1.0..1.0f32));
+        x.extend([x0, x1]);
+        y.push(a * x0.sin() + b);
+    }
+    let factor = |name: &str, id: String, v: f32| Factor { name: name.into(), value_id: id, values: vec![v as f64] };
+    Task {
+        task_id: format!("synthetic/t{t}/r{r}"),
+        factors: FactorLabels { factors: vec![factor("terrain", format!("t{t}"), a), factor("robot", format!("r{r}"), b)] },
+        inputs: F32Array::new(vec![SAMPLES as u32, 2], &x).unwrap(),
+        targets: F32Array::new(vec![SAMPLES as u32, 1], &y).unwrap(),
+        rollout: None,
+    }
+}
+
+fn grid(terrains: usize, robots: usize, seed: u64) -> Vec<Task> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    (0..terrains).flat_map(|t| (0..robots).map(move |r| (t, r))).map(|(t, r)| task(t, r, &mut rng)).collect()
+}
+
+#[test]
+fn a_pool_chain_changes_exactly_the_scheduled_factor() {
+    let mut pool = TaskPool::new(grid(4, 3, 1), 10, None).unwrap();
+    assert_eq!(pool.factor_names(), vec!["terrain", "robot"]);
+    assert_eq!(pool.dims(), (2, 1));
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let mut prev = pool.first(&mut rng);
+    for i in 0..200 {
+        let s = i % 2;
+        let next = pool.next(&prev, &[s], &mut rng);
+        for f in 0..2 {
+            assert_eq!(next.factors[f] != prev.factors[f], f == s, "step {i}: {:?} -> {:?}", prev.factors, next.factors);
+        }
+        assert_eq!((next.train.n, next.test.n), (10, 10));
+        // The points are the labelled task's: its id names the same factor values.
+        let id = pool.task_id(&next.factors).unwrap();
+        let values = pool.values();
+        assert_eq!(
+            id,
+            format!("synthetic/{}/{}", values[0][next.factors[0] as usize], values[1][next.factors[1] as usize])
+        );
+        prev = next;
+    }
+}
+
+#[test]
+fn a_pool_refuses_an_incomplete_grid_a_single_value_and_short_or_odd_tasks() {
+    let mut tasks = grid(3, 3, 1);
+    tasks.retain(|t| t.task_id != "synthetic/t1/r2");
+    let e = TaskPool::new(tasks, 10, None).err().unwrap();
+    assert!(matches!(e, PoolError::Incomplete { missing: 1, cells: 9, .. }), "{e}");
+    assert!(e.to_string().contains("terrain=t1, robot=r2"), "{e}");
+
+    let e = TaskPool::new(grid(1, 3, 1), 10, None).err().unwrap();
+    assert!(e.to_string().contains("factor terrain has only the value \"t0\""), "{e}");
+
+    let e = TaskPool::new(grid(2, 2, 1), SAMPLES, None).err().unwrap();
+    assert!(e.to_string().contains("fewer than the 400 a draw takes"), "{e}");
+
+    let mut tasks = grid(2, 2, 1);
+    tasks[3].targets = F32Array::new(vec![SAMPLES as u32 / 2, 2], &vec![0.0; SAMPLES]).unwrap();
+    let e = TaskPool::new(tasks, 10, None).err().unwrap();
+    assert!(e.to_string().contains("synthetic/t1/r1") && e.to_string().contains("targets [100, 2]"), "{e}");
+
+    assert!(matches!(TaskPool::new(vec![], 10, None), Err(PoolError::Empty)));
+}
+
+#[test]
+fn pool_points_are_normalised_by_the_pools_statistics() {
+    let tasks = grid(3, 3, 2);
+    let mut pool = TaskPool::new(tasks.clone(), 100, None).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let (mut sum, mut sq, mut n) = (0.0f64, 0.0f64, 0.0f64);
+    for cell in pool.cells() {
+        let d = pool.test_data(&cell, &mut rng).unwrap();
+        for v in d.y {
+            sum += v as f64;
+            sq += (v as f64).powi(2);
+            n += 1.0;
+        }
+    }
+    let mean = sum / n;
+    let std = (sq / n - mean * mean).sqrt();
+    assert!(mean.abs() < 0.1 && (std - 1.0).abs() < 0.1, "targets mean {mean}, std {std}");
+    // A given normaliser is used as it is (a resumed model's), and must fit the points.
+    let norm = pool.norm.clone();
+    let again = TaskPool::new(tasks.clone(), 100, Some(norm.clone())).unwrap();
+    assert_eq!(again.norm, norm);
+    let mut wrong = norm;
+    wrong.target_mean.push(0.0);
+    let e = TaskPool::new(tasks, 100, Some(wrong)).err().unwrap();
+    assert!(e.to_string().contains("2 means for targets"), "{e}");
+}
+
+fn dmcm_config() -> MetaConfig {
+    toml::from_str(
+        r#"
+        method = "dmcm"
+        hidden = [40, 40]
+        inner_steps = 5
+        inner_lr = 0.1
+        meta_lr = 0.003
+        tasks_per_step = 16
+        warmup = 4
+        eval_rounds = 3
+        recombination = true
+        seed = 5
+        contexts = [
+          { name = "terrain", dim = 2, layer = 0, factors = ["terrain"] },
+          { name = "robot", dim = 2, layer = 0, factors = ["robot"] },
+        ]
+        "#,
+    )
+    .unwrap()
+}
+
+#[test]
+fn dmcm_on_a_pool_learns_contexts_that_recombine_across_tasks() {
+    let pool = TaskPool::new(grid(3, 3, 4), 20, None).unwrap();
+    let names = pool.factor_names();
+    let mut learner = Learner::new(dmcm_config(), &names, pool.dims(), 1).unwrap();
+    let mut eval_pool = pool.clone();
+    let before = evaluate_pool(&learner, &mut eval_pool, 50, 11).unwrap();
+    let mut samplers: Vec<Box<dyn TaskSampler>> = vec![Box::new(pool)];
+    for _ in 0..300 {
+        learner.meta_step(&mut samplers).unwrap();
+    }
+    let after = evaluate_pool(&learner, &mut eval_pool, 50, 11).unwrap();
+    let (recombined, random) = (after.recombined.unwrap().mean, after.random_context.unwrap().mean);
+    assert!(
+        after.self_adapted.mean < 0.3 * before.self_adapted.mean,
+        "self-adapted {} -> {}",
+        before.self_adapted.mean,
+        after.self_adapted.mean
+    );
+    // Contexts taken from tasks that share the factor fit; contexts of the wrong value do not.
+    assert!(recombined < 0.5 * random, "recombined {recombined}, random contexts {random}");
+}
+
+const COLLECT: &str = r#"
+run = "collect"
+[[actor]]
+name = "go1"
+[actor.collector]
+terrains = [0, 8]
+property_sets = 2
+control_steps = 120
+threads = 2
+SEED
+"#;
+
+const META: &str = r#"
+run = "go1-meta"
+[[actor]]
+name = "learner"
+[actor.meta_learner]
+steps = STEPS
+metrics_every = 2
+checkpoint_every = 2
+checkpoint_path = "CKPT"
+RESUME
+eval_tasks = 6
+[actor.meta_learner.source.pool]
+dataset = "DATA"
+eval_dataset = "EVAL"
+points = 20
+[actor.meta_learner.meta]
+method = "dmcm"
+hidden = [32, 32]
+inner_steps = 2
+inner_lr = 0.1
+tasks_per_step = 6
+warmup = 2
+eval_rounds = 2
+recombination = true
+seed = 1
+contexts = [
+  { name = "terrain", dim = 4, factors = ["terrain"] },
+  { name = "robot", dim = 4, factors = ["robot"] },
+]
+"#;
+
+async fn collect_to(path: &std::path::Path, seed: u64) {
+    let t = Topology::parse(std::path::Path::new("collect.toml"), &COLLECT.replace("SEED", &format!("seed = {seed}")))
+        .unwrap();
+    let recorder = Recorder::create(path).unwrap();
+    let bus: SharedBus = Arc::new(Recorded::new(Arc::new(InProcessBus::new()), recorder.tap()));
+    run_in_process(&t, bus.clone()).await.unwrap();
+    drop(bus);
+    recorder.finish().unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn go1_rollouts_meta_train_dmcm_from_a_recording_and_resume_from_its_checkpoint() {
+    let dir = tempfile::tempdir().unwrap();
+    let (data, eval, ckpt) = (dir.path().join("go1.mcap"), dir.path().join("eval.mcap"), dir.path().join("go1.ckpt"));
+    collect_to(&data, 0).await;
+    collect_to(&eval, 1).await;
+    assert_eq!(read_tasks(&data).unwrap().len(), 4);
+    let meta = |steps: u64, resume: bool| {
+        let text = META
+            .replace("STEPS", &steps.to_string())
+            .replace("CKPT", ckpt.to_str().unwrap())
+            .replace("DATA", data.to_str().unwrap())
+            .replace("EVAL", eval.to_str().unwrap())
+            .replace("RESUME", &if resume { format!("resume_from = \"{}\"", ckpt.display()) } else { String::new() });
+        Topology::parse(std::path::Path::new("go1-meta.toml"), &text).unwrap()
+    };
+    let report = run_in_process(&meta(4, false), Arc::new(InProcessBus::new())).await.unwrap();
+    let summary = &report.actors["learner"].summary;
+    assert_eq!(summary["steps"], 4, "{summary}");
+    for key in ["eval_mse", "eval_recombined_mse", "eval_random_context_mse"] {
+        let v = summary[key].as_f64().unwrap_or(f64::NAN);
+        assert!(v.is_finite() && v > 0.0, "{key} = {v} in {summary}");
+    }
+    // The checkpoint keeps the normalisation, so a resumed run trains on the same numbers.
+    let ck = dmcm_actors::meta_learner::read_checkpoint(&ckpt).unwrap();
+    let (learner, factors) = Learner::from_checkpoint(&ck).unwrap();
+    assert_eq!(factors, vec!["terrain", "robot"]);
+    let norm = learner.normalizer.expect("a pool-trained checkpoint carries its normaliser");
+    assert_eq!((norm.input_mean.len(), norm.target_std.len()), (45, 33));
+    let resumed = run_in_process(&meta(6, true), Arc::new(InProcessBus::new())).await.unwrap();
+    let summary = &resumed.actors["learner"].summary;
+    assert_eq!((summary["resumed_at"].as_u64(), summary["steps"].as_u64()), (Some(4), Some(6)), "{summary}");
+}
