@@ -3,10 +3,13 @@
 //! to end (collect a small grid, record it, meta-train on the recording, resume).
 
 use dmcm::{run_in_process, Topology};
+use dmcm_actors::meta::extract::{between_group_share, extract_contexts, TaskExtraction};
 use dmcm_actors::meta::{evaluate_pool, Learner, MetaConfig, PoolError, TaskPool, TaskSampler};
 use dmcm_common::bus::{read_tasks, InProcessBus, Recorded, Recorder, SharedBus};
 use dmcm_common::schema::factors::Factor;
-use dmcm_common::schema::{F32Array, FactorLabels, Task};
+use dmcm_common::bus::{Bus, Qos};
+use dmcm_common::codec;
+use dmcm_common::schema::{F32Array, FactorLabels, Task, TaskContexts};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::sync::Arc;
@@ -156,6 +159,40 @@ fn dmcm_on_a_pool_learns_contexts_that_recombine_across_tasks() {
     );
     // Contexts taken from tasks that share the factor fit; contexts of the wrong value do not.
     assert!(recombined < 0.5 * random, "recombined {recombined}, random contexts {random}");
+    // Extracted contexts are disentangled: the terrain context varies with the terrain
+    // and hardly with the robot, the robot context the other way round.
+    let tasks = extract_contexts(&learner, &mut eval_pool, 3, 4, 2).unwrap();
+    assert_eq!(tasks.len(), 9);
+    assert!(tasks.iter().all(|t| t.contexts.len() == 2 && t.contexts[0].len() == 3 && t.loss.len() == 3));
+    let share = between_group_share(&tasks, 2, 2);
+    assert!(share[0][0] > 0.8 && share[0][1] < 0.2, "terrain context shares {:?}", share[0]);
+    assert!(share[1][1] > 0.8 && share[1][0] < 0.2, "robot context shares {:?}", share[1]);
+}
+
+#[test]
+fn between_group_share_is_one_for_the_factor_a_context_copies_and_zero_for_the_other() {
+    // Context 0 equals factor 0's value, context 1 is the same for every task.
+    let tasks: Vec<TaskExtraction> = (0..3)
+        .flat_map(|a| (0..2).map(move |b| (a, b)))
+        .map(|(a, b)| TaskExtraction {
+            cell: vec![a, b],
+            task_id: format!("{a}{b}"),
+            contexts: vec![vec![vec![a as f32, 2.0 * a as f32]], vec![vec![1.0]]],
+            loss: vec![0.0],
+        })
+        .collect();
+    let share = between_group_share(&tasks, 2, 2);
+    assert!((share[0][0] - 1.0).abs() < 1e-12 && share[0][1].abs() < 1e-12, "{:?}", share[0]);
+    assert!(share[1][0].is_nan(), "a constant context has no variance to share: {:?}", share[1]);
+}
+
+#[test]
+fn extracting_contexts_from_a_maml_model_is_refused_by_name() {
+    let mut pool = TaskPool::new(grid(2, 2, 1), 10, None).unwrap();
+    let cfg: MetaConfig = toml::from_str("method = \"maml\"\ninner_lr = 0.01\nhidden = [8]").unwrap();
+    let learner = Learner::new(cfg, &pool.factor_names(), pool.dims(), 1).unwrap();
+    let e = extract_contexts(&learner, &mut pool, 2, 4, 0).err().unwrap();
+    assert!(e.to_string().contains("MAML adapts weights, not contexts"), "{e}");
 }
 
 const COLLECT: &str = r#"
@@ -199,6 +236,14 @@ contexts = [
   { name = "terrain", dim = 4, factors = ["terrain"] },
   { name = "robot", dim = 4, factors = ["robot"] },
 ]
+[[actor]]
+name = "contexts"
+inputs = ["learner.checkpoint"]
+[actor.context_extractor]
+dataset = "EVAL"
+points = 20
+sets = 2
+csv = "CSV"
 "#;
 
 async fn collect_to(path: &std::path::Path, seed: u64) {
@@ -215,6 +260,7 @@ async fn collect_to(path: &std::path::Path, seed: u64) {
 async fn go1_rollouts_meta_train_dmcm_from_a_recording_and_resume_from_its_checkpoint() {
     let dir = tempfile::tempdir().unwrap();
     let (data, eval, ckpt) = (dir.path().join("go1.mcap"), dir.path().join("eval.mcap"), dir.path().join("go1.ckpt"));
+    let csv = dir.path().join("contexts.csv");
     collect_to(&data, 0).await;
     collect_to(&eval, 1).await;
     assert_eq!(read_tasks(&data).unwrap().len(), 4);
@@ -224,10 +270,35 @@ async fn go1_rollouts_meta_train_dmcm_from_a_recording_and_resume_from_its_check
             .replace("CKPT", ckpt.to_str().unwrap())
             .replace("DATA", data.to_str().unwrap())
             .replace("EVAL", eval.to_str().unwrap())
+            .replace("CSV", csv.to_str().unwrap())
             .replace("RESUME", &if resume { format!("resume_from = \"{}\"", ckpt.display()) } else { String::new() });
         Topology::parse(std::path::Path::new("go1-meta.toml"), &text).unwrap()
     };
-    let report = run_in_process(&meta(4, false), Arc::new(InProcessBus::new())).await.unwrap();
+    let bus = Arc::new(InProcessBus::new());
+    let mut sub = bus.subscribe("dmcm/go1-meta/data/**", Qos::Reliable { depth: 64 }).await.unwrap();
+    let report = run_in_process(&meta(4, false), bus.clone()).await.unwrap();
+    // The extractor adapted both contexts on each of the 4 evaluation tasks, twice, with
+    // the newest checkpoint (step 4), and published them labelled with the task's factors.
+    let mut published = Vec::new();
+    while let Ok(Some(m)) = tokio::time::timeout(std::time::Duration::from_millis(200), sub.recv()).await {
+        published.push(codec::open(&m.payload).unwrap().decode::<TaskContexts>().unwrap());
+    }
+    assert_eq!(published.len(), 4);
+    let eval_ids: Vec<String> = read_tasks(&eval).unwrap().into_iter().map(|(_, t)| t.task_id).collect();
+    for c in &published {
+        assert!(eval_ids.contains(&c.task_id), "{} is not an evaluation task", c.task_id);
+        assert_eq!((c.model.as_str(), c.model_step, c.loss.len()), ("meta/DMCM", 4, 2));
+        let names: Vec<&str> = c.contexts.iter().map(|v| v.name.as_str()).collect();
+        assert_eq!(names, ["terrain", "robot"]);
+        assert!(c.contexts.iter().all(|v| v.sets.shape == vec![2, 4]), "{:?}", c.contexts[0].sets.shape);
+        assert!(c.factors.get("terrain").is_some() && c.factors.get("robot").is_some());
+    }
+    let share = &report.actors["contexts"].summary["between_group_share"];
+    for (ctx, factor) in [("terrain", "terrain"), ("terrain", "robot"), ("robot", "terrain"), ("robot", "robot")] {
+        let v = share[ctx][factor].as_f64().unwrap_or(f64::NAN);
+        assert!((0.0..=1.0).contains(&v), "share of {ctx} between {factor} groups: {v} in {share}");
+    }
+    assert_eq!(std::fs::read_to_string(&csv).unwrap().lines().count(), 1 + 4 * 2 * 2, "header + task x context x set");
     let summary = &report.actors["learner"].summary;
     assert_eq!(summary["steps"], 4, "{summary}");
     for key in ["eval_mse", "eval_recombined_mse", "eval_random_context_mse"] {
@@ -241,6 +312,7 @@ async fn go1_rollouts_meta_train_dmcm_from_a_recording_and_resume_from_its_check
     let norm = learner.normalizer.expect("a pool-trained checkpoint carries its normaliser");
     assert_eq!((norm.input_mean.len(), norm.target_std.len()), (45, 33));
     let resumed = run_in_process(&meta(6, true), Arc::new(InProcessBus::new())).await.unwrap();
+    assert_eq!(resumed.actors["contexts"].summary["model_step"], 6);
     let summary = &resumed.actors["learner"].summary;
     assert_eq!((summary["resumed_at"].as_u64(), summary["steps"].as_u64()), (Some(4), Some(6)), "{summary}");
 }

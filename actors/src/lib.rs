@@ -11,5 +11,6 @@ pub mod task_stats;
 mod rng;
 
 pub mod collector;
+pub mod context_extractor;
 pub mod go1;
 pub mod meta;

@@ -3,7 +3,7 @@
 
 use crate::registry::ActorKind;
 use dmcm_actors::{
-    collector::CollectorConfig, load_source::LoadSourceConfig, meta_learner::MetaLearnerConfig,
+    collector::CollectorConfig, context_extractor::ContextExtractorConfig, load_source::LoadSourceConfig, meta_learner::MetaLearnerConfig,
     sine_source::SineSourceConfig, task_stats::TaskStatsConfig,
 };
 use dmcm_common::actor::{InputSpec, Supervision, Wiring};
@@ -47,6 +47,7 @@ struct ActorEntry {
     task_stats: Option<TaskStatsConfig>,
     meta_learner: Option<MetaLearnerConfig>,
     collector: Option<CollectorConfig>,
+    context_extractor: Option<ContextExtractorConfig>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -119,6 +120,9 @@ impl Topology {
             }
             if let Some(c) = &entry.collector {
                 present.push(ActorKind::Collector(Box::new(c.clone())));
+            }
+            if let Some(c) = &entry.context_extractor {
+                present.push(ActorKind::ContextExtractor(Box::new(c.clone())));
             }
             if present.len() != 1 {
                 let all = ActorKind::NAMES.join(", ");

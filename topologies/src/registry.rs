@@ -1,6 +1,7 @@
 //! Every actor kind a topology can name, and how to run it.
 
 use dmcm_actors::collector::{Collector, CollectorConfig};
+use dmcm_actors::context_extractor::{ContextExtractor, ContextExtractorConfig};
 use dmcm_actors::load_source::{LoadSource, LoadSourceConfig};
 use dmcm_actors::meta_learner::{MetaLearner, MetaLearnerConfig};
 use dmcm_actors::sine_source::{SineSource, SineSourceConfig};
@@ -16,11 +17,12 @@ pub enum ActorKind {
     TaskStats(TaskStatsConfig),
     MetaLearner(Box<MetaLearnerConfig>),
     Collector(Box<CollectorConfig>),
+    ContextExtractor(Box<ContextExtractorConfig>),
 }
 
 impl ActorKind {
     pub const NAMES: &'static [&'static str] =
-        &[SineSource::KIND, LoadSource::KIND, TaskStats::KIND, MetaLearner::KIND, Collector::KIND];
+        &[SineSource::KIND, LoadSource::KIND, TaskStats::KIND, MetaLearner::KIND, Collector::KIND, ContextExtractor::KIND];
 
     pub fn name(&self) -> &'static str {
         match self {
@@ -29,6 +31,7 @@ impl ActorKind {
             ActorKind::TaskStats(_) => TaskStats::KIND,
             ActorKind::MetaLearner(_) => MetaLearner::KIND,
             ActorKind::Collector(_) => Collector::KIND,
+            ActorKind::ContextExtractor(_) => ContextExtractor::KIND,
         }
     }
 
@@ -39,6 +42,7 @@ impl ActorKind {
             ActorKind::TaskStats(c) => TaskStats::outputs(c),
             ActorKind::MetaLearner(c) => MetaLearner::outputs(c),
             ActorKind::Collector(c) => Collector::outputs(c),
+            ActorKind::ContextExtractor(c) => ContextExtractor::outputs(c),
         }
     }
 
@@ -50,6 +54,7 @@ impl ActorKind {
             ActorKind::TaskStats(c) => run_supervised::<TaskStats>(c.clone(), wiring, bus).await,
             ActorKind::MetaLearner(c) => run_supervised::<MetaLearner>((**c).clone(), wiring, bus).await,
             ActorKind::Collector(c) => run_supervised::<Collector>((**c).clone(), wiring, bus).await,
+            ActorKind::ContextExtractor(c) => run_supervised::<ContextExtractor>((**c).clone(), wiring, bus).await,
         }
     }
 }

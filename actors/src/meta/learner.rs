@@ -550,6 +550,22 @@ impl Learner {
         }))
     }
 
+    /// The inner loop's own step at test time: context `j` reset and adapted on `train`
+    /// for `inner_steps`, the other contexts kept at `carried` (a task that differs from
+    /// the previous one only in context j's factors). No graph is kept.
+    pub fn adapt_carried(&self, train: &PackedTasks, carried: &[Tensor], j: usize) -> Result<Vec<Tensor>, MetaError> {
+        if carried.len() != self.spec.contexts.len() || j >= carried.len() {
+            return Err(MetaError::Config(format!(
+                "adapt context {j} of {} with {} carried",
+                self.spec.contexts.len(),
+                carried.len()
+            )));
+        }
+        let mut ctx: Vec<Tensor> = carried.iter().map(Tensor::shallow_clone).collect();
+        ctx[j] = ctx[j].zeros_like();
+        Ok(tch::no_grad(|| self.adapt_contexts(&train.x, &train.y, ctx, &self.only(j), self.cfg.inner_steps)))
+    }
+
     /// Per task, whichever of `best` and `ctx` fits the adaptation points better, with
     /// its loss `[R, M]`.
     fn keep_better(

@@ -6,6 +6,7 @@
 pub mod checkpoint;
 pub mod config;
 pub mod eval;
+pub mod extract;
 pub mod learner;
 pub mod mlp;
 pub mod params;

@@ -7,7 +7,7 @@
 //! fresh points: `points` for the inner loop and `points` others for the meta-loss.
 
 use super::sampler::{SampledTask, TaskData, TaskSampler};
-use dmcm_common::schema::Task;
+use dmcm_common::schema::{FactorLabels, Task};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -79,6 +79,7 @@ impl Normalizer {
 /// One task's samples, normalised.
 struct PoolTask {
     id: String,
+    labels: FactorLabels,
     x: Vec<f32>,
     y: Vec<f32>,
     n: usize,
@@ -164,7 +165,7 @@ impl TaskPool {
                 let (mut x, mut y) = (t.inputs.to_vec(), t.targets.to_vec());
                 normalize(&mut x, &norm.input_mean, &norm.input_std);
                 normalize(&mut y, &norm.target_mean, &norm.target_std);
-                PoolTask { id: t.task_id, n: t.inputs.shape[0] as usize, x, y }
+                PoolTask { id: t.task_id, labels: t.factors, n: t.inputs.shape[0] as usize, x, y }
             })
             .collect::<Vec<_>>();
         Ok(TaskPool { names, values, cells, tasks: Arc::new(tasks), dims, points, norm })
@@ -187,6 +188,11 @@ impl TaskPool {
     pub fn task_id(&self, factors: &[f64]) -> Option<&str> {
         let key = key(factors);
         self.cells.get(&key).and_then(|t| t.first()).map(|&i| self.tasks[i].id.as_str())
+    }
+
+    /// The labels of a task with these factor values (the first collected one).
+    pub fn labels(&self, factors: &[f64]) -> Option<&FactorLabels> {
+        self.cells.get(&key(factors)).and_then(|t| t.first()).map(|&i| &self.tasks[i].labels)
     }
 
     /// Every combination of factor values, in grid order.

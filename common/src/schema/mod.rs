@@ -3,6 +3,7 @@
 
 pub mod array;
 pub mod checkpoint;
+pub mod contexts;
 pub mod control;
 pub mod factors;
 pub mod metrics;
@@ -10,6 +11,7 @@ pub mod task;
 
 pub use array::F32Array;
 pub use checkpoint::ModelCheckpoint;
+pub use contexts::{ContextVectors, TaskContexts};
 pub use control::{ActorResult, Control};
 pub use factors::FactorLabels;
 pub use metrics::Metrics;

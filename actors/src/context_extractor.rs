@@ -1,0 +1,217 @@
+//! The context-extractor actor: adapts a trained model's disentangled contexts (terrain,
+//! robot) on every task of a collected dataset, `sets` times each from fresh points (for
+//! DMCM along a chain of tasks that ends at it, as in training; see `meta::extract`),
+//! and publishes them per task on its `contexts` stream (what a context-conditioned
+//! policy draws from). The model is a checkpoint file, or the newest checkpoint that
+//! arrives on its input (wire it to a meta-learner's `checkpoint` stream): then it
+//! extracts once the learner has finished. Its result says how disentangled the
+//! contexts are: per context, the share of its variance between tasks grouped by each
+//! factor's value.
+
+use crate::meta::extract::{between_group_share, extract_contexts, TaskExtraction};
+use crate::meta::{Learner, TaskPool, TaskSampler};
+use crate::meta_learner::read_checkpoint;
+use dmcm_common::actor::{run_blocking, Actor, ActorError, Ctx, Inbound, OutputSpec, Outputs};
+use dmcm_common::bus::{read_tasks, Qos};
+use dmcm_common::schema::{ContextVectors, F32Array, Message, ModelCheckpoint, TaskContexts};
+use dmcm_common::topics::Plane;
+use serde::Deserialize;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+pub const CONTEXTS_STREAM: &str = "contexts";
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ContextExtractorConfig {
+    /// The tasks to adapt on: an MCAP file `dmcm collect` wrote (a full factor grid).
+    pub dataset: PathBuf,
+    /// Points per adaptation, and as many others to measure its loss (the paper: 700).
+    pub points: usize,
+    /// Adaptations per task, each from a fresh draw of points (the paper: 3).
+    #[serde(default = "default_sets")]
+    pub sets: usize,
+    /// The model; without it, the newest checkpoint that arrives on the input.
+    #[serde(default)]
+    pub checkpoint: Option<PathBuf>,
+    /// DMCM: tasks of the chain that leads to each task (default: the model's warm-up B).
+    #[serde(default)]
+    pub chain: Option<usize>,
+    #[serde(default)]
+    pub seed: u64,
+    /// Also write every context as a CSV row here.
+    #[serde(default)]
+    pub csv: Option<PathBuf>,
+}
+
+fn default_sets() -> usize {
+    3
+}
+
+/// What one extraction produced.
+struct Extraction {
+    messages: Vec<TaskContexts>,
+    summary: serde_json::Value,
+}
+
+pub struct ContextExtractor {
+    cfg: ContextExtractorConfig,
+    newest: Option<ModelCheckpoint>,
+    summary: Option<serde_json::Value>,
+}
+
+fn config_err(e: impl std::fmt::Display) -> ActorError {
+    ActorError::Config(e.to_string())
+}
+
+/// Adapts every task of the dataset with the checkpoint's model (blocking).
+fn extract(cfg: &ContextExtractorConfig, ck: &ModelCheckpoint) -> Result<Extraction, ActorError> {
+    let (learner, trained_on) = Learner::from_checkpoint(ck).map_err(config_err)?;
+    let tasks = read_tasks(&cfg.dataset).map_err(config_err)?;
+    let mut pool = TaskPool::new(tasks.into_iter().map(|(_, t)| t).collect(), cfg.points, learner.normalizer.clone())
+        .map_err(|e| ActorError::Config(format!("{}: {e}", cfg.dataset.display())))?;
+    let names = pool.factor_names();
+    if names != trained_on {
+        return Err(ActorError::Config(format!(
+            "{}: tasks have factors {names:?}, the model was trained on {trained_on:?}",
+            cfg.dataset.display()
+        )));
+    }
+    if learner.dims() != pool.dims() {
+        return Err(ActorError::Config(format!(
+            "{}: points have {:?} values, the model maps {:?}",
+            cfg.dataset.display(),
+            pool.dims(),
+            learner.dims()
+        )));
+    }
+    // As in training: a task's context follows a warm-up's worth of chain.
+    let chain = cfg.chain.unwrap_or(learner.cfg.warmup.max(learner.cfg.contexts.len()));
+    let tasks = extract_contexts(&learner, &mut pool, cfg.sets, chain, cfg.seed).map_err(config_err)?;
+    let groups = &learner.cfg.contexts;
+    let factor_sets = learner.cfg.group_factors(&names);
+    let share = between_group_share(&tasks, groups.len(), names.len());
+    if let Some(path) = &cfg.csv {
+        write_csv(path, &tasks, &pool, &learner).map_err(|e| ActorError::Failed(format!("{}: {e}", path.display())))?;
+    }
+    let messages = tasks
+        .iter()
+        .map(|t| {
+            let cell: Vec<f64> = t.cell.iter().map(|&v| v as f64).collect();
+            let contexts = groups
+                .iter()
+                .zip(&factor_sets)
+                .zip(&t.contexts)
+                .map(|((g, fs), sets)| {
+                    let flat: Vec<f32> = sets.iter().flatten().copied().collect();
+                    Ok(ContextVectors {
+                        name: g.name.clone(),
+                        factors: fs.iter().map(|&f| names[f].clone()).collect(),
+                        sets: F32Array::new(vec![sets.len() as u32, g.dim as u32], &flat)
+                            .map_err(|e| ActorError::Failed(e.to_string()))?,
+                    })
+                })
+                .collect::<Result<Vec<_>, ActorError>>()?;
+            Ok(TaskContexts {
+                task_id: t.task_id.clone(),
+                factors: pool.labels(&cell).cloned().unwrap_or_default(),
+                model: ck.model.clone(),
+                model_step: ck.step,
+                contexts,
+                loss: t.loss.clone(),
+            })
+        })
+        .collect::<Result<Vec<_>, ActorError>>()?;
+    let losses: Vec<f64> = tasks.iter().flat_map(|t| t.loss.iter().copied()).collect();
+    let share_json: serde_json::Map<String, serde_json::Value> = groups
+        .iter()
+        .zip(&share)
+        .map(|(g, row)| (g.name.clone(), serde_json::json!(names.iter().cloned().zip(row.iter().copied()).collect::<std::collections::BTreeMap<_, _>>())))
+        .collect();
+    let summary = serde_json::json!({
+        "model": ck.model,
+        "model_step": ck.step,
+        "tasks": tasks.len(),
+        "sets": cfg.sets,
+        "mean_loss": losses.iter().sum::<f64>() / losses.len().max(1) as f64,
+        "between_group_share": share_json,
+    });
+    Ok(Extraction { messages, summary })
+}
+
+fn write_csv(path: &Path, tasks: &[TaskExtraction], pool: &TaskPool, learner: &Learner) -> std::io::Result<()> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)?;
+    }
+    let mut f = std::io::BufWriter::new(std::fs::File::create(path)?);
+    let names = pool.factor_names();
+    writeln!(f, "task_id,{},set,loss,context,values", names.join(","))?;
+    for t in tasks {
+        let ids: Vec<&str> = t.cell.iter().enumerate().map(|(i, &v)| pool.values()[i][v].as_str()).collect();
+        for (j, sets) in t.contexts.iter().enumerate() {
+            for (s, v) in sets.iter().enumerate() {
+                let values: Vec<String> = v.iter().map(|x| format!("{x:.5}")).collect();
+                let name = &learner.cfg.contexts[j].name;
+                writeln!(f, "{},{},{s},{:.6},{name},{}", t.task_id, ids.join(","), t.loss[s], values.join(" "))?;
+            }
+        }
+    }
+    f.flush()
+}
+
+impl ContextExtractor {
+    async fn run(&mut self, ck: ModelCheckpoint, out: &Outputs) -> Result<(), ActorError> {
+        let cfg = self.cfg.clone();
+        let done = run_blocking(move || extract(&cfg, &ck)).await??;
+        for m in &done.messages {
+            out.send(CONTEXTS_STREAM, m).await?;
+        }
+        tracing::info!(actor = "context_extractor", summary = %done.summary, "contexts extracted");
+        self.summary = Some(done.summary);
+        Ok(())
+    }
+}
+
+impl Actor for ContextExtractor {
+    type Config = ContextExtractorConfig;
+    const KIND: &'static str = "context_extractor";
+
+    fn outputs(_cfg: &Self::Config) -> Vec<OutputSpec> {
+        vec![OutputSpec::new(CONTEXTS_STREAM, Plane::Data, TaskContexts::VERSION, Qos::Reliable { depth: 64 })]
+    }
+
+    fn new(cfg: &Self::Config, _ctx: &Ctx) -> Result<Self, ActorError> {
+        if cfg.points == 0 || cfg.sets == 0 {
+            return Err(ActorError::Config("context_extractor: points and sets must be at least 1".into()));
+        }
+        let newest = cfg.checkpoint.as_deref().map(read_checkpoint).transpose()?;
+        Ok(Self { cfg: cfg.clone(), newest, summary: None })
+    }
+
+    async fn produce(&mut self, out: &Outputs) -> Result<dmcm_common::actor::Flow, ActorError> {
+        if self.cfg.checkpoint.is_some() && self.summary.is_none() {
+            if let Some(ck) = self.newest.clone() {
+                self.run(ck, out).await?;
+            }
+        }
+        Ok(dmcm_common::actor::Flow::Done)
+    }
+
+    async fn handle(&mut self, msg: Inbound<'_>, _out: &Outputs) -> Result<(), ActorError> {
+        let ck: ModelCheckpoint = msg.decode()?;
+        if self.newest.as_ref().is_none_or(|n| ck.step >= n.step) {
+            self.newest = Some(ck);
+        }
+        Ok(())
+    }
+
+    async fn finish(&mut self, out: &Outputs) -> Result<serde_json::Value, ActorError> {
+        if self.summary.is_none() {
+            let ck = self.newest.clone().ok_or_else(|| {
+                ActorError::Config("no model: no `checkpoint` file is set and none arrived on the input".into())
+            })?;
+            self.run(ck, out).await?;
+        }
+        Ok(self.summary.clone().unwrap_or_default())
+    }
+}
