@@ -6,9 +6,9 @@ use dmcm::{run_in_process, Topology};
 use dmcm_actors::meta::extract::{between_group_share, extract_contexts, TaskExtraction};
 use dmcm_actors::meta::{evaluate_pool, Learner, MetaConfig, PoolError, TaskPool, TaskSampler};
 use dmcm_common::bus::{read_tasks, InProcessBus, Recorded, Recorder, SharedBus};
-use dmcm_common::schema::factors::Factor;
 use dmcm_common::bus::{Bus, Qos};
 use dmcm_common::codec;
+use dmcm_common::schema::factors::Factor;
 use dmcm_common::schema::{F32Array, FactorLabels, Task, TaskContexts};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -30,7 +30,9 @@ fn task(t: usize, r: usize, rng: &mut ChaCha8Rng) -> Task {
     let factor = |name: &str, id: String, v: f32| Factor { name: name.into(), value_id: id, values: vec![v as f64] };
     Task {
         task_id: format!("synthetic/t{t}/r{r}"),
-        factors: FactorLabels { factors: vec![factor("terrain", format!("t{t}"), a), factor("robot", format!("r{r}"), b)] },
+        factors: FactorLabels {
+            factors: vec![factor("terrain", format!("t{t}"), a), factor("robot", format!("r{r}"), b)],
+        },
         inputs: F32Array::new(vec![SAMPLES as u32, 2], &x).unwrap(),
         targets: F32Array::new(vec![SAMPLES as u32, 1], &y).unwrap(),
         rollout: None,
@@ -53,7 +55,13 @@ fn a_pool_chain_changes_exactly_the_scheduled_factor() {
         let s = i % 2;
         let next = pool.next(&prev, &[s], &mut rng);
         for f in 0..2 {
-            assert_eq!(next.factors[f] != prev.factors[f], f == s, "step {i}: {:?} -> {:?}", prev.factors, next.factors);
+            assert_eq!(
+                next.factors[f] != prev.factors[f],
+                f == s,
+                "step {i}: {:?} -> {:?}",
+                prev.factors,
+                next.factors
+            );
         }
         assert_eq!((next.train.n, next.test.n), (10, 10));
         // The points are the labelled task's: its id names the same factor values.

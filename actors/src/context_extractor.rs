@@ -126,7 +126,16 @@ fn extract(cfg: &ContextExtractorConfig, ck: &ModelCheckpoint) -> Result<Extract
     let share_json: serde_json::Map<String, serde_json::Value> = groups
         .iter()
         .zip(&share)
-        .map(|(g, row)| (g.name.clone(), serde_json::json!(names.iter().cloned().zip(row.iter().copied()).collect::<std::collections::BTreeMap<_, _>>())))
+        .map(|(g, row)| {
+            (
+                g.name.clone(),
+                serde_json::json!(names
+                    .iter()
+                    .cloned()
+                    .zip(row.iter().copied())
+                    .collect::<std::collections::BTreeMap<_, _>>()),
+            )
+        })
         .collect();
     let summary = serde_json::json!({
         "model": ck.model,

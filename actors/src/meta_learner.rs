@@ -7,13 +7,13 @@
 //! The learner lives on a `Worker` thread (tch tensors are `Send`, not `Sync`).
 
 use crate::meta::eval::{eval_set, summarize, EVAL_SEED};
+use crate::meta::pool_eval::POOL_EVAL_SEED;
 use crate::meta::{
     evaluate_pool, Learner, MetaConfig, MetaError, Normalizer, Region, SineConfig, SineFamily, SineSampler, TaskPool,
     TaskSampler,
 };
-use crate::meta::pool_eval::POOL_EVAL_SEED;
-use dmcm_common::bus::read_tasks;
 use dmcm_common::actor::{from_snapshot, Actor, ActorError, Ctx, Flow, OutputSpec, Outputs, Worker};
+use dmcm_common::bus::read_tasks;
 use dmcm_common::bus::Qos;
 use dmcm_common::schema::{Message, ModelCheckpoint};
 use dmcm_common::topics::Plane;
@@ -253,9 +253,8 @@ fn sine_sampler(src: &SineSourceConfig) -> Result<Box<dyn TaskSampler>, ActorErr
 }
 
 fn build(cfg: &MetaLearnerConfig, from: Option<&ModelCheckpoint>) -> Result<Training, ActorError> {
-    let resumed = from
-        .map(|ck| Learner::from_checkpoint(ck).map_err(|e| ActorError::Config(e.to_string())))
-        .transpose()?;
+    let resumed =
+        from.map(|ck| Learner::from_checkpoint(ck).map_err(|e| ActorError::Config(e.to_string()))).transpose()?;
     let (sampler, eval): (Box<dyn TaskSampler>, EvalSource) = match &cfg.source {
         SourceConfig::Sine(src) => (sine_sampler(src)?, EvalSource::Sine(src.sine())),
         SourceConfig::Pool(src) => {

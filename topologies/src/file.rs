@@ -3,8 +3,8 @@
 
 use crate::registry::ActorKind;
 use dmcm_actors::{
-    collector::CollectorConfig, context_extractor::ContextExtractorConfig, load_source::LoadSourceConfig, meta_learner::MetaLearnerConfig,
-    sine_source::SineSourceConfig, task_stats::TaskStatsConfig,
+    collector::CollectorConfig, context_extractor::ContextExtractorConfig, load_source::LoadSourceConfig,
+    meta_learner::MetaLearnerConfig, sine_source::SineSourceConfig, task_stats::TaskStatsConfig,
 };
 use dmcm_common::actor::{InputSpec, Supervision, Wiring};
 use dmcm_common::topics;

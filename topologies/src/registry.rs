@@ -21,8 +21,14 @@ pub enum ActorKind {
 }
 
 impl ActorKind {
-    pub const NAMES: &'static [&'static str] =
-        &[SineSource::KIND, LoadSource::KIND, TaskStats::KIND, MetaLearner::KIND, Collector::KIND, ContextExtractor::KIND];
+    pub const NAMES: &'static [&'static str] = &[
+        SineSource::KIND,
+        LoadSource::KIND,
+        TaskStats::KIND,
+        MetaLearner::KIND,
+        Collector::KIND,
+        ContextExtractor::KIND,
+    ];
 
     pub fn name(&self) -> &'static str {
         match self {

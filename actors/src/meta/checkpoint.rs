@@ -3,8 +3,8 @@
 
 use super::config::MetaConfig;
 use super::learner::{Learner, MetaError};
-use super::pool::Normalizer;
 use super::params::{from_safetensors, to_safetensors};
+use super::pool::Normalizer;
 use dmcm_common::schema::ModelCheckpoint;
 use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};

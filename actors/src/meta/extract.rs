@@ -40,7 +40,14 @@ struct Job {
 
 /// The chain of `len + 1` cells ending at `target` whose last step changes context `j`'s
 /// factors, the step before it context j-1's, and so on (the training chains' order).
-fn chain_to(target: &[usize], j: usize, len: usize, groups: &[Vec<usize>], sizes: &[usize], rng: &mut ChaCha8Rng) -> Vec<Vec<usize>> {
+fn chain_to(
+    target: &[usize],
+    j: usize,
+    len: usize,
+    groups: &[Vec<usize>],
+    sizes: &[usize],
+    rng: &mut ChaCha8Rng,
+) -> Vec<Vec<usize>> {
     let k = groups.len();
     let mut cells = vec![target.to_vec()];
     for back in 0..len {
@@ -127,7 +134,10 @@ pub fn extract_contexts(
             joined.push(ctx[j].shallow_clone());
         }
         let test = packed(chunk.iter().map(|job| &job.test).collect())?;
-        let loss = task_mse(&learner.predict(&Adapted::Contexts(joined.iter().map(Tensor::shallow_clone).collect()), &test.x), &test.y);
+        let loss = task_mse(
+            &learner.predict(&Adapted::Contexts(joined.iter().map(Tensor::shallow_clone).collect()), &test.x),
+            &test.y,
+        );
         let loss = Vec::<f64>::try_from(loss.to_kind(Kind::Double).flatten(0, -1))?;
         let values: Vec<Vec<f32>> = joined
             .iter()
@@ -150,8 +160,10 @@ pub fn extract_contexts(
 pub fn between_group_share(tasks: &[TaskExtraction], contexts: usize, factors: usize) -> Vec<Vec<f64>> {
     (0..contexts)
         .map(|j| {
-            let vectors: Vec<(&[usize], &[f32])> =
-                tasks.iter().flat_map(|t| t.contexts[j].iter().map(move |v| (t.cell.as_slice(), v.as_slice()))).collect();
+            let vectors: Vec<(&[usize], &[f32])> = tasks
+                .iter()
+                .flat_map(|t| t.contexts[j].iter().map(move |v| (t.cell.as_slice(), v.as_slice())))
+                .collect();
             let dim = vectors.first().map_or(0, |v| v.1.len());
             let n = vectors.len().max(1) as f64;
             let mean: Vec<f64> = (0..dim).map(|d| vectors.iter().map(|v| v.1[d] as f64).sum::<f64>() / n).collect();

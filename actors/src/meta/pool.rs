@@ -106,7 +106,10 @@ impl TaskPool {
     pub fn new(tasks: Vec<Task>, points: usize, norm: Option<Normalizer>) -> Result<TaskPool, PoolError> {
         let first = tasks.first().ok_or(PoolError::Empty)?;
         let names: Vec<String> = first.factors.factors.iter().map(|f| f.name.clone()).collect();
-        let dims = (first.inputs.shape.get(1).copied().unwrap_or(0) as usize, first.targets.shape.get(1).copied().unwrap_or(0) as usize);
+        let dims = (
+            first.inputs.shape.get(1).copied().unwrap_or(0) as usize,
+            first.targets.shape.get(1).copied().unwrap_or(0) as usize,
+        );
         let mut ids: Vec<Vec<String>> = Vec::with_capacity(tasks.len());
         for t in &tasks {
             let bad = |reason: String| PoolError::BadTask { task: t.task_id.clone(), reason };
@@ -138,13 +141,24 @@ impl TaskPool {
         let total: usize = values.iter().map(Vec::len).product();
         if cells.len() < total {
             let example = grid(&values).into_iter().find(|c| !cells.contains_key(c)).map(|c| {
-                c.iter().zip(&names).zip(&values).map(|((&v, n), vals)| format!("{n}={}", vals[v])).collect::<Vec<_>>().join(", ")
+                c.iter()
+                    .zip(&names)
+                    .zip(&values)
+                    .map(|((&v, n), vals)| format!("{n}={}", vals[v]))
+                    .collect::<Vec<_>>()
+                    .join(", ")
             });
-            return Err(PoolError::Incomplete { missing: total - cells.len(), cells: total, example: example.unwrap_or_default() });
+            return Err(PoolError::Incomplete {
+                missing: total - cells.len(),
+                cells: total,
+                example: example.unwrap_or_default(),
+            });
         }
         let norm = match norm {
             Some(n) => {
-                for (what, found, expected) in [("inputs", n.input_mean.len(), dims.0), ("targets", n.target_mean.len(), dims.1)] {
+                for (what, found, expected) in
+                    [("inputs", n.input_mean.len(), dims.0), ("targets", n.target_mean.len(), dims.1)]
+                {
                     if found != expected {
                         return Err(PoolError::NormDims { what, expected, found });
                     }
