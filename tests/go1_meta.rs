@@ -324,3 +324,87 @@ async fn go1_rollouts_meta_train_dmcm_from_a_recording_and_resume_from_its_check
     let summary = &resumed.actors["learner"].summary;
     assert_eq!((summary["resumed_at"].as_u64(), summary["steps"].as_u64()), (Some(4), Some(6)), "{summary}");
 }
+
+const LIVE: &str = r#"
+run = "live"
+[[actor]]
+name = "go1"
+[actor.collector]
+terrains = TERRAINS
+property_sets = 2
+control_steps = 120
+threads = 2
+[[actor]]
+name = "learner"
+inputs = ["go1.task"]
+[actor.restart]
+max_restarts = 0
+[actor.meta_learner]
+steps = 4
+metrics_every = 2
+eval_tasks = 4
+[actor.meta_learner.source.inputs]
+points = 20
+min_tasks = 4
+[actor.meta_learner.meta]
+method = "dmcm"
+hidden = [16]
+inner_steps = 2
+inner_lr = 0.1
+tasks_per_step = 4
+warmup = 2
+seed = 1
+contexts = [
+  { name = "terrain", dim = 2, factors = ["terrain"] },
+  { name = "robot", dim = 2, factors = ["robot"] },
+]
+"#;
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_meta_learner_trains_on_tasks_as_collectors_publish_them() {
+    let t = Topology::parse(std::path::Path::new("live.toml"), &LIVE.replace("TERRAINS", "[0, 8]")).unwrap();
+    let report = run_in_process(&t, Arc::new(InProcessBus::new())).await.unwrap();
+    let learner = &report.actors["learner"];
+    let s = &learner.summary;
+    assert_eq!(learner.received, 4, "every collected task reached the learner");
+    assert_eq!(
+        (s["pool_tasks"].as_u64(), s["pending_tasks"].as_u64(), s["steps"].as_u64()),
+        (Some(4), Some(0), Some(4)),
+        "{s}"
+    );
+    assert!(s["eval_mse"].as_f64().is_some_and(f64::is_finite), "{s}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn inputs_that_end_without_a_full_grid_fail_the_learner_saying_why() {
+    // One terrain only: a chain can never change the terrain.
+    let t = Topology::parse(
+        std::path::Path::new("live.toml"),
+        &LIVE.replace("TERRAINS", "[0]").replace("min_tasks = 4", ""),
+    )
+    .unwrap();
+    let e = run_in_process(&t, Arc::new(InProcessBus::new())).await.err().expect("the learner fails");
+    let e = e.to_string();
+    assert!(e.contains("the inputs ended with 2 tasks that never formed a pool"), "{e}");
+    assert!(e.contains("factor terrain has only the value"), "{e}");
+}
+
+#[test]
+fn a_pool_grows_only_by_tasks_that_complete_its_grid_and_keeps_its_normalisation() {
+    let all = grid(3, 2, 9);
+    let (first, rest): (Vec<Task>, Vec<Task>) = all.into_iter().partition(|t| !t.task_id.starts_with("synthetic/t2"));
+    let pool = TaskPool::new(first, 10, None).unwrap();
+    assert_eq!(pool.len(), 4);
+    // Terrain t2 with one robot of two: not a full grid, and the pool stays as it was.
+    let e = pool.extended(rest[..1].to_vec()).err().unwrap();
+    assert!(e.to_string().contains("terrain=t2, robot=r1"), "{e}");
+    assert_eq!((pool.len(), pool.values()[0].len()), (4, 2));
+    let grown = pool.extended(rest).unwrap();
+    assert_eq!((grown.len(), grown.values()[0].len()), (6, 3));
+    assert_eq!(grown.norm, pool.norm, "arrivals are normalised like the pool they join");
+    let mut odd = grid(2, 2, 1).remove(0);
+    odd.task_id = "odd".into();
+    odd.factors.factors.pop();
+    let e = grown.extended(vec![odd]).err().unwrap();
+    assert!(e.to_string().contains("task odd: factors [\"terrain\"]"), "{e}");
+}

@@ -93,10 +93,73 @@ pub struct TaskPool {
     values: Vec<Vec<String>>,
     /// Factor-value indices -> the tasks with exactly those values.
     cells: BTreeMap<Vec<usize>, Vec<usize>>,
-    tasks: Arc<Vec<PoolTask>>,
+    tasks: Vec<Arc<PoolTask>>,
     dims: (usize, usize),
     points: usize,
     pub norm: Normalizer,
+}
+
+/// Checks a task against the pool's factor names, point dimensions and draw size.
+fn check_task(t: &Task, names: &[String], dims: (usize, usize), points: usize) -> Result<(), PoolError> {
+    let bad = |reason: String| PoolError::BadTask { task: t.task_id.clone(), reason };
+    let has: Vec<&str> = t.factors.factors.iter().map(|f| f.name.as_str()).collect();
+    if has != names.iter().map(String::as_str).collect::<Vec<_>>() {
+        return Err(bad(format!("factors {has:?}, the pool's first task has {names:?}")));
+    }
+    let (ni, nt) = (&t.inputs.shape, &t.targets.shape);
+    if ni.len() != 2 || nt.len() != 2 || (ni[1] as usize, nt[1] as usize) != dims || ni[0] != nt[0] {
+        return Err(bad(format!("inputs {ni:?} and targets {nt:?}; the pool's points are {dims:?}")));
+    }
+    if (ni[0] as usize) < 2 * points {
+        return Err(bad(format!("{} samples, fewer than the {} a draw takes", ni[0], 2 * points)));
+    }
+    Ok(())
+}
+
+type Index = (Vec<Vec<String>>, BTreeMap<Vec<usize>, Vec<usize>>);
+
+/// Factor values (sorted ids) and grid cells of `tasks`; fails unless they form a full
+/// grid with at least two values per factor.
+fn index(names: &[String], tasks: &[Arc<PoolTask>]) -> Result<Index, PoolError> {
+    let ids: Vec<Vec<&str>> =
+        tasks.iter().map(|t| t.labels.factors.iter().map(|f| f.value_id.as_str()).collect()).collect();
+    let mut values: Vec<Vec<String>> = vec![Vec::new(); names.len()];
+    for (f, vals) in values.iter_mut().enumerate() {
+        let set: std::collections::BTreeSet<&str> = ids.iter().map(|v| v[f]).collect();
+        *vals = set.into_iter().map(str::to_string).collect();
+        if vals.len() < 2 {
+            return Err(PoolError::OneValue { factor: names[f].clone(), value: vals[0].clone() });
+        }
+    }
+    let mut cells: BTreeMap<Vec<usize>, Vec<usize>> = BTreeMap::new();
+    for (i, v) in ids.iter().enumerate() {
+        let key = v.iter().zip(&values).map(|(id, vals)| vals.partition_point(|x| x.as_str() < *id)).collect();
+        cells.entry(key).or_default().push(i);
+    }
+    let total: usize = values.iter().map(Vec::len).product();
+    if cells.len() < total {
+        let example = grid(&values).into_iter().find(|c| !cells.contains_key(c)).map(|c| {
+            c.iter()
+                .zip(names)
+                .zip(&values)
+                .map(|((&v, n), vals)| format!("{n}={}", vals[v]))
+                .collect::<Vec<_>>()
+                .join(", ")
+        });
+        return Err(PoolError::Incomplete {
+            missing: total - cells.len(),
+            cells: total,
+            example: example.unwrap_or_default(),
+        });
+    }
+    Ok((values, cells))
+}
+
+fn pool_task(t: Task, norm: &Normalizer) -> Arc<PoolTask> {
+    let (mut x, mut y) = (t.inputs.to_vec(), t.targets.to_vec());
+    normalize(&mut x, &norm.input_mean, &norm.input_std);
+    normalize(&mut y, &norm.target_mean, &norm.target_std);
+    Arc::new(PoolTask { id: t.task_id, labels: t.factors, n: t.inputs.shape[0] as usize, x, y })
 }
 
 impl TaskPool {
@@ -110,49 +173,8 @@ impl TaskPool {
             first.inputs.shape.get(1).copied().unwrap_or(0) as usize,
             first.targets.shape.get(1).copied().unwrap_or(0) as usize,
         );
-        let mut ids: Vec<Vec<String>> = Vec::with_capacity(tasks.len());
         for t in &tasks {
-            let bad = |reason: String| PoolError::BadTask { task: t.task_id.clone(), reason };
-            let has: Vec<&str> = t.factors.factors.iter().map(|f| f.name.as_str()).collect();
-            if has != names.iter().map(String::as_str).collect::<Vec<_>>() {
-                return Err(bad(format!("factors {has:?}, the pool's first task has {names:?}")));
-            }
-            let (ni, nt) = (&t.inputs.shape, &t.targets.shape);
-            if ni.len() != 2 || nt.len() != 2 || (ni[1] as usize, nt[1] as usize) != dims || ni[0] != nt[0] {
-                return Err(bad(format!("inputs {ni:?} and targets {nt:?}; the pool's points are {dims:?}")));
-            }
-            if (ni[0] as usize) < 2 * points {
-                return Err(bad(format!("{} samples, fewer than the {} a draw takes", ni[0], 2 * points)));
-            }
-            ids.push(t.factors.factors.iter().map(|f| f.value_id.clone()).collect());
-        }
-        let mut values: Vec<Vec<String>> = vec![Vec::new(); names.len()];
-        for (f, vals) in values.iter_mut().enumerate() {
-            *vals = ids.iter().map(|v| v[f].clone()).collect::<std::collections::BTreeSet<_>>().into_iter().collect();
-            if vals.len() < 2 {
-                return Err(PoolError::OneValue { factor: names[f].clone(), value: vals[0].clone() });
-            }
-        }
-        let mut cells: BTreeMap<Vec<usize>, Vec<usize>> = BTreeMap::new();
-        for (i, v) in ids.iter().enumerate() {
-            let key = v.iter().zip(&values).map(|(id, vals)| vals.binary_search(id).unwrap_or(0)).collect();
-            cells.entry(key).or_default().push(i);
-        }
-        let total: usize = values.iter().map(Vec::len).product();
-        if cells.len() < total {
-            let example = grid(&values).into_iter().find(|c| !cells.contains_key(c)).map(|c| {
-                c.iter()
-                    .zip(&names)
-                    .zip(&values)
-                    .map(|((&v, n), vals)| format!("{n}={}", vals[v]))
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            });
-            return Err(PoolError::Incomplete {
-                missing: total - cells.len(),
-                cells: total,
-                example: example.unwrap_or_default(),
-            });
+            check_task(t, &names, dims, points)?;
         }
         let norm = match norm {
             Some(n) => {
@@ -173,16 +195,35 @@ impl TaskPool {
                 Normalizer { input_mean, input_std, target_mean, target_std }
             }
         };
-        let tasks = tasks
-            .into_iter()
-            .map(|t| {
-                let (mut x, mut y) = (t.inputs.to_vec(), t.targets.to_vec());
-                normalize(&mut x, &norm.input_mean, &norm.input_std);
-                normalize(&mut y, &norm.target_mean, &norm.target_std);
-                PoolTask { id: t.task_id, labels: t.factors, n: t.inputs.shape[0] as usize, x, y }
-            })
-            .collect::<Vec<_>>();
-        Ok(TaskPool { names, values, cells, tasks: Arc::new(tasks), dims, points, norm })
+        let tasks: Vec<Arc<PoolTask>> = tasks.into_iter().map(|t| pool_task(t, &norm)).collect();
+        let (values, cells) = index(&names, &tasks)?;
+        Ok(TaskPool { names, values, cells, tasks, dims, points, norm })
+    }
+
+    /// Whether `task` could join this pool (`extended`): its factors, point dimensions
+    /// and sample count.
+    pub fn check(&self, task: &Task) -> Result<(), PoolError> {
+        check_task(task, &self.names, self.dims, self.points)
+    }
+
+    /// Whether `task` could share a pool with `like` (before any pool exists).
+    pub fn check_like(like: &Task, task: &Task, points: usize) -> Result<(), PoolError> {
+        let names: Vec<String> = like.factors.factors.iter().map(|f| f.name.clone()).collect();
+        let dim = |s: &[u32]| s.get(1).copied().unwrap_or(0) as usize;
+        check_task(task, &names, (dim(&like.inputs.shape), dim(&like.targets.shape)), points)
+    }
+
+    /// This pool with `more` tasks, normalised like it (tasks arriving while training).
+    /// Fails, leaving this pool as it is, on a task that does not fit or when the tasks
+    /// together are not a full grid (e.g. a new terrain whose robots have not all arrived).
+    pub fn extended(&self, more: Vec<Task>) -> Result<TaskPool, PoolError> {
+        for t in &more {
+            check_task(t, &self.names, self.dims, self.points)?;
+        }
+        let mut tasks = self.tasks.clone();
+        tasks.extend(more.into_iter().map(|t| pool_task(t, &self.norm)));
+        let (values, cells) = index(&self.names, &tasks)?;
+        Ok(TaskPool { values, cells, tasks, ..self.clone() })
     }
 
     /// Value ids of each factor; a `SampledTask`'s factor value `v` names `values()[f][v]`.

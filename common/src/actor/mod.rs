@@ -52,6 +52,9 @@ pub fn from_snapshot<T: DeserializeOwned>(snapshot: serde_json::Value) -> Result
 pub enum Flow {
     More,
     Done,
+    /// Nothing to do until a message arrives on an input; once every input has ended,
+    /// `inputs_ended` is called and `produce` runs again (`Waiting` then means done).
+    Waiting,
 }
 
 /// One data message handed to an actor.
@@ -69,7 +72,8 @@ impl Inbound<'_> {
 }
 
 /// An actor kind. The runtime calls `produce` until it returns `Done` (sources), hands
-/// every data message to `handle` (sinks and transforms), then calls `finish`.
+/// every data message to `handle` (sinks and transforms; a producer with inputs gets
+/// them between its steps), then calls `finish`.
 pub trait Actor: Send + Sized + 'static {
     type Config: DeserializeOwned + Clone + Send + Sync + 'static;
     /// The kind's name in topologies and topics.
@@ -90,6 +94,10 @@ pub trait Actor: Send + Sized + 'static {
     fn handle(&mut self, _msg: Inbound<'_>, _out: &Outputs) -> impl Future<Output = Result<(), ActorError>> + Send {
         async { Ok(()) }
     }
+
+    /// Every input has ended while the actor was still producing (it returned `More` or
+    /// `Waiting`): nothing more will arrive. Default: nothing to do.
+    fn inputs_ended(&mut self) {}
 
     /// The actor's summary once all inputs ended (or a stop arrived).
     fn finish(&mut self, out: &Outputs) -> impl Future<Output = Result<serde_json::Value, ActorError>> + Send;

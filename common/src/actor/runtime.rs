@@ -107,6 +107,8 @@ struct Carried {
     results_from: BTreeSet<String>,
     stopped: Option<String>,
     producing: bool,
+    /// Every input has ended while the actor was still producing (it was told).
+    inputs_ended: bool,
     snapshot: Option<serde_json::Value>,
     /// Whether the actor snapshots at all (known after its first handled message).
     snapshots: Option<bool>,
@@ -160,6 +162,7 @@ pub async fn run_supervised<A: Actor>(
         results_from: BTreeSet::new(),
         stopped: None,
         producing: true,
+        inputs_ended: false,
         snapshot: None,
         snapshots: None,
         journal: Vec::new(),
@@ -333,6 +336,9 @@ async fn incarnation<A: Actor>(
             return ended;
         }
     }
+    if carried.inputs_ended {
+        actor.inputs_ended();
+    }
     loop {
         // Control before data: drain everything pending.
         while let Ok(msg) = ctl.try_recv() {
@@ -342,17 +348,32 @@ async fn incarnation<A: Actor>(
             break;
         }
         if carried.producing {
+            // A producer that also reads inputs (an online learner) gets what arrived
+            // between two of its steps, so its upstream is not held back meanwhile.
+            while let Ok(msg) = data.try_recv() {
+                if let Some(ended) = deliver(actor, wiring, out, carried, msg, false).await {
+                    return ended;
+                }
+            }
             match AssertUnwindSafe(actor.produce(out)).catch_unwind().await {
                 Ok(Ok(Flow::More)) => {
                     carried.snapshot = actor.snapshot().or(carried.snapshot.take());
                     continue;
                 }
                 Ok(Ok(Flow::Done)) => carried.producing = false,
+                // Told that nothing more will come and still waiting: it is done.
+                Ok(Ok(Flow::Waiting)) if carried.inputs_ended => carried.producing = false,
+                Ok(Ok(Flow::Waiting)) => {}
                 Ok(Err(e)) => return Ended::Failed(e.to_string()),
                 Err(panic) => return Ended::Failed(panic_message(&panic)),
             }
         }
         if inputs_done(wiring, carried) {
+            if carried.producing && !carried.inputs_ended {
+                carried.inputs_ended = true;
+                actor.inputs_ended();
+                continue;
+            }
             break;
         }
         tokio::select! {

@@ -8,98 +8,24 @@
 
 use crate::meta::eval::{eval_set, summarize, EVAL_SEED};
 use crate::meta::pool_eval::POOL_EVAL_SEED;
-use crate::meta::{
-    evaluate_pool, Learner, MetaConfig, MetaError, Normalizer, Region, SineConfig, SineFamily, SineSampler, TaskPool,
-    TaskSampler,
-};
-use dmcm_common::actor::{from_snapshot, Actor, ActorError, Ctx, Flow, OutputSpec, Outputs, Worker};
-use dmcm_common::bus::read_tasks;
+use crate::meta::{evaluate_pool, Learner, MetaConfig, MetaError, SineConfig, TaskPool, TaskSampler};
+use dmcm_common::actor::{from_snapshot, Actor, ActorError, Ctx, Flow, Inbound, OutputSpec, Outputs, Worker};
 use dmcm_common::bus::Qos;
-use dmcm_common::schema::{Message, ModelCheckpoint};
+use dmcm_common::schema::{Message, ModelCheckpoint, Task};
 use dmcm_common::topics::Plane;
-use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
+mod inbox;
+mod source;
+
+use inbox::Inbox;
+use source::{load_pool, sine_sampler};
+pub use source::{InputsSourceConfig, PoolSourceConfig, RegionConfig, SineSourceConfig, SourceConfig};
+
 pub const CHECKPOINT_STREAM: &str = "checkpoint";
-
-/// Where tasks come from.
-#[derive(Clone, Debug, Deserialize)]
-#[serde(deny_unknown_fields, rename_all = "snake_case")]
-pub enum SourceConfig {
-    /// Generative sine tasks, in process.
-    Sine(SineSourceConfig),
-    /// A pool of collected tasks (a `dmcm collect` dataset, e.g. Go1 rollouts).
-    Pool(PoolSourceConfig),
-}
-
-#[derive(Clone, Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct PoolSourceConfig {
-    /// The MCAP file `dmcm collect` wrote; it must hold a full grid of factor values.
-    pub dataset: PathBuf,
-    /// Samples per task drawn for the inner loop, and as many others for the meta-loss
-    /// (the paper: 700).
-    pub points: usize,
-    /// Evaluate on this other collection (normalised like the training pool) instead of
-    /// fresh points of the training tasks.
-    #[serde(default)]
-    pub eval_dataset: Option<PathBuf>,
-}
-
-impl PoolSourceConfig {
-    /// The pool of `path`, normalised with `norm` (`None`: its own statistics).
-    pub fn load(&self, path: &Path, norm: Option<Normalizer>) -> Result<TaskPool, ActorError> {
-        let tasks = read_tasks(path).map_err(|e| ActorError::Config(e.to_string()))?;
-        TaskPool::new(tasks.into_iter().map(|(_, t)| t).collect(), self.points, norm)
-            .map_err(|e| ActorError::Config(format!("{}: {e}", path.display())))
-    }
-}
-
-#[derive(Clone, Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct SineSourceConfig {
-    pub family: SineFamily,
-    /// Points per task, for the inner loop and again for the meta-loss.
-    pub shots: usize,
-    /// Probability of a wrong task label.
-    #[serde(default)]
-    pub mislabel: f64,
-    /// Train on part of the factor space only (OOD experiments).
-    #[serde(default)]
-    pub region: Option<RegionConfig>,
-}
-
-/// The paper's two OOD splits, drawn from `seed`.
-#[derive(Clone, Debug, Deserialize)]
-#[serde(deny_unknown_fields, rename_all = "snake_case")]
-pub enum RegionConfig {
-    /// A `grid` x `grid` split of (A, P) with `excluded` random cells left out.
-    ExcludeCells { grid: usize, excluded: usize, seed: u64 },
-    /// Each factor in `intervals` parts of which `used` random ones are kept.
-    PerFactor { intervals: usize, used: usize, seed: u64 },
-}
-
-impl SineSourceConfig {
-    pub fn sine(&self) -> SineConfig {
-        SineConfig { family: self.family, shots: self.shots, mislabel: self.mislabel }
-    }
-}
-
-impl RegionConfig {
-    pub fn region(&self, factors: usize) -> Region {
-        match *self {
-            RegionConfig::ExcludeCells { grid, excluded, seed } => {
-                Region::exclude_cells(grid, excluded, &mut rand_chacha::ChaCha8Rng::seed_from_u64(seed))
-            }
-            RegionConfig::PerFactor { intervals, used, seed } => {
-                Region::per_factor(factors, intervals, used, &mut rand_chacha::ChaCha8Rng::seed_from_u64(seed))
-            }
-        }
-    }
-}
 
 #[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -213,6 +139,12 @@ pub struct MetaLearner {
     worker: Worker<Option<Training>>,
     step: u64,
     progress: Progress,
+    /// Source `inputs`: the arrived tasks, and the checkpoint to resume from once they
+    /// form a pool.
+    inbox: Option<Inbox>,
+    resume: Option<ModelCheckpoint>,
+    /// Arrived tasks that could never join the pool.
+    refused: u64,
 }
 
 fn err(e: MetaError) -> ActorError {
@@ -238,21 +170,13 @@ pub fn write_checkpoint(path: &Path, ck: &ModelCheckpoint) -> Result<(), ActorEr
         .map_err(|e| ActorError::Failed(format!("writing checkpoint {}: {e}", path.display())))
 }
 
-fn sine_sampler(src: &SineSourceConfig) -> Result<Box<dyn TaskSampler>, ActorError> {
-    let factors = src.family.names().len();
-    if let Some(RegionConfig::ExcludeCells { .. }) = &src.region {
-        if factors != 2 {
-            return Err(ActorError::Config(format!(
-                "exclude_cells splits two factors; {:?} has {factors}",
-                src.family
-            )));
-        }
-    }
-    let region = src.region.as_ref().map(|r| r.region(factors));
-    Ok(Box::new(SineSampler::new(src.sine(), region)))
-}
-
-fn build(cfg: &MetaLearnerConfig, from: Option<&ModelCheckpoint>) -> Result<Training, ActorError> {
+/// The training state from the config, a checkpoint to resume, and (source `inputs`)
+/// the pool the arrived tasks formed.
+fn build(
+    cfg: &MetaLearnerConfig,
+    from: Option<&ModelCheckpoint>,
+    arrived: Option<TaskPool>,
+) -> Result<Training, ActorError> {
     let resumed =
         from.map(|ck| Learner::from_checkpoint(ck).map_err(|e| ActorError::Config(e.to_string()))).transpose()?;
     let (sampler, eval): (Box<dyn TaskSampler>, EvalSource) = match &cfg.source {
@@ -260,9 +184,17 @@ fn build(cfg: &MetaLearnerConfig, from: Option<&ModelCheckpoint>) -> Result<Trai
         SourceConfig::Pool(src) => {
             // A resumed model keeps the normalisation it was trained with.
             let norm = resumed.as_ref().and_then(|(l, _)| l.normalizer.clone());
-            let pool = src.load(&src.dataset, norm)?;
+            let pool = load_pool(&src.dataset, src.points, norm)?;
             let eval = match &src.eval_dataset {
-                Some(path) => src.load(path, Some(pool.norm.clone()))?,
+                Some(path) => load_pool(path, src.points, Some(pool.norm.clone()))?,
+                None => pool.clone(),
+            };
+            (Box::new(pool), EvalSource::Pool(eval))
+        }
+        SourceConfig::Inputs(src) => {
+            let pool = arrived.ok_or_else(|| ActorError::Failed("no tasks have arrived yet".into()))?;
+            let eval = match &src.eval_dataset {
+                Some(path) => load_pool(path, src.points, Some(pool.norm.clone()))?,
                 None => pool.clone(),
             };
             (Box::new(pool), EvalSource::Pool(eval))
@@ -322,7 +254,45 @@ fn final_eval(t: &mut Training, tasks: usize) -> Result<serde_json::Value, MetaE
     }
 }
 
+fn inbox_for(src: &InputsSourceConfig, resume: Option<&ModelCheckpoint>) -> Result<Inbox, ActorError> {
+    let norm = match resume {
+        Some(ck) => Learner::from_checkpoint(ck).map_err(|e| ActorError::Config(e.to_string()))?.0.normalizer,
+        None => None,
+    };
+    Ok(Inbox::new(src.points, src.min_tasks, norm))
+}
+
 impl MetaLearner {
+    /// Trains from `pool` from now on: builds the learner on the first pool, swaps the
+    /// sampler (and, without an evaluation dataset, the evaluation pool) afterwards.
+    async fn install(&mut self, pool: TaskPool) -> Result<(), ActorError> {
+        let cfg = self.cfg.clone();
+        let resume = self.resume.clone();
+        let separate_eval = matches!(&cfg.source, SourceConfig::Inputs(s) if s.eval_dataset.is_some());
+        let step = self
+            .worker
+            .call(move |t: &mut Option<Training>| -> Result<u64, ActorError> {
+                match t {
+                    Some(t) => {
+                        if !separate_eval {
+                            t.eval = EvalSource::Pool(pool.clone());
+                        }
+                        t.samplers[0] = Box::new(Poisoned { inner: Box::new(pool), armed: t.poison.clone() });
+                        Ok(t.learner.step)
+                    }
+                    None => {
+                        let training = build(&cfg, resume.as_ref(), Some(pool))?;
+                        let step = training.learner.step;
+                        *t = Some(training);
+                        Ok(step)
+                    }
+                }
+            })
+            .await??;
+        self.step = step;
+        Ok(())
+    }
+
     async fn publish_checkpoint(&mut self, out: &Outputs) -> Result<(), ActorError> {
         let ck = self
             .worker
@@ -349,19 +319,50 @@ impl Actor for MetaLearner {
 
     fn new(cfg: &Self::Config, ctx: &Ctx) -> Result<Self, ActorError> {
         let resume = cfg.resume_from.as_deref().map(read_checkpoint).transpose()?;
-        let training = build(cfg, resume.as_ref())?;
-        let step = training.learner.step;
+        let (training, inbox) = match &cfg.source {
+            // The learner is built when the arrived tasks first form a pool.
+            SourceConfig::Inputs(src) => (None, Some(inbox_for(src, resume.as_ref())?)),
+            _ => (Some(build(cfg, resume.as_ref(), None)?), None),
+        };
+        let step = training.as_ref().map_or(resume.as_ref().map_or(0, |c| c.step), |t| t.learner.step);
         let threads = cfg.torch_threads.max(1);
         let worker = Worker::spawn(&format!("{}-learner", ctx.id), move || {
             tch::set_num_threads(threads);
-            Some(training)
+            training
         })?;
-        Ok(Self { cfg: cfg.clone(), worker, step, progress: Progress { resumed_at: step, ..Progress::default() } })
+        Ok(Self {
+            cfg: cfg.clone(),
+            worker,
+            step,
+            progress: Progress { resumed_at: step, ..Progress::default() },
+            inbox,
+            resume,
+            refused: 0,
+        })
     }
 
     async fn produce(&mut self, out: &Outputs) -> Result<Flow, ActorError> {
         if self.step >= self.cfg.steps || self.progress.stopped.is_some() {
             return Ok(Flow::Done);
+        }
+        if let Some(inbox) = &mut self.inbox {
+            if let Some(pool) = inbox.grow() {
+                let tasks = pool.len();
+                self.install(pool).await?;
+                out.metrics(self.step, &[("pool_tasks", tasks as f64)]).await?;
+            }
+        }
+        if let Some(inbox) = &self.inbox {
+            if inbox.pool().is_none() {
+                if inbox.ended {
+                    return Err(ActorError::Config(format!(
+                        "the inputs ended with {} tasks that never formed a pool: {}",
+                        inbox.pending(),
+                        inbox.waiting_for.as_deref().unwrap_or("no task arrived")
+                    )));
+                }
+                return Ok(Flow::Waiting);
+            }
         }
         let chunk = self.cfg.metrics_every.max(1).min(self.cfg.steps - self.step);
         let poison = self.cfg.inject_nan_at_step;
@@ -404,6 +405,30 @@ impl Actor for MetaLearner {
         }
     }
 
+    async fn handle(&mut self, msg: Inbound<'_>, _out: &Outputs) -> Result<(), ActorError> {
+        let Some(inbox) = &mut self.inbox else {
+            tracing::warn!(
+                actor = "meta_learner",
+                key = msg.key,
+                "a message arrived but the source is not `inputs`; ignored"
+            );
+            return Ok(());
+        };
+        let task: Task = msg.decode()?;
+        let id = task.task_id.clone();
+        if let Err(e) = inbox.offer(task) {
+            self.refused += 1;
+            tracing::warn!(actor = "meta_learner", task = %id, error = %e, "task refused: it can never join the pool");
+        }
+        Ok(())
+    }
+
+    fn inputs_ended(&mut self) {
+        if let Some(inbox) = &mut self.inbox {
+            inbox.ended = true;
+        }
+    }
+
     async fn finish(&mut self, _out: &Outputs) -> Result<serde_json::Value, ActorError> {
         let eval_tasks = self.cfg.eval_tasks;
         let eval = self
@@ -424,6 +449,11 @@ impl Actor for MetaLearner {
             "stopped": self.progress.stopped,
             "timing": timing,
         });
+        if let (Some(r), Some(inbox)) = (report.as_object_mut(), &self.inbox) {
+            r.insert("pool_tasks".into(), inbox.pool().map_or(0, TaskPool::len).into());
+            r.insert("pending_tasks".into(), inbox.pending().into());
+            r.insert("refused_tasks".into(), self.refused.into());
+        }
         if let (Some(r), serde_json::Value::Object(e)) = (report.as_object_mut(), eval) {
             r.extend(e);
         }
@@ -436,8 +466,18 @@ impl Actor for MetaLearner {
 
     fn restore(&mut self, snapshot: serde_json::Value) -> Result<(), ActorError> {
         self.progress = from_snapshot(snapshot)?;
+        if let SourceConfig::Inputs(src) = &self.cfg.source {
+            // The arrived tasks are not in the snapshot: wait for tasks again, then
+            // resume from the last checkpoint.
+            if let Some(ck) = self.progress.checkpoint.clone() {
+                self.inbox = Some(inbox_for(src, Some(&ck))?);
+                self.step = ck.step;
+                self.resume = Some(ck);
+            }
+            return Ok(());
+        }
         if let Some(ck) = self.progress.checkpoint.clone() {
-            let training = build(&self.cfg, Some(&ck))?;
+            let training = build(&self.cfg, Some(&ck), None)?;
             self.step = training.learner.step;
             self.worker = Worker::spawn("meta-learner-restored", move || Some(training))?;
         }
