@@ -14,18 +14,23 @@ build: setup
 test: setup
 	$(CARGO) test --workspace
 
-# The main job, until the Go1 meta-learner pool and the policy actors exist: collectors
-# roll out the Go1 over a small task grid (a dataset in MCAP), the meta-learner actor
-# trains DMCM on sine tasks in one process (metrics and checkpoints recorded to MCAP),
-# then a quick zero-shot recombination experiment writes tables and plots.
+# The main job, until the policy actors exist (topologies write under out/): collectors
+# roll out the Go1 over a small task grid and an evaluation grid (datasets in MCAP); the
+# meta-learner actor trains the DMCM dynamics model on the first, the context extractor
+# adapts terrain and robot contexts on the second, `dmcm go1 eval` reads the model there;
+# then DMCM on sine tasks (metrics and checkpoints recorded to MCAP) and a quick zero-shot
+# recombination experiment write tables and plots.
 run: setup
 	@mkdir -p $(OUT)/sine
 	$(CARGO) run --release -- collect data/topologies/go1-collect.toml --out $(OUT)/go1-dataset.mcap | tee $(OUT)/go1-dataset.txt
+	$(CARGO) run --release -- collect data/topologies/go1-collect-eval.toml --out $(OUT)/go1-eval.mcap | tee $(OUT)/go1-eval.txt
 	$(CARGO) run --release -- terrain preview 27 --out $(OUT)/terrain-stairs.png
+	$(CARGO) run --release -- run data/topologies/go1-meta.toml --record $(OUT)/go1-meta.mcap --json > $(OUT)/go1-meta.json
+	$(CARGO) run --release -- go1 eval --checkpoint $(OUT)/go1-meta.ckpt --dataset $(OUT)/go1-eval.mcap | tee $(OUT)/go1-model.txt
 	$(CARGO) run --release -- run data/topologies/sine-meta.toml --record $(OUT)/sine-meta.mcap --json > $(OUT)/report.json
 	$(CARGO) run --release -- inspect $(OUT)/sine-meta.mcap | tee $(OUT)/recording.txt
 	$(CARGO) run --release -- sine zero-shot --quick --out $(OUT)/sine | tee $(OUT)/sine/zero-shot.txt
-	@echo "Go1 dataset: $(OUT)/go1-dataset.mcap ($(OUT)/go1-dataset.txt), report: $(OUT)/report.json, recording: $(OUT)/sine-meta.mcap, tables and plots: $(OUT)/sine/"
+	@echo "Go1 datasets: $(OUT)/go1-dataset.mcap, $(OUT)/go1-eval.mcap; Go1 model: $(OUT)/go1-meta.json, $(OUT)/go1-model.txt, contexts $(OUT)/go1-contexts.csv; sine report: $(OUT)/report.json, recording: $(OUT)/sine-meta.mcap, tables and plots: $(OUT)/sine/"
 
 bench: setup
 	$(CARGO) run --release -- bench bus

@@ -6,6 +6,7 @@ pub mod bench;
 pub mod doctor;
 pub mod file;
 pub mod go1_cli;
+pub mod go1_eval;
 pub mod registry;
 pub mod runner;
 pub mod sine;

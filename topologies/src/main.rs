@@ -160,6 +160,11 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// The Go1 dynamics model.
+    Go1 {
+        #[command(subcommand)]
+        what: Go1Command,
+    },
     /// Terrains of the Go1 world.
     Terrain {
         #[command(subcommand)]
@@ -169,6 +174,29 @@ enum Command {
     Bench {
         #[command(subcommand)]
         what: BenchCommand,
+    },
+}
+
+#[derive(Subcommand)]
+enum Go1Command {
+    /// Read a meta-learner checkpoint on a collected dataset: self-adapted, zero-shot
+    /// recombined and random-context losses, and the extracted contexts' disentanglement.
+    Eval {
+        #[arg(long)]
+        checkpoint: PathBuf,
+        #[arg(long)]
+        dataset: PathBuf,
+        /// Points per adaptation (and as many to test on).
+        #[arg(long, default_value_t = 100)]
+        points: usize,
+        /// Target tasks drawn (with repetition) from the dataset's grid.
+        #[arg(long, default_value_t = 100)]
+        tasks: usize,
+        /// Context sets extracted per task.
+        #[arg(long, default_value_t = 3)]
+        sets: usize,
+        #[arg(long)]
+        json: bool,
     },
 }
 
@@ -461,6 +489,11 @@ async fn main() -> Result<()> {
             print(json, &value, || {
                 format!("{}{}: {}", report_text(&report), out.display(), dmcm::go1_cli::dataset_text(&summary))
             })
+        }
+        Command::Go1 { what: Go1Command::Eval { checkpoint, dataset, points, tasks, sets, json } } => {
+            let e = tokio::task::spawn_blocking(move || dmcm::go1_eval::eval(&checkpoint, &dataset, points, tasks, sets))
+                .await??;
+            print(json, &e, || dmcm::go1_eval::text(&e))
         }
         Command::Terrain { what: TerrainCommand::Preview { id, set, seed, px, out } } => {
             let out = out.unwrap_or_else(|| PathBuf::from(format!("out/terrain-{}-{id:02}.png", set.name())));

@@ -1,0 +1,81 @@
+//! `dmcm go1 eval`: a trained dynamics model (a meta-learner checkpoint) read on a
+//! collected dataset: the three pool readings (self-adapted, zero-shot recombined,
+//! random contexts) and how disentangled the extracted contexts are.
+
+use anyhow::{Context, Result};
+use dmcm_actors::meta::extract::{between_group_share, extract_contexts};
+use dmcm_actors::meta::pool_eval::POOL_EVAL_SEED;
+use dmcm_actors::meta::{evaluate_pool, Learner, Method, PoolEval, TaskPool, TaskSampler};
+use dmcm_actors::meta_learner::read_checkpoint;
+use dmcm_common::bus::read_tasks;
+use serde::Serialize;
+use std::path::Path;
+
+#[derive(Debug, Serialize)]
+pub struct Go1Eval {
+    pub model: String,
+    pub step: u64,
+    pub dataset: String,
+    pub tasks_in_dataset: usize,
+    pub readings: PoolEval,
+    /// `[context][factor]`: share of the context's variance between equal factor values.
+    pub contexts: Vec<String>,
+    pub factors: Vec<String>,
+    pub between_group_share: Vec<Vec<f64>>,
+}
+
+pub fn eval(checkpoint: &Path, dataset: &Path, points: usize, tasks: usize, sets: usize) -> Result<Go1Eval> {
+    let ck = read_checkpoint(checkpoint).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let (learner, trained_on) = Learner::from_checkpoint(&ck)?;
+    let collected = read_tasks(dataset)?;
+    let n = collected.len();
+    let mut pool = TaskPool::new(collected.into_iter().map(|(_, t)| t).collect(), points, learner.normalizer.clone())
+        .with_context(|| format!("{}", dataset.display()))?;
+    anyhow::ensure!(
+        pool.factor_names() == trained_on,
+        "{}: factors {:?}, the model was trained on {trained_on:?}",
+        dataset.display(),
+        pool.factor_names()
+    );
+    let readings = evaluate_pool(&learner, &mut pool, tasks, POOL_EVAL_SEED)?;
+    let k = learner.cfg.contexts.len();
+    let share = if matches!(learner.cfg.method, Method::Dmcm | Method::Cavia) {
+        let chain = learner.cfg.warmup.max(k);
+        let extracted = extract_contexts(&learner, &mut pool, sets, chain, POOL_EVAL_SEED)?;
+        between_group_share(&extracted, k, pool.factor_names().len())
+    } else {
+        Vec::new()
+    };
+    Ok(Go1Eval {
+        model: ck.model.clone(),
+        step: ck.step,
+        dataset: dataset.display().to_string(),
+        tasks_in_dataset: n,
+        readings,
+        contexts: learner.cfg.contexts.iter().map(|c| c.name.clone()).collect(),
+        factors: pool.factor_names(),
+        between_group_share: share,
+    })
+}
+
+pub fn text(e: &Go1Eval) -> String {
+    let row = |name: &str, s: Option<&dmcm_actors::meta::eval::Summary>| match s {
+        Some(s) => format!("  {name:<34} {:.4} ± {:.4} ({} targets)\n", s.mean, s.ci95, s.n),
+        None => String::new(),
+    };
+    let mut out = format!(
+        "{} at step {} on {} ({} tasks), MSE in normalised units:\n",
+        e.model, e.step, e.dataset, e.tasks_in_dataset
+    );
+    out += &row("self-adapted", Some(&e.readings.self_adapted));
+    out += &row("zero-shot recombined", e.readings.recombined.as_ref());
+    out += &row("contexts of other factor values", e.readings.random_context.as_ref());
+    if !e.between_group_share.is_empty() {
+        out += "share of each context's variance between tasks of equal value:\n";
+        out += &format!("  {:<12}{}\n", "context", e.factors.iter().map(|f| format!("{f:>10}")).collect::<String>());
+        for (c, row) in e.contexts.iter().zip(&e.between_group_share) {
+            out += &format!("  {c:<12}{}\n", row.iter().map(|v| format!("{v:>10.3}")).collect::<String>());
+        }
+    }
+    out
+}
