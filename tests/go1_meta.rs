@@ -252,6 +252,23 @@ dataset = "EVAL"
 points = 20
 sets = 2
 csv = "CSV"
+[[actor]]
+name = "policy"
+inputs = ["contexts.contexts"]
+[actor.ppo_learner]
+iterations = 2
+contexts = "inputs"
+metrics_every = 1
+policy_path = "POLICY"
+[actor.ppo_learner.env]
+terrains = [0, 8]
+property_sets = 2
+seed = 1
+envs = 4
+episode_s = 1.0
+[actor.ppo_learner.ppo]
+hidden = [16]
+horizon = 5
 "#;
 
 async fn collect_to(path: &std::path::Path, seed: u64) {
@@ -269,6 +286,7 @@ async fn go1_rollouts_meta_train_dmcm_from_a_recording_and_resume_from_its_check
     let dir = tempfile::tempdir().unwrap();
     let (data, eval, ckpt) = (dir.path().join("go1.mcap"), dir.path().join("eval.mcap"), dir.path().join("go1.ckpt"));
     let csv = dir.path().join("contexts.csv");
+    let policy = dir.path().join("policy.ckpt");
     collect_to(&data, 0).await;
     collect_to(&eval, 1).await;
     assert_eq!(read_tasks(&data).unwrap().len(), 4);
@@ -279,6 +297,7 @@ async fn go1_rollouts_meta_train_dmcm_from_a_recording_and_resume_from_its_check
             .replace("DATA", data.to_str().unwrap())
             .replace("EVAL", eval.to_str().unwrap())
             .replace("CSV", csv.to_str().unwrap())
+            .replace("POLICY", policy.to_str().unwrap())
             .replace("RESUME", &if resume { format!("resume_from = \"{}\"", ckpt.display()) } else { String::new() });
         Topology::parse(std::path::Path::new("go1-meta.toml"), &text).unwrap()
     };
@@ -307,6 +326,17 @@ async fn go1_rollouts_meta_train_dmcm_from_a_recording_and_resume_from_its_check
         assert!((0.0..=1.0).contains(&v), "share of {ctx} between {factor} groups: {v} in {share}");
     }
     assert_eq!(std::fs::read_to_string(&csv).unwrap().lines().count(), 1 + 4 * 2 * 2, "header + task x context x set");
+    // The PPO learner drew those contexts into its observation (49 + 4 + 4) and
+    // trained two iterations; its policy went to disk.
+    let p = &report.actors["policy"].summary;
+    assert_eq!(
+        (p["iterations"].as_u64(), p["context_tasks"].as_u64(), p["obs_dim"].as_u64()),
+        (Some(2), Some(4), Some(57)),
+        "{p}"
+    );
+    assert_eq!(p["env_steps"], 2 * 5 * 4);
+    let ck = dmcm_actors::meta_learner::read_checkpoint(&policy).unwrap();
+    assert_eq!((ck.model.as_str(), ck.step), ("ppo/go1", 2));
     let summary = &report.actors["learner"].summary;
     assert_eq!(summary["steps"], 4, "{summary}");
     for key in ["eval_mse", "eval_recombined_mse", "eval_random_context_mse"] {

@@ -123,7 +123,8 @@ pub fn collect(cfg: &CollectorConfig, g: &GridTask) -> Result<Task, ActorError> 
     task_message(g.task_id.clone(), labels, &samples, stats).map_err(|e| fail(&e))
 }
 
-fn labels(t: &Terrain, pid: &str, p: &RobotProperties) -> FactorLabels {
+/// A task's factor labels: what the meta-learner groups by and the policy's contexts are looked up by.
+pub fn labels(t: &Terrain, pid: &str, p: &RobotProperties) -> FactorLabels {
     let s = &t.spec;
     FactorLabels {
         factors: vec![

@@ -14,3 +14,5 @@ pub mod collector;
 pub mod context_extractor;
 pub mod go1;
 pub mod meta;
+pub mod ppo;
+pub mod ppo_learner;

@@ -4,7 +4,8 @@
 use crate::registry::ActorKind;
 use dmcm_actors::{
     collector::CollectorConfig, context_extractor::ContextExtractorConfig, load_source::LoadSourceConfig,
-    meta_learner::MetaLearnerConfig, sine_source::SineSourceConfig, task_stats::TaskStatsConfig,
+    meta_learner::MetaLearnerConfig, ppo_learner::PpoLearnerConfig, sine_source::SineSourceConfig,
+    task_stats::TaskStatsConfig,
 };
 use dmcm_common::actor::{InputSpec, Supervision, Wiring};
 use dmcm_common::topics;
@@ -48,6 +49,7 @@ struct ActorEntry {
     meta_learner: Option<MetaLearnerConfig>,
     collector: Option<CollectorConfig>,
     context_extractor: Option<ContextExtractorConfig>,
+    ppo_learner: Option<PpoLearnerConfig>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -123,6 +125,9 @@ impl Topology {
             }
             if let Some(c) = &entry.context_extractor {
                 present.push(ActorKind::ContextExtractor(Box::new(c.clone())));
+            }
+            if let Some(c) = &entry.ppo_learner {
+                present.push(ActorKind::PpoLearner(Box::new(c.clone())));
             }
             if present.len() != 1 {
                 let all = ActorKind::NAMES.join(", ");

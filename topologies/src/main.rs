@@ -491,8 +491,9 @@ async fn main() -> Result<()> {
             })
         }
         Command::Go1 { what: Go1Command::Eval { checkpoint, dataset, points, tasks, sets, json } } => {
-            let e = tokio::task::spawn_blocking(move || dmcm::go1_eval::eval(&checkpoint, &dataset, points, tasks, sets))
-                .await??;
+            let e =
+                tokio::task::spawn_blocking(move || dmcm::go1_eval::eval(&checkpoint, &dataset, points, tasks, sets))
+                    .await??;
             print(json, &e, || dmcm::go1_eval::text(&e))
         }
         Command::Terrain { what: TerrainCommand::Preview { id, set, seed, px, out } } => {

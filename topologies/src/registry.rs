@@ -4,6 +4,7 @@ use dmcm_actors::collector::{Collector, CollectorConfig};
 use dmcm_actors::context_extractor::{ContextExtractor, ContextExtractorConfig};
 use dmcm_actors::load_source::{LoadSource, LoadSourceConfig};
 use dmcm_actors::meta_learner::{MetaLearner, MetaLearnerConfig};
+use dmcm_actors::ppo_learner::{PpoLearner, PpoLearnerConfig};
 use dmcm_actors::sine_source::{SineSource, SineSourceConfig};
 use dmcm_actors::task_stats::{TaskStats, TaskStatsConfig};
 use dmcm_common::actor::{run_supervised, Actor, ActorError, OutputSpec, Wiring};
@@ -18,6 +19,7 @@ pub enum ActorKind {
     MetaLearner(Box<MetaLearnerConfig>),
     Collector(Box<CollectorConfig>),
     ContextExtractor(Box<ContextExtractorConfig>),
+    PpoLearner(Box<PpoLearnerConfig>),
 }
 
 impl ActorKind {
@@ -38,6 +40,7 @@ impl ActorKind {
             ActorKind::MetaLearner(_) => MetaLearner::KIND,
             ActorKind::Collector(_) => Collector::KIND,
             ActorKind::ContextExtractor(_) => ContextExtractor::KIND,
+            ActorKind::PpoLearner(_) => PpoLearner::KIND,
         }
     }
 
@@ -49,6 +52,7 @@ impl ActorKind {
             ActorKind::MetaLearner(c) => MetaLearner::outputs(c),
             ActorKind::Collector(c) => Collector::outputs(c),
             ActorKind::ContextExtractor(c) => ContextExtractor::outputs(c),
+            ActorKind::PpoLearner(c) => PpoLearner::outputs(c),
         }
     }
 
@@ -61,6 +65,7 @@ impl ActorKind {
             ActorKind::MetaLearner(c) => run_supervised::<MetaLearner>((**c).clone(), wiring, bus).await,
             ActorKind::Collector(c) => run_supervised::<Collector>((**c).clone(), wiring, bus).await,
             ActorKind::ContextExtractor(c) => run_supervised::<ContextExtractor>((**c).clone(), wiring, bus).await,
+            ActorKind::PpoLearner(c) => run_supervised::<PpoLearner>((**c).clone(), wiring, bus).await,
         }
     }
 }

@@ -1,0 +1,291 @@
+//! The PPO update: rollouts of `horizon` steps from every environment, generalised
+//! advantage estimates, then `epochs` passes of `minibatches` clipped-surrogate steps,
+//! with the learning rate adapted to keep the policy's KL step near `kl_target` (as in
+//! rsl_rl, which the paper's "KL threshold 0.008" refers to).
+
+use super::env::VecEnv;
+use serde::{Deserialize, Serialize};
+use tch::nn::{self, Module, OptimizerConfig};
+use tch::{Device, Kind, Tensor};
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PpoConfig {
+    pub hidden: Vec<i64>,
+    pub horizon: usize,
+    pub lr: f64,
+    pub kl_target: f64,
+    pub gamma: f64,
+    pub lambda: f64,
+    pub clip: f64,
+    pub entropy: f64,
+    pub value_coef: f64,
+    pub epochs: usize,
+    pub minibatches: usize,
+    pub max_grad_norm: f64,
+    pub init_std: f64,
+    pub seed: i64,
+}
+
+impl Default for PpoConfig {
+    fn default() -> Self {
+        PpoConfig {
+            hidden: vec![256, 128, 64],
+            horizon: 25,
+            lr: 3e-4,
+            kl_target: 0.008,
+            gamma: 0.99,
+            lambda: 0.95,
+            clip: 0.2,
+            entropy: 0.001,
+            value_coef: 1.0,
+            epochs: 5,
+            minibatches: 4,
+            max_grad_norm: 1.0,
+            init_std: 1.0,
+            seed: 0,
+        }
+    }
+}
+
+/// What one iteration did.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct IterationStats {
+    pub iteration: u64,
+    /// Mean reward per environment step of the rollout.
+    pub mean_reward: f64,
+    /// Episodes that ended during the rollout, and their mean return and length.
+    pub episodes: u64,
+    pub episode_return: Option<f64>,
+    pub episode_length: Option<f64>,
+    pub lr: f64,
+    pub kl: f64,
+    pub action_std: f64,
+}
+
+fn mlp(p: nn::Path, input: i64, hidden: &[i64], output: i64) -> nn::Sequential {
+    let mut seq = nn::seq();
+    let mut d = input;
+    for (i, &h) in hidden.iter().enumerate() {
+        seq = seq.add(nn::linear(&p / format!("l{i}"), d, h, Default::default())).add_fn(|x| x.elu());
+        d = h;
+    }
+    seq.add(nn::linear(&p / "out", d, output, Default::default()))
+}
+
+/// Actor and critic keep their own variables and optimiser, so that each one's gradient
+/// is clipped on its own (a large value loss must not shrink the policy's step).
+pub struct Ppo {
+    pub cfg: PpoConfig,
+    actor_vs: nn::VarStore,
+    critic_vs: nn::VarStore,
+    actor: nn::Sequential,
+    critic: nn::Sequential,
+    log_std: Tensor,
+    actor_opt: nn::Optimizer,
+    critic_opt: nn::Optimizer,
+    lr: f64,
+    obs: Tensor,
+    /// Per environment: return and length of the episode in progress.
+    running: Vec<(f64, u64)>,
+    pub iteration: u64,
+}
+
+/// One rollout's tensors, `[T, N, ..]`.
+struct Rollout {
+    obs: Tensor,
+    actions: Tensor,
+    logp: Tensor,
+    values: Tensor,
+    rewards: Tensor,
+    dones: Tensor,
+    last_value: Tensor,
+}
+
+impl Ppo {
+    pub fn new(cfg: PpoConfig, env: &mut dyn VecEnv) -> Result<Ppo, tch::TchError> {
+        tch::manual_seed(cfg.seed);
+        let (actor_vs, critic_vs) = (nn::VarStore::new(Device::Cpu), nn::VarStore::new(Device::Cpu));
+        let (o, a) = (env.obs_dim() as i64, env.act_dim() as i64);
+        let actor = mlp(actor_vs.root() / "actor", o, &cfg.hidden, a);
+        let critic = mlp(critic_vs.root() / "critic", o, &cfg.hidden, 1);
+        let log_std = actor_vs.root().var("log_std", &[a], nn::Init::Const(cfg.init_std.ln()));
+        let actor_opt = nn::Adam::default().build(&actor_vs, cfg.lr)?;
+        let critic_opt = nn::Adam::default().build(&critic_vs, cfg.lr)?;
+        let obs = Tensor::from_slice(&env.reset()).view([env.envs() as i64, o]);
+        let lr = cfg.lr;
+        let running = vec![(0.0, 0); env.envs()];
+        Ok(Ppo {
+            cfg,
+            actor_vs,
+            critic_vs,
+            actor,
+            critic,
+            log_std,
+            actor_opt,
+            critic_opt,
+            lr,
+            obs,
+            running,
+            iteration: 0,
+        })
+    }
+
+    /// Every weight of actor and critic, by name (`actor.l0.weight`, …, `log_std`).
+    pub fn variables(&self) -> Vec<(String, Tensor)> {
+        let mut out: Vec<(String, Tensor)> =
+            self.actor_vs.variables().into_iter().chain(self.critic_vs.variables()).collect();
+        out.sort_by(|a, b| a.0.cmp(&b.0));
+        out
+    }
+
+    fn log_prob(&self, mean: &Tensor, actions: &Tensor) -> Tensor {
+        let std = self.log_std.exp();
+        let z = (actions - mean) / &std;
+        (z.square() * -0.5 - &self.log_std - 0.5 * (2.0 * std::f64::consts::PI).ln()).sum_dim_intlist(
+            -1,
+            false,
+            Kind::Float,
+        )
+    }
+
+    /// The policy's mean action for `[N, obs]` observations (deployment).
+    pub fn act(&self, obs: &Tensor) -> Tensor {
+        tch::no_grad(|| self.actor.forward(obs))
+    }
+
+    fn collect(&mut self, env: &mut dyn VecEnv, stats: &mut IterationStats) -> Rollout {
+        let (n, a) = (env.envs() as i64, env.act_dim() as i64);
+        let (mut obs, mut actions, mut logp, mut values, mut rewards, mut dones) =
+            (vec![], vec![], vec![], vec![], vec![], vec![]);
+        let (mut reward_sum, mut ep_returns, mut ep_lengths) = (0.0, vec![], vec![]);
+        tch::no_grad(|| {
+            for _ in 0..self.cfg.horizon {
+                let mean = self.actor.forward(&self.obs);
+                let action = &mean + Tensor::randn([n, a], (Kind::Float, Device::Cpu)) * self.log_std.exp();
+                let lp = self.log_prob(&mean, &action);
+                let v = self.critic.forward(&self.obs).squeeze_dim(-1);
+                let flat = Vec::<f32>::try_from(action.flatten(0, -1)).unwrap_or_default();
+                let out = env.step(&flat);
+                for (i, (&r, &d)) in out.reward.iter().zip(&out.done).enumerate() {
+                    reward_sum += r as f64;
+                    self.running[i].0 += r as f64;
+                    self.running[i].1 += 1;
+                    if d {
+                        ep_returns.push(self.running[i].0);
+                        ep_lengths.push(self.running[i].1 as f64);
+                        self.running[i] = (0.0, 0);
+                    }
+                }
+                obs.push(self.obs.shallow_clone());
+                actions.push(action);
+                logp.push(lp);
+                values.push(v);
+                rewards.push(Tensor::from_slice(&out.reward));
+                dones.push(Tensor::from_slice(&out.done.iter().map(|&d| d as u8 as f32).collect::<Vec<_>>()));
+                self.obs = Tensor::from_slice(&out.obs).view([n, env.obs_dim() as i64]);
+            }
+        });
+        let mean = |v: &[f64]| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
+        stats.mean_reward = reward_sum / (self.cfg.horizon as f64 * n as f64);
+        stats.episodes = ep_returns.len() as u64;
+        stats.episode_return = mean(&ep_returns);
+        stats.episode_length = mean(&ep_lengths);
+        let last_value = tch::no_grad(|| self.critic.forward(&self.obs).squeeze_dim(-1));
+        Rollout {
+            obs: Tensor::stack(&obs, 0),
+            actions: Tensor::stack(&actions, 0),
+            logp: Tensor::stack(&logp, 0),
+            values: Tensor::stack(&values, 0),
+            rewards: Tensor::stack(&rewards, 0),
+            dones: Tensor::stack(&dones, 0),
+            last_value,
+        }
+    }
+
+    /// Generalised advantage estimates and returns, `[T, N]` each.
+    fn advantages(&self, r: &Rollout) -> (Tensor, Tensor) {
+        let t = r.rewards.size()[0];
+        let mut adv = Vec::with_capacity(t as usize);
+        let mut next_value = r.last_value.shallow_clone();
+        let mut gae = next_value.zeros_like();
+        for i in (0..t).rev() {
+            let not_done = 1.0 - r.dones.get(i);
+            let delta = r.rewards.get(i) + &next_value * &not_done * self.cfg.gamma - r.values.get(i);
+            gae = delta + gae * &not_done * (self.cfg.gamma * self.cfg.lambda);
+            adv.push(gae.shallow_clone());
+            next_value = r.values.get(i);
+        }
+        adv.reverse();
+        let adv = Tensor::stack(&adv, 0);
+        let returns = &adv + &r.values;
+        (adv, returns)
+    }
+
+    /// One PPO iteration: a rollout, then the update.
+    pub fn iterate(&mut self, env: &mut dyn VecEnv) -> IterationStats {
+        let mut stats = IterationStats { iteration: self.iteration, ..Default::default() };
+        let r = self.collect(env, &mut stats);
+        let (adv, returns) = self.advantages(&r);
+        let flat = |t: &Tensor, d: i64| if d == 0 { t.flatten(0, 1) } else { t.flatten(0, 1).view([-1, d]) };
+        let (o, a) = (env.obs_dim() as i64, env.act_dim() as i64);
+        let obs = flat(&r.obs, o);
+        let actions = flat(&r.actions, a);
+        let old_logp = flat(&r.logp, 0);
+        let returns = flat(&returns, 0);
+        let adv = flat(&adv, 0);
+        let adv = (&adv - adv.mean(Kind::Float)) / (adv.std(true) + 1e-8);
+        let total = obs.size()[0];
+        let batch = (total / self.cfg.minibatches.max(1) as i64).max(1);
+        let mut kl_last = 0.0;
+        for _ in 0..self.cfg.epochs {
+            let perm = Tensor::randperm(total, (Kind::Int64, Device::Cpu));
+            for start in (0..total).step_by(batch as usize) {
+                let idx = perm.narrow(0, start, batch.min(total - start));
+                let (ob, ac, olp, ret, ad) = (
+                    obs.index_select(0, &idx),
+                    actions.index_select(0, &idx),
+                    old_logp.index_select(0, &idx),
+                    returns.index_select(0, &idx),
+                    adv.index_select(0, &idx),
+                );
+                let mean = self.actor.forward(&ob);
+                let lp = self.log_prob(&mean, &ac);
+                let ratio = (&lp - &olp).exp();
+                let surr = (&ratio * &ad).minimum(&(ratio.clamp(1.0 - self.cfg.clip, 1.0 + self.cfg.clip) * &ad));
+                let value = self.critic.forward(&ob).squeeze_dim(-1);
+                let value_loss = (&ret - value).square().mean(Kind::Float);
+                let entropy =
+                    (&self.log_std + 0.5 * (2.0 * std::f64::consts::PI * std::f64::consts::E).ln()).sum(Kind::Float);
+                let loss = -surr.mean(Kind::Float) + value_loss * self.cfg.value_coef - entropy * self.cfg.entropy;
+                // KL(old || new) estimate; adapt the step size before the update.
+                let kl = tch::no_grad(|| {
+                    let log_ratio = &lp - &olp;
+                    (log_ratio.exp() - 1.0 - &log_ratio).mean(Kind::Float).double_value(&[])
+                });
+                kl_last = kl;
+                if self.cfg.kl_target > 0.0 {
+                    if kl > 2.0 * self.cfg.kl_target {
+                        self.lr = (self.lr / 1.5).max(1e-5);
+                    } else if kl < self.cfg.kl_target / 2.0 {
+                        self.lr = (self.lr * 1.5).min(1e-2);
+                    }
+                    self.actor_opt.set_lr(self.lr);
+                    self.critic_opt.set_lr(self.lr);
+                }
+                self.actor_opt.zero_grad();
+                self.critic_opt.zero_grad();
+                loss.backward();
+                self.actor_opt.clip_grad_norm(self.cfg.max_grad_norm);
+                self.critic_opt.clip_grad_norm(self.cfg.max_grad_norm);
+                self.actor_opt.step();
+                self.critic_opt.step();
+            }
+        }
+        stats.lr = self.lr;
+        stats.kl = kl_last;
+        stats.action_std = self.log_std.exp().mean(Kind::Float).double_value(&[]);
+        self.iteration += 1;
+        stats
+    }
+}

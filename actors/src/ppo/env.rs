@@ -1,0 +1,22 @@
+//! What PPO needs of an environment: N copies stepped together, each resetting itself
+//! when its episode ends.
+
+/// One step of all N environments.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StepOut {
+    /// `[N, obs_dim]` after the step (after a reset where the episode ended).
+    pub obs: Vec<f32>,
+    pub reward: Vec<f32>,
+    /// The episode ended at this step (fell, or ran out of time).
+    pub done: Vec<bool>,
+}
+
+pub trait VecEnv {
+    fn envs(&self) -> usize;
+    fn obs_dim(&self) -> usize;
+    fn act_dim(&self) -> usize;
+    /// Resets every environment; `[N, obs_dim]`.
+    fn reset(&mut self) -> Vec<f32>;
+    /// Applies `[N, act_dim]` actions.
+    fn step(&mut self, actions: &[f32]) -> StepOut;
+}

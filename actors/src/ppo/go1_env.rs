@@ -1,0 +1,287 @@
+//! The Go1 locomotion environment for PPO: N MuJoCo worlds over a grid of terrains x
+//! robot-property sets (the same grid definition as a collector's, so each world's
+//! factor labels match the tasks the contexts were extracted on), stepped on threads.
+//!
+//! Observation (49 + contexts): base linear velocity 3 (simulator truth; the paper
+//! estimates it with a learned estimator), angular velocity 3, projected gravity 3,
+//! command 3, joint positions relative to home 12, joint velocities 12, last action 12,
+//! trunk height over the ground 1, then the contexts drawn for the episode. Action: 12
+//! joint-target offsets, q_des = home + `action_scale` x action, through the world's PD.
+//! Reward per control step (legged_gym's terms, times dt): velocity tracking
+//! exp(-|v_xy - cmd|^2 / 0.25) + 0.5 exp(-(w_z - cmd)^2 / 0.25), minus 2 v_z^2, 0.05
+//! |w_xy|^2 and 0.01 |a - a_prev|^2. An episode ends on a fall or after `episode_s`.
+
+use super::contexts::ContextBank;
+use super::env::{StepOut, VecEnv};
+use crate::collector::labels;
+use crate::go1::world::home_pose;
+use crate::go1::{Command, PropertySet, Terrain, TerrainSet, World};
+use dmcm_common::schema::FactorLabels;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+pub const BASE_OBS: usize = 49;
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Go1EnvConfig {
+    #[serde(default = "default_terrain_set")]
+    pub terrain_set: TerrainSet,
+    /// Terrain ids of the grid (default: the whole set).
+    #[serde(default)]
+    pub terrains: Option<Vec<u32>>,
+    #[serde(default = "default_property_set")]
+    pub property_set: PropertySet,
+    pub property_sets: u32,
+    /// The grid's seed (the collector's `seed` of the tasks the contexts came from).
+    #[serde(default)]
+    pub seed: u64,
+    /// Worlds simulated side by side (each on a grid cell, in turn).
+    pub envs: usize,
+    #[serde(default = "default_threads")]
+    pub threads: usize,
+    #[serde(default = "default_episode_s")]
+    pub episode_s: f64,
+    #[serde(default = "default_action_scale")]
+    pub action_scale: f64,
+    /// Command ranges: forward and sideways speed (m/s), yaw rate (rad/s).
+    #[serde(default = "default_vx")]
+    pub vx: (f64, f64),
+    #[serde(default)]
+    pub vy: (f64, f64),
+    #[serde(default)]
+    pub yaw_rate: (f64, f64),
+}
+
+fn default_terrain_set() -> TerrainSet {
+    TerrainSet::Dynamics
+}
+fn default_property_set() -> PropertySet {
+    PropertySet::Training
+}
+fn default_threads() -> usize {
+    2
+}
+fn default_episode_s() -> f64 {
+    20.0
+}
+fn default_action_scale() -> f64 {
+    0.25
+}
+fn default_vx() -> (f64, f64) {
+    (0.0, 1.0)
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum EnvError {
+    #[error("go1 env: {0}")]
+    Build(String),
+    #[error(transparent)]
+    Contexts(#[from] super::contexts::ContextError),
+}
+
+struct Slot {
+    world: World,
+    labels: FactorLabels,
+    command: Command,
+    contexts: Vec<f32>,
+    last_action: [f64; 12],
+    steps: u64,
+    rng: ChaCha8Rng,
+}
+
+pub struct Go1Env {
+    cfg: Go1EnvConfig,
+    slots: Vec<Slot>,
+    bank: ContextBank,
+    max_steps: u64,
+    /// Episodes that ended in a fall, and all that ended.
+    pub falls: u64,
+    pub episodes: u64,
+    /// Squared error of the base velocity against the command, summed, and its count.
+    pub tracking_sq: f64,
+    pub tracking_n: u64,
+}
+
+fn uniform(rng: &mut ChaCha8Rng, (lo, hi): (f64, f64)) -> f64 {
+    if hi > lo {
+        rng.random_range(lo..hi)
+    } else {
+        lo
+    }
+}
+
+impl Slot {
+    fn begin(&mut self, cfg: &Go1EnvConfig, bank: &ContextBank) -> Result<(), EnvError> {
+        self.world.reset().map_err(|e| EnvError::Build(e.to_string()))?;
+        self.command = Command {
+            vx: uniform(&mut self.rng, cfg.vx),
+            vy: uniform(&mut self.rng, cfg.vy),
+            yaw_rate: uniform(&mut self.rng, cfg.yaw_rate),
+        };
+        self.contexts = if bank.is_empty() { Vec::new() } else { bank.draw(&self.labels, &mut self.rng)? };
+        self.last_action = [0.0; 12];
+        self.steps = 0;
+        Ok(())
+    }
+
+    fn observe(&self, out: &mut Vec<f32>) {
+        let s = self.world.state();
+        let home = home_pose();
+        let c = &self.command;
+        let mut push = |v: f64| out.push(v as f32);
+        s.lin_vel.iter().for_each(|&v| push(2.0 * v));
+        s.ang_vel.iter().for_each(|&v| push(0.25 * v));
+        s.gravity.iter().for_each(|&v| push(v));
+        [2.0 * c.vx, 2.0 * c.vy, 0.25 * c.yaw_rate].into_iter().for_each(&mut push);
+        s.q.iter().zip(&home).for_each(|(&q, &h)| push(q - h));
+        s.qd.iter().for_each(|&v| push(0.05 * v));
+        self.last_action.iter().for_each(|&v| push(v));
+        push(self.world.clearance());
+        out.extend_from_slice(&self.contexts);
+    }
+
+    /// One control step; the reward and whether the episode ended (fall, time).
+    fn step(&mut self, action: &[f32], scale: f64) -> (f32, bool, bool, f64) {
+        let home = home_pose();
+        let mut a = [0.0; 12];
+        let mut q_des = [0.0; 12];
+        for j in 0..12 {
+            a[j] = (action[j] as f64).clamp(-10.0, 10.0);
+            q_des[j] = home[j] + scale * a[j];
+        }
+        self.world.step(&q_des);
+        let s = self.world.state();
+        let c = &self.command;
+        let err_xy = (s.lin_vel[0] - c.vx).powi(2) + (s.lin_vel[1] - c.vy).powi(2);
+        let err_yaw = (s.ang_vel[2] - c.yaw_rate).powi(2);
+        let rate: f64 = a.iter().zip(&self.last_action).map(|(x, y)| (x - y).powi(2)).sum();
+        let r = (-err_xy / 0.25).exp() + 0.5 * (-err_yaw / 0.25).exp()
+            - 2.0 * s.lin_vel[2].powi(2)
+            - 0.05 * (s.ang_vel[0].powi(2) + s.ang_vel[1].powi(2))
+            - 0.01 * rate;
+        self.last_action = a;
+        self.steps += 1;
+        let fell = self.world.fallen();
+        (r as f32 * crate::go1::world::CONTROL_DT as f32, fell, fell, err_xy)
+    }
+}
+
+impl Go1Env {
+    pub fn new(cfg: Go1EnvConfig, bank: ContextBank) -> Result<Go1Env, EnvError> {
+        let all = crate::go1::terrain::terrain_set(cfg.terrain_set).map_err(|e| EnvError::Build(e.to_string()))?;
+        let terrains: Vec<u32> = cfg.terrains.clone().unwrap_or_else(|| all.iter().map(|s| s.id).collect());
+        if cfg.envs == 0 || cfg.property_sets == 0 || terrains.is_empty() {
+            return Err(EnvError::Build("envs, property_sets and terrains must not be empty".into()));
+        }
+        let cells: Vec<(u32, u32)> =
+            terrains.iter().flat_map(|&t| (0..cfg.property_sets).map(move |p| (t, p))).collect();
+        let mut slots = Vec::with_capacity(cfg.envs);
+        for i in 0..cfg.envs {
+            let (t, p) = cells[i % cells.len()];
+            let terrain =
+                Terrain::generate(cfg.terrain_set, t, cfg.seed).map_err(|e| EnvError::Build(e.to_string()))?;
+            let (pid, props) = cfg.property_set.sample(p, cfg.seed);
+            let labels = labels(&terrain, &pid, &props);
+            if !bank.is_empty() {
+                bank.check(&labels)?;
+            }
+            let world = World::new(terrain, props).map_err(|e| EnvError::Build(e.to_string()))?;
+            let rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+            slots.push(Slot {
+                world,
+                labels,
+                command: Command::default(),
+                contexts: Vec::new(),
+                last_action: [0.0; 12],
+                steps: 0,
+                rng,
+            });
+        }
+        let max_steps = (cfg.episode_s / crate::go1::world::CONTROL_DT).round().max(1.0) as u64;
+        let mut env = Go1Env { cfg, slots, bank, max_steps, falls: 0, episodes: 0, tracking_sq: 0.0, tracking_n: 0 };
+        for s in &mut env.slots {
+            s.begin(&env.cfg, &env.bank)?;
+        }
+        Ok(env)
+    }
+
+    pub fn context_width(&self) -> usize {
+        self.bank.width()
+    }
+
+    pub fn envs_count(&self) -> usize {
+        self.slots.len()
+    }
+}
+
+impl VecEnv for Go1Env {
+    fn envs(&self) -> usize {
+        self.slots.len()
+    }
+
+    fn obs_dim(&self) -> usize {
+        BASE_OBS + self.bank.width()
+    }
+
+    fn act_dim(&self) -> usize {
+        12
+    }
+
+    fn reset(&mut self) -> Vec<f32> {
+        let mut obs = Vec::with_capacity(self.slots.len() * self.obs_dim());
+        for s in &mut self.slots {
+            // The bank was checked for every slot's labels when the env was built.
+            let _ = s.begin(&self.cfg, &self.bank);
+            s.observe(&mut obs);
+        }
+        obs
+    }
+
+    fn step(&mut self, actions: &[f32]) -> StepOut {
+        let n = self.slots.len();
+        let threads = self.cfg.threads.clamp(1, n);
+        let per = n.div_ceil(threads);
+        let scale = self.cfg.action_scale;
+        let max_steps = self.max_steps;
+        let (cfg, bank) = (&self.cfg, &self.bank);
+        let results: Vec<(f32, bool, bool, f64, Vec<f32>)> = std::thread::scope(|scope| {
+            let handles: Vec<_> = self
+                .slots
+                .chunks_mut(per)
+                .zip(actions.chunks(per * 12))
+                .map(|(slots, acts)| {
+                    scope.spawn(move || {
+                        slots
+                            .iter_mut()
+                            .zip(acts.chunks(12))
+                            .map(|(s, a)| {
+                                let (r, fell, _, err) = s.step(a, scale);
+                                let done = fell || s.steps >= max_steps;
+                                if done {
+                                    let _ = s.begin(cfg, bank);
+                                }
+                                let mut o = Vec::with_capacity(BASE_OBS + bank.width());
+                                s.observe(&mut o);
+                                (r, done, fell, err, o)
+                            })
+                            .collect::<Vec<_>>()
+                    })
+                })
+                .collect();
+            handles.into_iter().flat_map(|h| h.join().unwrap_or_default()).collect()
+        });
+        let mut out = StepOut { obs: Vec::with_capacity(n * self.obs_dim()), reward: vec![], done: vec![] };
+        for (r, done, fell, err, o) in results {
+            out.reward.push(r);
+            out.done.push(done);
+            out.obs.extend(o);
+            self.episodes += done as u64;
+            self.falls += fell as u64;
+            self.tracking_sq += err;
+            self.tracking_n += 1;
+        }
+        out
+    }
+}

@@ -1,0 +1,15 @@
+//! PPO (proximal policy optimisation) on tch for locomotion policies that take
+//! disentangled contexts as input: a vectorised environment trait, a Gaussian
+//! actor-critic, the clipped-surrogate update with GAE and a KL-adaptive learning rate
+//! (the paper's settings: horizon 25, lr 3e-4, KL target 0.008, gamma 0.99, entropy 0.001,
+//! clip 0.2), and the Go1 environment with its context bank.
+
+pub mod algo;
+pub mod contexts;
+pub mod env;
+pub mod go1_env;
+
+pub use algo::{IterationStats, Ppo, PpoConfig};
+pub use contexts::ContextBank;
+pub use env::{StepOut, VecEnv};
+pub use go1_env::{Go1Env, Go1EnvConfig};

@@ -1,0 +1,209 @@
+//! The PPO-learner actor: trains a Go1 locomotion policy with PPO in its own MuJoCo
+//! worlds. With `contexts = "inputs"` (multi-DMCM) its observation carries terrain and
+//! robot contexts drawn per episode from the `TaskContexts` that arrive on its input (a
+//! context extractor's stream): it trains once that input has ended. With `"none"` it
+//! trains a vanilla policy at once. Metrics every `metrics_every` iterations; at the end
+//! the policy's weights go out as a `ModelCheckpoint` on its `policy` stream (and to
+//! `policy_path`).
+
+use crate::meta::params::to_safetensors;
+use crate::meta_learner::write_checkpoint;
+use crate::ppo::{ContextBank, Go1Env, Go1EnvConfig, IterationStats, Ppo, PpoConfig};
+use dmcm_common::actor::{Actor, ActorError, Ctx, Flow, Inbound, OutputSpec, Outputs, Worker};
+use dmcm_common::bus::Qos;
+use dmcm_common::schema::{Message, ModelCheckpoint, TaskContexts};
+use dmcm_common::topics::Plane;
+use serde::Deserialize;
+use std::path::PathBuf;
+
+pub const POLICY_STREAM: &str = "policy";
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ContextSource {
+    /// No contexts in the observation (the paper's vanilla policy).
+    None,
+    /// Contexts from the `TaskContexts` arriving on the inputs (multi-DMCM).
+    Inputs,
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PpoLearnerConfig {
+    pub env: Go1EnvConfig,
+    #[serde(default)]
+    pub ppo: PpoConfig,
+    pub iterations: u64,
+    pub contexts: ContextSource,
+    #[serde(default = "default_metrics_every")]
+    pub metrics_every: u64,
+    #[serde(default)]
+    pub policy_path: Option<PathBuf>,
+    #[serde(default = "default_threads")]
+    pub torch_threads: i32,
+}
+
+fn default_metrics_every() -> u64 {
+    5
+}
+fn default_threads() -> i32 {
+    1
+}
+
+struct Training {
+    ppo: Ppo,
+    env: Go1Env,
+    first: Option<IterationStats>,
+    last: Option<IterationStats>,
+}
+
+pub struct PpoLearner {
+    cfg: PpoLearnerConfig,
+    worker: Worker<Option<Training>>,
+    bank: ContextBank,
+    /// Context messages received (one per task).
+    context_tasks: u64,
+    inputs_ended: bool,
+    iteration: u64,
+}
+
+fn build(cfg: &PpoLearnerConfig, bank: ContextBank) -> Result<Training, ActorError> {
+    let mut env = Go1Env::new(cfg.env.clone(), bank).map_err(|e| ActorError::Config(e.to_string()))?;
+    let ppo =
+        Ppo::new(cfg.ppo.clone(), &mut env).map_err(|e| ActorError::Failed(format!("building the policy: {e}")))?;
+    Ok(Training { ppo, env, first: None, last: None })
+}
+
+impl PpoLearner {
+    async fn start(&mut self) -> Result<(), ActorError> {
+        if self.cfg.contexts == ContextSource::Inputs && self.bank.is_empty() {
+            return Err(ActorError::Config("contexts = \"inputs\" but no TaskContexts arrived on the input".into()));
+        }
+        let (cfg, bank) = (self.cfg.clone(), std::mem::take(&mut self.bank));
+        self.worker
+            .call(move |t| -> Result<(), ActorError> {
+                *t = Some(build(&cfg, bank)?);
+                Ok(())
+            })
+            .await?
+    }
+}
+
+impl Actor for PpoLearner {
+    type Config = PpoLearnerConfig;
+    const KIND: &'static str = "ppo_learner";
+
+    fn outputs(_cfg: &Self::Config) -> Vec<OutputSpec> {
+        vec![OutputSpec::new(POLICY_STREAM, Plane::Model, ModelCheckpoint::VERSION, Qos::Reliable { depth: 4 })]
+    }
+
+    fn new(cfg: &Self::Config, ctx: &Ctx) -> Result<Self, ActorError> {
+        let threads = cfg.torch_threads.max(1);
+        let worker = Worker::spawn(&format!("{}-ppo", ctx.id), move || {
+            tch::set_num_threads(threads);
+            None
+        })?;
+        Ok(Self {
+            cfg: cfg.clone(),
+            worker,
+            bank: ContextBank::default(),
+            context_tasks: 0,
+            inputs_ended: false,
+            iteration: 0,
+        })
+    }
+
+    async fn handle(&mut self, msg: Inbound<'_>, _out: &Outputs) -> Result<(), ActorError> {
+        let c: TaskContexts = msg.decode()?;
+        if self.cfg.contexts == ContextSource::Inputs {
+            self.bank.add(&c).map_err(|e| ActorError::Config(e.to_string()))?;
+            self.context_tasks += 1;
+        }
+        Ok(())
+    }
+
+    fn inputs_ended(&mut self) {
+        self.inputs_ended = true;
+    }
+
+    async fn produce(&mut self, out: &Outputs) -> Result<Flow, ActorError> {
+        if self.iteration >= self.cfg.iterations {
+            return Ok(Flow::Done);
+        }
+        let ready = self.worker.call(|t| t.is_some()).await?;
+        if !ready {
+            if self.cfg.contexts == ContextSource::Inputs && !self.inputs_ended {
+                return Ok(Flow::Waiting);
+            }
+            self.start().await?;
+        }
+        let chunk = self.cfg.metrics_every.max(1).min(self.cfg.iterations - self.iteration);
+        let stats = self
+            .worker
+            .call(move |t| {
+                let t = t.as_mut()?;
+                let mut last = None;
+                for _ in 0..chunk {
+                    let s = t.ppo.iterate(&mut t.env);
+                    t.first.get_or_insert_with(|| s.clone());
+                    last = Some(s);
+                }
+                t.last.clone_from(&last);
+                last.map(|s| (s, t.env.falls, t.env.episodes))
+            })
+            .await?
+            .ok_or_else(|| ActorError::Failed("no policy".into()))?;
+        let (s, falls, episodes) = stats;
+        self.iteration = s.iteration + 1;
+        let mut values = vec![("mean_reward", s.mean_reward), ("lr", s.lr), ("kl", s.kl), ("action_std", s.action_std)];
+        values.push(("falls", falls as f64));
+        values.push(("episodes", episodes as f64));
+        if let Some(r) = s.episode_return {
+            values.push(("episode_return", r));
+        }
+        out.metrics(self.iteration, &values).await?;
+        Ok(Flow::More)
+    }
+
+    async fn finish(&mut self, out: &Outputs) -> Result<serde_json::Value, ActorError> {
+        let cfg = self.cfg.clone();
+        let done = self
+            .worker
+            .call(move |t| -> Result<Option<(ModelCheckpoint, serde_json::Value)>, ActorError> {
+                let Some(t) = t.as_ref() else { return Ok(None) };
+                let vars = t.ppo.variables();
+                let named: Vec<(String, &tch::Tensor)> = vars.iter().map(|(n, v)| (n.clone(), v)).collect();
+                let ck = ModelCheckpoint {
+                    model: "ppo/go1".into(),
+                    step: t.ppo.iteration,
+                    config_json: serde_json::json!({ "ppo": cfg.ppo, "env": cfg.env, "obs_dim": crate::ppo::go1_env::BASE_OBS + t.env.context_width() }).to_string(),
+                    safetensors: to_safetensors(&named).map_err(|e| ActorError::Failed(e.to_string()))?,
+                };
+                let e = &t.env;
+                let summary = serde_json::json!({
+                    "iterations": t.ppo.iteration,
+                    "env_steps": t.ppo.iteration * cfg.ppo.horizon as u64 * e.envs_count() as u64,
+                    "obs_dim": crate::ppo::go1_env::BASE_OBS + e.context_width(),
+                    "context_width": e.context_width(),
+                    "first": t.first,
+                    "last": t.last,
+                    "episodes": e.episodes,
+                    "falls": e.falls,
+                    "velocity_rmse": (e.tracking_sq / e.tracking_n.max(1) as f64).sqrt(),
+                });
+                Ok(Some((ck, summary)))
+            })
+            .await??;
+        let Some((ck, mut summary)) = done else {
+            return Ok(serde_json::json!({ "iterations": 0 }));
+        };
+        if let Some(path) = &self.cfg.policy_path {
+            write_checkpoint(path, &ck)?;
+        }
+        out.send(POLICY_STREAM, &ck).await?;
+        if let Some(o) = summary.as_object_mut() {
+            o.insert("context_tasks".into(), self.context_tasks.into());
+        }
+        Ok(summary)
+    }
+}

@@ -1,0 +1,145 @@
+//! PPO: it learns a small control task; the Go1 environment's observation, contexts,
+//! rewards and episode ends; the PPO learner trains on contexts extracted from a
+//! meta-trained model, end to end.
+
+use dmcm_actors::ppo::go1_env::BASE_OBS;
+use dmcm_actors::ppo::{ContextBank, Go1Env, Go1EnvConfig, Ppo, PpoConfig, StepOut, VecEnv};
+use dmcm_common::schema::{ContextVectors, F32Array, TaskContexts};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// Drive a point to a goal on a line: obs (x, goal), x moves by 0.1 x clip(action).
+struct Reach {
+    x: Vec<f32>,
+    goal: Vec<f32>,
+    t: Vec<u32>,
+    rng: ChaCha8Rng,
+}
+
+impl Reach {
+    fn new(n: usize) -> Reach {
+        Reach { x: vec![0.0; n], goal: vec![0.0; n], t: vec![0; n], rng: ChaCha8Rng::seed_from_u64(1) }
+    }
+    fn begin(&mut self, i: usize) {
+        self.x[i] = self.rng.random_range(-1.0..1.0);
+        self.goal[i] = self.rng.random_range(-1.0..1.0);
+        self.t[i] = 0;
+    }
+    fn obs(&self) -> Vec<f32> {
+        self.x.iter().zip(&self.goal).flat_map(|(&x, &g)| [x, g]).collect()
+    }
+}
+
+impl VecEnv for Reach {
+    fn envs(&self) -> usize {
+        self.x.len()
+    }
+    fn obs_dim(&self) -> usize {
+        2
+    }
+    fn act_dim(&self) -> usize {
+        1
+    }
+    fn reset(&mut self) -> Vec<f32> {
+        (0..self.envs()).for_each(|i| self.begin(i));
+        self.obs()
+    }
+    fn step(&mut self, actions: &[f32]) -> StepOut {
+        let (mut reward, mut done) = (vec![], vec![]);
+        for i in 0..self.envs() {
+            self.x[i] += 0.1 * actions[i].clamp(-1.0, 1.0);
+            reward.push(-(self.x[i] - self.goal[i]).powi(2));
+            self.t[i] += 1;
+            let end = self.t[i] >= 20;
+            if end {
+                self.begin(i);
+            }
+            done.push(end);
+        }
+        StepOut { obs: self.obs(), reward, done }
+    }
+}
+
+#[test]
+fn ppo_learns_to_reach_a_goal() {
+    let mut env = Reach::new(32);
+    let cfg = PpoConfig { hidden: vec![32, 32], horizon: 20, seed: 3, init_std: 0.5, ..PpoConfig::default() };
+    let mut ppo = Ppo::new(cfg, &mut env).unwrap();
+    let first: Vec<f64> = (0..3).map(|_| ppo.iterate(&mut env).episode_return.unwrap()).collect();
+    for _ in 0..170 {
+        ppo.iterate(&mut env);
+    }
+    let last: Vec<f64> = (0..3).map(|_| ppo.iterate(&mut env).episode_return.unwrap()).collect();
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    // Returns are negative: a quarter of the first ones' size means the point gets to its goal.
+    assert!(mean(&last) > 0.25 * mean(&first), "episode return {first:?} -> {last:?}");
+}
+
+fn env_cfg(envs: usize) -> Go1EnvConfig {
+    toml::from_str(&format!("terrains = [0, 8]\nproperty_sets = 2\nenvs = {envs}\nepisode_s = 1.0")).unwrap()
+}
+
+/// A bank with a 3-wide terrain context and a 2-wide robot context for the grid of `env_cfg`.
+fn grid_bank() -> ContextBank {
+    let mut bank = ContextBank::default();
+    let cfg = env_cfg(4);
+    for t in cfg.terrains.clone().unwrap() {
+        for p in 0..cfg.property_sets {
+            let terrain = dmcm_actors::go1::Terrain::generate(cfg.terrain_set, t, cfg.seed).unwrap();
+            let (pid, props) = cfg.property_set.sample(p, cfg.seed);
+            let labels = dmcm_actors::collector::labels(&terrain, &pid, &props);
+            let ctx = |name: &str, factor: &str, v: Vec<f32>| ContextVectors {
+                name: name.into(),
+                factors: vec![factor.into()],
+                sets: F32Array::new(vec![1, v.len() as u32], &v).unwrap(),
+            };
+            bank.add(&TaskContexts {
+                task_id: format!("{t}/{p}"),
+                factors: labels,
+                model: "meta/DMCM".into(),
+                model_step: 1,
+                contexts: vec![
+                    ctx("terrain", "terrain", vec![t as f32; 3]),
+                    ctx("robot", "robot", vec![p as f32 + 10.0; 2]),
+                ],
+                loss: vec![0.0],
+            })
+            .unwrap();
+        }
+    }
+    bank
+}
+
+#[test]
+fn the_go1_env_observes_its_contexts_and_ends_episodes() {
+    let plain = Go1Env::new(env_cfg(4), ContextBank::default()).unwrap();
+    assert_eq!(plain.obs_dim(), BASE_OBS);
+    let bank = grid_bank();
+    let mut env = Go1Env::new(env_cfg(4), bank).unwrap();
+    assert_eq!((env.obs_dim(), env.act_dim(), env.envs()), (BASE_OBS + 5, 12, 4));
+    let obs = env.reset();
+    // Env i sits on grid cell i: terrains [0, 0, 8, 8] x robots [0, 1, 0, 1]; the contexts
+    // at the end of its observation are those of its terrain and its robot.
+    for (i, (t, p)) in [(0.0, 10.0), (0.0, 11.0), (8.0, 10.0), (8.0, 11.0)].into_iter().enumerate() {
+        let o = &obs[i * env.obs_dim()..(i + 1) * env.obs_dim()];
+        assert_eq!(&o[BASE_OBS..], &[t, t, t, p, p], "env {i}");
+    }
+    // Standing still at the home pose: episodes end after episode_s = 1 s = 50 steps.
+    let mut ended = vec![0; 4];
+    for step in 0..60 {
+        let out = env.step(&vec![0.0; 4 * 12]);
+        assert!(out.reward.iter().all(|r| r.is_finite()));
+        for (i, &d) in out.done.iter().enumerate() {
+            if d {
+                ended[i] += 1;
+                assert!(step + 1 == 50 || env.falls > 0, "env {i} ended at step {step}");
+            }
+        }
+    }
+    assert_eq!(ended, vec![1; 4]);
+    // A grid cell with no contexts is refused, naming the missing value.
+    let mut cfg = env_cfg(4);
+    cfg.property_sets = 3;
+    let e = Go1Env::new(cfg, grid_bank()).err().unwrap();
+    assert!(e.to_string().contains("no contexts for robot = \"training-0002-s0\""), "{e}");
+}
