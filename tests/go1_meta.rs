@@ -413,7 +413,7 @@ async fn inputs_that_end_without_a_full_grid_fail_the_learner_saying_why() {
         &LIVE.replace("TERRAINS", "[0]").replace("min_tasks = 4", ""),
     )
     .unwrap();
-    let e = run_in_process(&t, Arc::new(InProcessBus::new())).await.err().expect("the learner fails");
+    let e = run_in_process(&t, Arc::new(InProcessBus::new())).await.expect_err("the learner fails");
     let e = e.to_string();
     assert!(e.contains("the inputs ended with 2 tasks that never formed a pool"), "{e}");
     assert!(e.contains("factor terrain has only the value"), "{e}");

@@ -46,8 +46,8 @@ impl VecEnv for Reach {
     }
     fn step(&mut self, actions: &[f32]) -> StepOut {
         let (mut reward, mut done) = (vec![], vec![]);
-        for i in 0..self.envs() {
-            self.x[i] += 0.1 * actions[i].clamp(-1.0, 1.0);
+        for (i, a) in actions.iter().enumerate() {
+            self.x[i] += 0.1 * a.clamp(-1.0, 1.0);
             reward.push(-(self.x[i] - self.goal[i]).powi(2));
             self.t[i] += 1;
             let end = self.t[i] >= 20;
@@ -127,7 +127,7 @@ fn the_go1_env_observes_its_contexts_and_ends_episodes() {
     // Standing still at the home pose: episodes end after episode_s = 1 s = 50 steps.
     let mut ended = vec![0; 4];
     for step in 0..60 {
-        let out = env.step(&vec![0.0; 4 * 12]);
+        let out = env.step(&[0.0; 4 * 12]);
         assert!(out.reward.iter().all(|r| r.is_finite()));
         for (i, &d) in out.done.iter().enumerate() {
             if d {
@@ -142,4 +142,15 @@ fn the_go1_env_observes_its_contexts_and_ends_episodes() {
     cfg.property_sets = 3;
     let e = Go1Env::new(cfg, grid_bank()).err().unwrap();
     assert!(e.to_string().contains("no contexts for robot = \"training-0002-s0\""), "{e}");
+}
+
+#[test]
+fn ppo_with_the_same_seed_repeats_itself() {
+    let run = || {
+        let mut env = Reach::new(8);
+        let cfg = PpoConfig { hidden: vec![8], horizon: 10, seed: 5, ..PpoConfig::default() };
+        let mut ppo = Ppo::new(cfg, &mut env).unwrap();
+        (0..3).map(|_| ppo.iterate(&mut env)).collect::<Vec<_>>()
+    };
+    assert_eq!(run(), run());
 }

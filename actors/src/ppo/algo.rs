@@ -4,7 +4,10 @@
 //! rsl_rl, which the paper's "KL threshold 0.008" refers to).
 
 use super::env::VecEnv;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use std::sync::Mutex;
 use tch::nn::{self, Module, OptimizerConfig};
 use tch::{Device, Kind, Tensor};
 
@@ -88,7 +91,23 @@ pub struct Ppo {
     obs: Tensor,
     /// Per environment: return and length of the episode in progress.
     running: Vec<(f64, u64)>,
+    /// Action noise and minibatch order come from here, not libtorch's global generator,
+    /// so that two learners in one process do not draw from each other's sequence.
+    rng: ChaCha8Rng,
     pub iteration: u64,
+}
+
+/// libtorch's generator seeds the initial weights: one learner at a time.
+static INIT: Mutex<()> = Mutex::new(());
+
+/// `n` standard normal draws (Box-Muller).
+fn normals(rng: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
+    (0..n)
+        .map(|_| {
+            let (u, v): (f64, f64) = (rng.random_range(f64::EPSILON..1.0), rng.random_range(0.0..1.0));
+            ((-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()) as f32
+        })
+        .collect()
 }
 
 /// One rollout's tensors, `[T, N, ..]`.
@@ -104,6 +123,7 @@ struct Rollout {
 
 impl Ppo {
     pub fn new(cfg: PpoConfig, env: &mut dyn VecEnv) -> Result<Ppo, tch::TchError> {
+        let guard = INIT.lock().unwrap_or_else(|e| e.into_inner());
         tch::manual_seed(cfg.seed);
         let (actor_vs, critic_vs) = (nn::VarStore::new(Device::Cpu), nn::VarStore::new(Device::Cpu));
         let (o, a) = (env.obs_dim() as i64, env.act_dim() as i64);
@@ -112,6 +132,8 @@ impl Ppo {
         let log_std = actor_vs.root().var("log_std", &[a], nn::Init::Const(cfg.init_std.ln()));
         let actor_opt = nn::Adam::default().build(&actor_vs, cfg.lr)?;
         let critic_opt = nn::Adam::default().build(&critic_vs, cfg.lr)?;
+        drop(guard);
+        let rng = ChaCha8Rng::seed_from_u64(cfg.seed as u64);
         let obs = Tensor::from_slice(&env.reset()).view([env.envs() as i64, o]);
         let lr = cfg.lr;
         let running = vec![(0.0, 0); env.envs()];
@@ -127,6 +149,7 @@ impl Ppo {
             lr,
             obs,
             running,
+            rng,
             iteration: 0,
         })
     }
@@ -162,7 +185,8 @@ impl Ppo {
         tch::no_grad(|| {
             for _ in 0..self.cfg.horizon {
                 let mean = self.actor.forward(&self.obs);
-                let action = &mean + Tensor::randn([n, a], (Kind::Float, Device::Cpu)) * self.log_std.exp();
+                let noise = Tensor::from_slice(&normals(&mut self.rng, (n * a) as usize)).view([n, a]);
+                let action = &mean + noise * self.log_std.exp();
                 let lp = self.log_prob(&mean, &action);
                 let v = self.critic.forward(&self.obs).squeeze_dim(-1);
                 let flat = Vec::<f32>::try_from(action.flatten(0, -1)).unwrap_or_default();
@@ -239,7 +263,11 @@ impl Ppo {
         let batch = (total / self.cfg.minibatches.max(1) as i64).max(1);
         let mut kl_last = 0.0;
         for _ in 0..self.cfg.epochs {
-            let perm = Tensor::randperm(total, (Kind::Int64, Device::Cpu));
+            let mut order: Vec<i64> = (0..total).collect();
+            for i in (1..order.len()).rev() {
+                order.swap(i, self.rng.random_range(0..=i));
+            }
+            let perm = Tensor::from_slice(&order);
             for start in (0..total).step_by(batch as usize) {
                 let idx = perm.narrow(0, start, batch.min(total - start));
                 let (ob, ac, olp, ret, ad) = (
