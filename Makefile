@@ -14,10 +14,11 @@ build: setup
 test: setup
 	$(CARGO) test --workspace
 
-# The main job, until the policy actors exist (topologies write under out/): collectors
-# roll out the Go1 over a small task grid and an evaluation grid (datasets in MCAP); the
-# meta-learner actor trains the DMCM dynamics model on the first, the context extractor
-# adapts terrain and robot contexts on the second, `dmcm go1 eval` reads the model there;
+# The main job (topologies write under out/): collectors roll out the Go1 over a small
+# task grid and an evaluation grid (datasets in MCAP); the meta-learner actor trains the
+# DMCM dynamics model on the first, the context extractor adapts terrain and robot
+# contexts on the second, two PPO learners train briefly with and without those contexts,
+# `dmcm go1 eval` reads the model;
 # then DMCM on sine tasks (metrics and checkpoints recorded to MCAP) and a quick zero-shot
 # recombination experiment write tables and plots.
 run: setup
@@ -30,7 +31,7 @@ run: setup
 	$(CARGO) run --release -- run data/topologies/sine-meta.toml --record $(OUT)/sine-meta.mcap --json > $(OUT)/report.json
 	$(CARGO) run --release -- inspect $(OUT)/sine-meta.mcap | tee $(OUT)/recording.txt
 	$(CARGO) run --release -- sine zero-shot --quick --out $(OUT)/sine | tee $(OUT)/sine/zero-shot.txt
-	@echo "Go1 datasets: $(OUT)/go1-dataset.mcap, $(OUT)/go1-eval.mcap; Go1 model: $(OUT)/go1-meta.json, $(OUT)/go1-model.txt, contexts $(OUT)/go1-contexts.csv; sine report: $(OUT)/report.json, recording: $(OUT)/sine-meta.mcap, tables and plots: $(OUT)/sine/"
+	@echo "Go1 datasets: $(OUT)/go1-dataset.mcap, $(OUT)/go1-eval.mcap; Go1 model: $(OUT)/go1-meta.json, $(OUT)/go1-model.txt, contexts $(OUT)/go1-contexts.csv, policies $(OUT)/go1-policy.ckpt $(OUT)/go1-vanilla.ckpt; sine report: $(OUT)/report.json, recording: $(OUT)/sine-meta.mcap, tables and plots: $(OUT)/sine/"
 
 bench: setup
 	$(CARGO) run --release -- bench bus

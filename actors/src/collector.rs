@@ -56,10 +56,10 @@ pub struct CollectorConfig {
     pub fail_after: Option<u64>,
 }
 
-fn default_terrain_set() -> TerrainSet {
+pub(crate) fn default_terrain_set() -> TerrainSet {
     TerrainSet::Dynamics
 }
-fn default_property_set() -> PropertySet {
+pub(crate) fn default_property_set() -> PropertySet {
     PropertySet::Training
 }
 fn default_steps() -> u64 {

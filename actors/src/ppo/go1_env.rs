@@ -13,7 +13,7 @@
 
 use super::contexts::ContextBank;
 use super::env::{StepOut, VecEnv};
-use crate::collector::labels;
+use crate::collector::{default_property_set, default_terrain_set, labels};
 use crate::go1::world::home_pose;
 use crate::go1::{Command, PropertySet, Terrain, TerrainSet, World};
 use dmcm_common::schema::FactorLabels;
@@ -23,6 +23,8 @@ use serde::{Deserialize, Serialize};
 
 pub const BASE_OBS: usize = 49;
 
+/// The grid fields (terrain_set .. seed) read like a collector's, so that a policy's
+/// worlds can be set to the grid its contexts were extracted on by copying them.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Go1EnvConfig {
@@ -54,12 +56,6 @@ pub struct Go1EnvConfig {
     pub yaw_rate: (f64, f64),
 }
 
-fn default_terrain_set() -> TerrainSet {
-    TerrainSet::Dynamics
-}
-fn default_property_set() -> PropertySet {
-    PropertySet::Training
-}
 fn default_threads() -> usize {
     2
 }
