@@ -266,7 +266,8 @@ impl VecEnv for Go1Env {
                     })
                 })
                 .collect();
-            handles.into_iter().flat_map(|h| h.join().unwrap_or_default()).collect()
+            // A world that panicked takes the step down with it (the supervisor restarts the actor).
+            handles.into_iter().flat_map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e))).collect()
         });
         let mut out = StepOut { obs: Vec::with_capacity(n * self.obs_dim()), reward: vec![], done: vec![] };
         for (r, done, fell, err, o) in results {
