@@ -169,7 +169,7 @@ fn dmcm_on_a_pool_learns_contexts_that_recombine_across_tasks() {
     assert!(recombined < 0.5 * random, "recombined {recombined}, random contexts {random}");
     // Extracted contexts are disentangled: the terrain context varies with the terrain
     // and hardly with the robot, the robot context the other way round.
-    let tasks = extract_contexts(&learner, &mut eval_pool, 3, 4, 2).unwrap();
+    let tasks = extract_contexts(&learner, &eval_pool, 3, 4, 2).unwrap();
     assert_eq!(tasks.len(), 9);
     assert!(tasks.iter().all(|t| t.contexts.len() == 2 && t.contexts[0].len() == 3 && t.loss.len() == 3));
     let share = between_group_share(&tasks, 2, 2);
@@ -196,10 +196,10 @@ fn between_group_share_is_one_for_the_factor_a_context_copies_and_zero_for_the_o
 
 #[test]
 fn extracting_contexts_from_a_maml_model_is_refused_by_name() {
-    let mut pool = TaskPool::new(grid(2, 2, 1), 10, None).unwrap();
+    let pool = TaskPool::new(grid(2, 2, 1), 10, None).unwrap();
     let cfg: MetaConfig = toml::from_str("method = \"maml\"\ninner_lr = 0.01\nhidden = [8]").unwrap();
     let learner = Learner::new(cfg, &pool.factor_names(), pool.dims(), 1).unwrap();
-    let e = extract_contexts(&learner, &mut pool, 2, 4, 0).err().unwrap();
+    let e = extract_contexts(&learner, &pool, 2, 4, 0).err().unwrap();
     assert!(e.to_string().contains("MAML adapts weights, not contexts"), "{e}");
 }
 

@@ -68,7 +68,7 @@ fn config_err(e: impl std::fmt::Display) -> ActorError {
 fn extract(cfg: &ContextExtractorConfig, ck: &ModelCheckpoint) -> Result<Extraction, ActorError> {
     let (learner, trained_on) = Learner::from_checkpoint(ck).map_err(config_err)?;
     let tasks = read_tasks(&cfg.dataset).map_err(config_err)?;
-    let mut pool = TaskPool::new(tasks.into_iter().map(|(_, t)| t).collect(), cfg.points, learner.normalizer.clone())
+    let pool = TaskPool::new(tasks.into_iter().map(|(_, t)| t).collect(), cfg.points, learner.normalizer.clone())
         .map_err(|e| ActorError::Config(format!("{}: {e}", cfg.dataset.display())))?;
     let names = pool.factor_names();
     if names != trained_on {
@@ -87,7 +87,7 @@ fn extract(cfg: &ContextExtractorConfig, ck: &ModelCheckpoint) -> Result<Extract
     }
     // As in training: a task's context follows a warm-up's worth of chain.
     let chain = cfg.chain.unwrap_or(learner.cfg.warmup.max(learner.cfg.contexts.len()));
-    let tasks = extract_contexts(&learner, &mut pool, cfg.sets, chain, cfg.seed).map_err(config_err)?;
+    let tasks = extract_contexts(&learner, &pool, cfg.sets, chain, cfg.seed).map_err(config_err)?;
     let groups = &learner.cfg.contexts;
     let factor_sets = learner.cfg.group_factors(&names);
     let share = between_group_share(&tasks, groups.len(), names.len());

@@ -41,7 +41,7 @@ pub fn eval(checkpoint: &Path, dataset: &Path, points: usize, tasks: usize, sets
     let k = learner.cfg.contexts.len();
     let share = if matches!(learner.cfg.method, Method::Dmcm | Method::Cavia) {
         let chain = learner.cfg.warmup.max(k);
-        let extracted = extract_contexts(&learner, &mut pool, sets, chain, POOL_EVAL_SEED)?;
+        let extracted = extract_contexts(&learner, &pool, sets, chain, POOL_EVAL_SEED)?;
         between_group_share(&extracted, k, pool.factor_names().len())
     } else {
         Vec::new()

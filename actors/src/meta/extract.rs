@@ -69,7 +69,7 @@ fn chain_to(
 /// others. CAVIA adapts its one context on the task.
 pub fn extract_contexts(
     learner: &Learner,
-    pool: &mut TaskPool,
+    pool: &TaskPool,
     sets: usize,
     chain: usize,
     seed: u64,
@@ -93,20 +93,29 @@ pub fn extract_contexts(
     let groups = learner.cfg.group_factors(&pool.factor_names());
     let k = learner.spec.contexts.len();
     let len = if dmcm { chain } else { 0 };
-    let mut draw = |cell: &[usize], rng: &mut ChaCha8Rng| {
+    let draw = |cell: &[usize], rng: &mut ChaCha8Rng| {
         let f: Vec<f64> = cell.iter().map(|&v| v as f64).collect();
-        pool.test_data(&f, rng).ok_or_else(|| MetaError::Tasks(format!("the pool has no task {cell:?}")))
+        pool.split(&f, rng)
+            .map(|(own, _)| own)
+            .ok_or_else(|| MetaError::Tasks(format!("the pool has no task {cell:?}")))
     };
     let mut jobs: Vec<Job> = Vec::new();
     for (task, cell) in cells.iter().enumerate() {
         let cell: Vec<usize> = cell.iter().map(|&v| v as usize).collect();
         for _ in 0..sets {
+            // The task's own points: every chain ends by adapting on `own`, the loss is
+            // measured on `test`, disjoint from it.
+            let f: Vec<f64> = cell.iter().map(|&v| v as f64).collect();
+            let (own, test) =
+                pool.split(&f, &mut rng).ok_or_else(|| MetaError::Tasks(format!("the pool has no task {cell:?}")))?;
             let mut chains = Vec::with_capacity(k);
             for j in 0..k.max(1) {
                 let path = chain_to(&cell, j, len, &groups, &sizes, &mut rng);
-                chains.push(path.iter().map(|c| draw(c, &mut rng)).collect::<Result<Vec<_>, _>>()?);
+                let mut data = path[..len].iter().map(|c| draw(c, &mut rng)).collect::<Result<Vec<_>, _>>()?;
+                data.push(own.clone());
+                chains.push(data);
             }
-            jobs.push(Job { task, chains, test: draw(&cell, &mut rng)? });
+            jobs.push(Job { task, chains, test });
         }
     }
     let mut out: Vec<TaskExtraction> = cells

@@ -255,6 +255,13 @@ impl TaskPool {
         self.cells.keys().map(|c| c.iter().map(|&v| v as f64).collect()).collect()
     }
 
+    /// Adaptation and test points of a task with these factor values, disjoint:
+    /// `points` each. `None` if the pool has no such task.
+    pub fn split(&self, factors: &[f64], rng: &mut ChaCha8Rng) -> Option<(TaskData, TaskData)> {
+        let cell = key(factors);
+        self.cells.contains_key(&cell).then(|| self.draw(&cell, rng))
+    }
+
     /// `2 * points` distinct samples of one task of the cell: (inner-loop, meta-loss).
     fn draw(&self, cell: &[usize], rng: &mut ChaCha8Rng) -> (TaskData, TaskData) {
         let candidates = &self.cells[cell];

@@ -56,7 +56,10 @@ fn draw_targets(learner: &Learner, pool: &mut TaskPool, n: usize, seed: u64) -> 
         .map(|_| {
             let cell: Vec<usize> = sizes.iter().map(|&s| rng.random_range(0..s)).collect();
             let own = as_f(&cell);
-            let (train, test) = (pool.test_data(&own, &mut rng), pool.test_data(&own, &mut rng));
+            let (train, test) = match pool.split(&own, &mut rng) {
+                Some((a, b)) => (Some(a), Some(b)),
+                None => (None, None),
+            };
             let mut shared = Vec::new();
             let mut random = Vec::new();
             for g in &groups {
