@@ -71,20 +71,9 @@ fn extract(cfg: &ContextExtractorConfig, ck: &ModelCheckpoint) -> Result<Extract
     let pool = TaskPool::new(tasks.into_iter().map(|(_, t)| t).collect(), cfg.points, learner.normalizer.clone())
         .map_err(|e| ActorError::Config(format!("{}: {e}", cfg.dataset.display())))?;
     let names = pool.factor_names();
-    if names != trained_on {
-        return Err(ActorError::Config(format!(
-            "{}: tasks have factors {names:?}, the model was trained on {trained_on:?}",
-            cfg.dataset.display()
-        )));
-    }
-    if learner.dims() != pool.dims() {
-        return Err(ActorError::Config(format!(
-            "{}: points have {:?} values, the model maps {:?}",
-            cfg.dataset.display(),
-            pool.dims(),
-            learner.dims()
-        )));
-    }
+    learner
+        .check_fits(&trained_on, &names, pool.dims())
+        .map_err(|e| ActorError::Config(format!("{}: {e}", cfg.dataset.display())))?;
     // As in training: a task's context follows a warm-up's worth of chain.
     let chain = cfg.chain.unwrap_or(learner.cfg.warmup.max(learner.cfg.contexts.len()));
     let tasks = extract_contexts(&learner, &pool, cfg.sets, chain, cfg.seed).map_err(config_err)?;

@@ -31,12 +31,9 @@ pub fn eval(checkpoint: &Path, dataset: &Path, points: usize, tasks: usize, sets
     let n = collected.len();
     let mut pool = TaskPool::new(collected.into_iter().map(|(_, t)| t).collect(), points, learner.normalizer.clone())
         .with_context(|| format!("{}", dataset.display()))?;
-    anyhow::ensure!(
-        pool.factor_names() == trained_on,
-        "{}: factors {:?}, the model was trained on {trained_on:?}",
-        dataset.display(),
-        pool.factor_names()
-    );
+    learner
+        .check_fits(&trained_on, &pool.factor_names(), pool.dims())
+        .with_context(|| format!("{}", dataset.display()))?;
     let readings = evaluate_pool(&learner, &mut pool, tasks, POOL_EVAL_SEED)?;
     let k = learner.cfg.contexts.len();
     let share = if matches!(learner.cfg.method, Method::Dmcm | Method::Cavia) {

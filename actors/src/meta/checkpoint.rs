@@ -26,6 +26,23 @@ fn names(learner: &Learner) -> Vec<String> {
 }
 
 impl Learner {
+    /// Whether this model, trained on the factors `trained_on` (what `from_checkpoint`
+    /// returned), fits a source with the factors `names` and points of `dims`.
+    pub fn check_fits(&self, trained_on: &[String], names: &[String], dims: (usize, usize)) -> Result<(), MetaError> {
+        if trained_on != names {
+            return Err(MetaError::Config(format!(
+                "checkpoint was trained on factors {trained_on:?}, the source has {names:?}"
+            )));
+        }
+        if self.dims() != dims {
+            return Err(MetaError::Config(format!(
+                "checkpoint's network maps {:?} values, the source's points have {dims:?}",
+                self.dims()
+            )));
+        }
+        Ok(())
+    }
+
     pub fn checkpoint(&self, factor_names: &[String]) -> Result<ModelCheckpoint, MetaError> {
         let book = Bookkeeping {
             config: self.cfg.clone(),

@@ -203,18 +203,7 @@ fn build(
     let names = sampler.factor_names();
     let mut learner = match resumed {
         Some((l, trained_on)) => {
-            if trained_on != names {
-                return Err(ActorError::Config(format!(
-                    "checkpoint was trained on factors {trained_on:?}, the source has {names:?}"
-                )));
-            }
-            if l.dims() != sampler.dims() {
-                return Err(ActorError::Config(format!(
-                    "checkpoint's network maps {:?} values, the source's points have {:?}",
-                    l.dims(),
-                    sampler.dims()
-                )));
-            }
+            l.check_fits(&trained_on, &names, sampler.dims()).map_err(|e| ActorError::Config(e.to_string()))?;
             l
         }
         None => {
