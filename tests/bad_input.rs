@@ -5,7 +5,7 @@ mod support;
 use dmcm::Topology;
 use dmcm_common::bus::{Bus, InProcessBus, Qos};
 use dmcm_common::codec::{self, Header};
-use dmcm_common::schema::{Control, Message, Task};
+use dmcm_common::schema::{Control, F32Array, Message, Task};
 use dmcm_common::topics;
 use std::time::Duration;
 use support::*;
@@ -23,8 +23,24 @@ inputs = ["src.task"]
 [actor.task_stats]
 "#;
 
+/// A task whose arrays are written as they travel, without the checks `F32Array` makes.
+#[derive(serde::Serialize)]
+struct Forged {
+    shape: Vec<u32>,
+    #[serde(with = "serde_bytes")]
+    bytes: Vec<u8>,
+}
+
+#[derive(serde::Serialize)]
+struct ForgedTask {
+    task_id: String,
+    factors: dmcm_common::schema::FactorLabels,
+    inputs: Forged,
+    targets: Forged,
+}
+
 #[tokio::test]
-async fn corrupt_and_wrong_version_are_rejected_and_counted() {
+async fn corrupt_wrong_version_and_lying_arrays_are_rejected_and_counted() {
     let topology = Topology::parse(std::path::Path::new("bad.toml"), TOPOLOGY).unwrap();
     let bus = InProcessBus::new();
     let stats = topology.actor("stats").unwrap().clone();
@@ -60,6 +76,26 @@ async fn corrupt_and_wrong_version_are_rejected_and_counted() {
             publisher.put(codec::encode_raw(&header, &body).unwrap()).await.unwrap();
             continue;
         }
+        if seq == 7 || seq == 8 {
+            // A valid envelope around arrays that lie about their size: 10 bytes short of
+            // the inputs' shape, then targets of 7 bytes (no whole f32).
+            let cut =
+                |a: &F32Array, keep: usize| Forged { shape: a.shape().to_vec(), bytes: a.as_bytes()[..keep].to_vec() };
+            let inputs = cut(&task.inputs, task.inputs.as_bytes().len() - if seq == 7 { 10 } else { 0 });
+            let targets = cut(&task.targets, if seq == 7 { task.targets.as_bytes().len() } else { 7 });
+            let forged = ForgedTask { task_id: task.task_id.clone(), factors: task.factors.clone(), inputs, targets };
+            let header = Header {
+                wire: codec::WIRE_VERSION,
+                schema: Task::SCHEMA.into(),
+                version: Task::VERSION,
+                sender: "src".into(),
+                seq,
+                stamp_ns: 0,
+            };
+            let body = rmp_serde::to_vec_named(&forged).unwrap();
+            publisher.put(codec::encode_raw(&header, &body).unwrap()).await.unwrap();
+            continue;
+        }
         publisher.put(codec::encode(&task, "src", seq, 0).unwrap()).await.unwrap();
     }
     let eos = bus.publisher("dmcm/bad/control/load_source/src/eos/v1", Qos::CONTROL).await.unwrap();
@@ -67,10 +103,10 @@ async fn corrupt_and_wrong_version_are_rejected_and_counted() {
     eos.put(codec::encode(&Control::EndOfStream { last_seq }, "src", 0, 0).unwrap()).await.unwrap();
 
     let result = tokio::time::timeout(Duration::from_secs(30), run).await.unwrap().unwrap().unwrap();
-    assert_eq!(result.rejected, 2, "{result:?}");
+    assert_eq!(result.rejected, 4, "{result:?}");
     assert_eq!((result.gaps, result.duplicates), (0, 0));
     let summary: serde_json::Value = serde_json::from_str(&result.summary_json).unwrap();
-    assert_eq!(summary["tasks"], 9, "the receiver kept going after both: {summary}");
+    assert_eq!(summary["tasks"], 7, "the receiver kept going after all four: {summary}");
     assert_eq!(summary["senders"]["src"]["last_task"], "load-0-9");
 }
 

@@ -3,6 +3,7 @@
 
 use dmcm::{run_in_process, Topology};
 use dmcm_actors::collector::{collect, my_tasks, CollectorConfig};
+use dmcm_common::actor::FaultPlan;
 use dmcm_common::bus::{read_tasks, InProcessBus, Recorded, Recorder, SharedBus};
 use dmcm_common::codec;
 use dmcm_common::schema::Task;
@@ -18,9 +19,9 @@ fn a_collected_task_has_the_papers_shapes_and_round_trips_through_the_codec() {
     let c = cfg("terrains = [5]\nproperty_sets = 1\ncontrol_steps = 100");
     let g = &my_tasks(&c).unwrap()[0];
     let task = collect(&c, g).unwrap();
-    let n = task.targets.shape[0];
-    assert_eq!(task.inputs.shape, vec![n, 45]);
-    assert_eq!(task.targets.shape, vec![n, 33]);
+    let n = task.targets.shape()[0];
+    assert_eq!(task.inputs.shape(), vec![n, 45]);
+    assert_eq!(task.targets.shape(), vec![n, 33]);
     let st = task.rollout.unwrap();
     assert_eq!(st.samples as u32 + st.falls as u32, 100, "{st:?}");
     // Each sample's target is the next sample's state: the rollout is contiguous.
@@ -63,7 +64,6 @@ terrains = [0, 5]
 property_sets = 3
 control_steps = 60
 threads = 2
-FAULT
 [actor.restart]
 max_restarts = 2
 backoff_ms = 10
@@ -73,9 +73,11 @@ inputs = ["go1.task"]
 [actor.task_stats]
 "#;
 
-async fn run_recorded(fault: &str, dir: &std::path::Path) -> (dmcm::RunReport, Vec<Task>) {
-    let t = Topology::parse(std::path::Path::new("collect.toml"), &TOPOLOGY.replace("FAULT", fault)).unwrap();
-    let path = dir.join(format!("{}.mcap", if fault.is_empty() { "clean" } else { "faulty" }));
+async fn run_recorded(fault: Option<u64>, dir: &std::path::Path) -> (dmcm::RunReport, Vec<Task>) {
+    let faults = FaultPlan { fail_at_produce: fault, ..FaultPlan::default() };
+    let t =
+        Topology::parse(std::path::Path::new("collect.toml"), TOPOLOGY).unwrap().with_faults("go1", faults).unwrap();
+    let path = dir.join(format!("{}.mcap", if fault.is_none() { "clean" } else { "faulty" }));
     let recorder = Recorder::create(&path).unwrap();
     let bus: SharedBus = Arc::new(Recorded::new(Arc::new(InProcessBus::new()), recorder.tap()));
     let report = run_in_process(&t, bus.clone()).await.unwrap();
@@ -87,8 +89,9 @@ async fn run_recorded(fault: &str, dir: &std::path::Path) -> (dmcm::RunReport, V
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_collector_restarted_mid_grid_repeats_no_task() {
     let dir = tempfile::tempdir().unwrap();
-    let (clean, clean_tasks) = run_recorded("", dir.path()).await;
-    let (faulty, tasks) = run_recorded("fail_after = 3", dir.path()).await;
+    let (clean, clean_tasks) = run_recorded(None, dir.path()).await;
+    // The collector publishes one task per step: it fails after publishing three.
+    let (faulty, tasks) = run_recorded(Some(3), dir.path()).await;
     assert_eq!((clean.actors["go1"].restarts, faulty.actors["go1"].restarts), (0, 1));
     let ids: Vec<&str> = tasks.iter().map(|t| t.task_id.as_str()).collect();
     let unique: BTreeSet<&str> = ids.iter().copied().collect();
@@ -104,12 +107,12 @@ async fn a_collector_restarted_mid_grid_repeats_no_task() {
     assert_eq!(faulty.actors["stats"].received, 6);
     // Labelled tasks of the paper's shapes: 60 control steps, 45 inputs, 33 targets.
     for t in &tasks {
-        let n = t.targets.shape[0];
+        let n = t.targets.shape()[0];
         assert!(
-            n > 0 && n <= 60 && t.inputs.shape == vec![n, 45] && t.targets.shape == vec![n, 33],
+            n > 0 && n <= 60 && t.inputs.shape() == vec![n, 45] && t.targets.shape() == vec![n, 33],
             "{}: {:?}",
             t.task_id,
-            t.inputs.shape
+            t.inputs.shape()
         );
         let terrain = &t.factors.get("terrain").unwrap().value_id;
         assert!(terrain.starts_with("dynamics/00/") || terrain.starts_with("dynamics/05/"), "{terrain}");

@@ -5,6 +5,7 @@
 use dmcm::{run_in_process, Topology};
 use dmcm_actors::meta::extract::{between_group_share, extract_contexts, TaskExtraction};
 use dmcm_actors::meta::{evaluate_pool, Learner, MetaConfig, PoolError, TaskPool, TaskSampler};
+use dmcm_common::actor::FaultPlan;
 use dmcm_common::bus::{read_tasks, InProcessBus, Recorded, Recorder, SharedBus};
 use dmcm_common::bus::{Bus, Qos};
 use dmcm_common::codec;
@@ -317,7 +318,7 @@ async fn go1_rollouts_meta_train_dmcm_from_a_recording_and_resume_from_its_check
         assert_eq!((c.model.as_str(), c.model_step, c.loss.len()), ("meta/DMCM", 4, 2));
         let names: Vec<&str> = c.contexts.iter().map(|v| v.name.as_str()).collect();
         assert_eq!(names, ["terrain", "robot"]);
-        assert!(c.contexts.iter().all(|v| v.sets.shape == vec![2, 4]), "{:?}", c.contexts[0].sets.shape);
+        assert!(c.contexts.iter().all(|v| v.sets.shape() == vec![2, 4]), "{:?}", c.contexts[0].sets.shape());
         assert!(c.factors.get("terrain").is_some() && c.factors.get("robot").is_some());
     }
     let share = &report.actors["contexts"].summary["between_group_share"];
@@ -403,6 +404,26 @@ async fn a_meta_learner_trains_on_tasks_as_collectors_publish_them() {
         "{s}"
     );
     assert!(s["eval_mse"].as_f64().is_some_and(f64::is_finite), "{s}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_live_learner_killed_between_arrivals_ends_with_every_task_and_the_same_losses() {
+    let live = LIVE.replace("TERRAINS", "[0, 8]").replace("max_restarts = 0", "max_restarts = 1\nbackoff_ms = 10");
+    let t = Topology::parse(std::path::Path::new("live.toml"), &live).unwrap();
+    let clean = run_in_process(&t, Arc::new(InProcessBus::new())).await.unwrap();
+    // It panics when handed the third task: two are in, two still to come.
+    let faulty = t.with_faults("learner", FaultPlan { fail_at_message: Some(2), ..FaultPlan::default() }).unwrap();
+    let faulty = run_in_process(&faulty, Arc::new(InProcessBus::new())).await.unwrap();
+    let (c, f) = (&clean.actors["learner"], &faulty.actors["learner"]);
+    assert_eq!((c.restarts, f.restarts), (0, 1));
+    assert_eq!(f.received, 4);
+    let (cs, fs) = (&c.summary, &f.summary);
+    assert_eq!(fs["pool_tasks"].as_u64(), Some(4), "{fs}");
+    assert_eq!(fs["pool_ids_digest"], cs["pool_ids_digest"], "the same tasks: {fs} vs {cs}");
+    for key in ["steps", "last_loss", "eval_mse", "eval_recombined_mse"] {
+        assert_eq!(fs[key], cs[key], "{key}: {fs} vs {cs}");
+    }
+    assert!(fs["last_loss"].as_f64().is_some_and(f64::is_finite), "{fs}");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

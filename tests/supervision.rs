@@ -2,6 +2,7 @@
 //! snapshot and the journal since), and the run still completes with the same result.
 
 use dmcm::{run_in_process, Topology};
+use dmcm_common::actor::FaultPlan;
 use dmcm_common::bus::{InProcessBus, SharedBus};
 use std::sync::Arc;
 
@@ -16,23 +17,24 @@ seed = 9
 name = "stats"
 inputs = ["source.task"]
 [actor.task_stats]
-PANIC
+SETTINGS
 [actor.restart]
 max_restarts = 2
 backoff_ms = 10
 snapshot_every = 64
 "#;
 
-async fn run(panic: &str) -> dmcm::RunReport {
-    let t = Topology::parse(std::path::Path::new("sup.toml"), &TOPOLOGY.replace("PANIC", panic)).unwrap();
+async fn run(fail_at_message: Option<u64>) -> dmcm::RunReport {
+    let t = Topology::parse(std::path::Path::new("sup.toml"), &TOPOLOGY.replace("SETTINGS", "")).unwrap();
+    let t = t.with_faults("stats", FaultPlan { fail_at_message, ..FaultPlan::default() }).unwrap();
     let bus: SharedBus = Arc::new(InProcessBus::new());
     run_in_process(&t, bus).await.unwrap()
 }
 
 #[tokio::test]
 async fn panicking_actor_is_restarted_and_the_run_completes() {
-    let clean = run("").await;
-    let faulty = run("panic_at_task = 300").await;
+    let clean = run(None).await;
+    let faulty = run(Some(300)).await;
     let (c, f) = (&clean.actors["stats"], &faulty.actors["stats"]);
     assert_eq!((c.restarts, f.restarts), (0, 1));
     assert_eq!(f.summary["tasks"], 500);
@@ -44,7 +46,7 @@ async fn panicking_actor_is_restarted_and_the_run_completes() {
 async fn an_actor_that_keeps_failing_fails_the_run() {
     let t = Topology::parse(
         std::path::Path::new("sup.toml"),
-        &TOPOLOGY.replace("PANIC", "").replace("tasks = 500", "tasks = 500\npoints = 0"),
+        &TOPOLOGY.replace("SETTINGS", "").replace("tasks = 500", "tasks = 500\npoints = 0"),
     )
     .unwrap();
     let bus: SharedBus = Arc::new(InProcessBus::new());
@@ -59,7 +61,7 @@ async fn a_stop_message_ends_the_run_cleanly() {
         &TOPOLOGY
             .replace("run = \"sup\"", "run = \"stop\"")
             .replace("tasks = 500", "tasks = 100000")
-            .replace("PANIC", "work_us_per_task = 1000"),
+            .replace("SETTINGS", "work_us_per_task = 1000"),
     )
     .unwrap();
     let bus: SharedBus = Arc::new(InProcessBus::new());

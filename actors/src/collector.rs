@@ -8,15 +8,15 @@ use crate::go1::rollout::{rollout, Samples, INPUT_DIM};
 use crate::go1::terrain::{terrain_set, TerrainSet};
 use crate::go1::world::STATE_DIM;
 use crate::go1::{Command, NaiveTrot, PropertySet, RobotProperties, Terrain, TrotParams, World};
-use dmcm_common::actor::{from_snapshot, run_blocking, Actor, ActorError, Ctx, Flow, OutputSpec, Outputs};
+use dmcm_common::actor::{run_blocking, Actor, ActorError, Ctx, Flow, Output, OutputSpec, Outputs};
 use dmcm_common::bus::{read_tasks, Qos};
-use dmcm_common::schema::{factors::Factor, F32Array, FactorLabels, Message, RolloutStats, Task};
+use dmcm_common::schema::{factors::Factor, F32Array, FactorLabels, RolloutStats, Task};
 use dmcm_common::topics::Plane;
 use serde::{Deserialize, Serialize};
 use std::collections::{HashSet, VecDeque};
 use std::path::PathBuf;
 
-pub const TASK_STREAM: &str = "task";
+pub const TASKS: Output<Task> = Output::new("task", Plane::Data, Qos::TASKS);
 
 #[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -51,9 +51,6 @@ pub struct CollectorConfig {
     /// A dataset recorded earlier: tasks whose ids it holds are not collected again.
     #[serde(default)]
     pub skip_recorded: Option<PathBuf>,
-    /// Fault injection for tests: the first incarnation fails after publishing this many.
-    #[serde(default)]
-    pub fail_after: Option<u64>,
 }
 
 pub(crate) fn default_terrain_set() -> TerrainSet {
@@ -156,7 +153,7 @@ fn task_message(
 
 /// Progress carried over a restart: how many of this collector's tasks are out.
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
-struct Progress {
+pub struct Progress {
     next: usize,
     published: u64,
     falls: u64,
@@ -183,18 +180,18 @@ pub struct Collector {
     /// after it never misses a published task.
     pending: VecDeque<Task>,
     progress: Progress,
-    incarnation: u32,
 }
 
 impl Actor for Collector {
     type Config = CollectorConfig;
+    type State = Progress;
     const KIND: &'static str = "collector";
 
     fn outputs(_cfg: &Self::Config) -> Vec<OutputSpec> {
-        vec![OutputSpec::new(TASK_STREAM, Plane::Data, Task::VERSION, Qos::TASKS)]
+        vec![TASKS.spec()]
     }
 
-    fn new(cfg: &Self::Config, ctx: &Ctx) -> Result<Self, ActorError> {
+    fn new(cfg: &Self::Config, _ctx: &Ctx) -> Result<Self, ActorError> {
         if cfg.workers == 0 || cfg.worker >= cfg.workers {
             return Err(ActorError::Config(format!(
                 "collector: worker {} of {} (needs worker < workers)",
@@ -221,17 +218,10 @@ impl Actor for Collector {
             skip,
             pending: VecDeque::new(),
             progress: Progress::default(),
-            incarnation: ctx.incarnation,
         })
     }
 
     async fn produce(&mut self, out: &Outputs) -> Result<Flow, ActorError> {
-        if self.incarnation == 0 && self.cfg.fail_after == Some(self.progress.published) {
-            return Err(ActorError::Failed(format!(
-                "collector: injected fault after {} tasks",
-                self.progress.published
-            )));
-        }
         self.advance();
         if self.pending.is_empty() {
             // The next tasks not published yet, one world per thread.
@@ -262,7 +252,7 @@ impl Actor for Collector {
             }
         }
         if let Some(task) = self.pending.pop_front() {
-            out.send(TASK_STREAM, &task).await?;
+            out.send(&TASKS, &task).await?;
             let st = task.rollout.unwrap_or_default();
             self.progress.published += 1;
             self.progress.falls += st.falls;
@@ -286,12 +276,12 @@ impl Actor for Collector {
         }))
     }
 
-    fn snapshot(&self) -> Option<serde_json::Value> {
-        serde_json::to_value(&self.progress).ok()
+    fn snapshot(&mut self) -> Option<Progress> {
+        Some(self.progress.clone())
     }
 
-    fn restore(&mut self, snapshot: serde_json::Value) -> Result<(), ActorError> {
-        self.progress = from_snapshot(snapshot)?;
+    fn restore(&mut self, state: Progress) -> Result<(), ActorError> {
+        self.progress = state;
         let done = self.progress.next.min(self.tasks.len());
         self.skip.extend(self.tasks[..done].iter().map(|g| g.task_id.clone()));
         Ok(())

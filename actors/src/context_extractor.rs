@@ -11,15 +11,17 @@
 use crate::meta::extract::{between_group_share, extract_contexts, TaskExtraction};
 use crate::meta::{Learner, TaskPool, TaskSampler};
 use crate::meta_learner::read_checkpoint;
-use dmcm_common::actor::{run_blocking, Actor, ActorError, Ctx, Inbound, OutputSpec, Outputs};
+use dmcm_common::actor::{
+    run_blocking, Actor, ActorError, Ctx, Inbound, Input, InputPort, Output, OutputSpec, Outputs,
+};
 use dmcm_common::bus::{read_tasks, Qos};
-use dmcm_common::schema::{ContextVectors, F32Array, Message, ModelCheckpoint, TaskContexts};
+use dmcm_common::schema::{ContextVectors, F32Array, ModelCheckpoint, TaskContexts};
 use dmcm_common::topics::Plane;
 use serde::Deserialize;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-pub const CONTEXTS_STREAM: &str = "contexts";
+pub const CONTEXTS: Output<TaskContexts> = Output::new("contexts", Plane::Data, Qos::Reliable { depth: 64 });
 
 #[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -162,7 +164,7 @@ impl ContextExtractor {
         let cfg = self.cfg.clone();
         let done = run_blocking(move || extract(&cfg, &ck)).await??;
         for m in &done.messages {
-            out.send(CONTEXTS_STREAM, m).await?;
+            out.send(&CONTEXTS, m).await?;
         }
         tracing::info!(actor = "context_extractor", summary = %done.summary, "contexts extracted");
         self.summary = Some(done.summary);
@@ -172,10 +174,15 @@ impl ContextExtractor {
 
 impl Actor for ContextExtractor {
     type Config = ContextExtractorConfig;
+    type State = ();
     const KIND: &'static str = "context_extractor";
 
     fn outputs(_cfg: &Self::Config) -> Vec<OutputSpec> {
-        vec![OutputSpec::new(CONTEXTS_STREAM, Plane::Data, TaskContexts::VERSION, Qos::Reliable { depth: 64 })]
+        vec![CONTEXTS.spec()]
+    }
+
+    fn inputs(_cfg: &Self::Config) -> Vec<InputPort> {
+        vec![Input::<ModelCheckpoint>::port()]
     }
 
     fn new(cfg: &Self::Config, _ctx: &Ctx) -> Result<Self, ActorError> {

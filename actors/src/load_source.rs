@@ -3,9 +3,9 @@
 //! and `dmcm bench bus`. The values are a cheap deterministic function of (seed, task, i)
 //! so a receiver's checksum proves the bytes arrived intact.
 
-use dmcm_common::actor::{from_snapshot, Actor, ActorError, Ctx, Flow, OutputSpec, Outputs};
+use dmcm_common::actor::{Actor, ActorError, Ctx, Flow, Output, OutputSpec, Outputs};
 use dmcm_common::bus::Qos;
-use dmcm_common::schema::{factors::Factor, F32Array, FactorLabels, Message, Task};
+use dmcm_common::schema::{factors::Factor, F32Array, FactorLabels, Task};
 use dmcm_common::topics::Plane;
 use serde::{Deserialize, Serialize};
 
@@ -33,7 +33,7 @@ fn default_target_dim() -> u32 {
     33
 }
 
-pub const TASK_STREAM: &str = "task";
+pub const TASKS: Output<Task> = Output::new("task", Plane::Data, Qos::TASKS);
 
 /// xorshift64*: fast and good enough to make every task's bytes distinct.
 fn fill(seed: u64, n: usize) -> Vec<f32> {
@@ -68,7 +68,7 @@ pub fn synthetic_task(cfg: &LoadSourceConfig, i: u64) -> Result<Task, ActorError
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
-struct Progress {
+pub struct Progress {
     next: u64,
 }
 
@@ -78,11 +78,12 @@ pub struct LoadSource {
 }
 
 impl Actor for LoadSource {
+    type State = Progress;
     type Config = LoadSourceConfig;
     const KIND: &'static str = "load_source";
 
     fn outputs(_cfg: &Self::Config) -> Vec<OutputSpec> {
-        vec![OutputSpec::new(TASK_STREAM, Plane::Data, Task::VERSION, Qos::TASKS)]
+        vec![TASKS.spec()]
     }
 
     fn new(cfg: &Self::Config, _ctx: &Ctx) -> Result<Self, ActorError> {
@@ -93,7 +94,7 @@ impl Actor for LoadSource {
         if self.progress.next >= self.cfg.tasks {
             return Ok(Flow::Done);
         }
-        out.send(TASK_STREAM, &synthetic_task(&self.cfg, self.progress.next)?).await?;
+        out.send(&TASKS, &synthetic_task(&self.cfg, self.progress.next)?).await?;
         self.progress.next += 1;
         Ok(Flow::More)
     }
@@ -102,12 +103,12 @@ impl Actor for LoadSource {
         Ok(serde_json::json!({ "published": self.progress.next }))
     }
 
-    fn snapshot(&self) -> Option<serde_json::Value> {
-        serde_json::to_value(&self.progress).ok()
+    fn snapshot(&mut self) -> Option<Progress> {
+        Some(self.progress.clone())
     }
 
-    fn restore(&mut self, snapshot: serde_json::Value) -> Result<(), ActorError> {
-        self.progress = from_snapshot(snapshot)?;
+    fn restore(&mut self, state: Progress) -> Result<(), ActorError> {
+        self.progress = state;
         Ok(())
     }
 }

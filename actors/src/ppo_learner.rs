@@ -9,14 +9,16 @@
 use crate::meta::params::to_safetensors;
 use crate::meta_learner::write_checkpoint;
 use crate::ppo::{ContextBank, Go1Env, Go1EnvConfig, IterationStats, Ppo, PpoConfig};
-use dmcm_common::actor::{Actor, ActorError, Ctx, Flow, Inbound, OutputSpec, Outputs, Worker};
+use dmcm_common::actor::{
+    Actor, ActorError, Ctx, Flow, Inbound, Input, InputPort, Output, OutputSpec, Outputs, Worker,
+};
 use dmcm_common::bus::Qos;
-use dmcm_common::schema::{Message, ModelCheckpoint, TaskContexts};
+use dmcm_common::schema::{ModelCheckpoint, TaskContexts};
 use dmcm_common::topics::Plane;
 use serde::Deserialize;
 use std::path::PathBuf;
 
-pub const POLICY_STREAM: &str = "policy";
+pub const POLICY: Output<ModelCheckpoint> = Output::new("policy", Plane::Model, Qos::Reliable { depth: 4 });
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -91,10 +93,15 @@ impl PpoLearner {
 
 impl Actor for PpoLearner {
     type Config = PpoLearnerConfig;
+    type State = ();
     const KIND: &'static str = "ppo_learner";
 
     fn outputs(_cfg: &Self::Config) -> Vec<OutputSpec> {
-        vec![OutputSpec::new(POLICY_STREAM, Plane::Model, ModelCheckpoint::VERSION, Qos::Reliable { depth: 4 })]
+        vec![POLICY.spec()]
+    }
+
+    fn inputs(_cfg: &Self::Config) -> Vec<InputPort> {
+        vec![Input::<TaskContexts>::port()]
     }
 
     fn new(cfg: &Self::Config, ctx: &Ctx) -> Result<Self, ActorError> {
@@ -200,7 +207,7 @@ impl Actor for PpoLearner {
         if let Some(path) = &self.cfg.policy_path {
             write_checkpoint(path, &ck)?;
         }
-        out.send(POLICY_STREAM, &ck).await?;
+        out.send(&POLICY, &ck).await?;
         if let Some(o) = summary.as_object_mut() {
             o.insert("context_tasks".into(), self.context_tasks.into());
         }

@@ -3,9 +3,9 @@
 //! other, as the meta-learner's chains need.
 
 use crate::rng;
-use dmcm_common::actor::{from_snapshot, Actor, ActorError, Ctx, Flow, OutputSpec, Outputs};
+use dmcm_common::actor::{Actor, ActorError, Ctx, Flow, Output, OutputSpec, Outputs};
 use dmcm_common::bus::Qos;
-use dmcm_common::schema::{factors::Factor, F32Array, FactorLabels, Message, Task};
+use dmcm_common::schema::{factors::Factor, F32Array, FactorLabels, Task};
 use dmcm_common::topics::Plane;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -38,7 +38,7 @@ fn default_phase() -> [f64; 2] {
 
 /// Progress, carried over a restart so nothing is published twice.
 #[derive(Clone, Debug, Serialize, Deserialize)]
-struct Progress {
+pub struct Progress {
     next: u64,
     amplitude: f64,
     phase: f64,
@@ -49,7 +49,7 @@ pub struct SineSource {
     progress: Progress,
 }
 
-pub const TASK_STREAM: &str = "task";
+pub const TASKS: Output<Task> = Output::new("task", Plane::Data, Qos::TASKS);
 
 impl SineSource {
     fn draw(range: [f64; 2], rng: &mut impl Rng) -> f64 {
@@ -88,11 +88,12 @@ impl SineSource {
 }
 
 impl Actor for SineSource {
+    type State = Progress;
     type Config = SineSourceConfig;
     const KIND: &'static str = "sine_source";
 
     fn outputs(_cfg: &Self::Config) -> Vec<OutputSpec> {
-        vec![OutputSpec::new(TASK_STREAM, Plane::Data, Task::VERSION, Qos::TASKS)]
+        vec![TASKS.spec()]
     }
 
     fn new(cfg: &Self::Config, _ctx: &Ctx) -> Result<Self, ActorError> {
@@ -107,7 +108,7 @@ impl Actor for SineSource {
             return Ok(Flow::Done);
         }
         let task = self.task(self.progress.next)?;
-        out.send(TASK_STREAM, &task).await?;
+        out.send(&TASKS, &task).await?;
         self.progress.next += 1;
         Ok(Flow::More)
     }
@@ -116,12 +117,12 @@ impl Actor for SineSource {
         Ok(serde_json::json!({ "published": self.progress.next }))
     }
 
-    fn snapshot(&self) -> Option<serde_json::Value> {
-        serde_json::to_value(&self.progress).ok()
+    fn snapshot(&mut self) -> Option<Progress> {
+        Some(self.progress.clone())
     }
 
-    fn restore(&mut self, snapshot: serde_json::Value) -> Result<(), ActorError> {
-        self.progress = from_snapshot(snapshot)?;
+    fn restore(&mut self, state: Progress) -> Result<(), ActorError> {
+        self.progress = state;
         Ok(())
     }
 }

@@ -3,7 +3,7 @@
 //! factor value had. Order-independent across senders, so a run gives the same summary
 //! in one process and across machines.
 
-use dmcm_common::actor::{from_snapshot, run_blocking, Actor, ActorError, Ctx, Inbound, OutputSpec, Outputs};
+use dmcm_common::actor::{run_blocking, Actor, ActorError, Ctx, Inbound, Input, InputPort, OutputSpec, Outputs};
 use dmcm_common::schema::Task;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -15,9 +15,6 @@ pub struct TaskStatsConfig {
     /// than its senders in back-pressure tests.
     #[serde(default)]
     pub work_us_per_task: u64,
-    /// Fault injection: the first incarnation panics on this task (0-based count).
-    #[serde(default)]
-    pub panic_at_task: Option<u64>,
     /// Publish a metrics sample every this many tasks (0: never).
     #[serde(default = "default_metrics_every")]
     pub metrics_every: u64,
@@ -39,8 +36,9 @@ pub struct SenderStats {
     pub last_task: String,
 }
 
+/// What the reducer has seen so far (its snapshot).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-struct State {
+pub struct Stats {
     senders: BTreeMap<String, SenderStats>,
     /// factor name -> value id -> tasks
     factor_values: BTreeMap<String, BTreeMap<String, u64>>,
@@ -49,8 +47,7 @@ struct State {
 
 pub struct TaskStats {
     cfg: TaskStatsConfig,
-    incarnation: u32,
-    state: State,
+    state: Stats,
 }
 
 fn checksum(bytes: &[u8]) -> u64 {
@@ -67,32 +64,27 @@ fn checksum(bytes: &[u8]) -> u64 {
 
 impl Actor for TaskStats {
     type Config = TaskStatsConfig;
+    type State = Stats;
     const KIND: &'static str = "task_stats";
 
     fn outputs(_cfg: &Self::Config) -> Vec<OutputSpec> {
         vec![]
     }
 
-    fn new(cfg: &Self::Config, ctx: &Ctx) -> Result<Self, ActorError> {
-        Ok(Self { cfg: cfg.clone(), incarnation: ctx.incarnation, state: State::default() })
+    fn inputs(_cfg: &Self::Config) -> Vec<InputPort> {
+        vec![Input::<Task>::port()]
+    }
+
+    fn new(cfg: &Self::Config, _ctx: &Ctx) -> Result<Self, ActorError> {
+        Ok(Self { cfg: cfg.clone(), state: Stats::default() })
     }
 
     async fn handle(&mut self, msg: Inbound<'_>, out: &Outputs) -> Result<(), ActorError> {
-        if self.incarnation == 0 && self.cfg.panic_at_task == Some(self.state.handled) {
-            panic!("task_stats: injected fault at task {}", self.state.handled);
-        }
+        // Decoding checks every array against its shape.
         let task: Task = msg.decode()?;
-        task.inputs.validate().and(task.targets.validate()).map_err(|e| {
-            ActorError::Rejected(dmcm_common::codec::CodecError::Invalid {
-                schema: "dmcm.Task".into(),
-                sender: msg.envelope.sender.clone(),
-                seq: msg.envelope.seq,
-                reason: e.to_string(),
-            })
-        })?;
         let s = self.state.senders.entry(msg.envelope.sender.clone()).or_default();
         s.tasks += 1;
-        s.samples += task.inputs.shape.first().copied().unwrap_or(0) as u64;
+        s.samples += task.inputs.shape().first().copied().unwrap_or(0) as u64;
         s.target_sum += task.targets.to_vec().iter().map(|&v| v as f64).sum::<f64>();
         s.target_count += task.targets.len() as u64;
         let sum = checksum(task.inputs.as_bytes()).wrapping_add(checksum(task.targets.as_bytes()).rotate_left(1));
@@ -141,12 +133,12 @@ impl Actor for TaskStats {
         }))
     }
 
-    fn snapshot(&self) -> Option<serde_json::Value> {
-        serde_json::to_value(&self.state).ok()
+    fn snapshot(&mut self) -> Option<Stats> {
+        Some(self.state.clone())
     }
 
-    fn restore(&mut self, snapshot: serde_json::Value) -> Result<(), ActorError> {
-        self.state = from_snapshot(snapshot)?;
+    fn restore(&mut self, state: Stats) -> Result<(), ActorError> {
+        self.state = state;
         Ok(())
     }
 }

@@ -1,13 +1,8 @@
 //! The topology file. Unknown fields anywhere are errors that name the file, the line
 //! and the field; so are references to actors or streams that do not exist.
 
-use crate::registry::ActorKind;
-use dmcm_actors::{
-    collector::CollectorConfig, context_extractor::ContextExtractorConfig, load_source::LoadSourceConfig,
-    meta_learner::MetaLearnerConfig, ppo_learner::PpoLearnerConfig, sine_source::SineSourceConfig,
-    task_stats::TaskStatsConfig,
-};
-use dmcm_common::actor::{InputSpec, Supervision, Wiring};
+use crate::registry::{ActorEntry, ActorKind};
+use dmcm_common::actor::{FaultPlan, InputSpec, Wiring};
 use dmcm_common::topics;
 use serde::Deserialize;
 use std::collections::BTreeSet;
@@ -28,28 +23,6 @@ struct TopologyFile {
 
 fn default_start_timeout_s() -> f64 {
     60.0
-}
-
-/// One `[[actor]]` table: exactly one of the kind tables must be present.
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct ActorEntry {
-    name: toml::Spanned<String>,
-    /// Streams read, as `actor.stream` (e.g. `source.task`).
-    #[serde(default)]
-    inputs: Vec<String>,
-    /// Where a cluster run places it (a host name; informational for `dmcm actor`).
-    #[serde(default)]
-    host: Option<String>,
-    #[serde(default)]
-    restart: Option<Supervision>,
-    sine_source: Option<SineSourceConfig>,
-    load_source: Option<LoadSourceConfig>,
-    task_stats: Option<TaskStatsConfig>,
-    meta_learner: Option<MetaLearnerConfig>,
-    collector: Option<CollectorConfig>,
-    context_extractor: Option<ContextExtractorConfig>,
-    ppo_learner: Option<PpoLearnerConfig>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -107,28 +80,7 @@ impl Topology {
         let mut kinds = Vec::new();
         let mut names = BTreeSet::new();
         for entry in &file.actors {
-            let mut present = Vec::new();
-            if let Some(c) = &entry.sine_source {
-                present.push(ActorKind::SineSource(c.clone()));
-            }
-            if let Some(c) = &entry.load_source {
-                present.push(ActorKind::LoadSource(c.clone()));
-            }
-            if let Some(c) = &entry.task_stats {
-                present.push(ActorKind::TaskStats(c.clone()));
-            }
-            if let Some(c) = &entry.meta_learner {
-                present.push(ActorKind::MetaLearner(Box::new(c.clone())));
-            }
-            if let Some(c) = &entry.collector {
-                present.push(ActorKind::Collector(Box::new(c.clone())));
-            }
-            if let Some(c) = &entry.context_extractor {
-                present.push(ActorKind::ContextExtractor(Box::new(c.clone())));
-            }
-            if let Some(c) = &entry.ppo_learner {
-                present.push(ActorKind::PpoLearner(Box::new(c.clone())));
-            }
+            let mut present = entry.kinds();
             if present.len() != 1 {
                 let all = ActorKind::NAMES.join(", ");
                 return Err(invalid(
@@ -168,10 +120,26 @@ impl Topology {
                     let have: Vec<&str> = outputs.iter().map(|o| o.stream.as_str()).collect();
                     invalid(entry, format!("input `{input}`: `{from}` has no stream `{stream}` (it has {have:?})"))
                 })?;
+                let ports = kind.inputs();
+                let port = ports.iter().find(|p| p.schema == spec.schema).ok_or_else(|| {
+                    let reads: Vec<String> = ports.iter().map(|p| p.schema.to_string()).collect();
+                    let reads = if reads.is_empty() { "no inputs".to_string() } else { reads.join(" or ") };
+                    invalid(
+                        entry,
+                        format!(
+                            "input `{input}`: `{from}` ({}) publishes {} on `{stream}`, but `{}` ({}) reads {reads}",
+                            kinds[idx].name(),
+                            spec.schema,
+                            entry.name.get_ref(),
+                            kind.name()
+                        ),
+                    )
+                })?;
                 inputs.push(InputSpec {
                     from_kind: kinds[idx].name().into(),
                     from_id: from.into(),
                     stream: spec.clone(),
+                    retained: port.retained,
                 });
             }
             let me = entry.name.get_ref();
@@ -193,10 +161,22 @@ impl Topology {
                     peers: peers.clone(),
                     supervision: entry.restart.clone().unwrap_or_default(),
                     start_timeout: Duration::from_secs_f64(file.start_timeout_s.max(0.0)),
+                    faults: FaultPlan::default(),
                 },
             });
         }
         Ok(Self { path: path.into(), run: file.run, actors })
+    }
+
+    /// The same topology with failures planned for one actor's first incarnation (tests:
+    /// a topology file has no way to ask for them).
+    pub fn with_faults(mut self, name: &str, faults: FaultPlan) -> Result<Self, TopologyError> {
+        let known = self.actors.iter().map(|a| a.name.clone()).collect::<Vec<_>>().join(", ");
+        match self.actors.iter_mut().find(|a| a.name == name) {
+            Some(a) => a.wiring.faults = faults,
+            None => return Err(TopologyError::NoSuchActor { path: self.path.clone(), name: name.into(), known }),
+        }
+        Ok(self)
     }
 
     pub fn actor(&self, name: &str) -> Result<&ActorSpec, TopologyError> {
@@ -238,6 +218,55 @@ inputs = ["src.task"]
         let e = Topology::parse(Path::new("bad.toml"), &bad).unwrap_err().to_string();
         assert!(e.starts_with("bad.toml: "), "{e}");
         assert!(e.contains("taks") && e.contains("line 7"), "{e}");
+    }
+
+    #[test]
+    fn an_input_of_another_schema_fails_naming_both() {
+        let bad = r#"
+run = "t2"
+[[actor]]
+name = "learner"
+[actor.meta_learner]
+steps = 1
+[actor.meta_learner.source.sine]
+family = "two_factor"
+shots = 5
+[actor.meta_learner.meta]
+method = "cavia"
+inner_lr = 0.1
+contexts = [{ name = "c", dim = 2, factors = ["A", "P"] }]
+[[actor]]
+name = "stats"
+inputs = ["learner.checkpoint"]
+[actor.task_stats]
+"#;
+        let e = Topology::parse(Path::new("wired.toml"), bad).unwrap_err().to_string();
+        assert!(e.starts_with("wired.toml:15: actor `stats`: input `learner.checkpoint`"), "{e}");
+        assert!(e.contains("`learner` (meta_learner) publishes dmcm.ModelCheckpoint v1"), "{e}");
+        assert!(e.contains("`stats` (task_stats) reads dmcm.Task v1"), "{e}");
+    }
+
+    #[test]
+    fn the_learners_task_input_is_retained_and_the_reducers_is_not() {
+        let text = format!(
+            "{GOOD}{}",
+            r#"
+[[actor]]
+name = "learner"
+inputs = ["src.task"]
+[actor.meta_learner]
+steps = 1
+[actor.meta_learner.source.inputs]
+points = 1
+[actor.meta_learner.meta]
+method = "cavia"
+inner_lr = 0.1
+contexts = [{ name = "c", dim = 2, factors = ["A", "P"] }]
+"#
+        );
+        let t = Topology::parse(Path::new("t.toml"), &text).unwrap();
+        assert!(t.actor("learner").unwrap().wiring.inputs[0].retained);
+        assert!(!t.actor("stats").unwrap().wiring.inputs[0].retained);
     }
 
     #[test]

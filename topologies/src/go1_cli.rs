@@ -39,7 +39,7 @@ pub fn summarize_dataset(path: &Path) -> Result<DatasetSummary> {
         }
         ids.insert(t.task_id.clone());
         let r = t.rollout.unwrap_or_default();
-        samples += t.targets.shape.first().copied().unwrap_or(0) as u64;
+        samples += t.targets.shape().first().copied().unwrap_or(0) as u64;
         falls += r.falls;
         dist += r.distance_m;
     }

@@ -1,4 +1,6 @@
-//! Every actor kind a topology can name, and how to run it.
+//! Every actor kind a topology can name, in one table: the `ActorKind` enum, the
+//! topology file's `[[actor]]` entry (one optional table per kind), the list of names in
+//! errors and help, and how each kind runs, are all generated from it.
 
 use dmcm_actors::collector::{Collector, CollectorConfig};
 use dmcm_actors::context_extractor::{ContextExtractor, ContextExtractorConfig};
@@ -7,65 +9,90 @@ use dmcm_actors::meta_learner::{MetaLearner, MetaLearnerConfig};
 use dmcm_actors::ppo_learner::{PpoLearner, PpoLearnerConfig};
 use dmcm_actors::sine_source::{SineSource, SineSourceConfig};
 use dmcm_actors::task_stats::{TaskStats, TaskStatsConfig};
-use dmcm_common::actor::{run_supervised, Actor, ActorError, OutputSpec, Wiring};
+use dmcm_common::actor::{run_supervised, Actor, ActorError, InputPort, OutputSpec, Supervision, Wiring};
 use dmcm_common::bus::Bus;
 use dmcm_common::schema::ActorResult;
+use serde::Deserialize;
 
-#[derive(Clone, Debug)]
-pub enum ActorKind {
-    SineSource(SineSourceConfig),
-    LoadSource(LoadSourceConfig),
-    TaskStats(TaskStatsConfig),
-    MetaLearner(Box<MetaLearnerConfig>),
-    Collector(Box<CollectorConfig>),
-    ContextExtractor(Box<ContextExtractorConfig>),
-    PpoLearner(Box<PpoLearnerConfig>),
+macro_rules! actor_kinds {
+    ($($variant:ident: $actor:ty, $config:ty, $table:ident;)*) => {
+        #[derive(Clone, Debug)]
+        pub enum ActorKind {
+            $($variant(Box<$config>),)*
+        }
+
+        impl ActorKind {
+            /// Every kind's name, as its table is spelled in a topology file.
+            pub const NAMES: &'static [&'static str] = &[$(stringify!($table),)*];
+
+            pub fn name(&self) -> &'static str {
+                match self {
+                    $(ActorKind::$variant(_) => <$actor as Actor>::KIND,)*
+                }
+            }
+
+            pub fn outputs(&self) -> Vec<OutputSpec> {
+                match self {
+                    $(ActorKind::$variant(c) => <$actor as Actor>::outputs(c),)*
+                }
+            }
+
+            /// The message types this kind reads.
+            pub fn inputs(&self) -> Vec<InputPort> {
+                match self {
+                    $(ActorKind::$variant(c) => <$actor as Actor>::inputs(c),)*
+                }
+            }
+
+            /// Runs the actor under supervision until it finishes.
+            pub async fn run(&self, wiring: Wiring, bus: &dyn Bus) -> Result<ActorResult, ActorError> {
+                match self {
+                    $(ActorKind::$variant(c) => run_supervised::<$actor>((**c).clone(), wiring, bus).await,)*
+                }
+            }
+        }
+
+        /// One `[[actor]]` table of a topology file: exactly one kind table must be present.
+        #[derive(Debug, Deserialize)]
+        #[serde(deny_unknown_fields)]
+        pub(crate) struct ActorEntry {
+            pub name: toml::Spanned<String>,
+            /// Streams read, as `actor.stream` (e.g. `source.task`).
+            #[serde(default)]
+            pub inputs: Vec<String>,
+            /// Where a cluster run places it (a host name; informational for `dmcm actor`).
+            #[serde(default)]
+            pub host: Option<String>,
+            #[serde(default)]
+            pub restart: Option<Supervision>,
+            $(#[serde(default)] $table: Option<$config>,)*
+        }
+
+        impl ActorEntry {
+            /// The kinds whose tables this entry has.
+            pub fn kinds(&self) -> Vec<ActorKind> {
+                let mut present = Vec::new();
+                $(if let Some(c) = &self.$table {
+                    present.push(ActorKind::$variant(Box::new(c.clone())));
+                })*
+                present
+            }
+        }
+
+        #[cfg(test)]
+        #[test]
+        fn table_names_are_the_kinds() {
+            $(assert_eq!(stringify!($table), <$actor as Actor>::KIND);)*
+        }
+    };
 }
 
-impl ActorKind {
-    pub const NAMES: &'static [&'static str] = &[
-        SineSource::KIND,
-        LoadSource::KIND,
-        TaskStats::KIND,
-        MetaLearner::KIND,
-        Collector::KIND,
-        ContextExtractor::KIND,
-    ];
-
-    pub fn name(&self) -> &'static str {
-        match self {
-            ActorKind::SineSource(_) => SineSource::KIND,
-            ActorKind::LoadSource(_) => LoadSource::KIND,
-            ActorKind::TaskStats(_) => TaskStats::KIND,
-            ActorKind::MetaLearner(_) => MetaLearner::KIND,
-            ActorKind::Collector(_) => Collector::KIND,
-            ActorKind::ContextExtractor(_) => ContextExtractor::KIND,
-            ActorKind::PpoLearner(_) => PpoLearner::KIND,
-        }
-    }
-
-    pub fn outputs(&self) -> Vec<OutputSpec> {
-        match self {
-            ActorKind::SineSource(c) => SineSource::outputs(c),
-            ActorKind::LoadSource(c) => LoadSource::outputs(c),
-            ActorKind::TaskStats(c) => TaskStats::outputs(c),
-            ActorKind::MetaLearner(c) => MetaLearner::outputs(c),
-            ActorKind::Collector(c) => Collector::outputs(c),
-            ActorKind::ContextExtractor(c) => ContextExtractor::outputs(c),
-            ActorKind::PpoLearner(c) => PpoLearner::outputs(c),
-        }
-    }
-
-    /// Runs the actor under supervision until it finishes.
-    pub async fn run(&self, wiring: Wiring, bus: &dyn Bus) -> Result<ActorResult, ActorError> {
-        match self {
-            ActorKind::SineSource(c) => run_supervised::<SineSource>(c.clone(), wiring, bus).await,
-            ActorKind::LoadSource(c) => run_supervised::<LoadSource>(c.clone(), wiring, bus).await,
-            ActorKind::TaskStats(c) => run_supervised::<TaskStats>(c.clone(), wiring, bus).await,
-            ActorKind::MetaLearner(c) => run_supervised::<MetaLearner>((**c).clone(), wiring, bus).await,
-            ActorKind::Collector(c) => run_supervised::<Collector>((**c).clone(), wiring, bus).await,
-            ActorKind::ContextExtractor(c) => run_supervised::<ContextExtractor>((**c).clone(), wiring, bus).await,
-            ActorKind::PpoLearner(c) => run_supervised::<PpoLearner>((**c).clone(), wiring, bus).await,
-        }
-    }
+actor_kinds! {
+    SineSource: SineSource, SineSourceConfig, sine_source;
+    LoadSource: LoadSource, LoadSourceConfig, load_source;
+    TaskStats: TaskStats, TaskStatsConfig, task_stats;
+    MetaLearner: MetaLearner, MetaLearnerConfig, meta_learner;
+    Collector: Collector, CollectorConfig, collector;
+    ContextExtractor: ContextExtractor, ContextExtractorConfig, context_extractor;
+    PpoLearner: PpoLearner, PpoLearnerConfig, ppo_learner;
 }

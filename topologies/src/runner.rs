@@ -4,7 +4,7 @@ use crate::file::{ActorSpec, Topology};
 use dmcm_common::actor::ActorError;
 use dmcm_common::bus::{Bus, Qos, SharedBus};
 use dmcm_common::codec;
-use dmcm_common::schema::{ActorResult, Control, Message};
+use dmcm_common::schema::{ActorResult, Control, Message, SnapshotStats};
 use dmcm_common::topics::{Plane, Topic};
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -21,6 +21,7 @@ pub struct ActorReport {
     pub gaps: u64,
     pub duplicates: u64,
     pub restarts: u32,
+    pub snapshots: SnapshotStats,
 }
 
 impl From<ActorResult> for ActorReport {
@@ -33,6 +34,7 @@ impl From<ActorResult> for ActorReport {
             gaps: r.gaps,
             duplicates: r.duplicates,
             restarts: r.restarts,
+            snapshots: r.snapshots,
         }
     }
 }

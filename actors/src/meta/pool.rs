@@ -106,7 +106,7 @@ fn check_task(t: &Task, names: &[String], dims: (usize, usize), points: usize) -
     if has != names.iter().map(String::as_str).collect::<Vec<_>>() {
         return Err(bad(format!("factors {has:?}, the pool's first task has {names:?}")));
     }
-    let (ni, nt) = (&t.inputs.shape, &t.targets.shape);
+    let (ni, nt) = (t.inputs.shape(), t.targets.shape());
     if ni.len() != 2 || nt.len() != 2 || (ni[1] as usize, nt[1] as usize) != dims || ni[0] != nt[0] {
         return Err(bad(format!("inputs {ni:?} and targets {nt:?}; the pool's points are {dims:?}")));
     }
@@ -159,7 +159,7 @@ fn pool_task(t: Task, norm: &Normalizer) -> Arc<PoolTask> {
     let (mut x, mut y) = (t.inputs.to_vec(), t.targets.to_vec());
     normalize(&mut x, &norm.input_mean, &norm.input_std);
     normalize(&mut y, &norm.target_mean, &norm.target_std);
-    Arc::new(PoolTask { id: t.task_id, labels: t.factors, n: t.inputs.shape[0] as usize, x, y })
+    Arc::new(PoolTask { id: t.task_id, labels: t.factors, n: t.inputs.shape()[0] as usize, x, y })
 }
 
 impl TaskPool {
@@ -170,8 +170,8 @@ impl TaskPool {
         let first = tasks.first().ok_or(PoolError::Empty)?;
         let names: Vec<String> = first.factors.factors.iter().map(|f| f.name.clone()).collect();
         let dims = (
-            first.inputs.shape.get(1).copied().unwrap_or(0) as usize,
-            first.targets.shape.get(1).copied().unwrap_or(0) as usize,
+            first.inputs.shape().get(1).copied().unwrap_or(0) as usize,
+            first.targets.shape().get(1).copied().unwrap_or(0) as usize,
         );
         for t in &tasks {
             check_task(t, &names, dims, points)?;
@@ -210,7 +210,7 @@ impl TaskPool {
     pub fn check_like(like: &Task, task: &Task, points: usize) -> Result<(), PoolError> {
         let names: Vec<String> = like.factors.factors.iter().map(|f| f.name.clone()).collect();
         let dim = |s: &[u32]| s.get(1).copied().unwrap_or(0) as usize;
-        check_task(task, &names, (dim(&like.inputs.shape), dim(&like.targets.shape)), points)
+        check_task(task, &names, (dim(like.inputs.shape()), dim(like.targets.shape())), points)
     }
 
     /// This pool with `more` tasks, normalised like it (tasks arriving while training).
@@ -237,6 +237,13 @@ impl TaskPool {
 
     pub fn is_empty(&self) -> bool {
         self.tasks.is_empty()
+    }
+
+    /// The ids of the pool's tasks, sorted.
+    pub fn task_ids(&self) -> Vec<&str> {
+        let mut ids: Vec<&str> = self.tasks.iter().map(|t| t.id.as_str()).collect();
+        ids.sort_unstable();
+        ids
     }
 
     /// The id of a task with these factor values (the first collected one).

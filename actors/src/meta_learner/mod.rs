@@ -9,9 +9,11 @@
 use crate::meta::eval::{eval_set, summarize, EVAL_SEED};
 use crate::meta::pool_eval::POOL_EVAL_SEED;
 use crate::meta::{evaluate_pool, Learner, MetaConfig, MetaError, SineConfig, TaskPool, TaskSampler};
-use dmcm_common::actor::{from_snapshot, Actor, ActorError, Ctx, Flow, Inbound, OutputSpec, Outputs, Worker};
+use dmcm_common::actor::{
+    Actor, ActorError, Ctx, Flow, Inbound, Input, InputPort, Output, OutputSpec, Outputs, Worker,
+};
 use dmcm_common::bus::Qos;
-use dmcm_common::schema::{Message, ModelCheckpoint, Task};
+use dmcm_common::schema::{ModelCheckpoint, Task};
 use dmcm_common::topics::Plane;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -25,7 +27,7 @@ use inbox::Inbox;
 use source::{load_pool, sine_sampler};
 pub use source::{InputsSourceConfig, PoolSourceConfig, RegionConfig, SineSourceConfig, SourceConfig};
 
-pub const CHECKPOINT_STREAM: &str = "checkpoint";
+pub const CHECKPOINTS: Output<ModelCheckpoint> = Output::new("checkpoint", Plane::Model, Qos::Reliable { depth: 4 });
 
 #[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -125,9 +127,10 @@ enum EvalSource {
     Pool(TaskPool),
 }
 
-/// What survives a restart: the last checkpoint and the losses so far.
+/// What survives a restart: the last checkpoint and the losses so far. Arrived tasks are
+/// not in it: their input is retained, and the supervisor replays it after a restart.
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
-struct Progress {
+pub struct Progress {
     checkpoint: Option<ModelCheckpoint>,
     last_loss: Option<f64>,
     stopped: Option<String>,
@@ -145,6 +148,15 @@ pub struct MetaLearner {
     resume: Option<ModelCheckpoint>,
     /// Arrived tasks that could never join the pool.
     refused: u64,
+    /// The checkpoint step of the last snapshot: a new snapshot is due with a new checkpoint.
+    snapshotted: Option<u64>,
+}
+
+/// FNV-1a over the sorted task ids: equal digests, equal task sets.
+fn digest(ids: &[&str]) -> u64 {
+    ids.iter()
+        .flat_map(|id| id.bytes().chain([0]))
+        .fold(0xcbf2_9ce4_8422_2325, |h, b| (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3))
 }
 
 fn err(e: MetaError) -> ActorError {
@@ -292,7 +304,7 @@ impl MetaLearner {
         if let Some(path) = &self.cfg.checkpoint_path {
             write_checkpoint(path, &ck)?;
         }
-        out.send(CHECKPOINT_STREAM, &ck).await?;
+        out.send(&CHECKPOINTS, &ck).await?;
         self.progress.checkpoint = Some(ck);
         Ok(())
     }
@@ -300,10 +312,15 @@ impl MetaLearner {
 
 impl Actor for MetaLearner {
     type Config = MetaLearnerConfig;
+    type State = Progress;
     const KIND: &'static str = "meta_learner";
 
     fn outputs(_cfg: &Self::Config) -> Vec<OutputSpec> {
-        vec![OutputSpec::new(CHECKPOINT_STREAM, Plane::Model, ModelCheckpoint::VERSION, Qos::Reliable { depth: 4 })]
+        vec![CHECKPOINTS.spec()]
+    }
+
+    fn inputs(_cfg: &Self::Config) -> Vec<InputPort> {
+        vec![Input::<Task>::retained()]
     }
 
     fn new(cfg: &Self::Config, ctx: &Ctx) -> Result<Self, ActorError> {
@@ -327,6 +344,7 @@ impl Actor for MetaLearner {
             inbox,
             resume,
             refused: 0,
+            snapshotted: None,
         })
     }
 
@@ -440,6 +458,7 @@ impl Actor for MetaLearner {
         });
         if let (Some(r), Some(inbox)) = (report.as_object_mut(), &self.inbox) {
             r.insert("pool_tasks".into(), inbox.pool().map_or(0, TaskPool::len).into());
+            r.insert("pool_ids_digest".into(), inbox.pool().map_or(0, |p| digest(&p.task_ids())).into());
             r.insert("pending_tasks".into(), inbox.pending().into());
             r.insert("refused_tasks".into(), self.refused.into());
         }
@@ -449,15 +468,22 @@ impl Actor for MetaLearner {
         Ok(report)
     }
 
-    fn snapshot(&self) -> Option<serde_json::Value> {
-        serde_json::to_value(&self.progress).ok()
+    fn snapshot(&mut self) -> Option<Progress> {
+        self.snapshotted = self.progress.checkpoint.as_ref().map(|c| c.step);
+        Some(self.progress.clone())
     }
 
-    fn restore(&mut self, snapshot: serde_json::Value) -> Result<(), ActorError> {
-        self.progress = from_snapshot(snapshot)?;
+    /// Between checkpoints a restart resumes from the last one anyway.
+    fn snapshot_due(&self) -> bool {
+        self.progress.checkpoint.as_ref().map(|c| c.step) != self.snapshotted
+    }
+
+    fn restore(&mut self, state: Progress) -> Result<(), ActorError> {
+        self.progress = state;
+        self.snapshotted = self.progress.checkpoint.as_ref().map(|c| c.step);
         if let SourceConfig::Inputs(src) = &self.cfg.source {
-            // The arrived tasks are not in the snapshot: wait for tasks again, then
-            // resume from the last checkpoint.
+            // The supervisor replays every arrived task into a fresh inbox next; the
+            // pool they form resumes from the last checkpoint.
             if let Some(ck) = self.progress.checkpoint.clone() {
                 self.inbox = Some(inbox_for(src, Some(&ck))?);
                 self.step = ck.step;

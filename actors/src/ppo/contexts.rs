@@ -36,7 +36,7 @@ impl ContextBank {
         for c in &t.contexts {
             let factor = c.factors.first().cloned().unwrap_or_default();
             let Some(value) = t.factors.get(&factor).map(|f| f.value_id.clone()) else { continue };
-            let dim = c.sets.shape.get(1).copied().unwrap_or(0) as usize;
+            let dim = c.sets.shape().get(1).copied().unwrap_or(0) as usize;
             let g = match self.groups.iter().position(|g| g.name == c.name) {
                 Some(i) => &mut self.groups[i],
                 None => {

@@ -4,17 +4,21 @@
 
 mod blocking;
 mod outputs;
+mod ports;
+mod retained;
 mod runtime;
 mod sequence;
 
 pub use blocking::{run_blocking, Worker};
-pub use outputs::{OutputSpec, Outputs};
-pub use runtime::{run_supervised, InputSpec, Supervision, Wiring};
+pub use outputs::Outputs;
+pub use ports::{Input, InputPort, Output, OutputSpec, Schema};
+pub use runtime::{run_supervised, FaultPlan, InputSpec, Supervision, Wiring};
 pub use sequence::SeqTracker;
 
 use crate::bus::BusError;
 use crate::codec::{CodecError, Envelope};
 use serde::de::DeserializeOwned;
+use serde::Serialize;
 use std::future::Future;
 
 /// What an actor knows about where it runs.
@@ -40,11 +44,6 @@ pub enum ActorError {
     /// Anything else: the supervisor restarts the actor from its config.
     #[error("{0}")]
     Failed(String),
-}
-
-/// Decodes a snapshot taken with `serde_json::to_value` (the usual `Actor::restore`).
-pub fn from_snapshot<T: DeserializeOwned>(snapshot: serde_json::Value) -> Result<T, ActorError> {
-    serde_json::from_value(snapshot).map_err(|e| ActorError::Failed(format!("bad snapshot: {e}")))
 }
 
 /// Whether a producing actor has more to do.
@@ -79,8 +78,17 @@ pub trait Actor: Send + Sized + 'static {
     /// The kind's name in topologies and topics.
     const KIND: &'static str;
 
+    /// What survives a restart, snapshotted as msgpack (`()`: restart from the config).
+    type State: Serialize + DeserializeOwned + Send;
+
     /// The streams this kind publishes (besides the metrics and control every actor has).
     fn outputs(cfg: &Self::Config) -> Vec<OutputSpec>;
+
+    /// The message types this kind reads; a topology may wire any number of streams of
+    /// these types into it, and nothing else. Default: no inputs.
+    fn inputs(_cfg: &Self::Config) -> Vec<InputPort> {
+        Vec::new()
+    }
 
     /// Builds a fresh actor from its config.
     fn new(cfg: &Self::Config, ctx: &Ctx) -> Result<Self, ActorError>;
@@ -103,12 +111,19 @@ pub trait Actor: Send + Sized + 'static {
     fn finish(&mut self, out: &Outputs) -> impl Future<Output = Result<serde_json::Value, ActorError>> + Send;
 
     /// State to carry over a restart; `None` (the default) restarts from the config alone.
-    fn snapshot(&self) -> Option<serde_json::Value> {
+    /// State built from a retained input is left out: the supervisor replays that input.
+    fn snapshot(&mut self) -> Option<Self::State> {
         None
     }
 
+    /// Whether a snapshot is due after a `produce` step. Default: after every step (a
+    /// source that publishes each step must not publish the same item twice).
+    fn snapshot_due(&self) -> bool {
+        true
+    }
+
     /// Takes back a snapshot after a restart.
-    fn restore(&mut self, _snapshot: serde_json::Value) -> Result<(), ActorError> {
+    fn restore(&mut self, _state: Self::State) -> Result<(), ActorError> {
         Ok(())
     }
 }

@@ -1,6 +1,6 @@
 //! An actor's publishers, with the per-stream sequence numbers that survive restarts.
 
-use super::ActorError;
+use super::{ActorError, Output, OutputSpec, Schema};
 use crate::bus::{Bus, Publisher, Qos};
 use crate::codec;
 use crate::schema::{Message, Metrics};
@@ -8,23 +8,9 @@ use crate::topics::{Plane, Topic};
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
-/// One stream an actor kind publishes.
-#[derive(Clone, Debug, PartialEq)]
-pub struct OutputSpec {
-    pub stream: String,
-    pub plane: Plane,
-    pub version: u16,
-    pub qos: Qos,
-}
-
-impl OutputSpec {
-    pub fn new(stream: &str, plane: Plane, version: u16, qos: Qos) -> Self {
-        Self { stream: stream.to_string(), plane, version, qos }
-    }
-}
-
-struct Output {
+struct Stream {
     publisher: Publisher,
+    schema: Schema,
     /// Next sequence number (the count of messages sent so far).
     next_seq: AtomicU64,
 }
@@ -32,12 +18,12 @@ struct Output {
 /// The publishers of one actor instance, by stream name.
 pub struct Outputs {
     sender: String,
-    streams: BTreeMap<String, Output>,
+    streams: BTreeMap<String, Stream>,
     /// Set while a restarted actor replays its journal: what it sends was sent before.
     muted: AtomicBool,
 }
 
-pub(crate) const METRICS: &str = "metrics";
+pub(crate) const METRICS: Output<Metrics> = Output::new("metrics", Plane::Metrics, Qos::CONTROL);
 
 impl Outputs {
     pub(crate) async fn declare(
@@ -48,22 +34,30 @@ impl Outputs {
         specs: &[OutputSpec],
     ) -> Result<Self, ActorError> {
         let mut streams = BTreeMap::new();
-        let metrics = OutputSpec::new(METRICS, Plane::Metrics, Metrics::VERSION, Qos::CONTROL);
+        let metrics = METRICS.spec();
         for spec in specs.iter().chain(std::iter::once(&metrics)) {
-            let topic = Topic::new(run, spec.plane, kind, id, &spec.stream, spec.version)
+            let topic = Topic::new(run, spec.plane, kind, id, &spec.stream, spec.schema.version)
                 .map_err(|e| ActorError::Config(e.to_string()))?;
             let publisher = bus.publisher(&topic.key(), spec.qos).await?;
-            streams.insert(spec.stream.clone(), Output { publisher, next_seq: AtomicU64::new(0) });
+            streams.insert(spec.stream.clone(), Stream { publisher, schema: spec.schema, next_seq: AtomicU64::new(0) });
         }
         Ok(Self { sender: id.to_string(), streams, muted: AtomicBool::new(false) })
     }
 
-    /// Encodes and publishes `msg` on `stream`.
-    pub async fn send<M: Message>(&self, stream: &str, msg: &M) -> Result<(), ActorError> {
+    /// Encodes and publishes `msg` on the actor's output `port`.
+    pub async fn send<M: Message>(&self, port: &Output<M>, msg: &M) -> Result<(), ActorError> {
+        let stream = port.stream;
         let out = self
             .streams
             .get(stream)
             .ok_or_else(|| ActorError::Failed(format!("stream `{stream}` is not among this actor's outputs")))?;
+        if out.schema != Schema::of::<M>() {
+            return Err(ActorError::Failed(format!(
+                "stream `{stream}` carries {}, not {}",
+                out.schema,
+                Schema::of::<M>()
+            )));
+        }
         if self.muted.load(Ordering::SeqCst) {
             return Ok(());
         }
@@ -78,7 +72,7 @@ impl Outputs {
     /// Publishes a metrics sample.
     pub async fn metrics(&self, step: u64, values: &[(&str, f64)]) -> Result<(), ActorError> {
         let values = values.iter().map(|(k, v)| (k.to_string(), *v)).collect();
-        self.send(METRICS, &Metrics { step, values }).await
+        self.send(&METRICS, &Metrics { step, values }).await
     }
 
     pub(crate) fn set_muted(&self, muted: bool) {

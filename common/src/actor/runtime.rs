@@ -3,14 +3,21 @@
 //! The supervisor owns everything that must outlive one incarnation of an actor: the
 //! subscriptions (queued messages survive a restart), the publishers and their sequence
 //! numbers (a restarted actor never reuses one), the sequence trackers, the last
-//! snapshot and the message in hand (redelivered to the next incarnation).
+//! snapshot (msgpack of the actor's `State`), the journal of messages handled since, the
+//! log of retained inputs and the message in hand (redelivered to the next incarnation).
+//!
+//! Snapshots cost time in proportion to the state, so they are amortised: one is taken
+//! only once the journal holds at least as many bytes as the last snapshot had (and at
+//! least `snapshot_every` messages). A stream of n messages then costs O(n) in snapshots
+//! however the state grows, and a restart replays at most about one snapshot's worth.
 
 use super::outputs::Outputs;
+use super::retained::RetainedLog;
 use super::sequence::{Arrival, SeqTracker};
 use super::{Actor, ActorError, Ctx, Flow, Inbound, OutputSpec};
 use crate::bus::{Bus, Publisher, Qos, Received, Subscription};
 use crate::codec;
-use crate::schema::{ActorResult, Control};
+use crate::schema::{ActorResult, Control, SnapshotStats};
 use crate::topics::{self, Pattern, Plane, Topic};
 use futures::FutureExt;
 use std::collections::{BTreeMap, BTreeSet};
@@ -25,6 +32,18 @@ pub struct InputSpec {
     pub from_kind: String,
     pub from_id: String,
     pub stream: OutputSpec,
+    /// Messages of this input go to the retained log (see `InputPort::retained`).
+    pub retained: bool,
+}
+
+/// Failures to inject into an actor's first incarnation: set by tests on the wiring,
+/// never by a topology file.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct FaultPlan {
+    /// Panic when handed the n-th data message (0-based, over all inputs).
+    pub fail_at_message: Option<u64>,
+    /// Panic at the n-th `produce` step (0-based), before running it.
+    pub fail_at_produce: Option<u64>,
 }
 
 /// Restart policy.
@@ -37,8 +56,9 @@ pub struct Supervision {
     /// First backoff; doubles with every restart, up to 10 s.
     #[serde(default = "default_backoff_ms")]
     pub backoff_ms: u64,
-    /// Snapshot the actor's state every this many handled messages; the messages since
-    /// the last snapshot are journaled and replayed after a restart.
+    /// At least this many handled messages between two snapshots (and at least as many
+    /// journal bytes as the last snapshot took); the messages since the last snapshot
+    /// are journaled and replayed after a restart.
     #[serde(default = "default_snapshot_every")]
     pub snapshot_every: u64,
 }
@@ -77,6 +97,7 @@ pub struct Wiring {
     pub peers: Vec<String>,
     pub supervision: Supervision,
     pub start_timeout: Duration,
+    pub faults: FaultPlan,
 }
 
 /// A data message tagged with the input it came through.
@@ -109,12 +130,20 @@ struct Carried {
     producing: bool,
     /// Every input has ended while the actor was still producing (it was told).
     inputs_ended: bool,
-    snapshot: Option<serde_json::Value>,
+    snapshot: Option<Vec<u8>>,
     /// Whether the actor snapshots at all (known after its first handled message).
     snapshots: Option<bool>,
-    /// Messages handled since the last snapshot, replayed after a restart.
+    /// Messages handled since the last snapshot, replayed after a restart, and their bytes.
     journal: Vec<Tagged>,
+    journal_bytes: usize,
+    /// Every message handled on a retained input.
+    retained: RetainedLog,
     in_hand: Option<Tagged>,
+    /// Data messages handed to the actor and `produce` steps begun (for the fault plan).
+    delivered: u64,
+    produced: u64,
+    incarnation: u32,
+    stats: SnapshotStats,
 }
 
 /// How one incarnation ended.
@@ -144,7 +173,7 @@ pub async fn run_supervised<A: Actor>(
             .plane(input.stream.plane)
             .actor(&input.from_kind)
             .id(&input.from_id)
-            .stream(&input.stream.stream, input.stream.version);
+            .stream(&input.stream.stream, input.stream.schema.version);
         forward(bus.subscribe(&pattern.key_expr(), input.stream.qos).await?, i, data_tx.clone());
     }
     drop(data_tx);
@@ -166,13 +195,20 @@ pub async fn run_supervised<A: Actor>(
         snapshot: None,
         snapshots: None,
         journal: Vec::new(),
+        journal_bytes: 0,
+        retained: RetainedLog::new(),
         in_hand: None,
+        delivered: 0,
+        produced: 0,
+        incarnation: 0,
+        stats: SnapshotStats::default(),
     };
     let mut restarts = 0u32;
     let summary = loop {
         let ctx = Ctx { run: wiring.run.clone(), kind: A::KIND, id: wiring.id.clone(), incarnation: restarts };
+        carried.incarnation = restarts;
         let ended = match A::new(&cfg, &ctx) {
-            Ok(mut actor) => match restore(&mut actor, &carried) {
+            Ok(mut actor) => match restore(&mut actor, &mut carried) {
                 Ok(()) => incarnation(&mut actor, &wiring, &out, &mut carried, &mut data_rx, &mut ctl_rx).await,
                 Err(e) => Ended::Failed(e.to_string()),
             },
@@ -212,11 +248,19 @@ pub async fn run_supervised<A: Actor>(
         gaps,
         duplicates,
         restarts,
+        snapshots: SnapshotStats {
+            retained_messages: carried.retained.entries,
+            retained_bytes: carried.retained.bytes,
+            ..carried.stats.clone()
+        },
     };
     result_pub.put(codec::encode(&result, &wiring.id, 0, crate::clock::now_ns())?).await?;
     announce_end(&eos_pub, &out, &wiring.id).await?;
     wait_for_downstream(bus, &wiring, &mut carried, &mut ctl_rx).await;
-    info!(actor = %wiring.id, received = result.received, rejected = result.rejected, restarts, "finished");
+    info!(
+        actor = %wiring.id, received = result.received, rejected = result.rejected, restarts,
+        snapshots = ?result.snapshots, "finished"
+    );
     Ok(result)
 }
 
@@ -227,11 +271,32 @@ async fn announce_end(eos_pub: &Publisher, out: &Outputs, id: &str) -> Result<()
     Ok(())
 }
 
-fn restore<A: Actor>(actor: &mut A, carried: &Carried) -> Result<(), ActorError> {
-    match &carried.snapshot {
-        Some(s) => actor.restore(s.clone()),
-        None => Ok(()),
+fn restore<A: Actor>(actor: &mut A, carried: &mut Carried) -> Result<(), ActorError> {
+    if let Some(bytes) = &carried.snapshot {
+        let state = rmp_serde::from_slice(bytes).map_err(|e| ActorError::Failed(format!("bad snapshot: {e}")))?;
+        actor.restore(state)?;
     }
+    Ok(())
+}
+
+/// Takes a snapshot if the actor keeps one; the journal then starts afresh. Returns
+/// whether the actor snapshots at all.
+fn take_snapshot<A: Actor>(actor: &mut A, carried: &mut Carried) -> Result<bool, ActorError> {
+    let started = Instant::now();
+    let Some(state) = actor.snapshot() else { return Ok(false) };
+    let bytes = rmp_serde::to_vec_named(&state).map_err(|e| ActorError::Failed(format!("encoding snapshot: {e}")))?;
+    let (size, ms) = (bytes.len() as u64, started.elapsed().as_secs_f64() * 1e3);
+    carried.snapshot = Some(bytes);
+    carried.journal.clear();
+    carried.journal_bytes = 0;
+    let stats = &mut carried.stats;
+    stats.taken += 1;
+    stats.last_bytes = size;
+    stats.total_ms += ms;
+    if size >= stats.largest_bytes {
+        (stats.largest_bytes, stats.largest_ms) = (size, ms);
+    }
+    Ok(true)
 }
 
 async fn wait_for_peers(bus: &dyn Bus, wiring: &Wiring) -> Result<(), ActorError> {
@@ -320,19 +385,26 @@ async fn incarnation<A: Actor>(
     data: &mut mpsc::Receiver<Tagged>,
     ctl: &mut mpsc::Receiver<Tagged>,
 ) -> Ended {
-    // After a restart: replay what was handled since the snapshot (its outputs were
-    // already sent), then the message that was in hand when the last incarnation failed.
+    // After a restart: replay the retained inputs and what was handled since the snapshot
+    // (their outputs were already sent), then the message that was in hand when the last
+    // incarnation failed.
+    let retained = match carried.retained.replay() {
+        Ok(entries) => entries,
+        Err(e) => return Ended::Failed(format!("reading the retained log: {e}")),
+    };
     let journal = std::mem::take(&mut carried.journal);
+    carried.journal_bytes = 0;
     out.set_muted(true);
-    for msg in journal {
-        if let Some(ended) = deliver(actor, wiring, out, carried, msg, true).await {
+    let replay = retained.into_iter().map(|e| (Tagged { input: e.input, msg: e.msg }, Replay::Retained));
+    for (msg, how) in replay.chain(journal.into_iter().map(|m| (m, Replay::Journal))) {
+        if let Some(ended) = deliver(actor, wiring, out, carried, msg, how).await {
             out.set_muted(false);
             return ended;
         }
     }
     out.set_muted(false);
     if let Some(msg) = carried.in_hand.take() {
-        if let Some(ended) = deliver(actor, wiring, out, carried, msg, true).await {
+        if let Some(ended) = deliver(actor, wiring, out, carried, msg, Replay::InHand).await {
             return ended;
         }
     }
@@ -351,13 +423,26 @@ async fn incarnation<A: Actor>(
             // A producer that also reads inputs (an online learner) gets what arrived
             // between two of its steps, so its upstream is not held back meanwhile.
             while let Ok(msg) = data.try_recv() {
-                if let Some(ended) = deliver(actor, wiring, out, carried, msg, false).await {
+                if let Some(ended) = deliver(actor, wiring, out, carried, msg, Replay::No).await {
                     return ended;
                 }
             }
-            match AssertUnwindSafe(actor.produce(out)).catch_unwind().await {
+            let step = carried.produced;
+            carried.produced += 1;
+            let inject = carried.incarnation == 0 && wiring.faults.fail_at_produce == Some(step);
+            let produced = AssertUnwindSafe(async {
+                if inject {
+                    panic!("injected fault at produce step {step}");
+                }
+                actor.produce(out).await
+            });
+            match produced.catch_unwind().await {
                 Ok(Ok(Flow::More)) => {
-                    carried.snapshot = actor.snapshot().or(carried.snapshot.take());
+                    if actor.snapshot_due() {
+                        if let Err(e) = take_snapshot(actor, carried) {
+                            return Ended::Failed(e.to_string());
+                        }
+                    }
                     continue;
                 }
                 Ok(Ok(Flow::Done)) => carried.producing = false,
@@ -384,7 +469,7 @@ async fn incarnation<A: Actor>(
             },
             msg = data.recv() => match msg {
                 Some(msg) => {
-                    if let Some(ended) = deliver(actor, wiring, out, carried, msg, false).await {
+                    if let Some(ended) = deliver(actor, wiring, out, carried, msg, Replay::No).await {
                         return ended;
                     }
                 }
@@ -399,6 +484,16 @@ async fn incarnation<A: Actor>(
     }
 }
 
+/// Whether a message is handed over for the first time or again after a restart.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Replay {
+    No,
+    /// From the retained log: it is in the log already.
+    Retained,
+    Journal,
+    InHand,
+}
+
 /// Checks sequence and envelope, then hands the message to the actor. `Some` means the
 /// incarnation failed (the message stays in hand for the next one).
 async fn deliver<A: Actor>(
@@ -407,7 +502,7 @@ async fn deliver<A: Actor>(
     out: &Outputs,
     carried: &mut Carried,
     tagged: Tagged,
-    redelivered: bool,
+    replay: Replay,
 ) -> Option<Ended> {
     let env = match codec::open(&tagged.msg.payload) {
         Ok(env) => env,
@@ -418,7 +513,8 @@ async fn deliver<A: Actor>(
         }
     };
     // A redelivered message was already counted.
-    if !redelivered {
+    let mut inject = None;
+    if replay == Replay::No {
         carried.received += 1;
         let latest = wiring.inputs[tagged.input].stream.qos == Qos::Latest;
         match carried.trackers[tagged.input].observe(&env.sender, env.seq) {
@@ -428,14 +524,26 @@ async fn deliver<A: Actor>(
             }
             _ => {}
         }
+        let n = carried.delivered;
+        carried.delivered += 1;
+        if carried.incarnation == 0 && wiring.faults.fail_at_message == Some(n) {
+            inject = Some(n);
+        }
     }
     let inbound = Inbound { input: tagged.input, key: &tagged.msg.key, envelope: env };
-    let outcome = AssertUnwindSafe(actor.handle(inbound, out)).catch_unwind().await;
-    match outcome {
-        Ok(Ok(())) => {
-            keep(actor, wiring, carried, tagged);
-            None
+    let outcome = AssertUnwindSafe(async {
+        if let Some(n) = inject {
+            panic!("injected fault at message {n}");
         }
+        actor.handle(inbound, out).await
+    })
+    .catch_unwind()
+    .await;
+    match outcome {
+        Ok(Ok(())) => match keep(actor, wiring, carried, tagged, replay) {
+            Ok(()) => None,
+            Err(e) => Some(Ended::Failed(e.to_string())),
+        },
         Ok(Err(ActorError::Rejected(e))) => {
             carried.rejected += 1;
             warn!(actor = %wiring.id, key = %tagged.msg.key, error = %e, "rejected message");
@@ -452,21 +560,39 @@ async fn deliver<A: Actor>(
     }
 }
 
-/// After a handled message: snapshot every `snapshot_every` messages, journal the rest.
-fn keep<A: Actor>(actor: &A, wiring: &Wiring, carried: &mut Carried, tagged: Tagged) {
-    let due = carried.journal.len() as u64 + 1 >= wiring.supervision.snapshot_every;
-    if carried.snapshots.is_none() || due {
-        let snapshot = actor.snapshot();
-        carried.snapshots = Some(snapshot.is_some());
-        if snapshot.is_some() {
-            carried.snapshot = snapshot;
-            carried.journal.clear();
-            return;
+/// After a handled message: a retained input goes to the log; otherwise snapshot when
+/// due (see the module comment), journal the message when not.
+fn keep<A: Actor>(
+    actor: &mut A,
+    wiring: &Wiring,
+    carried: &mut Carried,
+    tagged: Tagged,
+    replay: Replay,
+) -> Result<(), ActorError> {
+    if wiring.inputs[tagged.input].retained {
+        if replay != Replay::Retained {
+            carried
+                .retained
+                .append(tagged.input, &tagged.msg)
+                .map_err(|e| ActorError::Failed(format!("writing the retained log: {e}")))?;
+        }
+        return Ok(());
+    }
+    let size = tagged.msg.payload.len();
+    let due = carried.journal.len() as u64 + 1 >= wiring.supervision.snapshot_every
+        && carried.journal_bytes + size >= carried.snapshot.as_ref().map_or(0, Vec::len);
+    if carried.snapshots.is_none() || (due && carried.snapshots == Some(true)) {
+        let snapshots = take_snapshot(actor, carried)?;
+        carried.snapshots = Some(snapshots);
+        if snapshots {
+            return Ok(());
         }
     }
     if carried.snapshots == Some(true) {
+        carried.journal_bytes += size;
         carried.journal.push(tagged);
     }
+    Ok(())
 }
 
 fn panic_message(panic: &Box<dyn std::any::Any + Send>) -> String {

@@ -3,12 +3,32 @@
 
 use serde::{Deserialize, Serialize};
 
-/// A row-major f32 array with its shape.
+/// A row-major f32 array with its shape. Decoding checks the bytes against the shape,
+/// so no road (bus, recording, checkpoint) can hand out an array shorter than it says.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "Unchecked")]
 pub struct F32Array {
-    pub shape: Vec<u32>,
+    shape: Vec<u32>,
     #[serde(with = "serde_bytes")]
     bytes: Vec<u8>,
+}
+
+/// The wire form before its shape is checked.
+#[derive(Deserialize)]
+struct Unchecked {
+    shape: Vec<u32>,
+    #[serde(with = "serde_bytes")]
+    bytes: Vec<u8>,
+}
+
+impl TryFrom<Unchecked> for F32Array {
+    type Error = ShapeError;
+
+    fn try_from(raw: Unchecked) -> Result<Self, ShapeError> {
+        let array = F32Array { shape: raw.shape, bytes: raw.bytes };
+        array.validate()?;
+        Ok(array)
+    }
 }
 
 /// The array's bytes do not match its shape.
@@ -34,6 +54,15 @@ impl F32Array {
         Ok(Self { shape, bytes })
     }
 
+    /// Builds an array from little-endian bytes, checking them against `shape`.
+    pub fn from_le_bytes(shape: Vec<u32>, bytes: Vec<u8>) -> Result<Self, ShapeError> {
+        F32Array::try_from(Unchecked { shape, bytes })
+    }
+
+    pub fn shape(&self) -> &[u32] {
+        &self.shape
+    }
+
     /// Number of elements.
     pub fn len(&self) -> usize {
         self.bytes.len() / 4
@@ -43,10 +72,11 @@ impl F32Array {
         self.bytes.is_empty()
     }
 
-    /// Checks that the byte length matches the shape (call after decoding untrusted input).
+    /// Checks that the byte length matches the shape (decoding already does).
     pub fn validate(&self) -> Result<(), ShapeError> {
-        let n: usize = self.shape.iter().map(|&d| d as usize).product();
-        if n * 4 != self.bytes.len() {
+        let n = self.shape.iter().try_fold(1usize, |n, &d| n.checked_mul(d as usize));
+        if n.and_then(|n| n.checked_mul(4)) != Some(self.bytes.len()) {
+            let n = n.unwrap_or(usize::MAX / 4);
             return Err(ShapeError { shape: self.shape.clone(), expected: n * 4, found: self.bytes.len() });
         }
         Ok(())
@@ -60,5 +90,28 @@ impl F32Array {
     /// The raw little-endian bytes.
     pub fn as_bytes(&self) -> &[u8] {
         &self.bytes
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Serialize)]
+    struct Forged {
+        shape: Vec<u32>,
+        #[serde(with = "serde_bytes")]
+        bytes: Vec<u8>,
+    }
+
+    #[test]
+    fn decoding_refuses_bytes_that_do_not_fit_the_shape() {
+        let short = rmp_serde::to_vec_named(&Forged { shape: vec![2, 3], bytes: vec![0; 20] }).unwrap();
+        let e = rmp_serde::from_slice::<F32Array>(&short).unwrap_err().to_string();
+        assert!(e.contains("needs 24 bytes, has 20"), "{e}");
+        let overflow = rmp_serde::to_vec_named(&Forged { shape: vec![u32::MAX; 4], bytes: vec![0; 4] }).unwrap();
+        assert!(rmp_serde::from_slice::<F32Array>(&overflow).is_err());
+        let good = rmp_serde::to_vec_named(&F32Array::new(vec![2, 1], &[1.0, -2.0]).unwrap()).unwrap();
+        assert_eq!(rmp_serde::from_slice::<F32Array>(&good).unwrap().to_vec(), vec![1.0, -2.0]);
     }
 }

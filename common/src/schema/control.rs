@@ -31,6 +31,23 @@ pub struct ActorResult {
     pub gaps: u64,
     pub duplicates: u64,
     pub restarts: u32,
+    #[serde(default)]
+    pub snapshots: SnapshotStats,
+}
+
+/// What keeping the actor restartable cost: its snapshots and its retained-input log.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct SnapshotStats {
+    pub taken: u64,
+    /// Size of the last snapshot (msgpack).
+    pub last_bytes: u64,
+    pub largest_bytes: u64,
+    /// Time spent taking them, in total and for the largest.
+    pub total_ms: f64,
+    pub largest_ms: f64,
+    /// Messages and bytes in the retained log.
+    pub retained_messages: u64,
+    pub retained_bytes: u64,
 }
 
 impl Message for ActorResult {

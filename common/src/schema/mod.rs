@@ -12,7 +12,7 @@ pub mod task;
 pub use array::F32Array;
 pub use checkpoint::ModelCheckpoint;
 pub use contexts::{ContextVectors, TaskContexts};
-pub use control::{ActorResult, Control};
+pub use control::{ActorResult, Control, SnapshotStats};
 pub use factors::FactorLabels;
 pub use metrics::Metrics;
 pub use task::{RolloutStats, Task};
