@@ -124,8 +124,19 @@ impl Envelope<'_> {
         self.schema == M::SCHEMA
     }
 
-    /// Decodes the body as `M`, checking schema name and version first.
-    pub fn decode<M: Message>(&self) -> Result<M, CodecError> {
+    /// Decodes the body as `V`, a borrowing view of `M` (e.g. `TaskView` of `Task`),
+    /// checking `M`'s schema name and version first.
+    pub fn decode_view<'b, M: Message, V: Deserialize<'b>>(&'b self) -> Result<V, CodecError> {
+        self.check::<M>()?;
+        rmp_serde::from_slice(self.body).map_err(|source| CodecError::CorruptBody {
+            schema: self.schema.clone(),
+            sender: self.sender.clone(),
+            seq: self.seq,
+            source,
+        })
+    }
+
+    fn check<M: Message>(&self) -> Result<(), CodecError> {
         if self.schema != M::SCHEMA {
             return Err(CodecError::WrongSchema {
                 expected: M::SCHEMA,
@@ -141,6 +152,12 @@ impl Envelope<'_> {
                 sender: self.sender.clone(),
             });
         }
+        Ok(())
+    }
+
+    /// Decodes the body as `M`, checking schema name and version first.
+    pub fn decode<M: Message>(&self) -> Result<M, CodecError> {
+        self.check::<M>()?;
         rmp_serde::from_slice(self.body).map_err(|source| CodecError::CorruptBody {
             schema: self.schema.clone(),
             sender: self.sender.clone(),

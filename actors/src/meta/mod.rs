@@ -14,9 +14,11 @@ pub mod pool;
 pub mod pool_eval;
 pub mod presets;
 pub mod sampler;
+pub mod store;
 
 pub use config::{Carry, ContextGroup, MetaConfig, Method};
 pub use learner::{Adapted, Learner, MetaError, PackedTasks, StepLoss, Timing};
-pub use pool::{Normalizer, PoolError, TaskPool};
+pub use pool::{Normalizer, PoolError, SharedStore, TaskPool};
 pub use pool_eval::{evaluate_pool, PoolEval};
 pub use sampler::{Region, SampledTask, SineConfig, SineFamily, SineSampler, TaskData, TaskSampler};
+pub use store::TaskStore;

@@ -5,14 +5,18 @@
 //! Inputs and targets are normalised by the pool's mean and standard deviation (the
 //! paper's "normalised by the training set's mean and std"), and each draw samples
 //! fresh points: `points` for the inner loop and `points` others for the meta-loss.
+//!
+//! The samples live in a `TaskStore` (once each); a pool is an index over the store's
+//! tasks at the moment they formed a full grid, so growing it copies no sample.
 
 use super::sampler::{SampledTask, TaskData, TaskSampler};
+use super::store::TaskStore;
 use dmcm_common::schema::{FactorLabels, Task};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
-use std::sync::Arc;
+use std::sync::{Arc, PoisonError, RwLock, RwLockReadGuard};
 
 #[derive(Debug, thiserror::Error)]
 pub enum PoolError {
@@ -37,26 +41,6 @@ pub struct Normalizer {
     pub target_std: Vec<f32>,
 }
 
-/// Columns whose spread is below this are centred but not scaled (a constant column).
-const MIN_STD: f64 = 1e-6;
-
-fn column_stats(rows: &[&[f32]], dim: usize) -> (Vec<f32>, Vec<f32>) {
-    let (mut sum, mut sq, mut n) = (vec![0f64; dim], vec![0f64; dim], 0usize);
-    for r in rows {
-        for row in r.chunks_exact(dim) {
-            for (j, &v) in row.iter().enumerate() {
-                sum[j] += v as f64;
-                sq[j] += (v as f64) * (v as f64);
-            }
-            n += 1;
-        }
-    }
-    let n = n.max(1) as f64;
-    let mean: Vec<f64> = sum.iter().map(|s| s / n).collect();
-    let std = sq.iter().zip(&mean).map(|(q, m)| ((q / n - m * m).max(0.0).sqrt()).max(MIN_STD) as f32).collect();
-    (mean.iter().map(|&m| m as f32).collect(), std)
-}
-
 fn normalize(values: &mut [f32], mean: &[f32], std: &[f32]) {
     for row in values.chunks_exact_mut(mean.len()) {
         for ((v, m), s) in row.iter_mut().zip(mean).zip(std) {
@@ -76,51 +60,42 @@ impl Normalizer {
     }
 }
 
-/// One task's samples, normalised.
+/// A store shared between the pools over it (a live learner's grows while it trains).
+pub type SharedStore = Arc<RwLock<TaskStore>>;
+
+/// One task of a pool: where it is in the store, and its labels.
 struct PoolTask {
+    store_index: usize,
     id: String,
     labels: FactorLabels,
-    x: Vec<f32>,
-    y: Vec<f32>,
-    n: usize,
+    rows: usize,
 }
 
-/// Cheap to clone: the samples are shared.
+/// Cheap to clone: the samples are in the shared store, the index behind an `Arc`.
 #[derive(Clone)]
 pub struct TaskPool {
+    store: SharedStore,
     names: Vec<String>,
     /// Per factor, its value ids in sorted order; a task's factor value is the index.
-    values: Vec<Vec<String>>,
-    /// Factor-value indices -> the tasks with exactly those values.
-    cells: BTreeMap<Vec<usize>, Vec<usize>>,
-    tasks: Vec<Arc<PoolTask>>,
+    values: Arc<Vec<Vec<String>>>,
+    /// Factor-value indices -> the tasks (indices into `tasks`) with exactly those values.
+    cells: Arc<BTreeMap<Vec<usize>, Vec<usize>>>,
+    tasks: Arc<Vec<PoolTask>>,
     dims: (usize, usize),
     points: usize,
     pub norm: Normalizer,
 }
 
-/// Checks a task against the pool's factor names, point dimensions and draw size.
-fn check_task(t: &Task, names: &[String], dims: (usize, usize), points: usize) -> Result<(), PoolError> {
-    let bad = |reason: String| PoolError::BadTask { task: t.task_id.clone(), reason };
-    let has: Vec<&str> = t.factors.factors.iter().map(|f| f.name.as_str()).collect();
-    if has != names.iter().map(String::as_str).collect::<Vec<_>>() {
-        return Err(bad(format!("factors {has:?}, the pool's first task has {names:?}")));
-    }
-    let (ni, nt) = (t.inputs.shape(), t.targets.shape());
-    if ni.len() != 2 || nt.len() != 2 || (ni[1] as usize, nt[1] as usize) != dims || ni[0] != nt[0] {
-        return Err(bad(format!("inputs {ni:?} and targets {nt:?}; the pool's points are {dims:?}")));
-    }
-    if (ni[0] as usize) < 2 * points {
-        return Err(bad(format!("{} samples, fewer than the {} a draw takes", ni[0], 2 * points)));
-    }
-    Ok(())
+fn read(store: &SharedStore) -> RwLockReadGuard<'_, TaskStore> {
+    // A panic elsewhere while appending leaves whole tasks only: the store stays usable.
+    store.read().unwrap_or_else(PoisonError::into_inner)
 }
 
 type Index = (Vec<Vec<String>>, BTreeMap<Vec<usize>, Vec<usize>>);
 
 /// Factor values (sorted ids) and grid cells of `tasks`; fails unless they form a full
 /// grid with at least two values per factor.
-fn index(names: &[String], tasks: &[Arc<PoolTask>]) -> Result<Index, PoolError> {
+fn index(names: &[String], tasks: &[PoolTask]) -> Result<Index, PoolError> {
     let ids: Vec<Vec<&str>> =
         tasks.iter().map(|t| t.labels.factors.iter().map(|f| f.value_id.as_str()).collect()).collect();
     let mut values: Vec<Vec<String>> = vec![Vec::new(); names.len()];
@@ -155,27 +130,25 @@ fn index(names: &[String], tasks: &[Arc<PoolTask>]) -> Result<Index, PoolError> 
     Ok((values, cells))
 }
 
-fn pool_task(t: Task, norm: &Normalizer) -> Arc<PoolTask> {
-    let (mut x, mut y) = (t.inputs.to_vec(), t.targets.to_vec());
-    normalize(&mut x, &norm.input_mean, &norm.input_std);
-    normalize(&mut y, &norm.target_mean, &norm.target_std);
-    Arc::new(PoolTask { id: t.task_id, labels: t.factors, n: t.inputs.shape()[0] as usize, x, y })
-}
-
 impl TaskPool {
     /// A pool of `tasks`; each draw samples `points` inner-loop and `points` meta-loss
     /// samples. `norm`: the normaliser to use (a resumed model's); `None` computes the
     /// pool's own.
     pub fn new(tasks: Vec<Task>, points: usize, norm: Option<Normalizer>) -> Result<TaskPool, PoolError> {
-        let first = tasks.first().ok_or(PoolError::Empty)?;
-        let names: Vec<String> = first.factors.factors.iter().map(|f| f.name.clone()).collect();
-        let dims = (
-            first.inputs.shape().get(1).copied().unwrap_or(0) as usize,
-            first.targets.shape().get(1).copied().unwrap_or(0) as usize,
-        );
+        let mut store = TaskStore::new(points);
         for t in &tasks {
-            check_task(t, &names, dims, points)?;
+            store.add_task(t)?;
         }
+        TaskPool::over(Arc::new(RwLock::new(store)), points, norm)
+    }
+
+    /// A pool of every task in `store` (they must form a full grid).
+    pub fn over(store: SharedStore, points: usize, norm: Option<Normalizer>) -> Result<TaskPool, PoolError> {
+        let s = read(&store);
+        if s.is_empty() {
+            return Err(PoolError::Empty);
+        }
+        let (names, dims) = (s.names().to_vec(), s.dims());
         let norm = match norm {
             Some(n) => {
                 for (what, found, expected) in
@@ -188,42 +161,47 @@ impl TaskPool {
                 n
             }
             None => {
-                let xs: Vec<Vec<f32>> = tasks.iter().map(|t| t.inputs.to_vec()).collect();
-                let ys: Vec<Vec<f32>> = tasks.iter().map(|t| t.targets.to_vec()).collect();
-                let (input_mean, input_std) = column_stats(&xs.iter().map(Vec::as_slice).collect::<Vec<_>>(), dims.0);
-                let (target_mean, target_std) = column_stats(&ys.iter().map(Vec::as_slice).collect::<Vec<_>>(), dims.1);
+                let ((input_mean, input_std), (target_mean, target_std)) = s.column_stats();
                 Normalizer { input_mean, input_std, target_mean, target_std }
             }
         };
-        let tasks: Vec<Arc<PoolTask>> = tasks.into_iter().map(|t| pool_task(t, &norm)).collect();
+        let tasks: Vec<PoolTask> = s
+            .tasks()
+            .iter()
+            .enumerate()
+            .map(|(i, t)| PoolTask { store_index: i, id: t.id.clone(), labels: t.labels.clone(), rows: t.rows })
+            .collect();
         let (values, cells) = index(&names, &tasks)?;
-        Ok(TaskPool { names, values, cells, tasks, dims, points, norm })
+        drop(s);
+        Ok(TaskPool {
+            store,
+            names,
+            values: Arc::new(values),
+            cells: Arc::new(cells),
+            tasks: Arc::new(tasks),
+            dims,
+            points,
+            norm,
+        })
     }
 
-    /// Whether `task` could join this pool (`extended`): its factors, point dimensions
-    /// and sample count.
-    pub fn check(&self, task: &Task) -> Result<(), PoolError> {
-        check_task(task, &self.names, self.dims, self.points)
-    }
-
-    /// Whether `task` could share a pool with `like` (before any pool exists).
-    pub fn check_like(like: &Task, task: &Task, points: usize) -> Result<(), PoolError> {
-        let names: Vec<String> = like.factors.factors.iter().map(|f| f.name.clone()).collect();
-        let dim = |s: &[u32]| s.get(1).copied().unwrap_or(0) as usize;
-        check_task(task, &names, (dim(like.inputs.shape()), dim(like.targets.shape())), points)
+    /// The store this pool indexes.
+    pub fn store(&self) -> &SharedStore {
+        &self.store
     }
 
     /// This pool with `more` tasks, normalised like it (tasks arriving while training).
-    /// Fails, leaving this pool as it is, on a task that does not fit or when the tasks
-    /// together are not a full grid (e.g. a new terrain whose robots have not all arrived).
+    /// The tasks go into the shared store (ids it holds are skipped); the pool grows only
+    /// if the store then holds a full grid, and otherwise fails, leaving this pool as it
+    /// is (e.g. a new terrain whose robots have not all arrived).
     pub fn extended(&self, more: Vec<Task>) -> Result<TaskPool, PoolError> {
-        for t in &more {
-            check_task(t, &self.names, self.dims, self.points)?;
+        {
+            let mut store = self.store.write().unwrap_or_else(PoisonError::into_inner);
+            for t in &more {
+                store.add_task(t)?;
+            }
         }
-        let mut tasks = self.tasks.clone();
-        tasks.extend(more.into_iter().map(|t| pool_task(t, &self.norm)));
-        let (values, cells) = index(&self.names, &tasks)?;
-        Ok(TaskPool { values, cells, tasks, ..self.clone() })
+        TaskPool::over(self.store.clone(), self.points, Some(self.norm.clone()))
     }
 
     /// Value ids of each factor; a `SampledTask`'s factor value `v` names `values()[f][v]`.
@@ -269,18 +247,21 @@ impl TaskPool {
         self.cells.contains_key(&cell).then(|| self.draw(&cell, rng))
     }
 
-    /// `2 * points` distinct samples of one task of the cell: (inner-loop, meta-loss).
+    /// `2 * points` distinct samples of one task of the cell: (inner-loop, meta-loss),
+    /// gathered from the store and normalised.
     fn draw(&self, cell: &[usize], rng: &mut ChaCha8Rng) -> (TaskData, TaskData) {
         let candidates = &self.cells[cell];
         let t = &self.tasks[candidates[rng.random_range(0..candidates.len())]];
-        let picked = rand::seq::index::sample(rng, t.n, 2 * self.points);
-        let (di, dt) = self.dims;
-        let take = |rows: &[usize]| TaskData {
-            x: rows.iter().flat_map(|&r| t.x[r * di..(r + 1) * di].iter().copied()).collect(),
-            y: rows.iter().flat_map(|&r| t.y[r * dt..(r + 1) * dt].iter().copied()).collect(),
-            n: rows.len(),
+        let rows = rand::seq::index::sample(rng, t.rows, 2 * self.points).into_vec();
+        let store = read(&self.store);
+        let take = |rows: &[usize]| {
+            let (di, dt) = self.dims;
+            let (mut x, mut y) = (Vec::with_capacity(rows.len() * di), Vec::with_capacity(rows.len() * dt));
+            store.gather(t.store_index, rows, &mut x, &mut y);
+            normalize(&mut x, &self.norm.input_mean, &self.norm.input_std);
+            normalize(&mut y, &self.norm.target_mean, &self.norm.target_std);
+            TaskData { x, y, n: rows.len() }
         };
-        let rows = picked.into_vec();
         (take(&rows[..self.points]), take(&rows[self.points..]))
     }
 

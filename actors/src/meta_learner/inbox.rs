@@ -1,38 +1,47 @@
-//! Tasks arriving on the meta-learner's inputs, on their way into its pool. They wait
-//! until, together with the pool, they form a full grid of factor values (a chain needs
-//! every combination); then the pool grows by all of them at once.
+//! Tasks arriving on the meta-learner's inputs go straight into its `TaskStore` (read in
+//! place from the message, one copy). The store knows at once whether they form a full
+//! grid of factor values (a chain needs every combination); when they do and new tasks
+//! have come since, the training pool becomes an index over all of them.
 
-use crate::meta::{Normalizer, PoolError, TaskPool};
-use dmcm_common::schema::Task;
+use crate::meta::{Normalizer, PoolError, SharedStore, TaskPool, TaskStore};
+use dmcm_common::schema::TaskView;
+use std::sync::{Arc, PoisonError, RwLock};
 
 pub struct Inbox {
     points: usize,
     min_tasks: usize,
-    pending: Vec<Task>,
+    store: SharedStore,
     pool: Option<TaskPool>,
     /// A resumed model's normalisation, used for the first pool.
     norm: Option<Normalizer>,
-    /// Why the pending tasks could not join yet.
+    /// Why the stored tasks could not form a pool yet.
     pub waiting_for: Option<String>,
     pub ended: bool,
+    /// Arrivals whose id the store held already.
+    pub repeated: u64,
 }
 
 impl Inbox {
     pub fn new(points: usize, min_tasks: usize, norm: Option<Normalizer>) -> Inbox {
-        Inbox { points, min_tasks, pending: Vec::new(), pool: None, norm, waiting_for: None, ended: false }
+        Inbox {
+            points,
+            min_tasks,
+            store: Arc::new(RwLock::new(TaskStore::new(points))),
+            pool: None,
+            norm,
+            waiting_for: None,
+            ended: false,
+            repeated: 0,
+        }
     }
 
-    /// Takes an arrived task, or refuses one that can never join the pool (other
+    /// Stores an arrived task, or refuses one that can never join the pool (other
     /// factors, other point dimensions, too few samples), saying why.
-    pub fn offer(&mut self, task: Task) -> Result<(), PoolError> {
-        if let Some(pool) = &self.pool {
-            pool.check(&task)?;
-        } else if let Some(first) = self.pending.first() {
-            TaskPool::check_like(first, &task, self.points)?;
-        } else {
-            TaskPool::check_like(&task, &task, self.points)?;
+    pub fn offer(&mut self, task: &TaskView<'_>) -> Result<(), PoolError> {
+        let mut store = self.store.write().unwrap_or_else(PoisonError::into_inner);
+        if !store.add_view(task)? {
+            self.repeated += 1;
         }
-        self.pending.push(task);
         Ok(())
     }
 
@@ -40,28 +49,40 @@ impl Inbox {
         self.pool.as_ref()
     }
 
-    pub fn pending(&self) -> usize {
-        self.pending.len()
+    pub fn store(&self) -> &SharedStore {
+        &self.store
     }
 
-    /// The pool grown by the pending tasks, when they complete a grid; `None` while
-    /// they do not (the reason is kept in `waiting_for`).
+    /// Stored tasks not in the pool yet.
+    pub fn pending(&self) -> usize {
+        self.stored() - self.pool.as_ref().map_or(0, TaskPool::len)
+    }
+
+    fn stored(&self) -> usize {
+        self.store.read().unwrap_or_else(PoisonError::into_inner).len()
+    }
+
+    /// The pool over every stored task, when tasks came since the last one and they all
+    /// form a full grid; `None` otherwise (the reason is kept in `waiting_for`).
     pub fn grow(&mut self) -> Option<TaskPool> {
-        if self.pending.is_empty() {
+        if self.pending() == 0 {
             return None;
         }
-        let total = self.pending.len() + self.pool.as_ref().map_or(0, TaskPool::len);
+        let total = self.stored();
         if total < self.min_tasks {
             self.waiting_for = Some(format!("{total} tasks of the {} to wait for", self.min_tasks));
             return None;
         }
-        let grown = match &self.pool {
-            None => TaskPool::new(self.pending.clone(), self.points, self.norm.clone()),
-            Some(pool) => pool.extended(self.pending.clone()),
-        };
-        match grown {
+        let full = self.store.read().unwrap_or_else(PoisonError::into_inner).is_full_grid();
+        // The full check (and its message) only when the counts say it can pass, or to
+        // say why once the inputs have ended.
+        if !full && !self.ended {
+            self.waiting_for = Some("the stored tasks are not a full grid yet".into());
+            return None;
+        }
+        let norm = self.pool.as_ref().map(|p| p.norm.clone()).or_else(|| self.norm.clone());
+        match TaskPool::over(self.store.clone(), self.points, norm) {
             Ok(pool) => {
-                self.pending.clear();
                 self.waiting_for = None;
                 self.pool = Some(pool.clone());
                 Some(pool)

@@ -13,7 +13,7 @@ use dmcm_common::actor::{
     Actor, ActorError, Ctx, Flow, Inbound, Input, InputPort, Output, OutputSpec, Outputs, Worker,
 };
 use dmcm_common::bus::Qos;
-use dmcm_common::schema::{ModelCheckpoint, Task};
+use dmcm_common::schema::{ModelCheckpoint, Task, TaskView};
 use dmcm_common::topics::Plane;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -421,11 +421,11 @@ impl Actor for MetaLearner {
             );
             return Ok(());
         };
-        let task: Task = msg.decode()?;
-        let id = task.task_id.clone();
-        if let Err(e) = inbox.offer(task) {
+        // Read in place: the samples go from the message straight into the store.
+        let task: TaskView = msg.envelope.decode_view::<Task, TaskView>()?;
+        if let Err(e) = inbox.offer(&task) {
             self.refused += 1;
-            tracing::warn!(actor = "meta_learner", task = %id, error = %e, "task refused: it can never join the pool");
+            tracing::warn!(actor = "meta_learner", task = %task.task_id, error = %e, "task refused: it can never join the pool");
         }
         Ok(())
     }
@@ -460,6 +460,10 @@ impl Actor for MetaLearner {
             r.insert("pool_tasks".into(), inbox.pool().map_or(0, TaskPool::len).into());
             r.insert("pool_ids_digest".into(), inbox.pool().map_or(0, |p| digest(&p.task_ids())).into());
             r.insert("pending_tasks".into(), inbox.pending().into());
+            r.insert("repeated_tasks".into(), inbox.repeated.into());
+            let store = inbox.store().read().unwrap_or_else(std::sync::PoisonError::into_inner);
+            r.insert("store_samples".into(), store.samples().into());
+            r.insert("store_bytes".into(), store.bytes().into());
             r.insert("refused_tasks".into(), self.refused.into());
         }
         if let (Some(r), serde_json::Value::Object(e)) = (report.as_object_mut(), eval) {

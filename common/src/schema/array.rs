@@ -72,12 +72,17 @@ impl F32Array {
         self.bytes.is_empty()
     }
 
+    /// Bytes an array of this shape takes, if that fits a `usize`.
+    fn checked_len(shape: &[u32]) -> Option<usize> {
+        shape.iter().try_fold(4usize, |n, &d| n.checked_mul(d as usize))
+    }
+
     /// Checks that the byte length matches the shape (decoding already does).
     pub fn validate(&self) -> Result<(), ShapeError> {
-        let n = self.shape.iter().try_fold(1usize, |n, &d| n.checked_mul(d as usize));
-        if n.and_then(|n| n.checked_mul(4)) != Some(self.bytes.len()) {
-            let n = n.unwrap_or(usize::MAX / 4);
-            return Err(ShapeError { shape: self.shape.clone(), expected: n * 4, found: self.bytes.len() });
+        let expected = F32Array::checked_len(&self.shape);
+        if expected != Some(self.bytes.len()) {
+            let expected = expected.unwrap_or(usize::MAX);
+            return Err(ShapeError { shape: self.shape.clone(), expected, found: self.bytes.len() });
         }
         Ok(())
     }
@@ -90,6 +95,62 @@ impl F32Array {
     /// The raw little-endian bytes.
     pub fn as_bytes(&self) -> &[u8] {
         &self.bytes
+    }
+}
+
+/// An `F32Array` read in place from a received message: its bytes are borrowed, not
+/// copied, and checked against the shape like the owned form's.
+#[derive(Clone, Copy, Debug)]
+pub struct F32View<'a> {
+    rows: usize,
+    cols: usize,
+    bytes: &'a [u8],
+}
+
+#[derive(Deserialize)]
+struct UncheckedView<'a> {
+    shape: Vec<u32>,
+    #[serde(borrow, with = "serde_bytes")]
+    bytes: &'a [u8],
+}
+
+impl<'de: 'a, 'a> Deserialize<'de> for F32View<'a> {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let raw = UncheckedView::deserialize(d)?;
+        let expected = F32Array::checked_len(&raw.shape);
+        if raw.shape.len() != 2 || expected != Some(raw.bytes.len()) {
+            let e = ShapeError { shape: raw.shape, expected: expected.unwrap_or(usize::MAX), found: raw.bytes.len() };
+            return Err(serde::de::Error::custom(format!("{e} (a view needs two dimensions)")));
+        }
+        Ok(F32View { rows: raw.shape[0] as usize, cols: raw.shape[1] as usize, bytes: raw.bytes })
+    }
+}
+
+impl<'a> F32View<'a> {
+    /// A view of an owned two-dimensional array; `None` for another number of dimensions.
+    pub fn of(a: &'a F32Array) -> Option<F32View<'a>> {
+        match a.shape[..] {
+            [rows, cols] => Some(F32View { rows: rows as usize, cols: cols as usize, bytes: &a.bytes }),
+            _ => None,
+        }
+    }
+
+    /// The little-endian bytes, `rows * cols * 4` of them.
+    pub fn bytes(&self) -> &'a [u8] {
+        self.bytes
+    }
+
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+
+    pub fn cols(&self) -> usize {
+        self.cols
+    }
+
+    /// Appends the values to `out`, decoded from little-endian bytes.
+    pub fn extend_into(&self, out: &mut Vec<f32>) {
+        out.extend(self.bytes.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])));
     }
 }
 

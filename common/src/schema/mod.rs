@@ -9,13 +9,13 @@ pub mod factors;
 pub mod metrics;
 pub mod task;
 
-pub use array::F32Array;
+pub use array::{F32Array, F32View};
 pub use checkpoint::ModelCheckpoint;
 pub use contexts::{ContextVectors, TaskContexts};
 pub use control::{ActorResult, Control, SnapshotStats};
 pub use factors::FactorLabels;
 pub use metrics::Metrics;
-pub use task::{RolloutStats, Task};
+pub use task::{RolloutStats, Task, TaskView};
 
 use serde::{de::DeserializeOwned, Serialize};
 

@@ -1,6 +1,6 @@
 //! A task: the samples of one combination of factor values.
 
-use super::{F32Array, FactorLabels, Message};
+use super::{F32Array, F32View, FactorLabels, Message};
 use serde::{Deserialize, Serialize};
 
 /// Inputs and targets of one task (a sine function, or one Go1 rollout), with its labels.
@@ -16,6 +16,18 @@ pub struct Task {
     /// How the rollout behind a collected task went (none for generated tasks).
     #[serde(default)]
     pub rollout: Option<RolloutStats>,
+}
+
+/// A `Task` read in place from a received message: the arrays stay in the message's
+/// bytes until a consumer copies them where they belong (a task store).
+#[derive(Debug, Deserialize)]
+pub struct TaskView<'a> {
+    pub task_id: String,
+    pub factors: FactorLabels,
+    #[serde(borrow)]
+    pub inputs: F32View<'a>,
+    #[serde(borrow)]
+    pub targets: F32View<'a>,
 }
 
 /// What happened in a simulated rollout.

@@ -1,0 +1,117 @@
+//! `dmcm bench sim|bus|stream`: the collector against bare MuJoCo, the bus against raw
+//! zenoh, and a long stream through a stateful actor.
+
+use super::output::{print, spinner};
+use anyhow::Result;
+use clap::Subcommand;
+use dmcm::bench;
+
+#[derive(Subcommand)]
+pub enum BenchCommand {
+    /// Collector control steps per second per thread vs a bare MuJoCo loop (same model,
+    /// same substeps, the same PD targets), for 1 and 2 threads.
+    Sim {
+        #[arg(long, default_value_t = 2000)]
+        steps: u64,
+        #[arg(long, default_value_t = 5)]
+        reps: usize,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Task-message throughput: in-process, our zenoh path, raw zenoh.
+    Bus {
+        #[arg(long, default_value_t = 2000)]
+        messages: u64,
+        #[arg(long, default_value_t = 3)]
+        reps: usize,
+        #[arg(long)]
+        json: bool,
+    },
+    /// A stream of sine tasks through the stateful `task_stats` reducer, at several
+    /// lengths: wall time and time per task (flat when snapshots cost O(stream)).
+    Stream {
+        /// Stream lengths, comma-separated.
+        #[arg(long, value_delimiter = ',', default_value = "100000,300000,1000000")]
+        tasks: Vec<u64>,
+        #[arg(long)]
+        json: bool,
+    },
+    /// The receiving process of `bench bus` (started by it).
+    #[command(hide = true)]
+    BusSink {
+        #[arg(long)]
+        listen: String,
+        #[arg(long)]
+        messages: u64,
+        #[arg(long)]
+        raw: bool,
+    },
+}
+
+pub async fn bench(what: BenchCommand) -> Result<()> {
+    match what {
+        BenchCommand::Bus { messages, reps, json } => {
+            let pb = spinner("bench bus");
+            let b = bench::bench_bus(messages, reps.max(1), &pb).await?;
+            pb.finish_and_clear();
+            print(json, &b, || {
+                format!(
+                    "task: {} ({} bytes encoded)\nencode {:.1} us, decode {:.1} us (medians)\n\
+                     {:<28} {:>10} {:>12}\n{:<28} {:>10.0} {:>12.0}\n{:<28} {:>10.0} {:>12.0}\n{:<28} {:>10.0} {:>12.0}\n\
+                     ours / raw zenoh: {:.1} %",
+                    b.task_shape, b.task_bytes, b.encode_us_median, b.decode_us_median,
+                    "path", "MB/s", "messages/s",
+                    "in-process bus", b.in_process.mb_per_s, b.in_process.messages_per_s,
+                    "zenoh tcp loopback (ours)", b.zenoh.mb_per_s, b.zenoh.messages_per_s,
+                    "zenoh tcp loopback (raw)", b.zenoh_raw.mb_per_s, b.zenoh_raw.messages_per_s,
+                    100.0 * b.zenoh_vs_raw
+                )
+            })
+        }
+        BenchCommand::Sim { steps, reps, json } => {
+            let pb = spinner("bench sim");
+            let b =
+                tokio::task::spawn_blocking(move || dmcm::go1_cli::bench_sim(&[1, 2], steps, reps.max(1))).await??;
+            pb.finish_and_clear();
+            print(json, &b, || {
+                let mut s = format!(
+                    "{} at {} s physics, {} substeps, {} control steps x {} reps (medians, per thread)\n{:<8} {:>18} {:>14} {:>8}\n",
+                    b.terrain, b.physics_dt, b.substeps, b.control_steps, b.reps, "threads", "collector steps/s", "bare steps/s", "ratio"
+                );
+                for r in &b.rates {
+                    s += &format!(
+                        "{:<8} {:>18.0} {:>14.0} {:>7.1} %\n",
+                        r.threads,
+                        r.collector_steps_per_s,
+                        r.bare_steps_per_s,
+                        100.0 * r.ratio
+                    );
+                }
+                s
+            })
+        }
+        BenchCommand::Stream { tasks, json } => {
+            let pb = spinner("bench stream");
+            let b = dmcm::bench_stream::bench_stream(&tasks).await?;
+            pb.finish_and_clear();
+            print(json, &b, || {
+                let mut s = format!(
+                    "{:>10} {:>10} {:>12} {:>10} {:>16} {:>12}\n",
+                    "tasks", "seconds", "us/task", "snapshots", "largest (bytes)", "snapshot ms"
+                );
+                for r in &b.runs {
+                    s += &format!(
+                        "{:>10} {:>10.2} {:>12.2} {:>10} {:>16} {:>12.1}\n",
+                        r.tasks, r.seconds, r.us_per_task, r.snapshots, r.largest_snapshot_bytes, r.snapshot_ms
+                    );
+                }
+                s + &format!("time per task, longest / shortest stream: {:.2}", b.per_task_ratio)
+            })
+        }
+        BenchCommand::BusSink { listen, messages, raw } => {
+            let v = bench::bus_sink(&listen, messages, raw).await?;
+            println!("{v}");
+            Ok(())
+        }
+    }
+}

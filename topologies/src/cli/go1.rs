@@ -1,0 +1,98 @@
+//! `dmcm go1 eval` and `dmcm terrain list|preview`.
+
+use super::output::print;
+use anyhow::Result;
+use clap::Subcommand;
+use dmcm_actors::go1::TerrainSet;
+use std::path::PathBuf;
+
+#[derive(Subcommand)]
+pub enum Go1Command {
+    /// Read a meta-learner checkpoint on a collected dataset: self-adapted, zero-shot
+    /// recombined and random-context losses, and the extracted contexts' disentanglement.
+    Eval {
+        #[arg(long)]
+        checkpoint: PathBuf,
+        #[arg(long)]
+        dataset: PathBuf,
+        /// Points per adaptation (and as many to test on).
+        #[arg(long, default_value_t = 100)]
+        points: usize,
+        /// Target tasks drawn (with repetition) from the dataset's grid.
+        #[arg(long, default_value_t = 100)]
+        tasks: usize,
+        /// Context sets extracted per task.
+        #[arg(long, default_value_t = 3)]
+        sets: usize,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(Subcommand)]
+pub enum TerrainCommand {
+    /// Write a top view of one terrain as a PNG height map.
+    Preview {
+        id: u32,
+        /// dynamics (44 terrains) or rl (58).
+        #[arg(long, default_value = "dynamics", value_parser = parse_set)]
+        set: TerrainSet,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Pixels per 0.1 m heightfield cell.
+        #[arg(long, default_value_t = 4.0)]
+        px: f64,
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// List a terrain set.
+    List {
+        #[arg(long, default_value = "dynamics", value_parser = parse_set)]
+        set: TerrainSet,
+    },
+}
+
+fn parse_set(s: &str) -> Result<TerrainSet, String> {
+    match s {
+        "dynamics" => Ok(TerrainSet::Dynamics),
+        "rl" => Ok(TerrainSet::Rl),
+        _ => Err(format!("`{s}` is not a terrain set (dynamics, rl)")),
+    }
+}
+
+pub async fn go1(what: Go1Command) -> Result<()> {
+    match what {
+        Go1Command::Eval { checkpoint, dataset, points, tasks, sets, json } => {
+            let e =
+                tokio::task::spawn_blocking(move || dmcm::go1_eval::eval(&checkpoint, &dataset, points, tasks, sets))
+                    .await??;
+            print(json, &e, || dmcm::go1_eval::text(&e))
+        }
+    }
+}
+
+pub fn terrain(what: TerrainCommand) -> Result<()> {
+    match what {
+        TerrainCommand::Preview { id, set, seed, px, out } => {
+            let out = out.unwrap_or_else(|| PathBuf::from(format!("out/terrain-{}-{id:02}.png", set.name())));
+            if let Some(dir) = out.parent() {
+                std::fs::create_dir_all(dir)?;
+            }
+            let t = dmcm::go1_cli::terrain_preview(set, id, seed, px, &out)?;
+            println!("{} terrain {id} ({}, friction {:.2}): {}", set.name(), t.spec.label(), t.friction, out.display());
+        }
+        TerrainCommand::List { set } => {
+            for s in dmcm_actors::go1::terrain::terrain_set(set)? {
+                println!(
+                    "{:>3}  {:<12} level {:<6} difficulty {}  {}",
+                    s.id,
+                    s.kind.name(),
+                    s.level,
+                    s.difficulty,
+                    s.label()
+                );
+            }
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,122 @@
+//! `dmcm record`, `dmcm replay` and `dmcm inspect`: MCAP recordings of live streams.
+
+use super::output::{print, spinner};
+use super::zenoh_flags::ZenohFlags;
+use anyhow::{Context, Result};
+use clap::Args;
+use dmcm_common::bus::{self, Bus, Pace, Qos, Recorder, ZenohBus};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+#[derive(Args)]
+pub struct RecordArgs {
+    #[arg(long)]
+    out: PathBuf,
+    #[arg(long, default_value = "dmcm/**")]
+    key: String,
+    /// Stop after this many messages.
+    #[arg(long)]
+    max_messages: Option<u64>,
+    /// Stop after this many seconds.
+    #[arg(long)]
+    seconds: Option<f64>,
+    #[command(flatten)]
+    zenoh: ZenohFlags,
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+pub struct ReplayArgs {
+    file: PathBuf,
+    /// As fast as possible instead of at the recorded pace.
+    #[arg(long)]
+    fast: bool,
+    /// Speed factor at the recorded pace.
+    #[arg(long, default_value_t = 1.0)]
+    speed: f64,
+    #[command(flatten)]
+    zenoh: ZenohFlags,
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+pub struct InspectArgs {
+    file: PathBuf,
+    #[arg(long)]
+    json: bool,
+}
+
+pub async fn record(a: RecordArgs) -> Result<()> {
+    let bus = ZenohBus::open(&a.zenoh.args()).await?;
+    let recorder = Recorder::create(&a.out)?;
+    let tap = recorder.tap();
+    let mut sub = bus.subscribe(&a.key, Qos::Reliable { depth: 256 }).await?;
+    let deadline = a.seconds.map(|s| Instant::now() + Duration::from_secs_f64(s));
+    let pb = spinner(&format!("recording {} to {}", a.key, a.out.display()));
+    let mut n = 0u64;
+    loop {
+        if a.max_messages.is_some_and(|m| n >= m) {
+            break;
+        }
+        let left = deadline.map(|d| d.saturating_duration_since(Instant::now())).unwrap_or(Duration::from_secs(3600));
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => break,
+            msg = tokio::time::timeout(left, sub.recv()) => match msg {
+                Ok(Some(msg)) => { tap.record(&msg.key, &msg.payload); n += 1; pb.set_message(format!("{n} messages")); }
+                Ok(None) => break,
+                Err(_) if deadline.is_some() => break,
+                Err(_) => {}
+            }
+        }
+    }
+    pb.finish_and_clear();
+    drop(tap);
+    let stats = recorder.finish()?;
+    bus.close().await?;
+    print(a.json, &stats, || {
+        format!("{}: {} messages, {} bytes, {} channels", a.out.display(), stats.messages, stats.bytes, stats.channels)
+    })
+}
+
+pub async fn replay(a: ReplayArgs) -> Result<()> {
+    let bus = ZenohBus::open(&a.zenoh.args()).await?;
+    let pace = if a.fast { Pace::AsFastAsPossible } else { Pace::Recorded { speed: a.speed } };
+    let pb = spinner(&format!("replaying {}", a.file.display()));
+    let stats = bus::replay(&a.file, &bus as &dyn Bus, pace).await?;
+    pb.finish_and_clear();
+    bus.close().await?;
+    print(a.json, &stats, || format!("replayed {} messages, {} bytes", stats.messages, stats.bytes))
+}
+
+pub fn inspect(a: InspectArgs) -> Result<()> {
+    let file = &a.file;
+    let channels = bus::inspect(file).with_context(|| format!("inspecting {}", file.display()))?;
+    let tasks = bus::read_tasks(file).with_context(|| format!("reading tasks of {}", file.display()))?;
+    let per_factor = bus::tasks_per_factor(tasks.iter().map(|(_, t)| t));
+    let value =
+        serde_json::json!({ "file": file, "channels": channels, "tasks": tasks.len(), "tasks_per_factor": per_factor });
+    print(a.json, &value, || {
+        let mut s = format!("{:<56} {:<22} {:>9} {:>14} {:>10}\n", "channel", "schema", "messages", "bytes", "seconds");
+        for c in &channels {
+            let secs = (c.last_ns.saturating_sub(c.first_ns)) as f64 / 1e9;
+            s += &format!("{:<56} {:<22} {:>9} {:>14} {:>10.3}\n", c.topic, c.schema, c.messages, c.bytes, secs);
+        }
+        for (factor, values) in &per_factor {
+            s += &format!(
+                "tasks per {factor}: {} values, {} to {} tasks each\n",
+                values.len(),
+                values.values().min().unwrap_or(&0),
+                values.values().max().unwrap_or(&0)
+            );
+            // Every value when they fit on a screen (the terrains do; 350 robots do not).
+            if values.len() <= 60 {
+                for (v, n) in values {
+                    s += &format!("  {v:<40} {n}\n");
+                }
+            }
+        }
+        s
+    })
+}
