@@ -5,6 +5,7 @@
 use dmcm::{run_in_process, Topology};
 use dmcm_actors::meta::Learner;
 use dmcm_actors::meta_learner::read_checkpoint;
+use dmcm_common::actor::FaultPlan;
 use dmcm_common::bus::{InProcessBus, Qos, SharedBus};
 use dmcm_common::codec;
 use dmcm_common::schema::ModelCheckpoint;
@@ -46,8 +47,8 @@ contexts = [
     )
 }
 
-async fn run(text: &str) -> (dmcm::RunReport, Vec<ModelCheckpoint>) {
-    let t = Topology::parse(Path::new("meta.toml"), text).unwrap();
+async fn run(text: &str, faults: FaultPlan) -> (dmcm::RunReport, Vec<ModelCheckpoint>) {
+    let t = Topology::parse(Path::new("meta.toml"), text).unwrap().with_faults("learner", faults).unwrap();
     let bus: SharedBus = Arc::new(InProcessBus::new());
     let mut sub = bus.subscribe("dmcm/meta/model/**", Qos::Reliable { depth: 64 }).await.unwrap();
     let report = run_in_process(&t, bus).await.unwrap();
@@ -61,7 +62,7 @@ async fn run(text: &str) -> (dmcm::RunReport, Vec<ModelCheckpoint>) {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn trains_publishes_checkpoints_and_resumes() {
     let dir = tempfile::tempdir().unwrap();
-    let (report, cks) = run(&topology(dir.path(), "")).await;
+    let (report, cks) = run(&topology(dir.path(), ""), FaultPlan::default()).await;
     let s = &report.actors["learner"].summary;
     assert_eq!(s["steps"], 20, "{s}");
     assert!(s["eval_mse"].as_f64().unwrap().is_finite(), "{s}");
@@ -74,7 +75,7 @@ async fn trains_publishes_checkpoints_and_resumes() {
     // Resuming from step 20 and training to 30 continues the same run.
     let resume = format!("resume_from = \"{}\"", dir.path().join("learner.ckpt").display());
     let text = topology(dir.path(), &resume).replace("steps = 20", "steps = 30");
-    let (report, cks) = run(&text).await;
+    let (report, cks) = run(&text, FaultPlan::default()).await;
     let s = &report.actors["learner"].summary;
     assert_eq!((s["resumed_at"].as_u64(), s["steps"].as_u64()), (Some(20), Some(30)), "{s}");
     assert_eq!(cks.last().map(|c| c.step), Some(30));
@@ -83,7 +84,8 @@ async fn trains_publishes_checkpoints_and_resumes() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_non_finite_loss_stops_training_and_keeps_the_last_good_checkpoint() {
     let dir = tempfile::tempdir().unwrap();
-    let (report, cks) = run(&topology(dir.path(), "inject_nan_at_step = 13")).await;
+    let nan = FaultPlan { nan_targets_at_step: Some(13), ..FaultPlan::default() };
+    let (report, cks) = run(&topology(dir.path(), ""), nan).await;
     let s = &report.actors["learner"].summary;
     let why = s["stopped"].as_str().expect("a diagnostic");
     assert!(why.contains("meta-step 13") && why.contains("non-finite"), "{why}");

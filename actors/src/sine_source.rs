@@ -134,7 +134,8 @@ mod tests {
     fn source() -> SineSource {
         let cfg =
             SineSourceConfig { tasks: 4, points: 5, seed: 3, amplitude: default_amplitude(), phase: default_phase() };
-        let ctx = Ctx { run: "r".into(), kind: "sine_source", id: "s".into(), incarnation: 0 };
+        let ctx =
+            Ctx { run: "r".into(), kind: "sine_source", id: "s".into(), incarnation: 0, faults: Default::default() };
         SineSource::new(&cfg, &ctx).unwrap()
     }
 

@@ -160,10 +160,7 @@ impl TaskPool {
                 }
                 n
             }
-            None => {
-                let ((input_mean, input_std), (target_mean, target_std)) = s.column_stats();
-                Normalizer { input_mean, input_std, target_mean, target_std }
-            }
+            None => s.normalizer(),
         };
         let tasks: Vec<PoolTask> = s
             .tasks()

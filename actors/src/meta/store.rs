@@ -4,7 +4,7 @@
 //! values get small integer ids, the grid's cells are counted, so whether the tasks form
 //! a full grid is known at once. Draws gather rows by index.
 
-use super::pool::PoolError;
+use super::pool::{Normalizer, PoolError};
 use dmcm_common::schema::{F32Array, F32View, FactorLabels, Task, TaskView};
 use std::collections::{HashMap, HashSet};
 
@@ -34,7 +34,11 @@ impl Columns {
             let take = (bytes.len() / row_bytes).min(room);
             let (now, rest) = bytes.split_at(take * row_bytes);
             let chunk = self.chunks.last_mut().expect("a chunk was pushed above");
-            chunk.extend(now.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])));
+            let at = chunk.len();
+            chunk.resize(at + now.len() / 4, 0.0);
+            for (v, c) in chunk[at..].iter_mut().zip(now.chunks_exact(4)) {
+                *v = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
+            }
             self.rows += take;
             bytes = rest;
         }
@@ -79,8 +83,6 @@ pub struct TaskStore {
     ids: HashSet<String>,
     factors: Vec<FactorValues>,
     cells: HashSet<Vec<u32>>,
-    /// Per-column sums and sums of squares (f64), for a normaliser of everything stored.
-    sums: (Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>),
 }
 
 impl TaskStore {
@@ -96,7 +98,6 @@ impl TaskStore {
             ids: HashSet::new(),
             factors: Vec::new(),
             cells: HashSet::new(),
-            sums: Default::default(),
         }
     }
 
@@ -129,7 +130,6 @@ impl TaskStore {
             self.inputs = Columns::new(x.cols());
             self.targets = Columns::new(y.cols());
             self.factors = self.names.iter().map(|_| FactorValues::default()).collect();
-            self.sums = (vec![0.0; x.cols()], vec![0.0; x.cols()], vec![0.0; y.cols()], vec![0.0; y.cols()]);
         } else if has != self.names.iter().map(String::as_str).collect::<Vec<_>>() {
             return Err(bad(format!("factors {has:?}, the pool's first task has {:?}", self.names)));
         }
@@ -158,8 +158,6 @@ impl TaskStore {
         let first_row = self.inputs.rows;
         self.inputs.push_le(x.bytes());
         self.targets.push_le(y.bytes());
-        accumulate(&self.inputs, first_row, &mut self.sums.0, &mut self.sums.1);
-        accumulate(&self.targets, first_row, &mut self.sums.2, &mut self.sums.3);
         self.cells.insert(values.clone());
         self.ids.insert(id.to_string());
         self.tasks.push(StoredTask { id: id.to_string(), labels: labels.clone(), values, first_row, rows: x.rows() });
@@ -214,16 +212,27 @@ impl TaskStore {
         self.inputs.allocated_bytes() + self.targets.allocated_bytes() + labels
     }
 
-    /// Per-column (mean, std) of every stored input and target.
-    pub fn column_stats(&self) -> ((Vec<f32>, Vec<f32>), (Vec<f32>, Vec<f32>)) {
+    /// Per-column (mean, std) of every stored input and target (one pass over the rows:
+    /// a pool asks once, when it sets its normaliser).
+    pub fn normalizer(&self) -> Normalizer {
         let n = self.samples().max(1) as f64;
-        let stats = |sum: &[f64], sq: &[f64]| {
+        let stats = |cols: &Columns| {
+            let (mut sum, mut sq) = (vec![0f64; cols.dim], vec![0f64; cols.dim]);
+            for chunk in &cols.chunks {
+                for row in chunk.chunks_exact(cols.dim) {
+                    for (j, &v) in row.iter().enumerate() {
+                        sum[j] += v as f64;
+                        sq[j] += (v as f64) * (v as f64);
+                    }
+                }
+            }
             let mean: Vec<f64> = sum.iter().map(|s| s / n).collect();
             let std =
                 sq.iter().zip(&mean).map(|(q, m)| ((q / n - m * m).max(0.0).sqrt()).max(MIN_STD) as f32).collect();
             (mean.iter().map(|&m| m as f32).collect(), std)
         };
-        (stats(&self.sums.0, &self.sums.1), stats(&self.sums.2, &self.sums.3))
+        let ((input_mean, input_std), (target_mean, target_std)) = (stats(&self.inputs), stats(&self.targets));
+        Normalizer { input_mean, input_std, target_mean, target_std }
     }
 
     /// Appends the inputs and targets of rows `rows` of task `task` to `x` and `y`.
@@ -238,15 +247,6 @@ impl TaskStore {
 
 /// Columns whose spread is below this are centred but not scaled (a constant column).
 pub(crate) const MIN_STD: f64 = 1e-6;
-
-fn accumulate(cols: &Columns, from: usize, sum: &mut [f64], sq: &mut [f64]) {
-    for r in from..cols.rows {
-        for (j, &v) in cols.row(r).iter().enumerate() {
-            sum[j] += v as f64;
-            sq[j] += (v as f64) * (v as f64);
-        }
-    }
-}
 
 #[cfg(test)]
 mod tests {
@@ -310,7 +310,7 @@ mod tests {
         let mut store = TaskStore::new(1);
         store.add_task(&task("a", "t0", "r0", 4, 0.0)).unwrap();
         store.add_task(&task("b", "t1", "r0", 2, 10.0)).unwrap();
-        let ((mean, std), _) = store.column_stats();
+        let Normalizer { input_mean: mean, input_std: std, .. } = store.normalizer();
         // Column 0: 0, 3, 6, 9, 10, 13.
         let col = [0.0f64, 3.0, 6.0, 9.0, 10.0, 13.0];
         let m = col.iter().sum::<f64>() / 6.0;

@@ -53,9 +53,6 @@ pub struct MetaLearnerConfig {
     /// libtorch intra-op threads (the sine network's tensors are too small for more).
     #[serde(default = "default_threads")]
     pub torch_threads: i32,
-    /// Fault injection for tests: the targets of this meta-step's tasks become NaN.
-    #[serde(default)]
-    pub inject_nan_at_step: Option<u64>,
 }
 
 fn default_metrics_every() -> u64 {
@@ -71,7 +68,8 @@ fn default_eval_tasks() -> usize {
     crate::meta::eval::EVAL_TASKS
 }
 
-/// Wraps a sampler to poison one step's targets (NaN), for the non-finite-loss path.
+/// Wraps a sampler to poison one step's targets (NaN) when a test's fault plan asks,
+/// for the non-finite-loss path; disarmed otherwise.
 struct Poisoned {
     inner: Box<dyn TaskSampler>,
     armed: Arc<AtomicBool>,
@@ -150,6 +148,8 @@ pub struct MetaLearner {
     refused: u64,
     /// The checkpoint step of the last snapshot: a new snapshot is due with a new checkpoint.
     snapshotted: Option<u64>,
+    /// A test's fault plan: NaN targets at this meta-step.
+    nan_at_step: Option<u64>,
 }
 
 /// FNV-1a over the sorted task ids: equal digests, equal task sets.
@@ -345,6 +345,7 @@ impl Actor for MetaLearner {
             resume,
             refused: 0,
             snapshotted: None,
+            nan_at_step: ctx.faults.nan_targets_at_step,
         })
     }
 
@@ -372,7 +373,7 @@ impl Actor for MetaLearner {
             }
         }
         let chunk = self.cfg.metrics_every.max(1).min(self.cfg.steps - self.step);
-        let poison = self.cfg.inject_nan_at_step;
+        let poison = self.nan_at_step;
         let (outcome, step) = self
             .worker
             .call(move |t| {

@@ -30,6 +30,8 @@ pub struct Ctx {
     pub id: String,
     /// 0 for the first start, n after n restarts.
     pub incarnation: u32,
+    /// Failures a test planned (none in a run from a topology file).
+    pub faults: FaultPlan,
 }
 
 #[derive(Debug, thiserror::Error)]

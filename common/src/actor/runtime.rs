@@ -44,6 +44,9 @@ pub struct FaultPlan {
     pub fail_at_message: Option<u64>,
     /// Panic at the n-th `produce` step (0-based), before running it.
     pub fail_at_produce: Option<u64>,
+    /// For a learner (it reads this from `Ctx::faults`): the targets of this training
+    /// step's tasks become NaN, for its non-finite-loss path.
+    pub nan_targets_at_step: Option<u64>,
 }
 
 /// Restart policy.
@@ -205,7 +208,13 @@ pub async fn run_supervised<A: Actor>(
     };
     let mut restarts = 0u32;
     let summary = loop {
-        let ctx = Ctx { run: wiring.run.clone(), kind: A::KIND, id: wiring.id.clone(), incarnation: restarts };
+        let ctx = Ctx {
+            run: wiring.run.clone(),
+            kind: A::KIND,
+            id: wiring.id.clone(),
+            incarnation: restarts,
+            faults: wiring.faults.clone(),
+        };
         carried.incarnation = restarts;
         let ended = match A::new(&cfg, &ctx) {
             Ok(mut actor) => match restore(&mut actor, &mut carried) {

@@ -1,4 +1,4 @@
-//! `dmcm bench sim|bus|stream`: the collector against bare MuJoCo, the bus against raw
+//! `dmcm bench sim|bus|stream|store`: the collector against bare MuJoCo, the bus against raw
 //! zenoh, and a long stream through a stateful actor.
 
 use super::output::{print, spinner};
@@ -33,6 +33,16 @@ pub enum BenchCommand {
         /// Stream lengths, comma-separated.
         #[arg(long, value_delimiter = ',', default_value = "100000,300000,1000000")]
         tasks: Vec<u64>,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Go1-sized tasks into the meta-learner's task store vs plain decoding of the same
+    /// messages, the store's bytes per sample, and a meta-batch draw.
+    Store {
+        #[arg(long, default_value_t = 220)]
+        tasks: usize,
+        #[arg(long, default_value_t = 5)]
+        reps: usize,
         #[arg(long)]
         json: bool,
     },
@@ -106,6 +116,23 @@ pub async fn bench(what: BenchCommand) -> Result<()> {
                     );
                 }
                 s + &format!("time per task, longest / shortest stream: {:.2}", b.per_task_ratio)
+            })
+        }
+        BenchCommand::Store { tasks, reps, json } => {
+            let pb = spinner("bench store");
+            let b = tokio::task::spawn_blocking(move || dmcm::bench_store::bench_store(tasks, reps)).await??;
+            pb.finish_and_clear();
+            print(json, &b, || {
+                format!(
+                    "{} tasks of {} bytes (2000 x 45 + 2000 x 33 f32), medians of the repetitions\n\
+                     plain decode, tasks kept {:.1} us/task, tasks dropped {:.1} us/task; ingest into the store {:.1} us/task\n\
+                     ingest / decode rate {:.2} (goal >= 0.8); against decoding into dropped tasks {:.2}\n\
+                     store {} bytes for {} samples: {:.3} x the 312 raw bytes per sample (goal <= 1.15)\n\
+                     meta-batch draw (35 tasks x 700 + 700 points): {:.2} ms",
+                    b.tasks, b.message_bytes, b.decode_us_per_task, b.decode_dropped_us_per_task, b.ingest_us_per_task,
+                    b.ingest_vs_decode_ratio, b.ingest_vs_decode_dropped_ratio,
+                    b.store_bytes, b.samples, b.bytes_per_sample_ratio, b.draw_ms_per_meta_batch
+                )
             })
         }
         BenchCommand::BusSink { listen, messages, raw } => {
