@@ -10,7 +10,7 @@ use dmcm_common::bus::{read_tasks, InProcessBus, Recorded, Recorder, SharedBus};
 use dmcm_common::bus::{Bus, Qos};
 use dmcm_common::codec;
 use dmcm_common::schema::factors::Factor;
-use dmcm_common::schema::{F32Array, FactorLabels, Task, TaskContexts};
+use dmcm_common::schema::{F32Array, FactorLabels, ModelCheckpoint, Task, TaskContexts};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::sync::Arc;
@@ -336,7 +336,7 @@ async fn go1_rollouts_meta_train_dmcm_from_a_recording_and_resume_from_its_check
         "{p}"
     );
     assert_eq!(p["env_steps"], 2 * 5 * 4);
-    let ck = dmcm_actors::meta_learner::read_checkpoint(&policy).unwrap();
+    let ck = ModelCheckpoint::read(&policy).unwrap();
     assert_eq!((ck.model.as_str(), ck.step), ("ppo/go1", 2));
     let summary = &report.actors["learner"].summary;
     assert_eq!(summary["steps"], 4, "{summary}");
@@ -345,7 +345,7 @@ async fn go1_rollouts_meta_train_dmcm_from_a_recording_and_resume_from_its_check
         assert!(v.is_finite() && v > 0.0, "{key} = {v} in {summary}");
     }
     // The checkpoint keeps the normalisation, so a resumed run trains on the same numbers.
-    let ck = dmcm_actors::meta_learner::read_checkpoint(&ckpt).unwrap();
+    let ck = ModelCheckpoint::read(&ckpt).unwrap();
     let (learner, factors) = Learner::from_checkpoint(&ck).unwrap();
     assert_eq!(factors, vec!["terrain", "robot"]);
     let norm = learner.normalizer.expect("a pool-trained checkpoint carries its normaliser");

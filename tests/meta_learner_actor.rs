@@ -4,7 +4,6 @@
 
 use dmcm::{run_in_process, Topology};
 use dmcm_actors::meta::Learner;
-use dmcm_actors::meta_learner::read_checkpoint;
 use dmcm_common::actor::FaultPlan;
 use dmcm_common::bus::{InProcessBus, Qos, SharedBus};
 use dmcm_common::codec;
@@ -67,7 +66,7 @@ async fn trains_publishes_checkpoints_and_resumes() {
     assert_eq!(s["steps"], 20, "{s}");
     assert!(s["eval_mse"].as_f64().unwrap().is_finite(), "{s}");
     assert_eq!(cks.iter().map(|c| c.step).collect::<Vec<_>>(), vec![10, 20], "checkpoints on the bus");
-    let on_disk = read_checkpoint(&dir.path().join("learner.ckpt")).unwrap();
+    let on_disk = ModelCheckpoint::read(&dir.path().join("learner.ckpt")).unwrap();
     assert_eq!(on_disk, cks[1], "the file holds the newest checkpoint");
     let (learner, factors) = Learner::from_checkpoint(&cks[0]).unwrap();
     assert_eq!((learner.step, factors), (10, vec!["A".to_string(), "P".to_string()]));
@@ -91,7 +90,7 @@ async fn a_non_finite_loss_stops_training_and_keeps_the_last_good_checkpoint() {
     assert!(why.contains("meta-step 13") && why.contains("non-finite"), "{why}");
     assert_eq!(s["steps"], 13, "{s}");
     assert_eq!(cks.iter().map(|c| c.step).collect::<Vec<_>>(), vec![10]);
-    let on_disk = read_checkpoint(&dir.path().join("learner.ckpt")).unwrap();
+    let on_disk = ModelCheckpoint::read(&dir.path().join("learner.ckpt")).unwrap();
     assert_eq!(on_disk.step, 10, "the last good checkpoint stays on disk");
     let (learner, _) = Learner::from_checkpoint(&on_disk).unwrap();
     assert!(learner

@@ -87,7 +87,7 @@ fn grid_bank() -> ContextBank {
         for p in 0..cfg.property_sets {
             let terrain = dmcm_actors::go1::Terrain::generate(cfg.terrain_set, t, cfg.seed).unwrap();
             let (pid, props) = cfg.property_set.sample(p, cfg.seed);
-            let labels = dmcm_actors::collector::labels(&terrain, &pid, &props);
+            let labels = dmcm_actors::go1::labels(&terrain, &pid, &props);
             let ctx = |name: &str, factor: &str, v: Vec<f32>| ContextVectors {
                 name: name.into(),
                 factors: vec![factor.into()],

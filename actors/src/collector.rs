@@ -7,10 +7,12 @@
 use crate::go1::rollout::{rollout, Samples, INPUT_DIM};
 use crate::go1::terrain::{terrain_set, TerrainSet};
 use crate::go1::world::STATE_DIM;
-use crate::go1::{Command, NaiveTrot, PropertySet, RobotProperties, Terrain, TrotParams, World};
+use crate::go1::{
+    default_property_set, default_terrain_set, labels, Command, NaiveTrot, PropertySet, Terrain, TrotParams, World,
+};
 use dmcm_common::actor::{run_blocking, Actor, ActorError, Ctx, Flow, Output, OutputSpec, Outputs};
 use dmcm_common::bus::{read_tasks, Qos};
-use dmcm_common::schema::{factors::Factor, F32Array, FactorLabels, RolloutStats, Task};
+use dmcm_common::schema::{F32Array, FactorLabels, RolloutStats, Task};
 use dmcm_common::topics::Plane;
 use serde::{Deserialize, Serialize};
 use std::collections::{HashSet, VecDeque};
@@ -53,12 +55,6 @@ pub struct CollectorConfig {
     pub skip_recorded: Option<PathBuf>,
 }
 
-pub(crate) fn default_terrain_set() -> TerrainSet {
-    TerrainSet::Dynamics
-}
-pub(crate) fn default_property_set() -> PropertySet {
-    PropertySet::Training
-}
 fn default_steps() -> u64 {
     2000
 }
@@ -118,21 +114,6 @@ pub fn collect(cfg: &CollectorConfig, g: &GridTask) -> Result<Task, ActorError> 
     let cmd = Command { vx: cfg.command_vx, ..Default::default() };
     let (samples, stats) = rollout(&mut world, &mut policy, &cmd, cfg.control_steps, true).map_err(|e| fail(&e))?;
     task_message(g.task_id.clone(), labels, &samples, stats).map_err(|e| fail(&e))
-}
-
-/// A task's factor labels: what the meta-learner groups by and the policy's contexts are looked up by.
-pub fn labels(t: &Terrain, pid: &str, p: &RobotProperties) -> FactorLabels {
-    let s = &t.spec;
-    FactorLabels {
-        factors: vec![
-            Factor {
-                name: "terrain".into(),
-                value_id: format!("{}/{:02}/{}", s.set.name(), s.id, s.label()),
-                values: vec![s.id as f64, s.level, s.wavelength.unwrap_or(0.0), s.difficulty as f64, t.friction],
-            },
-            Factor { name: "robot".into(), value_id: pid.into(), values: p.values() },
-        ],
-    }
 }
 
 fn task_message(

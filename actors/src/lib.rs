@@ -12,7 +12,10 @@ mod rng;
 
 pub mod collector;
 pub mod context_extractor;
-pub mod go1;
-pub mod meta;
-pub mod ppo;
 pub mod ppo_learner;
+
+// The engines are crates of their own (they build and test without zenoh); these names
+// keep `dmcm_actors::meta::…` and friends reading as before.
+pub use dmcm_go1 as go1;
+pub use dmcm_meta as meta;
+pub use dmcm_ppo as ppo;

@@ -7,7 +7,6 @@
 //! `policy_path`).
 
 use crate::meta::params::to_safetensors;
-use crate::meta_learner::write_checkpoint;
 use crate::ppo::{ContextBank, Go1Env, Go1EnvConfig, IterationStats, Ppo, PpoConfig};
 use dmcm_common::actor::{
     Actor, ActorError, Ctx, Flow, Inbound, Input, InputPort, Output, OutputSpec, Outputs, Worker,
@@ -205,7 +204,7 @@ impl Actor for PpoLearner {
             return Ok(serde_json::json!({ "iterations": 0 }));
         };
         if let Some(path) = &self.cfg.policy_path {
-            write_checkpoint(path, &ck)?;
+            ck.write(path).map_err(|e| ActorError::Failed(e.to_string()))?;
         }
         out.send(&POLICY, &ck).await?;
         if let Some(o) = summary.as_object_mut() {

@@ -10,5 +10,7 @@ pub mod actor;
 pub mod bus;
 pub mod clock;
 pub mod codec;
-pub mod schema;
 pub mod topics;
+
+/// The message types live in their own crate (engines use them without the buses).
+pub use dmcm_schema as schema;

@@ -6,7 +6,6 @@ use anyhow::{Context, Result};
 use dmcm_actors::meta::extract::{between_group_share, extract_contexts};
 use dmcm_actors::meta::pool_eval::POOL_EVAL_SEED;
 use dmcm_actors::meta::{evaluate_pool, Learner, Method, PoolEval, TaskPool, TaskSampler};
-use dmcm_actors::meta_learner::read_checkpoint;
 use dmcm_common::bus::read_tasks;
 use serde::Serialize;
 use std::path::Path;
@@ -25,7 +24,7 @@ pub struct Go1Eval {
 }
 
 pub fn eval(checkpoint: &Path, dataset: &Path, points: usize, tasks: usize, sets: usize) -> Result<Go1Eval> {
-    let ck = read_checkpoint(checkpoint).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let ck = dmcm_common::schema::ModelCheckpoint::read(checkpoint)?;
     let (learner, trained_on) = Learner::from_checkpoint(&ck)?;
     let collected = read_tasks(dataset)?;
     let n = collected.len();

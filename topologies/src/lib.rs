@@ -11,7 +11,9 @@ pub mod go1_cli;
 pub mod go1_eval;
 pub mod registry;
 pub mod runner;
-pub mod sine;
 
 pub use file::{Topology, TopologyError};
 pub use runner::{run_actor, run_in_process, RunReport};
+
+/// The sine experiments are a package of their own (`topologies/sine`).
+pub use dmcm_sine as sine;

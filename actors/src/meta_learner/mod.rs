@@ -163,23 +163,9 @@ fn err(e: MetaError) -> ActorError {
     ActorError::Failed(e.to_string())
 }
 
-pub fn read_checkpoint(path: &Path) -> Result<ModelCheckpoint, ActorError> {
-    let bytes =
-        std::fs::read(path).map_err(|e| ActorError::Config(format!("reading checkpoint {}: {e}", path.display())))?;
-    rmp_serde::from_slice(&bytes)
-        .map_err(|e| ActorError::Config(format!("checkpoint {} does not decode: {e}", path.display())))
-}
-
-/// Writes next to the target and renames, so a crash never leaves half a checkpoint.
-pub fn write_checkpoint(path: &Path, ck: &ModelCheckpoint) -> Result<(), ActorError> {
-    let bytes = rmp_serde::to_vec_named(ck).map_err(|e| ActorError::Failed(format!("encoding checkpoint: {e}")))?;
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(|e| ActorError::Failed(format!("creating {}: {e}", dir.display())))?;
-    }
-    let tmp = path.with_extension("partial");
-    std::fs::write(&tmp, bytes)
-        .and_then(|_| std::fs::rename(&tmp, path))
-        .map_err(|e| ActorError::Failed(format!("writing checkpoint {}: {e}", path.display())))
+/// A checkpoint file, or a config error naming it.
+pub(crate) fn read_checkpoint(path: &Path) -> Result<ModelCheckpoint, ActorError> {
+    ModelCheckpoint::read(path).map_err(|e| ActorError::Config(e.to_string()))
 }
 
 /// The training state from the config, a checkpoint to resume, and (source `inputs`)
@@ -302,7 +288,7 @@ impl MetaLearner {
             .ok_or_else(|| ActorError::Failed("no learner".into()))?
             .map_err(err)?;
         if let Some(path) = &self.cfg.checkpoint_path {
-            write_checkpoint(path, &ck)?;
+            ck.write(path).map_err(|e| ActorError::Failed(e.to_string()))?;
         }
         out.send(&CHECKPOINTS, &ck).await?;
         self.progress.checkpoint = Some(ck);

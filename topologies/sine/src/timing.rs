@@ -4,10 +4,8 @@
 use super::report::{f4, Table};
 use super::{paper, Opts};
 use anyhow::Result;
-use dmcm_actors::meta::eval::eval_set;
-use dmcm_actors::meta::{
-    presets, Carry, Learner, MetaConfig, Method, SineConfig, SineFamily, SineSampler, TaskSampler,
-};
+use dmcm_meta::eval::eval_set;
+use dmcm_meta::{presets, Carry, Learner, MetaConfig, Method, SineConfig, SineFamily, SineSampler, TaskSampler};
 use std::time::Instant;
 
 const TWO_THREADS: &str = "2 libtorch threads";

@@ -3,6 +3,7 @@
 //! factor-labelled tasks.
 
 pub mod kinematics;
+pub mod labels;
 pub mod pd;
 pub mod policy;
 pub mod properties;
@@ -11,6 +12,7 @@ pub mod scene;
 pub mod terrain;
 pub mod world;
 
+pub use labels::{default_property_set, default_terrain_set, labels};
 pub use policy::{Command, NaiveTrot, Policy, TrotParams};
 pub use properties::{PropertySet, RobotProperties};
 pub use terrain::{Terrain, TerrainKind, TerrainSet, TerrainSpec};

@@ -11,7 +11,7 @@
 
 use super::sampler::{SampledTask, TaskData, TaskSampler};
 use super::store::TaskStore;
-use dmcm_common::schema::{FactorLabels, Task};
+use dmcm_schema::{FactorLabels, Task};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};

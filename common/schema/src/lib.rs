@@ -10,7 +10,7 @@ pub mod metrics;
 pub mod task;
 
 pub use array::{F32Array, F32View};
-pub use checkpoint::ModelCheckpoint;
+pub use checkpoint::{CheckpointFileError, ModelCheckpoint};
 pub use contexts::{ContextVectors, TaskContexts};
 pub use control::{ActorResult, Control, SnapshotStats};
 pub use factors::FactorLabels;

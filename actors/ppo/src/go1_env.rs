@@ -13,10 +13,10 @@
 
 use super::contexts::ContextBank;
 use super::env::{StepOut, VecEnv};
-use crate::collector::{default_property_set, default_terrain_set, labels};
-use crate::go1::world::home_pose;
-use crate::go1::{Command, PropertySet, Terrain, TerrainSet, World};
-use dmcm_common::schema::FactorLabels;
+use dmcm_go1::world::home_pose;
+use dmcm_go1::{default_property_set, default_terrain_set, labels};
+use dmcm_go1::{Command, PropertySet, Terrain, TerrainSet, World};
+use dmcm_schema::FactorLabels;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -160,13 +160,13 @@ impl Slot {
         self.last_action = a;
         self.steps += 1;
         let fell = self.world.fallen();
-        (r as f32 * crate::go1::world::CONTROL_DT as f32, fell, fell, err_xy)
+        (r as f32 * dmcm_go1::world::CONTROL_DT as f32, fell, fell, err_xy)
     }
 }
 
 impl Go1Env {
     pub fn new(cfg: Go1EnvConfig, bank: ContextBank) -> Result<Go1Env, EnvError> {
-        let all = crate::go1::terrain::terrain_set(cfg.terrain_set).map_err(|e| EnvError::Build(e.to_string()))?;
+        let all = dmcm_go1::terrain::terrain_set(cfg.terrain_set).map_err(|e| EnvError::Build(e.to_string()))?;
         let terrains: Vec<u32> = cfg.terrains.clone().unwrap_or_else(|| all.iter().map(|s| s.id).collect());
         if cfg.envs == 0 || cfg.property_sets == 0 || terrains.is_empty() {
             return Err(EnvError::Build("envs, property_sets and terrains must not be empty".into()));
@@ -195,7 +195,7 @@ impl Go1Env {
                 rng,
             });
         }
-        let max_steps = (cfg.episode_s / crate::go1::world::CONTROL_DT).round().max(1.0) as u64;
+        let max_steps = (cfg.episode_s / dmcm_go1::world::CONTROL_DT).round().max(1.0) as u64;
         let mut env = Go1Env { cfg, slots, bank, max_steps, falls: 0, episodes: 0, tracking_sq: 0.0, tracking_n: 0 };
         for s in &mut env.slots {
             s.begin(&env.cfg, &env.bank)?;

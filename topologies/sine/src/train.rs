@@ -1,8 +1,8 @@
 //! Training one learner (R runs side by side) with evaluation checkpoints along the way.
 
 use anyhow::{Context, Result};
-use dmcm_actors::meta::eval::{summarize, EvalSet, Summary};
-use dmcm_actors::meta::{Learner, MetaConfig, MetaError, SineSampler, TaskSampler};
+use dmcm_meta::eval::{summarize, EvalSet, Summary};
+use dmcm_meta::{Learner, MetaConfig, MetaError, SineSampler, TaskSampler};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::time::Instant;
 

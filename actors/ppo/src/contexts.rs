@@ -3,7 +3,7 @@
 //! terrain context from a random task sharing the terrain and its robot context from one
 //! sharing the robot (the paper's "probabilistically drawn" multi-DMCM contexts).
 
-use dmcm_common::schema::TaskContexts;
+use dmcm_schema::TaskContexts;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use std::collections::BTreeMap;
@@ -74,7 +74,7 @@ impl ContextBank {
     }
 
     /// Checks that every group has vectors for the value `labels` gives its factor.
-    pub fn check(&self, labels: &dmcm_common::schema::FactorLabels) -> Result<(), ContextError> {
+    pub fn check(&self, labels: &dmcm_schema::FactorLabels) -> Result<(), ContextError> {
         for g in &self.groups {
             let value = labels.get(&g.factor).map(|f| f.value_id.clone()).unwrap_or_default();
             if !g.by_value.contains_key(&value) {
@@ -86,11 +86,7 @@ impl ContextBank {
 
     /// The contexts for a task with these labels: for each group, a random vector of a
     /// task sharing that group's factor value, concatenated.
-    pub fn draw(
-        &self,
-        labels: &dmcm_common::schema::FactorLabels,
-        rng: &mut ChaCha8Rng,
-    ) -> Result<Vec<f32>, ContextError> {
+    pub fn draw(&self, labels: &dmcm_schema::FactorLabels, rng: &mut ChaCha8Rng) -> Result<Vec<f32>, ContextError> {
         let mut out = Vec::with_capacity(self.width());
         for g in &self.groups {
             let value = labels.get(&g.factor).map(|f| f.value_id.clone()).unwrap_or_default();

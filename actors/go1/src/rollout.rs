@@ -5,7 +5,7 @@
 
 use super::policy::{Command, Policy};
 use super::world::{World, STATE_DIM};
-pub use dmcm_common::schema::RolloutStats;
+pub use dmcm_schema::RolloutStats;
 use std::time::Instant;
 
 pub const INPUT_DIM: usize = STATE_DIM + 12;

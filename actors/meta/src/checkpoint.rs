@@ -5,7 +5,7 @@ use super::config::MetaConfig;
 use super::learner::{Learner, MetaError};
 use super::params::{from_safetensors, to_safetensors};
 use super::pool::Normalizer;
-use dmcm_common::schema::ModelCheckpoint;
+use dmcm_schema::ModelCheckpoint;
 use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
 

@@ -5,7 +5,7 @@
 //! a full grid is known at once. Draws gather rows by index.
 
 use super::pool::{Normalizer, PoolError};
-use dmcm_common::schema::{F32Array, F32View, FactorLabels, Task, TaskView};
+use dmcm_schema::{F32Array, F32View, FactorLabels, Task, TaskView};
 use std::collections::{HashMap, HashSet};
 
 /// Rows per chunk: 16,384 Go1 samples are 5.1 MB of inputs and targets.
@@ -251,7 +251,7 @@ pub(crate) const MIN_STD: f64 = 1e-6;
 #[cfg(test)]
 mod tests {
     use super::*;
-    use dmcm_common::schema::factors::Factor;
+    use dmcm_schema::factors::Factor;
 
     fn task(id: &str, t: &str, r: &str, rows: usize, seed: f32) -> Task {
         let x: Vec<f32> = (0..rows * 3).map(|i| seed + i as f32).collect();

@@ -94,17 +94,16 @@ impl Opts {
         self.patterns.unwrap_or(if self.quick { quick } else { full })
     }
     /// Whether `--methods` (empty: all) includes this method.
-    pub fn wants(&self, m: dmcm_actors::meta::Method) -> bool {
+    pub fn wants(&self, m: dmcm_meta::Method) -> bool {
         self.methods.is_empty() || self.methods.iter().any(|n| n.eq_ignore_ascii_case(m.name()))
     }
 
     /// The paper's preset for `m`, with `--eval-reset`, `--eval-order` and `--keep-best` applied.
-    pub fn preset(&self, m: dmcm_actors::meta::Method) -> dmcm_actors::meta::MetaConfig {
-        let mut c = dmcm_actors::meta::presets::sine(m);
-        let dmcm = m == dmcm_actors::meta::Method::Dmcm;
+    pub fn preset(&self, m: dmcm_meta::Method) -> dmcm_meta::MetaConfig {
+        let mut c = dmcm_meta::presets::sine(m);
+        let dmcm = m == dmcm_meta::Method::Dmcm;
         c.eval_reset = self.eval_reset && dmcm;
-        c.eval_keep_best =
-            self.keep_best && m != dmcm_actors::meta::Method::Maml && m != dmcm_actors::meta::Method::Anil;
+        c.eval_keep_best = self.keep_best && m != dmcm_meta::Method::Maml && m != dmcm_meta::Method::Anil;
         if dmcm && !self.eval_order.is_empty() {
             c.eval_order = self.eval_order.clone();
         }
@@ -112,7 +111,7 @@ impl Opts {
     }
 
     pub fn eval_tasks(&self) -> usize {
-        self.eval_tasks.unwrap_or(if self.quick { 200 } else { dmcm_actors::meta::eval::EVAL_TASKS })
+        self.eval_tasks.unwrap_or(if self.quick { 200 } else { dmcm_meta::eval::EVAL_TASKS })
     }
 }
 

@@ -8,8 +8,8 @@ use super::report::{f4, pm, Table};
 use super::train::{train, train_observed, Curve, RunSpec};
 use super::Opts;
 use anyhow::{Context, Result};
-use dmcm_actors::meta::eval::{eval_set, summarize, zero_shot_sources, EvalSet, EVAL_SEED};
-use dmcm_actors::meta::{presets, Adapted, Learner, MetaConfig, Method, Region, SineConfig, SineFamily, SineSampler};
+use dmcm_meta::eval::{eval_set, summarize, zero_shot_sources, EvalSet, EVAL_SEED};
+use dmcm_meta::{presets, Adapted, Learner, MetaConfig, Method, Region, SineConfig, SineFamily, SineSampler};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -316,7 +316,7 @@ pub fn zero_shot(o: &Opts) -> Result<Vec<Table>> {
         z.push(sets.eval(&mut c.learner, READINGS[2], 10)?);
         // The trained model, for evaluations that should not need the training again.
         let ck = c.learner.checkpoint(&names)?;
-        dmcm_actors::meta_learner::write_checkpoint(&o.out.join(format!("zero_shot_{k}ctx.ckpt")), &ck)?;
+        ck.write(&o.out.join(format!("zero_shot_{k}ctx.ckpt")))?;
         let paper: Vec<String> = if label.starts_with('2') {
             paper::ZERO_SHOT.iter().map(|&(_, m, ci)| pm(m, ci)).collect()
         } else {
@@ -387,7 +387,7 @@ pub fn zero_shot_rounds(o: &Opts) -> Result<Vec<Table>> {
         .checkpoint
         .as_ref()
         .context("zero-shot-rounds needs --checkpoint (the .ckpt `dmcm sine zero-shot` writes)")?;
-    let ck = dmcm_actors::meta_learner::read_checkpoint(path)?;
+    let ck = dmcm_schema::ModelCheckpoint::read(path)?;
     let (mut l, names) = Learner::from_checkpoint(&ck)?;
     if !o.eval_order.is_empty() {
         l.cfg.eval_order = o.eval_order.clone();
@@ -452,7 +452,7 @@ fn three_context_recombination(loop_on: bool) -> MetaConfig {
     // test-time rounds reset each context (loop on vs off: 0.29 vs 3.29 that way, 0.91
     // vs 3.48 with rounds that continue, 1500 meta-steps).
     if loop_on {
-        c.carry = dmcm_actors::meta::Carry::Differentiable;
+        c.carry = dmcm_meta::Carry::Differentiable;
     }
     c.eval_reset = true;
     c
@@ -586,7 +586,7 @@ pub fn carry(o: &Opts) -> Result<Vec<Table>> {
         ("three-factor, 3[A][Y][P]", SineFamily::ThreeFactor, three, (o.steps(3000, 200) / 5).max(1)),
     ] {
         let eval = eval_set(family, 10, o.eval_tasks(), EVAL_SEED, None)?;
-        for carry in [dmcm_actors::meta::Carry::Detached, dmcm_actors::meta::Carry::Differentiable] {
+        for carry in [dmcm_meta::Carry::Detached, dmcm_meta::Carry::Differentiable] {
             let c = MetaConfig { carry, ..cfg.clone() };
             let runs = vec![RunSpec { label: "run".into(), sampler: sampler(family, 10, None, 0.0) }];
             let curve = train(&c, runs, steps, steps, &eval, &format!("{label} {carry:?}"))?;

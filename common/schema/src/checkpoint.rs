@@ -1,0 +1,82 @@
+//! A trained model's state as it travels on the bus and lies on disk: its weights (and
+//! optimiser state) as safetensors bytes, with the settings that built it.
+
+use super::Message;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ModelCheckpoint {
+    /// What kind of model, e.g. `meta/DMCM`.
+    pub model: String,
+    /// Training steps taken when this was written.
+    pub step: u64,
+    /// The trainer's settings and bookkeeping, JSON.
+    pub config_json: String,
+    /// Named tensors in the safetensors format.
+    #[serde(with = "serde_bytes")]
+    pub safetensors: Vec<u8>,
+}
+
+impl Message for ModelCheckpoint {
+    const SCHEMA: &'static str = "dmcm.ModelCheckpoint";
+    const VERSION: u16 = 1;
+
+    fn size_hint(&self) -> usize {
+        self.safetensors.len() + self.config_json.len() + 256
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointFileError {
+    #[error("reading checkpoint {path}: {source}")]
+    Read { path: PathBuf, source: std::io::Error },
+    #[error("checkpoint {path} does not decode: {source}")]
+    Decode { path: PathBuf, source: rmp_serde::decode::Error },
+    #[error("encoding checkpoint: {0}")]
+    Encode(#[from] rmp_serde::encode::Error),
+    #[error("writing checkpoint {path}: {source}")]
+    Write { path: PathBuf, source: std::io::Error },
+}
+
+impl ModelCheckpoint {
+    /// Reads a checkpoint file (msgpack, as `write` makes it).
+    pub fn read(path: &Path) -> Result<ModelCheckpoint, CheckpointFileError> {
+        let bytes = std::fs::read(path).map_err(|source| CheckpointFileError::Read { path: path.into(), source })?;
+        rmp_serde::from_slice(&bytes).map_err(|source| CheckpointFileError::Decode { path: path.into(), source })
+    }
+
+    /// Writes next to the target and renames, so a crash never leaves half a checkpoint.
+    pub fn write(&self, path: &Path) -> Result<(), CheckpointFileError> {
+        let bytes = rmp_serde::to_vec_named(self)?;
+        let write = |source| CheckpointFileError::Write { path: path.into(), source };
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).map_err(write)?;
+        }
+        let tmp = path.with_extension("partial");
+        std::fs::write(&tmp, bytes).and_then(|_| std::fs::rename(&tmp, path)).map_err(write)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_written_checkpoint_reads_back_and_a_truncated_one_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("sub/m.ckpt");
+        let ck = ModelCheckpoint {
+            model: "meta/DMCM".into(),
+            step: 7,
+            config_json: "{}".into(),
+            safetensors: vec![1, 2, 3],
+        };
+        ck.write(&path).unwrap();
+        assert_eq!(ModelCheckpoint::read(&path).unwrap(), ck);
+        let bytes = std::fs::read(&path).unwrap();
+        std::fs::write(&path, &bytes[..bytes.len() - 2]).unwrap();
+        let e = ModelCheckpoint::read(&path).unwrap_err().to_string();
+        assert!(e.starts_with(&format!("checkpoint {} does not decode", path.display())), "{e}");
+    }
+}
