@@ -119,3 +119,40 @@ async fn a_collector_restarted_mid_grid_repeats_no_task() {
         assert!(t.factors.get("robot").unwrap().value_id.starts_with("training-"));
     }
 }
+
+const PLAY: &str = r#"
+run = "play"
+[[actor]]
+name = "data"
+[actor.dataset_source]
+dataset = "DATASET"
+[actor.restart]
+max_restarts = 2
+backoff_ms = 10
+[[actor]]
+name = "stats"
+inputs = ["data.task"]
+[actor.task_stats]
+"#;
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_recording_played_onto_the_bus_arrives_whole_and_once_across_a_restart() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, recorded) = run_recorded(None, dir.path()).await;
+    let text = PLAY.replace("DATASET", dir.path().join("clean.mcap").to_str().unwrap());
+    let play = |faults: FaultPlan| {
+        let t = Topology::parse(std::path::Path::new("play.toml"), &text).unwrap().with_faults("data", faults).unwrap();
+        async move { run_in_process(&t, Arc::new(InProcessBus::new())).await.unwrap() }
+    };
+    let clean = play(FaultPlan::default()).await;
+    // The source fails after publishing two tasks and goes on from the third.
+    let faulty = play(FaultPlan { fail_at_produce: Some(2), ..FaultPlan::default() }).await;
+    assert_eq!((clean.actors["data"].restarts, faulty.actors["data"].restarts), (0, 1));
+    let (c, f) = (&clean.actors["stats"], &faulty.actors["stats"]);
+    assert_eq!((f.received, f.duplicates, f.gaps), (6, 0, 0));
+    assert_eq!(f.summary, c.summary, "the same tasks, in the same order, byte for byte");
+    let sender = &c.summary["senders"]["data"];
+    assert_eq!(sender["tasks"], 6);
+    assert_eq!(sender["first_task"].as_str(), Some(recorded[0].task_id.as_str()));
+    assert_eq!(sender["last_task"].as_str(), Some(recorded[5].task_id.as_str()));
+}

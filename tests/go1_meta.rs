@@ -246,10 +246,13 @@ contexts = [
   { name = "robot", dim = 4, factors = ["robot"] },
 ]
 [[actor]]
-name = "contexts"
-inputs = ["learner.checkpoint"]
-[actor.context_extractor]
+name = "eval_data"
+[actor.dataset_source]
 dataset = "EVAL"
+[[actor]]
+name = "contexts"
+inputs = ["learner.checkpoint", "eval_data.task"]
+[actor.context_extractor]
 points = 20
 sets = 2
 csv = "CSV"
@@ -309,7 +312,11 @@ async fn go1_rollouts_meta_train_dmcm_from_a_recording_and_resume_from_its_check
     // the newest checkpoint (step 4), and published them labelled with the task's factors.
     let mut published = Vec::new();
     while let Ok(Some(m)) = tokio::time::timeout(std::time::Duration::from_millis(200), sub.recv()).await {
-        published.push(codec::open(&m.payload).unwrap().decode::<TaskContexts>().unwrap());
+        // The data plane also carries the evaluation tasks `eval_data` plays to the extractor.
+        let env = codec::open(&m.payload).unwrap();
+        if env.is::<TaskContexts>() {
+            published.push(env.decode::<TaskContexts>().unwrap());
+        }
     }
     assert_eq!(published.len(), 4);
     let eval_ids: Vec<String> = read_tasks(&eval).unwrap().into_iter().map(|(_, t)| t.task_id).collect();

@@ -1,33 +1,33 @@
 //! The context-extractor actor: adapts a trained model's disentangled contexts (terrain,
-//! robot) on every task of a collected dataset, `sets` times each from fresh points (for
+//! robot) on every task that arrives on its task input (a `dataset_source` playing a
+//! collected dataset, or collectors), `sets` times each from fresh points (for
 //! DMCM along a chain of tasks that ends at it, as in training; see `meta::extract`),
 //! and publishes them per task on its `contexts` stream (what a context-conditioned
 //! policy draws from). The model is a checkpoint file, or the newest checkpoint that
-//! arrives on its input (wire it to a meta-learner's `checkpoint` stream): then it
-//! extracts once the learner has finished. Its result says how disentangled the
+//! arrives on its input (wire it to a meta-learner's `checkpoint` stream). It extracts
+//! once its inputs have ended (every task is in, the learner has finished). Its result says how disentangled the
 //! contexts are: per context, the share of its variance between tasks grouped by each
 //! factor's value.
 
 use crate::meta::extract::{between_group_share, extract_contexts, TaskExtraction};
-use crate::meta::{Learner, TaskPool, TaskSampler};
+use crate::meta::{Learner, SharedStore, TaskPool, TaskSampler, TaskStore};
 use crate::meta_learner::read_checkpoint;
 use dmcm_common::actor::{
     run_blocking, Actor, ActorError, Ctx, Inbound, Input, InputPort, Output, OutputSpec, Outputs,
 };
-use dmcm_common::bus::{read_tasks, Qos};
-use dmcm_common::schema::{ContextVectors, F32Array, ModelCheckpoint, TaskContexts};
+use dmcm_common::bus::Qos;
+use dmcm_common::schema::{ContextVectors, F32Array, ModelCheckpoint, Task, TaskContexts, TaskView};
 use dmcm_common::topics::Plane;
 use serde::Deserialize;
 use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::sync::{Arc, PoisonError, RwLock};
 
 pub const CONTEXTS: Output<TaskContexts> = Output::new("contexts", Plane::Data, Qos::Reliable { depth: 64 });
 
 #[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ContextExtractorConfig {
-    /// The tasks to adapt on: an MCAP file `dmcm collect` wrote (a full factor grid).
-    pub dataset: PathBuf,
     /// Points per adaptation, and as many others to measure its loss (the paper: 700).
     pub points: usize,
     /// Adaptations per task, each from a fresh draw of points (the paper: 3).
@@ -59,6 +59,10 @@ struct Extraction {
 pub struct ContextExtractor {
     cfg: ContextExtractorConfig,
     newest: Option<ModelCheckpoint>,
+    /// The arrived tasks (a retained input: a restart gets them back by replay).
+    store: SharedStore,
+    /// Arrived tasks that could not join the others (other factors or columns).
+    refused: u64,
     summary: Option<serde_json::Value>,
 }
 
@@ -66,16 +70,15 @@ fn config_err(e: impl std::fmt::Display) -> ActorError {
     ActorError::Config(e.to_string())
 }
 
-/// Adapts every task of the dataset with the checkpoint's model (blocking).
-fn extract(cfg: &ContextExtractorConfig, ck: &ModelCheckpoint) -> Result<Extraction, ActorError> {
+/// Adapts every arrived task with the checkpoint's model (blocking).
+fn extract(cfg: &ContextExtractorConfig, ck: &ModelCheckpoint, store: SharedStore) -> Result<Extraction, ActorError> {
     let (learner, trained_on) = Learner::from_checkpoint(ck).map_err(config_err)?;
-    let tasks = read_tasks(&cfg.dataset).map_err(config_err)?;
-    let pool = TaskPool::new(tasks.into_iter().map(|(_, t)| t).collect(), cfg.points, learner.normalizer.clone())
-        .map_err(|e| ActorError::Config(format!("{}: {e}", cfg.dataset.display())))?;
+    let pool = TaskPool::over(store, cfg.points, learner.normalizer.clone())
+        .map_err(|e| ActorError::Config(format!("the arrived tasks: {e}")))?;
     let names = pool.factor_names();
     learner
         .check_fits(&trained_on, &names, pool.dims())
-        .map_err(|e| ActorError::Config(format!("{}: {e}", cfg.dataset.display())))?;
+        .map_err(|e| ActorError::Config(format!("the arrived tasks: {e}")))?;
     // As in training: a task's context follows a warm-up's worth of chain.
     let chain = cfg.chain.unwrap_or(learner.cfg.warmup.max(learner.cfg.contexts.len()));
     let tasks = extract_contexts(&learner, &pool, cfg.sets, chain, cfg.seed).map_err(config_err)?;
@@ -161,8 +164,8 @@ fn write_csv(path: &Path, tasks: &[TaskExtraction], pool: &TaskPool, learner: &L
 
 impl ContextExtractor {
     async fn run(&mut self, ck: ModelCheckpoint, out: &Outputs) -> Result<(), ActorError> {
-        let cfg = self.cfg.clone();
-        let done = run_blocking(move || extract(&cfg, &ck)).await??;
+        let (cfg, store) = (self.cfg.clone(), self.store.clone());
+        let done = run_blocking(move || extract(&cfg, &ck, store)).await??;
         for m in &done.messages {
             out.send(&CONTEXTS, m).await?;
         }
@@ -182,7 +185,7 @@ impl Actor for ContextExtractor {
     }
 
     fn inputs(_cfg: &Self::Config) -> Vec<InputPort> {
-        vec![Input::<ModelCheckpoint>::port()]
+        vec![Input::<ModelCheckpoint>::port(), Input::<Task>::retained()]
     }
 
     fn new(cfg: &Self::Config, _ctx: &Ctx) -> Result<Self, ActorError> {
@@ -190,19 +193,20 @@ impl Actor for ContextExtractor {
             return Err(ActorError::Config("context_extractor: points and sets must be at least 1".into()));
         }
         let newest = cfg.checkpoint.as_deref().map(read_checkpoint).transpose()?;
-        Ok(Self { cfg: cfg.clone(), newest, summary: None })
-    }
-
-    async fn produce(&mut self, out: &Outputs) -> Result<dmcm_common::actor::Flow, ActorError> {
-        if self.cfg.checkpoint.is_some() && self.summary.is_none() {
-            if let Some(ck) = self.newest.clone() {
-                self.run(ck, out).await?;
-            }
-        }
-        Ok(dmcm_common::actor::Flow::Done)
+        let store = Arc::new(RwLock::new(TaskStore::new(cfg.points)));
+        Ok(Self { cfg: cfg.clone(), newest, store, refused: 0, summary: None })
     }
 
     async fn handle(&mut self, msg: Inbound<'_>, _out: &Outputs) -> Result<(), ActorError> {
+        if msg.envelope.is::<Task>() {
+            let task: TaskView = msg.envelope.decode_view::<Task, TaskView>()?;
+            let mut store = self.store.write().unwrap_or_else(PoisonError::into_inner);
+            if let Err(e) = store.add_view(&task) {
+                self.refused += 1;
+                tracing::warn!(actor = "context_extractor", task = %task.task_id, error = %e, "task refused");
+            }
+            return Ok(());
+        }
         let ck: ModelCheckpoint = msg.decode()?;
         if self.newest.as_ref().is_none_or(|n| ck.step >= n.step) {
             self.newest = Some(ck);
@@ -217,6 +221,10 @@ impl Actor for ContextExtractor {
             })?;
             self.run(ck, out).await?;
         }
-        Ok(self.summary.clone().unwrap_or_default())
+        let mut summary = self.summary.clone().unwrap_or_default();
+        if let Some(s) = summary.as_object_mut() {
+            s.insert("refused_tasks".into(), self.refused.into());
+        }
+        Ok(summary)
     }
 }

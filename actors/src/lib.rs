@@ -3,6 +3,7 @@
 //! pipeline exercises the runtime: `sine_source` and `load_source` publish labelled
 //! tasks, `task_stats` reduces them.
 
+pub mod dataset_source;
 pub mod load_source;
 pub mod meta_learner;
 pub mod sine_source;

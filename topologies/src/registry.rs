@@ -4,6 +4,7 @@
 
 use dmcm_actors::collector::{Collector, CollectorConfig};
 use dmcm_actors::context_extractor::{ContextExtractor, ContextExtractorConfig};
+use dmcm_actors::dataset_source::{DatasetSource, DatasetSourceConfig};
 use dmcm_actors::load_source::{LoadSource, LoadSourceConfig};
 use dmcm_actors::meta_learner::{MetaLearner, MetaLearnerConfig};
 use dmcm_actors::ppo_learner::{PpoLearner, PpoLearnerConfig};
@@ -90,6 +91,7 @@ macro_rules! actor_kinds {
 actor_kinds! {
     SineSource: SineSource, SineSourceConfig, sine_source;
     LoadSource: LoadSource, LoadSourceConfig, load_source;
+    DatasetSource: DatasetSource, DatasetSourceConfig, dataset_source;
     TaskStats: TaskStats, TaskStatsConfig, task_stats;
     MetaLearner: MetaLearner, MetaLearnerConfig, meta_learner;
     Collector: Collector, CollectorConfig, collector;

@@ -6,6 +6,7 @@ use crate::codec::{self, CodecError};
 use crate::schema::Task;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use tokio::sync::mpsc;
 
 #[derive(Debug, thiserror::Error)]
 pub enum DatasetError {
@@ -15,35 +16,75 @@ pub enum DatasetError {
     Decode { path: PathBuf, index: u64, topic: String, source: Box<CodecError> },
 }
 
+/// The task in one recorded message, if it holds one (checked like any arriving task).
+fn task_of(path: &Path, index: usize, msg: &mcap::Message<'_>) -> Result<Option<Task>, DatasetError> {
+    let decode_err = |source| DatasetError::Decode {
+        path: path.into(),
+        index: index as u64,
+        topic: msg.channel.topic.clone(),
+        source: Box::new(source),
+    };
+    let env = codec::open(&msg.data).map_err(decode_err)?;
+    if !env.is::<Task>() {
+        return Ok(None);
+    }
+    // Decoding checks every array against its shape.
+    env.decode().map(Some).map_err(decode_err)
+}
+
+fn read_file(path: &Path) -> Result<Vec<u8>, DatasetError> {
+    Ok(std::fs::read(path).map_err(|source| McapError::Io { path: path.to_path_buf(), source })?)
+}
+
 /// Every task message of the file, in recorded order, with its topic.
 pub fn read_tasks(path: &Path) -> Result<Vec<(String, Task)>, DatasetError> {
-    let bytes = std::fs::read(path).map_err(|source| McapError::Io { path: path.to_path_buf(), source })?;
+    let bytes = read_file(path)?;
     let merr = |source| McapError::Mcap { path: path.to_path_buf(), source };
     let mut out = Vec::new();
     for (index, msg) in mcap::MessageStream::new(&bytes).map_err(merr)?.enumerate() {
         let msg = msg.map_err(merr)?;
-        let decode_err = |source| DatasetError::Decode {
-            path: path.into(),
-            index: index as u64,
-            topic: msg.channel.topic.clone(),
-            source: Box::new(source),
-        };
-        let env = codec::open(&msg.data).map_err(decode_err)?;
-        if env.is::<Task>() {
-            let task: Task = env.decode().map_err(decode_err)?;
-            let h = env.header();
-            let invalid = |reason: String| CodecError::Invalid {
-                schema: h.schema.clone(),
-                sender: h.sender.clone(),
-                seq: h.seq,
-                reason,
-            };
-            task.inputs.validate().map_err(|e| decode_err(invalid(format!("inputs: {e}"))))?;
-            task.targets.validate().map_err(|e| decode_err(invalid(format!("targets: {e}"))))?;
+        if let Some(task) = task_of(path, index, &msg)? {
             out.push((msg.channel.topic.clone(), task));
         }
     }
     Ok(out)
+}
+
+/// The file's tasks from the `skip`-th on, in recorded order, through a channel of
+/// `depth` filled by a thread of its own (the reader waits while the channel is full).
+/// A bad message ends the stream with its error.
+pub fn stream_tasks(
+    path: &Path,
+    skip: u64,
+    depth: usize,
+) -> Result<mpsc::Receiver<Result<Task, DatasetError>>, DatasetError> {
+    let (tx, rx) = mpsc::channel(depth.max(1));
+    let shown = path.to_path_buf();
+    let path = path.to_path_buf();
+    let reader = std::thread::Builder::new().name("dataset-reader".into());
+    let spawned = reader.spawn(move || {
+        let sent = (|| -> Result<(), DatasetError> {
+            let bytes = read_file(&path)?;
+            let merr = |source| McapError::Mcap { path: path.clone(), source };
+            let mut seen = 0u64;
+            for (index, msg) in mcap::MessageStream::new(&bytes).map_err(merr)?.enumerate() {
+                let msg = msg.map_err(merr)?;
+                if let Some(task) = task_of(&path, index, &msg)? {
+                    seen += 1;
+                    // The receiver gone: nobody wants the rest.
+                    if seen > skip && tx.blocking_send(Ok(task)).is_err() {
+                        return Ok(());
+                    }
+                }
+            }
+            Ok(())
+        })();
+        if let Err(e) = sent {
+            let _ = tx.blocking_send(Err(e));
+        }
+    });
+    spawned.map_err(|source| McapError::Io { path: shown, source })?;
+    Ok(rx)
 }
 
 /// Tasks per factor value: factor name -> value id -> count.
