@@ -219,7 +219,12 @@ SEED
 const META: &str = r#"
 run = "go1-meta"
 [[actor]]
+name = "train_data"
+[actor.dataset_source]
+dataset = "DATA"
+[[actor]]
 name = "learner"
+inputs = ["train_data.task", "eval_data.task"]
 [actor.meta_learner]
 steps = STEPS
 metrics_every = 2
@@ -227,10 +232,10 @@ checkpoint_every = 2
 checkpoint_path = "CKPT"
 RESUME
 eval_tasks = 6
-[actor.meta_learner.source.pool]
-dataset = "DATA"
-eval_dataset = "EVAL"
+[actor.meta_learner.source.inputs]
 points = 20
+start = "inputs_ended"
+eval_from = "eval_data"
 [actor.meta_learner.meta]
 method = "dmcm"
 hidden = [32, 32]

@@ -10,7 +10,11 @@ use std::sync::{Arc, PoisonError, RwLock};
 pub struct Inbox {
     points: usize,
     min_tasks: usize,
+    /// Train only once the inputs have ended (a recorded dataset, as one pool).
+    at_end: bool,
     store: SharedStore,
+    /// The final evaluation's tasks (`eval_from`), apart from the training tasks.
+    pub eval: SharedStore,
     pool: Option<TaskPool>,
     /// A resumed model's normalisation, used for the first pool.
     norm: Option<Normalizer>,
@@ -22,11 +26,14 @@ pub struct Inbox {
 }
 
 impl Inbox {
-    pub fn new(points: usize, min_tasks: usize, norm: Option<Normalizer>) -> Inbox {
+    pub fn new(points: usize, min_tasks: usize, at_end: bool, norm: Option<Normalizer>) -> Inbox {
+        let store = || Arc::new(RwLock::new(TaskStore::new(points)));
         Inbox {
             points,
             min_tasks,
-            store: Arc::new(RwLock::new(TaskStore::new(points))),
+            at_end,
+            store: store(),
+            eval: store(),
             pool: None,
             norm,
             waiting_for: None,
@@ -37,12 +44,20 @@ impl Inbox {
 
     /// Stores an arrived task, or refuses one that can never join the pool (other
     /// factors, other point dimensions, too few samples), saying why.
-    pub fn offer(&mut self, task: &TaskView<'_>) -> Result<(), PoolError> {
-        let mut store = self.store.write().unwrap_or_else(PoisonError::into_inner);
+    pub fn offer(&mut self, task: &TaskView<'_>, for_eval: bool) -> Result<(), PoolError> {
+        let store = if for_eval { &self.eval } else { &self.store };
+        let mut store = store.write().unwrap_or_else(PoisonError::into_inner);
         if !store.add_view(task)? {
             self.repeated += 1;
         }
         Ok(())
+    }
+
+    /// The evaluation tasks as a pool normalised like the training pool, if any came.
+    pub fn eval_pool(&self) -> Option<Result<TaskPool, PoolError>> {
+        let pool = self.pool.as_ref()?;
+        let empty = self.eval.read().unwrap_or_else(PoisonError::into_inner).is_empty();
+        (!empty).then(|| TaskPool::over(self.eval.clone(), self.points, Some(pool.norm.clone())))
     }
 
     pub fn pool(&self) -> Option<&TaskPool> {
@@ -66,6 +81,10 @@ impl Inbox {
     /// form a full grid; `None` otherwise (the reason is kept in `waiting_for`).
     pub fn grow(&mut self) -> Option<TaskPool> {
         if self.pending() == 0 {
+            return None;
+        }
+        if self.at_end && !self.ended {
+            self.waiting_for = Some("training starts once the inputs have ended".into());
             return None;
         }
         let total = self.stored();

@@ -24,8 +24,8 @@ mod inbox;
 mod source;
 
 use inbox::Inbox;
-use source::{load_pool, sine_sampler};
-pub use source::{InputsSourceConfig, PoolSourceConfig, RegionConfig, SineSourceConfig, SourceConfig};
+use source::sine_sampler;
+pub use source::{InputsSourceConfig, RegionConfig, SineSourceConfig, SourceConfig, Start};
 
 pub const CHECKPOINTS: Output<ModelCheckpoint> = Output::new("checkpoint", Plane::Model, Qos::Reliable { depth: 4 });
 
@@ -179,22 +179,10 @@ fn build(
         from.map(|ck| Learner::from_checkpoint(ck).map_err(|e| ActorError::Config(e.to_string()))).transpose()?;
     let (sampler, eval): (Box<dyn TaskSampler>, EvalSource) = match &cfg.source {
         SourceConfig::Sine(src) => (sine_sampler(src)?, EvalSource::Sine(src.sine())),
-        SourceConfig::Pool(src) => {
-            // A resumed model keeps the normalisation it was trained with.
-            let norm = resumed.as_ref().and_then(|(l, _)| l.normalizer.clone());
-            let pool = load_pool(&src.dataset, src.points, norm)?;
-            let eval = match &src.eval_dataset {
-                Some(path) => load_pool(path, src.points, Some(pool.norm.clone()))?,
-                None => pool.clone(),
-            };
-            (Box::new(pool), EvalSource::Pool(eval))
-        }
-        SourceConfig::Inputs(src) => {
+        SourceConfig::Inputs(_) => {
             let pool = arrived.ok_or_else(|| ActorError::Failed("no tasks have arrived yet".into()))?;
-            let eval = match &src.eval_dataset {
-                Some(path) => load_pool(path, src.points, Some(pool.norm.clone()))?,
-                None => pool.clone(),
-            };
+            // The evaluation tasks (`eval_from`) replace this at the end.
+            let eval = pool.clone();
             (Box::new(pool), EvalSource::Pool(eval))
         }
     };
@@ -246,7 +234,7 @@ fn inbox_for(src: &InputsSourceConfig, resume: Option<&ModelCheckpoint>) -> Resu
         Some(ck) => Learner::from_checkpoint(ck).map_err(|e| ActorError::Config(e.to_string()))?.0.normalizer,
         None => None,
     };
-    Ok(Inbox::new(src.points, src.min_tasks, norm))
+    Ok(Inbox::new(src.points, src.min_tasks, src.start == Start::InputsEnded, norm))
 }
 
 impl MetaLearner {
@@ -255,7 +243,7 @@ impl MetaLearner {
     async fn install(&mut self, pool: TaskPool) -> Result<(), ActorError> {
         let cfg = self.cfg.clone();
         let resume = self.resume.clone();
-        let separate_eval = matches!(&cfg.source, SourceConfig::Inputs(s) if s.eval_dataset.is_some());
+        let separate_eval = matches!(&cfg.source, SourceConfig::Inputs(s) if s.eval_from.is_some());
         let step = self
             .worker
             .call(move |t: &mut Option<Training>| -> Result<u64, ActorError> {
@@ -410,7 +398,8 @@ impl Actor for MetaLearner {
         };
         // Read in place: the samples go from the message straight into the store.
         let task: TaskView = msg.envelope.decode_view::<Task, TaskView>()?;
-        if let Err(e) = inbox.offer(&task) {
+        let for_eval = matches!(&self.cfg.source, SourceConfig::Inputs(s) if s.eval_from.as_deref() == Some(msg.envelope.sender.as_str()));
+        if let Err(e) = inbox.offer(&task, for_eval) {
             self.refused += 1;
             tracing::warn!(actor = "meta_learner", task = %task.task_id, error = %e, "task refused: it can never join the pool");
         }
@@ -424,6 +413,10 @@ impl Actor for MetaLearner {
     }
 
     async fn finish(&mut self, _out: &Outputs) -> Result<serde_json::Value, ActorError> {
+        if let Some(eval) = self.inbox.as_ref().and_then(Inbox::eval_pool) {
+            let eval = eval.map_err(|e| ActorError::Config(format!("the evaluation tasks: {e}")))?;
+            self.worker.call(move |t| t.as_mut().map(|t| t.eval = EvalSource::Pool(eval))).await?;
+        }
         let eval_tasks = self.cfg.eval_tasks;
         let eval = self
             .worker

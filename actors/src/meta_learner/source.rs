@@ -1,12 +1,11 @@
-//! Where the meta-learner's tasks come from: generative sine tasks, a recorded dataset
-//! of collected tasks, or tasks arriving on the actor's inputs.
+//! Where the meta-learner's tasks come from: generative sine tasks, or collected tasks
+//! arriving on the actor's inputs (collectors live, or a `dataset_source` playing a
+//! recording: one road for both).
 
-use crate::meta::{Normalizer, Region, SineConfig, SineFamily, SineSampler, TaskPool, TaskSampler};
+use crate::meta::{Region, SineConfig, SineFamily, SineSampler, TaskSampler};
 use dmcm_common::actor::ActorError;
-use dmcm_common::bus::read_tasks;
 use rand::SeedableRng;
 use serde::Deserialize;
-use std::path::{Path, PathBuf};
 
 /// Where tasks come from.
 #[derive(Clone, Debug, Deserialize)]
@@ -14,10 +13,8 @@ use std::path::{Path, PathBuf};
 pub enum SourceConfig {
     /// Generative sine tasks, in process.
     Sine(SineSourceConfig),
-    /// A pool of collected tasks (a `dmcm collect` dataset, e.g. Go1 rollouts).
-    Pool(PoolSourceConfig),
-    /// Tasks arriving on the actor's inputs (collectors publishing live): training
-    /// starts once they form a full grid, and the pool grows as more arrive.
+    /// Collected tasks arriving on the actor's inputs: training starts once they form a
+    /// full grid (or once the inputs have ended), and the pool grows as more arrive.
     Inputs(InputsSourceConfig),
 }
 
@@ -29,30 +26,24 @@ pub struct InputsSourceConfig {
     /// Wait for at least this many tasks before training (besides a full grid).
     #[serde(default)]
     pub min_tasks: usize,
-    /// Evaluate on this collection instead of the pool as it is at the end.
+    /// When training starts.
     #[serde(default)]
-    pub eval_dataset: Option<PathBuf>,
+    pub start: Start,
+    /// Tasks from this upstream actor (e.g. a `dataset_source` of the evaluation grid)
+    /// are the final evaluation's, normalised like the training pool; without it the
+    /// pool as it is at the end is evaluated on fresh points.
+    #[serde(default)]
+    pub eval_from: Option<String>,
 }
 
-#[derive(Clone, Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct PoolSourceConfig {
-    /// The MCAP file `dmcm collect` wrote; it must hold a full grid of factor values.
-    pub dataset: PathBuf,
-    /// Samples per task drawn for the inner loop, and as many others for the meta-loss
-    /// (the paper: 700).
-    pub points: usize,
-    /// Evaluate on this other collection (normalised like the training pool) instead of
-    /// fresh points of the training tasks.
-    #[serde(default)]
-    pub eval_dataset: Option<PathBuf>,
-}
-
-/// The pool of the dataset at `path`, normalised with `norm` (`None`: its own statistics).
-pub fn load_pool(path: &Path, points: usize, norm: Option<Normalizer>) -> Result<TaskPool, ActorError> {
-    let tasks = read_tasks(path).map_err(|e| ActorError::Config(e.to_string()))?;
-    TaskPool::new(tasks.into_iter().map(|(_, t)| t).collect(), points, norm)
-        .map_err(|e| ActorError::Config(format!("{}: {e}", path.display())))
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Start {
+    /// As soon as the arrived tasks form a full grid (collectors publishing live).
+    #[default]
+    FullGrid,
+    /// Once every input has ended: all of a recorded dataset, as one pool.
+    InputsEnded,
 }
 
 #[derive(Clone, Debug, Deserialize)]
