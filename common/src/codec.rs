@@ -157,13 +157,7 @@ impl Envelope<'_> {
 
     /// Decodes the body as `M`, checking schema name and version first.
     pub fn decode<M: Message>(&self) -> Result<M, CodecError> {
-        self.check::<M>()?;
-        rmp_serde::from_slice(self.body).map_err(|source| CodecError::CorruptBody {
-            schema: self.schema.clone(),
-            sender: self.sender.clone(),
-            seq: self.seq,
-            source,
-        })
+        self.decode_view::<M, M>()
     }
 }
 
