@@ -74,10 +74,9 @@ fn tasks(distinct: u64) -> Result<Vec<Task>, BenchError> {
     Ok((0..distinct).map(|i| synthetic_task(&cfg, i)).collect::<Result<_, _>>()?)
 }
 
-/// Decodes and checks a task the way an actor does.
+/// Decodes a task the way an actor does (decoding checks its arrays against their shapes).
 fn receive(bytes: &[u8]) -> Result<usize, BenchError> {
     let (_, task) = codec::decode::<Task>(bytes)?;
-    task.inputs.validate().map_err(|e| BenchError::Sink(e.to_string()))?;
     Ok(task.inputs.len() + task.targets.len())
 }
 

@@ -63,9 +63,9 @@ impl Normalizer {
 /// A store shared between the pools over it (a live learner's grows while it trains).
 pub type SharedStore = Arc<RwLock<TaskStore>>;
 
-/// One task of a pool: where it is in the store, and its labels.
+/// One task of a pool (copied from the store, so lookups need no lock). A pool holds
+/// every task its store held when it was made, in order: its task i is the store's task i.
 struct PoolTask {
-    store_index: usize,
     id: String,
     labels: FactorLabels,
     rows: usize,
@@ -162,12 +162,8 @@ impl TaskPool {
             }
             None => s.normalizer(),
         };
-        let tasks: Vec<PoolTask> = s
-            .tasks()
-            .iter()
-            .enumerate()
-            .map(|(i, t)| PoolTask { store_index: i, id: t.id.clone(), labels: t.labels.clone(), rows: t.rows })
-            .collect();
+        let tasks: Vec<PoolTask> =
+            s.tasks().iter().map(|t| PoolTask { id: t.id.clone(), labels: t.labels.clone(), rows: t.rows }).collect();
         let (values, cells) = index(&names, &tasks)?;
         drop(s);
         Ok(TaskPool {
@@ -248,13 +244,14 @@ impl TaskPool {
     /// gathered from the store and normalised.
     fn draw(&self, cell: &[usize], rng: &mut ChaCha8Rng) -> (TaskData, TaskData) {
         let candidates = &self.cells[cell];
-        let t = &self.tasks[candidates[rng.random_range(0..candidates.len())]];
+        let i = candidates[rng.random_range(0..candidates.len())];
+        let t = &self.tasks[i];
         let rows = rand::seq::index::sample(rng, t.rows, 2 * self.points).into_vec();
         let store = read(&self.store);
         let take = |rows: &[usize]| {
             let (di, dt) = self.dims;
             let (mut x, mut y) = (Vec::with_capacity(rows.len() * di), Vec::with_capacity(rows.len() * dt));
-            store.gather(t.store_index, rows, &mut x, &mut y);
+            store.gather(i, rows, &mut x, &mut y);
             normalize(&mut x, &self.norm.input_mean, &self.norm.input_std);
             normalize(&mut y, &self.norm.target_mean, &self.norm.target_std);
             TaskData { x, y, n: rows.len() }

@@ -27,7 +27,7 @@ impl Columns {
     fn push_le(&mut self, mut bytes: &[u8]) {
         let row_bytes = self.dim * 4;
         while !bytes.is_empty() {
-            if self.rows.is_multiple_of(CHUNK_ROWS) && self.rows / CHUNK_ROWS == self.chunks.len() {
+            if self.rows == self.chunks.len() * CHUNK_ROWS {
                 self.chunks.push(Vec::with_capacity(CHUNK_ROWS * self.dim));
             }
             let room = CHUNK_ROWS - self.rows % CHUNK_ROWS;

@@ -70,29 +70,28 @@ impl Inbox {
 
     /// Stored tasks not in the pool yet.
     pub fn pending(&self) -> usize {
-        self.stored() - self.pool.as_ref().map_or(0, TaskPool::len)
-    }
-
-    fn stored(&self) -> usize {
-        self.store.read().unwrap_or_else(PoisonError::into_inner).len()
+        let stored = self.store.read().unwrap_or_else(PoisonError::into_inner).len();
+        stored - self.pool.as_ref().map_or(0, TaskPool::len)
     }
 
     /// The pool over every stored task, when tasks came since the last one and they all
     /// form a full grid; `None` otherwise (the reason is kept in `waiting_for`).
     pub fn grow(&mut self) -> Option<TaskPool> {
-        if self.pending() == 0 {
+        let (total, full) = {
+            let store = self.store.read().unwrap_or_else(PoisonError::into_inner);
+            (store.len(), store.is_full_grid())
+        };
+        if total == self.pool.as_ref().map_or(0, TaskPool::len) {
             return None;
         }
         if self.at_end && !self.ended {
             self.waiting_for = Some("training starts once the inputs have ended".into());
             return None;
         }
-        let total = self.stored();
         if total < self.min_tasks {
             self.waiting_for = Some(format!("{total} tasks of the {} to wait for", self.min_tasks));
             return None;
         }
-        let full = self.store.read().unwrap_or_else(PoisonError::into_inner).is_full_grid();
         // The full check (and its message) only when the counts say it can pass, or to
         // say why once the inputs have ended.
         if !full && !self.ended {

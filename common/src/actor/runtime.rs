@@ -405,7 +405,7 @@ async fn incarnation<A: Actor>(
     carried.journal_bytes = 0;
     out.set_muted(true);
     let replay = retained.into_iter().map(|e| (Tagged { input: e.input, msg: e.msg }, Replay::Retained));
-    for (msg, how) in replay.chain(journal.into_iter().map(|m| (m, Replay::Journal))) {
+    for (msg, how) in replay.chain(journal.into_iter().map(|m| (m, Replay::Again))) {
         if let Some(ended) = deliver(actor, wiring, out, carried, msg, how).await {
             out.set_muted(false);
             return ended;
@@ -413,7 +413,7 @@ async fn incarnation<A: Actor>(
     }
     out.set_muted(false);
     if let Some(msg) = carried.in_hand.take() {
-        if let Some(ended) = deliver(actor, wiring, out, carried, msg, Replay::InHand).await {
+        if let Some(ended) = deliver(actor, wiring, out, carried, msg, Replay::Again).await {
             return ended;
         }
     }
@@ -499,8 +499,8 @@ enum Replay {
     No,
     /// From the retained log: it is in the log already.
     Retained,
-    Journal,
-    InHand,
+    /// From the journal, or the message in hand: counted already.
+    Again,
 }
 
 /// Checks sequence and envelope, then hands the message to the actor. `Some` means the

@@ -32,21 +32,29 @@ fn task_of(path: &Path, index: usize, msg: &mcap::Message<'_>) -> Result<Option<
     env.decode().map(Some).map_err(decode_err)
 }
 
-fn read_file(path: &Path) -> Result<Vec<u8>, DatasetError> {
-    Ok(std::fs::read(path).map_err(|source| McapError::Io { path: path.to_path_buf(), source })?)
+/// Hands every task of the file, in recorded order, with its topic to `take`, until it
+/// returns false.
+fn each_task(path: &Path, mut take: impl FnMut(&str, Task) -> bool) -> Result<(), DatasetError> {
+    let bytes = std::fs::read(path).map_err(|source| McapError::Io { path: path.to_path_buf(), source })?;
+    let merr = |source| McapError::Mcap { path: path.to_path_buf(), source };
+    for (index, msg) in mcap::MessageStream::new(&bytes).map_err(merr)?.enumerate() {
+        let msg = msg.map_err(merr)?;
+        if let Some(task) = task_of(path, index, &msg)? {
+            if !take(&msg.channel.topic, task) {
+                break;
+            }
+        }
+    }
+    Ok(())
 }
 
 /// Every task message of the file, in recorded order, with its topic.
 pub fn read_tasks(path: &Path) -> Result<Vec<(String, Task)>, DatasetError> {
-    let bytes = read_file(path)?;
-    let merr = |source| McapError::Mcap { path: path.to_path_buf(), source };
     let mut out = Vec::new();
-    for (index, msg) in mcap::MessageStream::new(&bytes).map_err(merr)?.enumerate() {
-        let msg = msg.map_err(merr)?;
-        if let Some(task) = task_of(path, index, &msg)? {
-            out.push((msg.channel.topic.clone(), task));
-        }
-    }
+    each_task(path, |topic, task| {
+        out.push((topic.to_string(), task));
+        true
+    })?;
     Ok(out)
 }
 
@@ -59,31 +67,21 @@ pub fn stream_tasks(
     depth: usize,
 ) -> Result<mpsc::Receiver<Result<Task, DatasetError>>, DatasetError> {
     let (tx, rx) = mpsc::channel(depth.max(1));
-    let shown = path.to_path_buf();
     let path = path.to_path_buf();
     let reader = std::thread::Builder::new().name("dataset-reader".into());
+    let thread_path = path.clone();
     let spawned = reader.spawn(move || {
-        let sent = (|| -> Result<(), DatasetError> {
-            let bytes = read_file(&path)?;
-            let merr = |source| McapError::Mcap { path: path.clone(), source };
-            let mut seen = 0u64;
-            for (index, msg) in mcap::MessageStream::new(&bytes).map_err(merr)?.enumerate() {
-                let msg = msg.map_err(merr)?;
-                if let Some(task) = task_of(&path, index, &msg)? {
-                    seen += 1;
-                    // The receiver gone: nobody wants the rest.
-                    if seen > skip && tx.blocking_send(Ok(task)).is_err() {
-                        return Ok(());
-                    }
-                }
-            }
-            Ok(())
-        })();
-        if let Err(e) = sent {
+        let mut seen = 0u64;
+        // Stops early once the receiver is gone: nobody wants the rest.
+        let read = each_task(&thread_path, |_, task| {
+            seen += 1;
+            seen <= skip || tx.blocking_send(Ok(task)).is_ok()
+        });
+        if let Err(e) = read {
             let _ = tx.blocking_send(Err(e));
         }
     });
-    spawned.map_err(|source| McapError::Io { path: shown, source })?;
+    spawned.map_err(|source| McapError::Io { path, source })?;
     Ok(rx)
 }
 
