@@ -105,7 +105,7 @@ async fn corrupt_wrong_version_and_lying_arrays_are_rejected_and_counted() {
     let result = tokio::time::timeout(Duration::from_secs(30), run).await.unwrap().unwrap().unwrap();
     assert_eq!(result.rejected, 4, "{result:?}");
     assert_eq!((result.gaps, result.duplicates), (0, 0));
-    let summary: serde_json::Value = serde_json::from_str(&result.summary_json).unwrap();
+    let summary = &result.summary;
     assert_eq!(summary["tasks"], 7, "the receiver kept going after all four: {summary}");
     assert_eq!(summary["senders"]["src"]["last_task"], "load-0-9");
 }

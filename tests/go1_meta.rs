@@ -4,7 +4,8 @@
 
 use dmcm::{run_in_process, Topology};
 use dmcm_actors::meta::extract::{between_group_share, extract_contexts, TaskExtraction};
-use dmcm_actors::meta::{evaluate_pool, Learner, MetaConfig, PoolError, TaskPool, TaskSampler};
+use dmcm_actors::meta::sampler::cell_of;
+use dmcm_actors::meta::{evaluate_pool, Learner, MetaConfig, PoolError, TaskPool, TaskSampler, ValueId};
 use dmcm_common::actor::FaultPlan;
 use dmcm_common::bus::{read_tasks, InProcessBus, Recorded, Recorder, SharedBus};
 use dmcm_common::bus::{Bus, Qos};
@@ -66,12 +67,10 @@ fn a_pool_chain_changes_exactly_the_scheduled_factor() {
         }
         assert_eq!((next.train.n, next.test.n), (10, 10));
         // The points are the labelled task's: its id names the same factor values.
-        let id = pool.task_id(&next.factors).unwrap();
+        let cell = cell_of(&next.factors).expect("a pool's tasks sit in its cells");
+        let id = pool.task_id(&cell).unwrap();
         let values = pool.values();
-        assert_eq!(
-            id,
-            format!("synthetic/{}/{}", values[0][next.factors[0] as usize], values[1][next.factors[1] as usize])
-        );
+        assert_eq!(id, format!("synthetic/{}/{}", values[0][cell[0].0 as usize], values[1][cell[1].0 as usize]));
         prev = next;
     }
 }
@@ -101,11 +100,11 @@ fn a_pool_refuses_an_incomplete_grid_a_single_value_and_short_or_odd_tasks() {
 #[test]
 fn pool_points_are_normalised_by_the_pools_statistics() {
     let tasks = grid(3, 3, 2);
-    let mut pool = TaskPool::new(tasks.clone(), 100, None).unwrap();
+    let pool = TaskPool::new(tasks.clone(), 100, None).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let (mut sum, mut sq, mut n) = (0.0f64, 0.0f64, 0.0f64);
     for cell in pool.cells() {
-        let d = pool.test_data(&cell, &mut rng).unwrap();
+        let d = pool.test_points(&cell, &mut rng).unwrap();
         for v in d.y {
             sum += v as f64;
             sq += (v as f64).powi(2);
@@ -184,7 +183,7 @@ fn between_group_share_is_one_for_the_factor_a_context_copies_and_zero_for_the_o
     let tasks: Vec<TaskExtraction> = (0..3)
         .flat_map(|a| (0..2).map(move |b| (a, b)))
         .map(|(a, b)| TaskExtraction {
-            cell: vec![a, b],
+            cell: vec![ValueId(a), ValueId(b)],
             task_id: format!("{a}{b}"),
             contexts: vec![vec![vec![a as f32, 2.0 * a as f32]], vec![vec![1.0]]],
             loss: vec![0.0],

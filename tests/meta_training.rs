@@ -3,6 +3,7 @@
 //! evaluation loss, and a checkpoint resumes bit-identically.
 
 use dmcm_actors::meta::eval::{eval_set, summarize, EVAL_SEED};
+use dmcm_actors::meta::sampler::reals;
 use dmcm_actors::meta::{
     presets, Learner, MetaConfig, Method, Region, SineConfig, SineFamily, SineSampler, TaskSampler,
 };
@@ -37,10 +38,11 @@ fn chains_change_exactly_the_scheduled_factor() {
                 assert_eq!(next.factors[f] != prev.factors[f], f == changed, "{family:?} task {i} factor {f}");
             }
             if let Some(r) = &region {
+                let values = reals(&next.factors).expect("sine tasks have real factor values");
                 let cell: Vec<usize> = (0..k)
                     .map(|f| {
                         let (lo, hi) = family.ranges()[f];
-                        (((next.factors[f] - lo) / (hi - lo) * 4.0).floor() as usize).min(3)
+                        (((values[f] - lo) / (hi - lo) * 4.0).floor() as usize).min(3)
                     })
                     .collect();
                 assert!(r.cells.contains(&cell), "{cell:?} is outside the training region");

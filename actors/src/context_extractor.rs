@@ -91,7 +91,6 @@ fn extract(cfg: &ContextExtractorConfig, ck: &ModelCheckpoint, store: SharedStor
     let messages = tasks
         .iter()
         .map(|t| {
-            let cell: Vec<f64> = t.cell.iter().map(|&v| v as f64).collect();
             let contexts = groups
                 .iter()
                 .zip(&factor_sets)
@@ -108,7 +107,7 @@ fn extract(cfg: &ContextExtractorConfig, ck: &ModelCheckpoint, store: SharedStor
                 .collect::<Result<Vec<_>, ActorError>>()?;
             Ok(TaskContexts {
                 task_id: t.task_id.clone(),
-                factors: pool.labels(&cell).cloned().unwrap_or_default(),
+                factors: pool.labels(&t.cell).cloned().unwrap_or_default(),
                 model: ck.model.clone(),
                 model_step: ck.step,
                 contexts,
@@ -150,7 +149,7 @@ fn write_csv(path: &Path, tasks: &[TaskExtraction], pool: &TaskPool, learner: &L
     let names = pool.factor_names();
     writeln!(f, "task_id,{},set,loss,context,values", names.join(","))?;
     for t in tasks {
-        let ids: Vec<&str> = t.cell.iter().enumerate().map(|(i, &v)| pool.values()[i][v].as_str()).collect();
+        let ids: Vec<&str> = t.cell.iter().enumerate().map(|(i, &v)| pool.values()[i][v.0 as usize].as_str()).collect();
         for (j, sets) in t.contexts.iter().enumerate() {
             for (s, v) in sets.iter().enumerate() {
                 let values: Vec<String> = v.iter().map(|x| format!("{x:.5}")).collect();

@@ -7,7 +7,7 @@
 //! `policy_path`).
 
 use crate::meta::params::to_safetensors;
-use crate::ppo::{ContextBank, Go1Env, Go1EnvConfig, IterationStats, Ppo, PpoConfig};
+use crate::ppo::{ContextBank, Go1Env, Go1EnvConfig, IterationStats, PolicySettings, Ppo, PpoConfig};
 use dmcm_common::actor::{
     Actor, ActorError, Ctx, Flow, Inbound, Input, InputPort, Output, OutputSpec, Outputs, Worker,
 };
@@ -179,12 +179,14 @@ impl Actor for PpoLearner {
                 let Some(t) = t.as_ref() else { return Ok(None) };
                 let vars = t.ppo.variables();
                 let named: Vec<(String, &tch::Tensor)> = vars.iter().map(|(n, v)| (n.clone(), v)).collect();
-                let ck = ModelCheckpoint {
-                    model: "ppo/go1".into(),
-                    step: t.ppo.iteration,
-                    config_json: serde_json::json!({ "ppo": cfg.ppo, "env": cfg.env, "obs_dim": crate::ppo::go1_env::BASE_OBS + t.env.context_width() }).to_string(),
-                    safetensors: to_safetensors(&named).map_err(|e| ActorError::Failed(e.to_string()))?,
+                let settings = PolicySettings {
+                    ppo: cfg.ppo.clone(),
+                    env: cfg.env.clone(),
+                    obs_dim: crate::ppo::go1_env::BASE_OBS + t.env.context_width(),
                 };
+                let weights = to_safetensors(&named).map_err(|e| ActorError::Failed(e.to_string()))?;
+                let ck = ModelCheckpoint::with_settings("ppo/go1".into(), t.ppo.iteration, &settings, weights)
+                    .map_err(|e| ActorError::Failed(e.to_string()))?;
                 let e = &t.env;
                 let summary = serde_json::json!({
                     "iterations": t.ppo.iteration,

@@ -142,6 +142,15 @@ impl Topology {
                     retained: port.retained,
                 });
             }
+            for sender in kind.named_senders() {
+                if !inputs.iter().any(|i| i.from_id == sender) {
+                    let wired: Vec<&str> = inputs.iter().map(|i| i.from_id.as_str()).collect();
+                    return Err(invalid(
+                        entry,
+                        format!("its config names `{sender}` as a sender, but no input comes from it (inputs from {wired:?})"),
+                    ));
+                }
+            }
             let me = entry.name.get_ref();
             let downstream = file
                 .actors
@@ -242,7 +251,7 @@ inputs = ["learner.checkpoint"]
 "#;
         let e = Topology::parse(Path::new("wired.toml"), bad).unwrap_err().to_string();
         assert!(e.starts_with("wired.toml:15: actor `stats`: input `learner.checkpoint`"), "{e}");
-        assert!(e.contains("`learner` (meta_learner) publishes dmcm.ModelCheckpoint v1"), "{e}");
+        assert!(e.contains("`learner` (meta_learner) publishes dmcm.ModelCheckpoint v2"), "{e}");
         assert!(e.contains("`stats` (task_stats) reads dmcm.Task v1"), "{e}");
     }
 
@@ -267,6 +276,30 @@ contexts = [{ name = "c", dim = 2, factors = ["A", "P"] }]
         let t = Topology::parse(Path::new("t.toml"), &text).unwrap();
         assert!(t.actor("learner").unwrap().wiring.inputs[0].retained);
         assert!(!t.actor("stats").unwrap().wiring.inputs[0].retained);
+    }
+
+    #[test]
+    fn an_evaluation_sender_that_is_not_wired_in_is_named() {
+        let learner = r#"
+[[actor]]
+name = "learner"
+inputs = ["src.task"]
+[actor.meta_learner]
+steps = 1
+[actor.meta_learner.source.inputs]
+points = 1
+eval_from = "EVAL"
+[actor.meta_learner.meta]
+method = "cavia"
+inner_lr = 0.1
+contexts = [{ name = "c", dim = 2, factors = ["A", "P"] }]
+"#;
+        let wired = format!("{GOOD}{}", learner.replace("EVAL", "src"));
+        assert!(Topology::parse(Path::new("t.toml"), &wired).is_ok());
+        let bad = format!("{GOOD}{}", learner.replace("EVAL", "eval_data"));
+        let e = Topology::parse(Path::new("t.toml"), &bad).unwrap_err().to_string();
+        assert!(e.starts_with("t.toml:13: actor `learner`: its config names `eval_data` as a sender"), "{e}");
+        assert!(e.contains(r#"inputs from ["src"]"#), "{e}");
     }
 
     #[test]

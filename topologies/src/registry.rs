@@ -16,7 +16,7 @@ use dmcm_common::schema::ActorResult;
 use serde::Deserialize;
 
 macro_rules! actor_kinds {
-    ($($variant:ident: $actor:ty, $config:ty, $table:ident;)*) => {
+    ($($variant:ident: $actor:ty, $config:ty, $table:ident, $about:literal;)*) => {
         #[derive(Clone, Debug)]
         pub enum ActorKind {
             $($variant(Box<$config>),)*
@@ -25,6 +25,9 @@ macro_rules! actor_kinds {
         impl ActorKind {
             /// Every kind's name, as its table is spelled in a topology file.
             pub const NAMES: &'static [&'static str] = &[$(stringify!($table),)*];
+
+            /// What each kind is, for help text: (name, one line).
+            pub const ABOUT: &'static [(&'static str, &'static str)] = &[$((stringify!($table), $about),)*];
 
             pub fn name(&self) -> &'static str {
                 match self {
@@ -42,6 +45,13 @@ macro_rules! actor_kinds {
             pub fn inputs(&self) -> Vec<InputPort> {
                 match self {
                     $(ActorKind::$variant(c) => <$actor as Actor>::inputs(c),)*
+                }
+            }
+
+            /// Actors its config names as senders of its inputs.
+            pub fn named_senders(&self) -> Vec<String> {
+                match self {
+                    $(ActorKind::$variant(c) => <$actor as Actor>::named_senders(c),)*
                 }
             }
 
@@ -89,12 +99,19 @@ macro_rules! actor_kinds {
 }
 
 actor_kinds! {
-    SineSource: SineSource, SineSourceConfig, sine_source;
-    LoadSource: LoadSource, LoadSourceConfig, load_source;
-    DatasetSource: DatasetSource, DatasetSourceConfig, dataset_source;
-    TaskStats: TaskStats, TaskStatsConfig, task_stats;
-    MetaLearner: MetaLearner, MetaLearnerConfig, meta_learner;
-    Collector: Collector, CollectorConfig, collector;
-    ContextExtractor: ContextExtractor, ContextExtractorConfig, context_extractor;
-    PpoLearner: PpoLearner, PpoLearnerConfig, ppo_learner;
+    SineSource: SineSource, SineSourceConfig, sine_source, "generative sine tasks labelled with their factors";
+    LoadSource: LoadSource, LoadSourceConfig, load_source, "synthetic tasks of a given size, for load tests";
+    DatasetSource: DatasetSource, DatasetSourceConfig, dataset_source, "plays the tasks of an MCAP recording onto the bus";
+    TaskStats: TaskStats, TaskStatsConfig, task_stats, "counts tasks per sender and factor value";
+    MetaLearner: MetaLearner, MetaLearnerConfig, meta_learner, "trains DMCM, CAVIA, MAML or ANIL; publishes checkpoints";
+    Collector: Collector, CollectorConfig, collector, "rolls out the Go1 in MuJoCo over a terrain x robot grid";
+    ContextExtractor: ContextExtractor, ContextExtractorConfig, context_extractor, "adapts terrain and robot contexts per task";
+    PpoLearner: PpoLearner, PpoLearnerConfig, ppo_learner, "trains a Go1 locomotion policy with PPO, with contexts";
+}
+
+/// The help text's list of actor kinds (from the table above).
+pub fn kinds_help() -> String {
+    let width = ActorKind::ABOUT.iter().map(|(n, _)| n.len()).max().unwrap_or(0);
+    let lines: Vec<String> = ActorKind::ABOUT.iter().map(|(n, a)| format!("  {n:<width$}  {a}")).collect();
+    format!("Actor kinds (an [[actor]] entry's kind table, e.g. [actor.meta_learner]):\n{}", lines.join("\n"))
 }

@@ -28,7 +28,7 @@ impl From<ActorResult> for ActorReport {
     fn from(r: ActorResult) -> Self {
         Self {
             kind: r.kind,
-            summary: serde_json::from_str(&r.summary_json).unwrap_or(serde_json::Value::String(r.summary_json)),
+            summary: r.summary,
             received: r.received,
             rejected: r.rejected,
             gaps: r.gaps,

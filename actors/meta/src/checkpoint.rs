@@ -59,19 +59,20 @@ impl Learner {
             named.push((format!("adam.m.{n}"), &self.adam.m[i]));
             named.push((format!("adam.v.{n}"), &self.adam.v[i]));
         }
-        Ok(ModelCheckpoint {
-            model: format!("meta/{}", self.cfg.method.name()),
-            step: self.step,
-            config_json: serde_json::to_string(&book).map_err(|e| MetaError::Config(e.to_string()))?,
-            safetensors: to_safetensors(&named)?,
-        })
+        ModelCheckpoint::with_settings(
+            format!("meta/{}", self.cfg.method.name()),
+            self.step,
+            &book,
+            to_safetensors(&named)?,
+        )
+        .map_err(|e| MetaError::Config(format!("checkpoint settings do not encode: {e}")))
     }
 
     /// Rebuilds a learner from a checkpoint; also returns the factor names it was
     /// trained on.
     pub fn from_checkpoint(ck: &ModelCheckpoint) -> Result<(Learner, Vec<String>), MetaError> {
-        let book: Bookkeeping = serde_json::from_str(&ck.config_json)
-            .map_err(|e| MetaError::Config(format!("checkpoint settings do not parse: {e}")))?;
+        let book: Bookkeeping =
+            ck.settings().map_err(|e| MetaError::Config(format!("checkpoint settings do not parse: {e}")))?;
         let kind = if book.double { Kind::Double } else { Kind::Float };
         let mut learner = Learner::with_kind(book.config, &book.factor_names, book.dims, book.runs, kind)?;
         let base = names(&learner);

@@ -9,7 +9,7 @@ use super::config::Method;
 use super::learner::{pack, Adapted, Learner, MetaError};
 use super::mlp::task_mse;
 use super::pool::TaskPool;
-use super::sampler::{TaskData, TaskSampler};
+use super::sampler::{Cell, TaskData, TaskSampler, ValueId};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tch::{Kind, Tensor};
@@ -20,8 +20,8 @@ const CHUNK: usize = 25;
 /// The contexts of one task.
 #[derive(Clone, Debug, PartialEq)]
 pub struct TaskExtraction {
-    /// Factor-value indices (into `TaskPool::values`).
-    pub cell: Vec<usize>,
+    /// The task's cell (value ids into `TaskPool::values`).
+    pub cell: Cell,
     pub task_id: String,
     /// `[context][set]` -> the vector.
     pub contexts: Vec<Vec<Vec<f32>>>,
@@ -41,20 +41,20 @@ struct Job {
 /// The chain of `len + 1` cells ending at `target` whose last step changes context `j`'s
 /// factors, the step before it context j-1's, and so on (the training chains' order).
 fn chain_to(
-    target: &[usize],
+    target: &[ValueId],
     j: usize,
     len: usize,
     groups: &[Vec<usize>],
     sizes: &[usize],
     rng: &mut ChaCha8Rng,
-) -> Vec<Vec<usize>> {
+) -> Vec<Cell> {
     let k = groups.len();
     let mut cells = vec![target.to_vec()];
     for back in 0..len {
         let s = (j + k * len - back) % k;
         let mut prev = cells.last().cloned().unwrap_or_default();
         for &f in &groups[s] {
-            prev[f] = (prev[f] + rng.random_range(1..sizes[f])) % sizes[f];
+            prev[f] = ValueId(((prev[f].0 as usize + rng.random_range(1..sizes[f])) % sizes[f]) as u32);
         }
         cells.push(prev);
     }
@@ -89,28 +89,25 @@ pub fn extract_contexts(
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let cells = pool.cells();
-    let sizes: Vec<usize> = pool.values().iter().map(Vec::len).collect();
+    let sizes = pool.sizes();
     let groups = learner.cfg.group_factors(&pool.factor_names());
     let k = learner.spec.contexts.len();
     let len = if dmcm { chain } else { 0 };
-    let draw = |cell: &[usize], rng: &mut ChaCha8Rng| {
-        let f: Vec<f64> = cell.iter().map(|&v| v as f64).collect();
-        pool.split(&f, rng)
+    let draw = |cell: &[ValueId], rng: &mut ChaCha8Rng| {
+        pool.split(cell, rng)
             .map(|(own, _)| own)
             .ok_or_else(|| MetaError::Tasks(format!("the pool has no task {cell:?}")))
     };
     let mut jobs: Vec<Job> = Vec::new();
     for (task, cell) in cells.iter().enumerate() {
-        let cell: Vec<usize> = cell.iter().map(|&v| v as usize).collect();
         for _ in 0..sets {
             // The task's own points: every chain ends by adapting on `own`, the loss is
             // measured on `test`, disjoint from it.
-            let f: Vec<f64> = cell.iter().map(|&v| v as f64).collect();
             let (own, test) =
-                pool.split(&f, &mut rng).ok_or_else(|| MetaError::Tasks(format!("the pool has no task {cell:?}")))?;
+                pool.split(cell, &mut rng).ok_or_else(|| MetaError::Tasks(format!("the pool has no task {cell:?}")))?;
             let mut chains = Vec::with_capacity(k);
             for j in 0..k.max(1) {
-                let path = chain_to(&cell, j, len, &groups, &sizes, &mut rng);
+                let path = chain_to(cell, j, len, &groups, &sizes, &mut rng);
                 let mut data = path[..len].iter().map(|c| draw(c, &mut rng)).collect::<Result<Vec<_>, _>>()?;
                 data.push(own.clone());
                 chains.push(data);
@@ -121,7 +118,7 @@ pub fn extract_contexts(
     let mut out: Vec<TaskExtraction> = cells
         .iter()
         .map(|cell| TaskExtraction {
-            cell: cell.iter().map(|&v| v as usize).collect(),
+            cell: cell.clone(),
             task_id: pool.task_id(cell).unwrap_or_default().to_string(),
             contexts: vec![Vec::new(); k],
             loss: Vec::new(),
@@ -169,7 +166,7 @@ pub fn extract_contexts(
 pub fn between_group_share(tasks: &[TaskExtraction], contexts: usize, factors: usize) -> Vec<Vec<f64>> {
     (0..contexts)
         .map(|j| {
-            let vectors: Vec<(&[usize], &[f32])> = tasks
+            let vectors: Vec<(&[ValueId], &[f32])> = tasks
                 .iter()
                 .flat_map(|t| t.contexts[j].iter().map(move |v| (t.cell.as_slice(), v.as_slice())))
                 .collect();
@@ -180,7 +177,7 @@ pub fn between_group_share(tasks: &[TaskExtraction], contexts: usize, factors: u
                 vectors.iter().map(|v| (0..dim).map(|d| (v.1[d] as f64 - mean[d]).powi(2)).sum::<f64>()).sum();
             (0..factors)
                 .map(|f| {
-                    let mut groups: std::collections::BTreeMap<usize, (Vec<f64>, f64)> = Default::default();
+                    let mut groups: std::collections::BTreeMap<ValueId, (Vec<f64>, f64)> = Default::default();
                     for (cell, v) in &vectors {
                         let g = groups.entry(cell[f]).or_insert_with(|| (vec![0.0; dim], 0.0));
                         for d in 0..dim {

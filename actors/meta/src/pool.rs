@@ -3,13 +3,14 @@
 //! factor of the previous one but the changed ones, so the pool must hold every
 //! combination of the factor values it has (a full grid), which `TaskPool::new` checks.
 //! Inputs and targets are normalised by the pool's mean and standard deviation (the
-//! paper's "normalised by the training set's mean and std"), and each draw samples
-//! fresh points: `points` for the inner loop and `points` others for the meta-loss.
+//! paper's "normalised by the training set's mean and std"), once, in the store; each
+//! draw samples fresh points: `points` for the inner loop and `points` others for the
+//! meta-loss.
 //!
 //! The samples live in a `TaskStore` (once each); a pool is an index over the store's
 //! tasks at the moment they formed a full grid, so growing it copies no sample.
 
-use super::sampler::{SampledTask, TaskData, TaskSampler};
+use super::sampler::{cell_of, Cell, FactorValue, SampledTask, TaskData, TaskSampler, ValueId};
 use super::store::TaskStore;
 use dmcm_schema::{FactorLabels, Task};
 use rand::Rng;
@@ -30,6 +31,8 @@ pub enum PoolError {
     Incomplete { missing: usize, cells: usize, example: String },
     #[error("normaliser has {found} means for {what}, the pool's points have {expected}")]
     NormDims { what: &'static str, expected: usize, found: usize },
+    #[error("the store's samples are normalised already, by another normaliser")]
+    Renormalize,
 }
 
 /// Per-column mean and standard deviation of inputs and targets.
@@ -39,14 +42,6 @@ pub struct Normalizer {
     pub input_std: Vec<f32>,
     pub target_mean: Vec<f32>,
     pub target_std: Vec<f32>,
-}
-
-fn normalize(values: &mut [f32], mean: &[f32], std: &[f32]) {
-    for row in values.chunks_exact_mut(mean.len()) {
-        for ((v, m), s) in row.iter_mut().zip(mean).zip(std) {
-            *v = (*v - m) / s;
-        }
-    }
 }
 
 impl Normalizer {
@@ -76,10 +71,10 @@ struct PoolTask {
 pub struct TaskPool {
     store: SharedStore,
     names: Vec<String>,
-    /// Per factor, its value ids in sorted order; a task's factor value is the index.
+    /// Per factor, its value ids in sorted order; a `ValueId` is an index into it.
     values: Arc<Vec<Vec<String>>>,
-    /// Factor-value indices -> the tasks (indices into `tasks`) with exactly those values.
-    cells: Arc<BTreeMap<Vec<usize>, Vec<usize>>>,
+    /// Cells -> the tasks (indices into `tasks`) with exactly those values.
+    cells: Arc<BTreeMap<Cell, Vec<usize>>>,
     tasks: Arc<Vec<PoolTask>>,
     dims: (usize, usize),
     points: usize,
@@ -91,7 +86,7 @@ fn read(store: &SharedStore) -> RwLockReadGuard<'_, TaskStore> {
     store.read().unwrap_or_else(PoisonError::into_inner)
 }
 
-type Index = (Vec<Vec<String>>, BTreeMap<Vec<usize>, Vec<usize>>);
+type Index = (Vec<Vec<String>>, BTreeMap<Cell, Vec<usize>>);
 
 /// Factor values (sorted ids) and grid cells of `tasks`; fails unless they form a full
 /// grid with at least two values per factor.
@@ -106,9 +101,13 @@ fn index(names: &[String], tasks: &[PoolTask]) -> Result<Index, PoolError> {
             return Err(PoolError::OneValue { factor: names[f].clone(), value: vals[0].clone() });
         }
     }
-    let mut cells: BTreeMap<Vec<usize>, Vec<usize>> = BTreeMap::new();
+    let mut cells: BTreeMap<Cell, Vec<usize>> = BTreeMap::new();
     for (i, v) in ids.iter().enumerate() {
-        let key = v.iter().zip(&values).map(|(id, vals)| vals.partition_point(|x| x.as_str() < *id)).collect();
+        let key = v
+            .iter()
+            .zip(&values)
+            .map(|(id, vals)| ValueId(vals.partition_point(|x| x.as_str() < *id) as u32))
+            .collect();
         cells.entry(key).or_default().push(i);
     }
     let total: usize = values.iter().map(Vec::len).product();
@@ -117,7 +116,7 @@ fn index(names: &[String], tasks: &[PoolTask]) -> Result<Index, PoolError> {
             c.iter()
                 .zip(names)
                 .zip(&values)
-                .map(|((&v, n), vals)| format!("{n}={}", vals[v]))
+                .map(|((&v, n), vals)| format!("{n}={}", vals[v.0 as usize]))
                 .collect::<Vec<_>>()
                 .join(", ")
         });
@@ -142,29 +141,20 @@ impl TaskPool {
         TaskPool::over(Arc::new(RwLock::new(store)), points, norm)
     }
 
-    /// A pool of every task in `store` (they must form a full grid).
+    /// A pool of every task in `store` (they must form a full grid). The store's samples
+    /// are normalised by `norm` (a resumed model's), or by their own statistics if
+    /// `None`: in place, once, unless they carry that normalisation already.
     pub fn over(store: SharedStore, points: usize, norm: Option<Normalizer>) -> Result<TaskPool, PoolError> {
-        let s = read(&store);
+        let mut s = store.write().unwrap_or_else(PoisonError::into_inner);
         if s.is_empty() {
             return Err(PoolError::Empty);
         }
         let (names, dims) = (s.names().to_vec(), s.dims());
-        let norm = match norm {
-            Some(n) => {
-                for (what, found, expected) in
-                    [("inputs", n.input_mean.len(), dims.0), ("targets", n.target_mean.len(), dims.1)]
-                {
-                    if found != expected {
-                        return Err(PoolError::NormDims { what, expected, found });
-                    }
-                }
-                n
-            }
-            None => s.normalizer(),
-        };
         let tasks: Vec<PoolTask> =
             s.tasks().iter().map(|t| PoolTask { id: t.id.clone(), labels: t.labels.clone(), rows: t.rows }).collect();
         let (values, cells) = index(&names, &tasks)?;
+        let norm = norm.unwrap_or_else(|| s.normalizer());
+        s.normalize(&norm)?;
         drop(s);
         Ok(TaskPool {
             store,
@@ -197,7 +187,7 @@ impl TaskPool {
         TaskPool::over(self.store.clone(), self.points, Some(self.norm.clone()))
     }
 
-    /// Value ids of each factor; a `SampledTask`'s factor value `v` names `values()[f][v]`.
+    /// Value ids of each factor; a `ValueId(v)` of factor `f` names `values()[f][v]`.
     pub fn values(&self) -> &[Vec<String>] {
         &self.values
     }
@@ -217,32 +207,40 @@ impl TaskPool {
         ids
     }
 
-    /// The id of a task with these factor values (the first collected one).
-    pub fn task_id(&self, factors: &[f64]) -> Option<&str> {
-        let key = key(factors);
-        self.cells.get(&key).and_then(|t| t.first()).map(|&i| self.tasks[i].id.as_str())
+    /// The id of a task of this cell (the first collected one).
+    pub fn task_id(&self, cell: &[ValueId]) -> Option<&str> {
+        self.cells.get(cell).and_then(|t| t.first()).map(|&i| self.tasks[i].id.as_str())
     }
 
-    /// The labels of a task with these factor values (the first collected one).
-    pub fn labels(&self, factors: &[f64]) -> Option<&FactorLabels> {
-        self.cells.get(&key(factors)).and_then(|t| t.first()).map(|&i| &self.tasks[i].labels)
+    /// The labels of a task of this cell (the first collected one).
+    pub fn labels(&self, cell: &[ValueId]) -> Option<&FactorLabels> {
+        self.cells.get(cell).and_then(|t| t.first()).map(|&i| &self.tasks[i].labels)
     }
 
-    /// Every combination of factor values, in grid order.
-    pub fn cells(&self) -> Vec<Vec<f64>> {
-        self.cells.keys().map(|c| c.iter().map(|&v| v as f64).collect()).collect()
+    /// Every cell, in grid order.
+    pub fn cells(&self) -> Vec<Cell> {
+        self.cells.keys().cloned().collect()
     }
 
-    /// Adaptation and test points of a task with these factor values, disjoint:
-    /// `points` each. `None` if the pool has no such task.
-    pub fn split(&self, factors: &[f64], rng: &mut ChaCha8Rng) -> Option<(TaskData, TaskData)> {
-        let cell = key(factors);
-        self.cells.contains_key(&cell).then(|| self.draw(&cell, rng))
+    /// Per factor, how many values it has.
+    pub fn sizes(&self) -> Vec<usize> {
+        self.values.iter().map(Vec::len).collect()
+    }
+
+    /// Adaptation and test points of a task of this cell, disjoint: `points` each.
+    /// `None` if the pool has no such task.
+    pub fn split(&self, cell: &[ValueId], rng: &mut ChaCha8Rng) -> Option<(TaskData, TaskData)> {
+        self.cells.contains_key(cell).then(|| self.draw(cell, rng))
+    }
+
+    /// Test points of a task of this cell (as `TaskSampler::test_data`).
+    pub fn test_points(&self, cell: &[ValueId], rng: &mut ChaCha8Rng) -> Option<TaskData> {
+        self.split(cell, rng).map(|(_, test)| test)
     }
 
     /// `2 * points` distinct samples of one task of the cell: (inner-loop, meta-loss),
-    /// gathered from the store and normalised.
-    fn draw(&self, cell: &[usize], rng: &mut ChaCha8Rng) -> (TaskData, TaskData) {
+    /// gathered from the store (normalised there).
+    fn draw(&self, cell: &[ValueId], rng: &mut ChaCha8Rng) -> (TaskData, TaskData) {
         let candidates = &self.cells[cell];
         let i = candidates[rng.random_range(0..candidates.len())];
         let t = &self.tasks[i];
@@ -252,26 +250,22 @@ impl TaskPool {
             let (di, dt) = self.dims;
             let (mut x, mut y) = (Vec::with_capacity(rows.len() * di), Vec::with_capacity(rows.len() * dt));
             store.gather(i, rows, &mut x, &mut y);
-            normalize(&mut x, &self.norm.input_mean, &self.norm.input_std);
-            normalize(&mut y, &self.norm.target_mean, &self.norm.target_std);
             TaskData { x, y, n: rows.len() }
         };
         (take(&rows[..self.points]), take(&rows[self.points..]))
     }
 
-    fn task(&self, cell: Vec<usize>, rng: &mut ChaCha8Rng) -> SampledTask {
+    fn task(&self, cell: Cell, rng: &mut ChaCha8Rng) -> SampledTask {
         let (train, test) = self.draw(&cell, rng);
-        SampledTask { factors: cell.iter().map(|&v| v as f64).collect(), train, test, mislabeled: false }
+        SampledTask { factors: cell.into_iter().map(FactorValue::Id).collect(), train, test, mislabeled: false }
     }
 }
 
-fn key(factors: &[f64]) -> Vec<usize> {
-    factors.iter().map(|&v| v.max(0.0) as usize).collect()
-}
-
-fn grid(values: &[Vec<String>]) -> Vec<Vec<usize>> {
+fn grid(values: &[Vec<String>]) -> Vec<Cell> {
     values.iter().fold(vec![vec![]], |acc, vals| {
-        acc.into_iter().flat_map(|c| (0..vals.len()).map(move |v| [c.clone(), vec![v]].concat())).collect()
+        acc.into_iter()
+            .flat_map(|c| (0..vals.len() as u32).map(move |v| [c.clone(), vec![ValueId(v)]].concat()))
+            .collect()
     })
 }
 
@@ -285,23 +279,26 @@ impl TaskSampler for TaskPool {
     }
 
     fn first(&mut self, rng: &mut ChaCha8Rng) -> SampledTask {
-        let cell = self.values.iter().map(|vals| rng.random_range(0..vals.len())).collect();
+        // Drawn as usize, as before ids were typed: the same seeds give the same chains.
+        let cell = self.values.iter().map(|vals| ValueId(rng.random_range(0..vals.len()) as u32)).collect();
         self.task(cell, rng)
     }
 
     /// Each changed factor takes another of its values, uniformly; the grid is full, so
     /// the combination exists.
     fn next(&mut self, prev: &SampledTask, changed: &[usize], rng: &mut ChaCha8Rng) -> SampledTask {
-        let mut cell = key(&prev.factors);
+        // A task of another sampler (no cell of this pool) starts a fresh chain.
+        let Some(mut cell) = cell_of(&prev.factors).filter(|c| self.cells.contains_key(c)) else {
+            return self.first(rng);
+        };
         for &f in changed {
             let n = self.values[f].len();
-            cell[f] = (cell[f] + rng.random_range(1..n)) % n;
+            cell[f] = ValueId(((cell[f].0 as usize + rng.random_range(1..n)) % n) as u32);
         }
         self.task(cell, rng)
     }
 
-    fn test_data(&mut self, factors: &[f64], rng: &mut ChaCha8Rng) -> Option<TaskData> {
-        let cell = key(factors);
-        self.cells.contains_key(&cell).then(|| self.draw(&cell, rng).1)
+    fn test_data(&mut self, factors: &[FactorValue], rng: &mut ChaCha8Rng) -> Option<TaskData> {
+        self.test_points(&cell_of(factors)?, rng)
     }
 }

@@ -13,7 +13,7 @@ use super::config::Method;
 use super::eval::{summarize, Summary};
 use super::learner::{pack, Learner, MetaError, PackedTasks};
 use super::pool::TaskPool;
-use super::sampler::{TaskData, TaskSampler};
+use super::sampler::{Cell, TaskData, TaskSampler, ValueId};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
@@ -40,36 +40,36 @@ struct Target {
 }
 
 /// A cell equal to `cell` in the factors `keep` and different in every other factor.
-fn other_cell(cell: &[usize], keep: &[usize], sizes: &[usize], rng: &mut ChaCha8Rng) -> Vec<usize> {
-    cell.iter()
-        .enumerate()
-        .map(|(f, &v)| if keep.contains(&f) { v } else { (v + rng.random_range(1..sizes[f])) % sizes[f] })
-        .collect()
+fn other_cell(cell: &[ValueId], keep: &[usize], sizes: &[usize], rng: &mut ChaCha8Rng) -> Cell {
+    (0..cell.len()).map(|f| if keep.contains(&f) { cell[f] } else { other_value(cell[f], sizes[f], rng) }).collect()
+}
+
+/// Another of a factor's `n` values, uniformly.
+fn other_value(v: ValueId, n: usize, rng: &mut ChaCha8Rng) -> ValueId {
+    ValueId(((v.0 as usize + rng.random_range(1..n)) % n) as u32)
 }
 
 fn draw_targets(learner: &Learner, pool: &mut TaskPool, n: usize, seed: u64) -> Vec<Target> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let sizes: Vec<usize> = pool.values().iter().map(Vec::len).collect();
+    let sizes = pool.sizes();
     let groups = learner.cfg.group_factors(&pool.factor_names());
-    let as_f = |c: &[usize]| c.iter().map(|&v| v as f64).collect::<Vec<f64>>();
     (0..n)
         .map(|_| {
-            let cell: Vec<usize> = sizes.iter().map(|&s| rng.random_range(0..s)).collect();
-            let own = as_f(&cell);
-            let (train, test) = match pool.split(&own, &mut rng) {
+            let cell: Cell = sizes.iter().map(|&s| ValueId(rng.random_range(0..s) as u32)).collect();
+            let (train, test) = match pool.split(&cell, &mut rng) {
                 Some((a, b)) => (Some(a), Some(b)),
                 None => (None, None),
             };
             let mut shared = Vec::new();
             let mut random = Vec::new();
             for g in &groups {
-                shared.push(pool.test_data(&as_f(&other_cell(&cell, g, &sizes, &mut rng)), &mut rng));
+                shared.push(pool.test_points(&other_cell(&cell, g, &sizes, &mut rng), &mut rng));
                 // Keep the other factors, change this context's: a context from the wrong value.
                 let mut wrong = cell.clone();
                 for &f in g {
-                    wrong[f] = (cell[f] + rng.random_range(1..sizes[f])) % sizes[f];
+                    wrong[f] = other_value(cell[f], sizes[f], &mut rng);
                 }
-                random.push(pool.test_data(&as_f(&wrong), &mut rng));
+                random.push(pool.test_points(&wrong, &mut rng));
             }
             let some = |d: Option<TaskData>| d.unwrap_or(TaskData { x: vec![], y: vec![], n: 0 });
             Target {

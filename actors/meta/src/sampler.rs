@@ -15,10 +15,36 @@ pub struct TaskData {
     pub n: usize,
 }
 
+/// A collected factor value: its index among the sorted values of its factor in a pool.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub struct ValueId(pub u32);
+
+/// A cell of a grid of collected tasks: one value per factor.
+pub type Cell = Vec<ValueId>;
+
+/// One factor's value in a sampled task.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum FactorValue {
+    /// A continuous value (generative tasks).
+    Real(f64),
+    /// A collected value (a pool's tasks).
+    Id(ValueId),
+}
+
+/// The real values of `factors`; `None` if one is a collected value's id.
+pub fn reals(factors: &[FactorValue]) -> Option<Vec<f64>> {
+    factors.iter().map(|f| if let FactorValue::Real(v) = f { Some(*v) } else { None }).collect()
+}
+
+/// The cell of `factors`; `None` if one is a continuous value.
+pub fn cell_of(factors: &[FactorValue]) -> Option<Cell> {
+    factors.iter().map(|f| if let FactorValue::Id(v) = f { Some(*v) } else { None }).collect()
+}
+
 #[derive(Clone, Debug, PartialEq)]
 pub struct SampledTask {
-    /// Value of each factor (an id for a categorical factor).
-    pub factors: Vec<f64>,
+    /// Value of each factor.
+    pub factors: Vec<FactorValue>,
     pub train: TaskData,
     pub test: TaskData,
     /// Whether the sampler gave this task a wrong label on purpose (mislabeling runs).
@@ -34,7 +60,7 @@ pub trait TaskSampler: Send {
     fn next(&mut self, prev: &SampledTask, changed: &[usize], rng: &mut ChaCha8Rng) -> SampledTask;
     /// Test points of the task with exactly these factor values; `None` if the source
     /// has no such task.
-    fn test_data(&mut self, factors: &[f64], rng: &mut ChaCha8Rng) -> Option<TaskData>;
+    fn test_data(&mut self, factors: &[FactorValue], rng: &mut ChaCha8Rng) -> Option<TaskData>;
 }
 
 /// The sine families of the paper.
@@ -222,7 +248,7 @@ impl SineSampler {
         let fam = self.cfg.family;
         let train = fam.random_points(&factors, self.cfg.shots, rng);
         let test = fam.random_points(&factors, self.cfg.shots, rng);
-        SampledTask { factors, train, test, mislabeled: false }
+        SampledTask { factors: factors.into_iter().map(FactorValue::Real).collect(), train, test, mislabeled: false }
     }
 
     fn all_factors(&self) -> Vec<usize> {
@@ -246,7 +272,8 @@ impl TaskSampler for SineSampler {
         let mut task = self.task(factors, rng);
         if self.cfg.mislabel > 0.0 && rng.random_bool(self.cfg.mislabel.min(1.0)) {
             let other = rng.random_range(0..all.len());
-            if let Some(f) = self.redraw(&task.factors, &[other], rng) {
+            let own = reals(&task.factors).unwrap_or_default();
+            if let Some(f) = self.redraw(&own, &[other], rng) {
                 task.test = self.cfg.family.random_points(&f, self.cfg.shots, rng);
                 task.mislabeled = true;
             }
@@ -263,7 +290,8 @@ impl TaskSampler for SineSampler {
             changed = vec![others[rng.random_range(0..others.len())]];
             mislabeled = true;
         }
-        match self.redraw(&prev.factors, &changed, rng) {
+        // A task of another sampler (no real values) starts a fresh chain.
+        match reals(&prev.factors).and_then(|prev| self.redraw(&prev, &changed, rng)) {
             Some(f) => SampledTask { mislabeled, ..self.task(f, rng) },
             None => {
                 self.restarts += 1;
@@ -272,7 +300,7 @@ impl TaskSampler for SineSampler {
         }
     }
 
-    fn test_data(&mut self, factors: &[f64], rng: &mut ChaCha8Rng) -> Option<TaskData> {
-        Some(self.cfg.family.random_points(factors, self.cfg.shots, rng))
+    fn test_data(&mut self, factors: &[FactorValue], rng: &mut ChaCha8Rng) -> Option<TaskData> {
+        Some(self.cfg.family.random_points(&reals(factors)?, self.cfg.shots, rng))
     }
 }

@@ -44,6 +44,18 @@ impl Columns {
         }
     }
 
+    /// Maps every value of rows `from..` to `(v - mean) / std`, per column.
+    fn normalize_from(&mut self, from: usize, mean: &[f32], std: &[f32]) {
+        for (c, chunk) in self.chunks.iter_mut().enumerate().skip(from / CHUNK_ROWS) {
+            let skip = from.saturating_sub(c * CHUNK_ROWS) * self.dim;
+            for row in chunk[skip..].chunks_exact_mut(self.dim) {
+                for ((v, m), s) in row.iter_mut().zip(mean).zip(std) {
+                    *v = (*v - m) / s;
+                }
+            }
+        }
+    }
+
     fn row(&self, r: usize) -> &[f32] {
         let at = (r % CHUNK_ROWS) * self.dim;
         &self.chunks[r / CHUNK_ROWS][at..at + self.dim]
@@ -83,6 +95,9 @@ pub struct TaskStore {
     ids: HashSet<String>,
     factors: Vec<FactorValues>,
     cells: HashSet<Vec<u32>>,
+    /// The normalisation the stored samples carry (applied once: in place to what was
+    /// stored, on arrival to what comes later); `None` while they are raw.
+    norm: Option<Normalizer>,
 }
 
 impl TaskStore {
@@ -98,6 +113,7 @@ impl TaskStore {
             ids: HashSet::new(),
             factors: Vec::new(),
             cells: HashSet::new(),
+            norm: None,
         }
     }
 
@@ -158,6 +174,10 @@ impl TaskStore {
         let first_row = self.inputs.rows;
         self.inputs.push_le(x.bytes());
         self.targets.push_le(y.bytes());
+        if let Some(n) = &self.norm {
+            self.inputs.normalize_from(first_row, &n.input_mean, &n.input_std);
+            self.targets.normalize_from(first_row, &n.target_mean, &n.target_std);
+        }
         self.cells.insert(values.clone());
         self.ids.insert(id.to_string());
         self.tasks.push(StoredTask { id: id.to_string(), labels: labels.clone(), values, first_row, rows: x.rows() });
@@ -212,9 +232,39 @@ impl TaskStore {
         self.inputs.allocated_bytes() + self.targets.allocated_bytes() + labels
     }
 
+    /// The normalisation the stored samples carry, if any.
+    pub fn normalized_by(&self) -> Option<&Normalizer> {
+        self.norm.as_ref()
+    }
+
+    /// Normalises every stored sample by `norm`, in place, and every later one as it
+    /// arrives. A store carries one normalisation: asking for another fails.
+    pub fn normalize(&mut self, norm: &Normalizer) -> Result<(), PoolError> {
+        match &self.norm {
+            Some(n) if n == norm => return Ok(()),
+            Some(_) => return Err(PoolError::Renormalize),
+            None => {}
+        }
+        for (what, found, expected) in
+            [("inputs", norm.input_mean.len(), self.dims.0), ("targets", norm.target_mean.len(), self.dims.1)]
+        {
+            if found != expected {
+                return Err(PoolError::NormDims { what, expected, found });
+            }
+        }
+        self.inputs.normalize_from(0, &norm.input_mean, &norm.input_std);
+        self.targets.normalize_from(0, &norm.target_mean, &norm.target_std);
+        self.norm = Some(norm.clone());
+        Ok(())
+    }
+
     /// Per-column (mean, std) of every stored input and target (one pass over the rows:
-    /// a pool asks once, when it sets its normaliser).
+    /// a pool asks once, when it sets its normaliser). The stored samples' normalisation
+    /// if they carry one.
     pub fn normalizer(&self) -> Normalizer {
+        if let Some(n) = &self.norm {
+            return n.clone();
+        }
         let n = self.samples().max(1) as f64;
         let stats = |cols: &Columns| {
             let (mut sum, mut sq) = (vec![0f64; cols.dim], vec![0f64; cols.dim]);
@@ -235,7 +285,8 @@ impl TaskStore {
         Normalizer { input_mean, input_std, target_mean, target_std }
     }
 
-    /// Appends the inputs and targets of rows `rows` of task `task` to `x` and `y`.
+    /// Appends the inputs and targets of rows `rows` of task `task` to `x` and `y` (as
+    /// stored: normalised once the store is).
     pub fn gather(&self, task: usize, rows: &[usize], x: &mut Vec<f32>, y: &mut Vec<f32>) {
         let t = &self.tasks[task];
         for &r in rows {
@@ -303,6 +354,43 @@ mod tests {
         let e = store.add_task(&odd).unwrap_err().to_string();
         assert!(e.contains("targets [40, 1]"), "{e}");
         assert_eq!((store.len(), store.samples()), (1, 40));
+    }
+
+    #[test]
+    fn normalising_applies_once_to_stored_and_to_later_rows() {
+        let mut store = TaskStore::new(1);
+        store.add_task(&task("a", "t0", "r0", 3, 0.0)).unwrap();
+        let norm = Normalizer {
+            input_mean: vec![1.0, 2.0, 3.0],
+            input_std: vec![2.0, 2.0, 2.0],
+            target_mean: vec![0.0, -1.0],
+            target_std: vec![1.0, 4.0],
+        };
+        store.normalize(&norm).unwrap();
+        store.normalize(&norm).unwrap();
+        store.add_task(&task("b", "t1", "r0", CHUNK_ROWS, 5.0)).unwrap();
+        for (i, t) in [task("a", "t0", "r0", 3, 0.0), task("b", "t1", "r0", CHUNK_ROWS, 5.0)].iter().enumerate() {
+            let rows: Vec<usize> = (0..t.inputs.shape()[0] as usize).collect();
+            let (mut x, mut y) = (vec![], vec![]);
+            store.gather(i, &rows, &mut x, &mut y);
+            let want_x: Vec<f32> =
+                t.inputs.to_vec().iter().enumerate().map(|(j, v)| (v - [1.0, 2.0, 3.0][j % 3]) / 2.0).collect();
+            let want_y: Vec<f32> = t
+                .targets
+                .to_vec()
+                .iter()
+                .enumerate()
+                .map(|(j, v)| (v - [0.0, -1.0][j % 2]) / [1.0, 4.0][j % 2])
+                .collect();
+            assert_eq!((x, y), (want_x, want_y), "task {}", t.task_id);
+        }
+        assert_eq!(store.normalizer(), norm, "a normalised store reports its normalisation, not its new stats");
+        let other = Normalizer { input_mean: vec![0.0; 3], ..norm.clone() };
+        assert!(matches!(store.normalize(&other), Err(PoolError::Renormalize)));
+        let mut raw = TaskStore::new(1);
+        raw.add_task(&task("a", "t0", "r0", 3, 0.0)).unwrap();
+        let short = Normalizer { target_mean: vec![0.0], ..norm };
+        assert!(matches!(raw.normalize(&short), Err(PoolError::NormDims { what: "targets", expected: 2, found: 1 })));
     }
 
     #[test]

@@ -66,6 +66,15 @@ pub struct IterationStats {
     pub action_std: f64,
 }
 
+/// What a saved policy's checkpoint carries besides its weights: the settings that
+/// built it and the width of the observation it reads.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PolicySettings {
+    pub ppo: PpoConfig,
+    pub env: crate::go1_env::Go1EnvConfig,
+    pub obs_dim: usize,
+}
+
 fn mlp(p: nn::Path, input: i64, hidden: &[i64], output: i64) -> nn::Sequential {
     let mut seq = nn::seq();
     let mut d = input;

@@ -9,7 +9,7 @@ pub mod contexts;
 pub mod env;
 pub mod go1_env;
 
-pub use algo::{IterationStats, Ppo, PpoConfig};
+pub use algo::{IterationStats, PolicySettings, Ppo, PpoConfig};
 pub use contexts::ContextBank;
 pub use env::{StepOut, VecEnv};
 pub use go1_env::{Go1Env, Go1EnvConfig};

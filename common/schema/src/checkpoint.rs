@@ -2,6 +2,7 @@
 //! optimiser state) as safetensors bytes, with the settings that built it.
 
 use super::Message;
+use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -11,8 +12,10 @@ pub struct ModelCheckpoint {
     pub model: String,
     /// Training steps taken when this was written.
     pub step: u64,
-    /// The trainer's settings and bookkeeping, JSON.
-    pub config_json: String,
+    /// The trainer's settings and bookkeeping: its own serde type, as msgpack (see
+    /// `with_settings` / `settings`).
+    #[serde(with = "serde_bytes")]
+    pub settings: Vec<u8>,
     /// Named tensors in the safetensors format.
     #[serde(with = "serde_bytes")]
     pub safetensors: Vec<u8>,
@@ -20,10 +23,10 @@ pub struct ModelCheckpoint {
 
 impl Message for ModelCheckpoint {
     const SCHEMA: &'static str = "dmcm.ModelCheckpoint";
-    const VERSION: u16 = 1;
+    const VERSION: u16 = 2;
 
     fn size_hint(&self) -> usize {
-        self.safetensors.len() + self.config_json.len() + 256
+        self.safetensors.len() + self.settings.len() + 256
     }
 }
 
@@ -40,6 +43,21 @@ pub enum CheckpointFileError {
 }
 
 impl ModelCheckpoint {
+    /// A checkpoint whose settings are the trainer's typed `settings`.
+    pub fn with_settings<T: Serialize>(
+        model: String,
+        step: u64,
+        settings: &T,
+        safetensors: Vec<u8>,
+    ) -> Result<ModelCheckpoint, rmp_serde::encode::Error> {
+        Ok(ModelCheckpoint { model, step, settings: rmp_serde::to_vec_named(settings)?, safetensors })
+    }
+
+    /// The trainer's settings, decoded as the type that wrote them.
+    pub fn settings<T: DeserializeOwned>(&self) -> Result<T, rmp_serde::decode::Error> {
+        rmp_serde::from_slice(&self.settings)
+    }
+
     /// Reads a checkpoint file (msgpack, as `write` makes it).
     pub fn read(path: &Path) -> Result<ModelCheckpoint, CheckpointFileError> {
         let bytes = std::fs::read(path).map_err(|source| CheckpointFileError::Read { path: path.into(), source })?;
@@ -66,14 +84,13 @@ mod tests {
     fn a_written_checkpoint_reads_back_and_a_truncated_one_is_refused() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("sub/m.ckpt");
-        let ck = ModelCheckpoint {
-            model: "meta/DMCM".into(),
-            step: 7,
-            config_json: "{}".into(),
-            safetensors: vec![1, 2, 3],
-        };
+        let settings: (String, Vec<f32>) = ("DMCM".into(), vec![0.5, 2.0]);
+        let ck = ModelCheckpoint::with_settings("meta/DMCM".into(), 7, &settings, vec![1, 2, 3]).unwrap();
         ck.write(&path).unwrap();
-        assert_eq!(ModelCheckpoint::read(&path).unwrap(), ck);
+        let back = ModelCheckpoint::read(&path).unwrap();
+        assert_eq!(back, ck);
+        assert_eq!(back.settings::<(String, Vec<f32>)>().unwrap(), settings);
+        assert!(back.settings::<Vec<String>>().is_err(), "settings of another type are refused");
         let bytes = std::fs::read(&path).unwrap();
         std::fs::write(&path, &bytes[..bytes.len() - 2]).unwrap();
         let e = ModelCheckpoint::read(&path).unwrap_err().to_string();

@@ -24,8 +24,9 @@ impl Message for Control {
 pub struct ActorResult {
     pub actor: String,
     pub kind: String,
-    /// The actor's own summary, as JSON text (actors differ in what they report).
-    pub summary_json: String,
+    /// The actor's own summary (actors differ in what they report); it travels as
+    /// msgpack maps and numbers, like every other field.
+    pub summary: serde_json::Value,
     pub received: u64,
     pub rejected: u64,
     pub gaps: u64,
@@ -52,5 +53,5 @@ pub struct SnapshotStats {
 
 impl Message for ActorResult {
     const SCHEMA: &'static str = "dmcm.ActorResult";
-    const VERSION: u16 = 1;
+    const VERSION: u16 = 2;
 }

@@ -92,6 +92,12 @@ pub trait Actor: Send + Sized + 'static {
         Vec::new()
     }
 
+    /// Actors this config names as the senders of some of its inputs (e.g. the learner's
+    /// `eval_from`); the topology parser checks each is wired into it. Default: none.
+    fn named_senders(_cfg: &Self::Config) -> Vec<String> {
+        Vec::new()
+    }
+
     /// Builds a fresh actor from its config.
     fn new(cfg: &Self::Config, ctx: &Ctx) -> Result<Self, ActorError>;
 

@@ -251,7 +251,7 @@ pub async fn run_supervised<A: Actor>(
     let result = ActorResult {
         actor: wiring.id.clone(),
         kind: A::KIND.to_string(),
-        summary_json: summary.to_string(),
+        summary,
         received: carried.received,
         rejected: carried.rejected,
         gaps,

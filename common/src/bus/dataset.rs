@@ -33,9 +33,10 @@ fn task_of(path: &Path, index: usize, msg: &mcap::Message<'_>) -> Result<Option<
 }
 
 /// Hands every task of the file, in recorded order, with its topic to `take`, until it
-/// returns false.
+/// returns false. The file is mapped, not read: a recording larger than memory streams
+/// through the page cache.
 fn each_task(path: &Path, mut take: impl FnMut(&str, Task) -> bool) -> Result<(), DatasetError> {
-    let bytes = std::fs::read(path).map_err(|source| McapError::Io { path: path.to_path_buf(), source })?;
+    let bytes = super::record::map_recording(path)?;
     let merr = |source| McapError::Mcap { path: path.to_path_buf(), source };
     for (index, msg) in mcap::MessageStream::new(&bytes).map_err(merr)?.enumerate() {
         let msg = msg.map_err(merr)?;

@@ -54,6 +54,17 @@ pub struct RecorderStats {
     pub channels: usize,
 }
 
+/// A recording mapped into memory, for reading: larger than memory streams through the
+/// page cache instead of being read whole.
+pub(crate) fn map_recording(path: &Path) -> Result<memmap2::Mmap, McapError> {
+    let io = |source| McapError::Io { path: path.to_path_buf(), source };
+    let file = File::open(path).map_err(io)?;
+    // SAFETY: a recording is written once and then only read; a file truncated by
+    // another process while mapped would fault the reader (a recording is not
+    // rewritten in place by dmcm).
+    unsafe { memmap2::Mmap::map(&file) }.map_err(io)
+}
+
 /// Owns the MCAP writer thread.
 pub struct Recorder {
     path: PathBuf,
@@ -205,7 +216,7 @@ pub struct ChannelStats {
 
 /// Reads every message of a file and sums it up per channel, in topic order.
 pub fn inspect(path: &Path) -> Result<Vec<ChannelStats>, McapError> {
-    let bytes = std::fs::read(path).map_err(|source| McapError::Io { path: path.to_path_buf(), source })?;
+    let bytes = map_recording(path)?;
     let merr = |source| McapError::Mcap { path: path.to_path_buf(), source };
     let mut by_topic: BTreeMap<String, ChannelStats> = BTreeMap::new();
     for msg in mcap::MessageStream::new(&bytes).map_err(merr)? {

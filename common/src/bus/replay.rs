@@ -23,7 +23,7 @@ pub struct ReplayStats {
 
 /// Publishes every message of `path` on its recorded key.
 pub async fn replay(path: &Path, bus: &dyn Bus, pace: Pace) -> Result<ReplayStats, McapError> {
-    let bytes = std::fs::read(path).map_err(|source| McapError::Io { path: path.to_path_buf(), source })?;
+    let bytes = super::record::map_recording(path)?;
     let merr = |source| McapError::Mcap { path: path.to_path_buf(), source };
     let mut publishers: HashMap<String, Publisher> = HashMap::new();
     let mut stats = ReplayStats::default();

@@ -102,6 +102,15 @@ mod tests {
 
     /// Every subcommand, nested ones too, prints its help.
     #[test]
+    fn run_help_lists_every_actor_kind() {
+        let Err(e) = Cli::try_parse_from(["dmcm", "run", "--help"]) else { panic!("--help parsed as a command") };
+        let help = e.render().to_string();
+        for name in dmcm::registry::ActorKind::NAMES {
+            assert!(help.contains(&format!("  {name} ")), "`{name}` missing from: {help}");
+        }
+    }
+
+    #[test]
     fn every_subcommand_has_help() {
         fn paths(cmd: &clap::Command, prefix: Vec<String>, out: &mut Vec<Vec<String>>) {
             for sub in cmd.get_subcommands() {

@@ -11,6 +11,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 #[derive(Args)]
+#[command(after_help = dmcm::registry::kinds_help())]
 pub struct RunArgs {
     topology: PathBuf,
     /// Record every published message to this MCAP file.
@@ -21,6 +22,7 @@ pub struct RunArgs {
 }
 
 #[derive(Args)]
+#[command(after_help = dmcm::registry::kinds_help())]
 pub struct ActorArgs {
     name: String,
     #[arg(long)]

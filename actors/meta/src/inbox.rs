@@ -3,8 +3,10 @@
 //! grid of factor values (a chain needs every combination); when they do and new tasks
 //! have come since, the training pool becomes an index over all of them.
 
-use crate::meta::{Normalizer, PoolError, SharedStore, TaskPool, TaskStore};
-use dmcm_common::schema::TaskView;
+use crate::source::{InputsSourceConfig, Start};
+use crate::{Learner, MetaError, Normalizer, PoolError, SharedStore, TaskPool, TaskStore};
+use dmcm_schema::{ModelCheckpoint, TaskView};
+use serde::Serialize;
 use std::sync::{Arc, PoisonError, RwLock};
 
 pub struct Inbox {
@@ -23,6 +25,27 @@ pub struct Inbox {
     pub ended: bool,
     /// Arrivals whose id the store held already.
     pub repeated: u64,
+    /// Arrivals that could never join the pool.
+    pub refused: u64,
+}
+
+/// What arrived and what the pool holds.
+#[derive(Clone, Debug, Serialize)]
+pub struct InboxReport {
+    pub pool_tasks: usize,
+    /// FNV-1a over the pool's sorted task ids: equal digests, equal task sets.
+    pub pool_ids_digest: u64,
+    pub pending_tasks: usize,
+    pub repeated_tasks: u64,
+    pub refused_tasks: u64,
+    pub store_samples: usize,
+    pub store_bytes: usize,
+}
+
+fn digest(ids: &[&str]) -> u64 {
+    ids.iter()
+        .flat_map(|id| id.bytes().chain([0]))
+        .fold(0xcbf2_9ce4_8422_2325, |h, b| (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3))
 }
 
 impl Inbox {
@@ -39,6 +62,26 @@ impl Inbox {
             waiting_for: None,
             ended: false,
             repeated: 0,
+            refused: 0,
+        }
+    }
+
+    /// An empty inbox for `src`; a resumed model's normaliser is kept for the first pool.
+    pub fn for_source(src: &InputsSourceConfig, resume: Option<&ModelCheckpoint>) -> Result<Inbox, MetaError> {
+        let norm = resume.map(Learner::from_checkpoint).transpose()?.and_then(|(l, _)| l.normalizer);
+        Ok(Inbox::new(src.points, src.min_tasks, src.start == Start::InputsEnded, norm))
+    }
+
+    pub fn report(&self) -> InboxReport {
+        let store = self.store.read().unwrap_or_else(PoisonError::into_inner);
+        InboxReport {
+            pool_tasks: self.pool.as_ref().map_or(0, TaskPool::len),
+            pool_ids_digest: self.pool.as_ref().map_or(0, |p| digest(&p.task_ids())),
+            pending_tasks: store.len() - self.pool.as_ref().map_or(0, TaskPool::len),
+            repeated_tasks: self.repeated,
+            refused_tasks: self.refused,
+            store_samples: store.samples(),
+            store_bytes: store.bytes(),
         }
     }
 
@@ -47,8 +90,13 @@ impl Inbox {
     pub fn offer(&mut self, task: &TaskView<'_>, for_eval: bool) -> Result<(), PoolError> {
         let store = if for_eval { &self.eval } else { &self.store };
         let mut store = store.write().unwrap_or_else(PoisonError::into_inner);
-        if !store.add_view(task)? {
-            self.repeated += 1;
+        match store.add_view(task) {
+            Ok(true) => {}
+            Ok(false) => self.repeated += 1,
+            Err(e) => {
+                self.refused += 1;
+                return Err(e);
+            }
         }
         Ok(())
     }

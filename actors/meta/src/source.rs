@@ -2,8 +2,7 @@
 //! arriving on the actor's inputs (collectors live, or a `dataset_source` playing a
 //! recording: one road for both).
 
-use crate::meta::{Region, SineConfig, SineFamily, SineSampler, TaskSampler};
-use dmcm_common::actor::ActorError;
+use crate::{MetaError, Region, SineConfig, SineFamily, SineSampler, TaskSampler};
 use rand::SeedableRng;
 use serde::Deserialize;
 
@@ -89,14 +88,11 @@ impl RegionConfig {
     }
 }
 
-pub(super) fn sine_sampler(src: &SineSourceConfig) -> Result<Box<dyn TaskSampler>, ActorError> {
+pub fn sine_sampler(src: &SineSourceConfig) -> Result<Box<dyn TaskSampler>, MetaError> {
     let factors = src.family.names().len();
     if let Some(RegionConfig::ExcludeCells { .. }) = &src.region {
         if factors != 2 {
-            return Err(ActorError::Config(format!(
-                "exclude_cells splits two factors; {:?} has {factors}",
-                src.family
-            )));
+            return Err(MetaError::Config(format!("exclude_cells splits two factors; {:?} has {factors}", src.family)));
         }
     }
     let region = src.region.as_ref().map(|r| r.region(factors));
