@@ -3,9 +3,9 @@
 //! to end (collect a small grid, record it, meta-train on the recording, resume).
 
 use dmcm::{run_in_process, Topology};
-use dmcm_actors::meta::extract::{between_group_share, extract_contexts, TaskExtraction};
+use dmcm_actors::meta::extract::{between_group_share, extract_contexts, Extraction, Rounds, TaskExtraction};
 use dmcm_actors::meta::sampler::cell_of;
-use dmcm_actors::meta::{evaluate_pool, Learner, MetaConfig, PoolError, TaskPool, TaskSampler, ValueId};
+use dmcm_actors::meta::{evaluate_pool, Learner, MetaConfig, PoolError, TaskPool, TaskSampler, TaskStore, ValueId};
 use dmcm_common::actor::FaultPlan;
 use dmcm_common::bus::{read_tasks, InProcessBus, Recorded, Recorder, SharedBus};
 use dmcm_common::bus::{Bus, Qos};
@@ -169,12 +169,35 @@ fn dmcm_on_a_pool_learns_contexts_that_recombine_across_tasks() {
     assert!(recombined < 0.5 * random, "recombined {recombined}, random contexts {random}");
     // Extracted contexts are disentangled: the terrain context varies with the terrain
     // and hardly with the robot, the robot context the other way round.
-    let tasks = extract_contexts(&learner, &eval_pool, 3, 4, 2).unwrap();
-    assert_eq!(tasks.len(), 9);
-    assert!(tasks.iter().all(|t| t.contexts.len() == 2 && t.contexts[0].len() == 3 && t.loss.len() == 3));
+    // Own samples with contexts that continue from round to round do not separate: the
+    // first context adapted takes up both factors.
+    let at = |reset| Rounds { rounds: 3, reset, chain: 4 };
+    let tasks = extract_contexts(&learner, &eval_pool, 3, Extraction::OwnSamples, at(false), 2).unwrap();
     let share = between_group_share(&tasks, 2, 2);
-    assert!(share[0][0] > 0.8 && share[0][1] < 0.2, "terrain context shares {:?}", share[0]);
-    assert!(share[1][1] > 0.8 && share[1][0] < 0.2, "robot context shares {:?}", share[1]);
+    assert!(share[0][0] < 0.8 && share[0][1] > 0.2, "continued rounds: terrain context shares {:?}", share[0]);
+    // Both ways: along chains of other tasks, and on each task's own points alone.
+    for how in [Extraction::Chain, Extraction::OwnSamples] {
+        let tasks = extract_contexts(&learner, &eval_pool, 3, how, at(true), 2).unwrap();
+        assert_eq!(tasks.len(), 9);
+        assert!(tasks.iter().all(|t| t.contexts.len() == 2 && t.contexts[0].len() == 3 && t.loss.len() == 3));
+        let share = between_group_share(&tasks, 2, 2);
+        assert!(share[0][0] > 0.8 && share[0][1] < 0.2, "{how:?}: terrain context shares {:?}", share[0]);
+        assert!(share[1][1] > 0.8 && share[1][0] < 0.2, "{how:?}: robot context shares {:?}", share[1]);
+    }
+    // Own samples need no other task: a pool of only some cells still extracts (a chain
+    // cannot, and says so).
+    let mut some = grid(3, 3, 4);
+    some.retain(|t| !t.task_id.ends_with("/r2") || t.task_id.contains("/t0/"));
+    let store = Arc::new(std::sync::RwLock::new(TaskStore::new(20)));
+    for t in &some {
+        store.write().unwrap().add_task(t).unwrap();
+    }
+    let partial = TaskPool::over_tasks(store, 20, Some(eval_pool.norm.clone())).unwrap();
+    assert!(!partial.is_full_grid());
+    let tasks = extract_contexts(&learner, &partial, 3, Extraction::OwnSamples, at(true), 2).unwrap();
+    assert_eq!(tasks.len(), 7);
+    let e = extract_contexts(&learner, &partial, 3, Extraction::Chain, at(true), 2).unwrap_err().to_string();
+    assert!(e.contains("chain extraction needs a full grid"), "{e}");
 }
 
 #[test]
@@ -199,7 +222,8 @@ fn extracting_contexts_from_a_maml_model_is_refused_by_name() {
     let pool = TaskPool::new(grid(2, 2, 1), 10, None).unwrap();
     let cfg: MetaConfig = toml::from_str("method = \"maml\"\ninner_lr = 0.01\nhidden = [8]").unwrap();
     let learner = Learner::new(cfg, &pool.factor_names(), pool.dims(), 1).unwrap();
-    let e = extract_contexts(&learner, &pool, 2, 4, 0).err().unwrap();
+    let at = Rounds { rounds: 3, reset: true, chain: 4 };
+    let e = extract_contexts(&learner, &pool, 2, Extraction::OwnSamples, at, 0).err().unwrap();
     assert!(e.to_string().contains("MAML adapts weights, not contexts"), "{e}");
 }
 

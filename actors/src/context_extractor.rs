@@ -1,7 +1,8 @@
 //! The context-extractor actor: adapts a trained model's disentangled contexts (terrain,
 //! robot) on every task that arrives on its task input (a `dataset_source` playing a
-//! collected dataset, or collectors), `sets` times each from fresh points (for
-//! DMCM along a chain of tasks that ends at it, as in training; see `meta::extract`),
+//! collected dataset, or collectors), `sets` times each from fresh points: on the task's
+//! own points (default), or for DMCM along a chain of tasks that ends at it, as in
+//! training (see `meta::extract`); with `compare` the other way is measured too,
 //! and publishes them per task on its `contexts` stream (what a context-conditioned
 //! policy draws from). The model is a checkpoint file, or the newest checkpoint that
 //! arrives on its input (wire it to a meta-learner's `checkpoint` stream). It extracts
@@ -9,7 +10,7 @@
 //! contexts are: per context, the share of its variance between tasks grouped by each
 //! factor's value.
 
-use crate::meta::extract::{between_group_share, extract_contexts, TaskExtraction};
+use crate::meta::extract::{between_group_share, extract_contexts, Extraction, Rounds, TaskExtraction};
 use crate::meta::{Learner, SharedStore, TaskPool, TaskSampler, TaskStore};
 use crate::meta_learner::read_checkpoint;
 use dmcm_common::actor::{
@@ -19,6 +20,7 @@ use dmcm_common::bus::Qos;
 use dmcm_common::schema::{ContextVectors, F32Array, ModelCheckpoint, Task, TaskContexts, TaskView};
 use dmcm_common::topics::Plane;
 use serde::Deserialize;
+use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, PoisonError, RwLock};
@@ -36,9 +38,25 @@ pub struct ContextExtractorConfig {
     /// The model; without it, the newest checkpoint that arrives on the input.
     #[serde(default)]
     pub checkpoint: Option<PathBuf>,
-    /// DMCM: tasks of the chain that leads to each task (default: the model's warm-up B).
+    /// How contexts are adapted: `own_samples` (the paper's: on the task's points alone;
+    /// needs no other task) or `chain`.
+    #[serde(default)]
+    pub extraction: Extraction,
+    /// Own samples: sequential rounds over the contexts (the paper's S_adapt: 10).
+    #[serde(default = "default_rounds")]
+    pub rounds: usize,
+    /// Own samples: each context restarts from zero at its turn, the others carried (off:
+    /// contexts continue from round to round, and the first one takes up both factors).
+    #[serde(default = "default_reset")]
+    pub reset_each_round: bool,
+    /// DMCM chains: tasks of the chain that leads to each task (default: the model's
+    /// warm-up B).
     #[serde(default)]
     pub chain: Option<usize>,
+    /// Also extract the other way (if the tasks allow: a chain needs a full grid) and
+    /// report its shares and loss beside, under `compared`.
+    #[serde(default = "default_compare")]
+    pub compare: bool,
     #[serde(default)]
     pub seed: u64,
     /// Also write every context as a CSV row here.
@@ -49,9 +67,18 @@ pub struct ContextExtractorConfig {
 fn default_sets() -> usize {
     3
 }
+fn default_compare() -> bool {
+    true
+}
+fn default_rounds() -> usize {
+    crate::meta::extract::OWN_SAMPLE_ROUNDS
+}
+fn default_reset() -> bool {
+    true
+}
 
 /// What one extraction produced.
-struct Extraction {
+struct Extracted {
     messages: Vec<TaskContexts>,
     summary: serde_json::Value,
 }
@@ -71,9 +98,9 @@ fn config_err(e: impl std::fmt::Display) -> ActorError {
 }
 
 /// Adapts every arrived task with the checkpoint's model (blocking).
-fn extract(cfg: &ContextExtractorConfig, ck: &ModelCheckpoint, store: SharedStore) -> Result<Extraction, ActorError> {
+fn extract(cfg: &ContextExtractorConfig, ck: &ModelCheckpoint, store: SharedStore) -> Result<Extracted, ActorError> {
     let (learner, trained_on) = Learner::from_checkpoint(ck).map_err(config_err)?;
-    let pool = TaskPool::over(store, cfg.points, learner.normalizer.clone())
+    let pool = TaskPool::over_tasks(store, cfg.points, learner.normalizer.clone())
         .map_err(|e| ActorError::Config(format!("the arrived tasks: {e}")))?;
     let names = pool.factor_names();
     learner
@@ -81,10 +108,32 @@ fn extract(cfg: &ContextExtractorConfig, ck: &ModelCheckpoint, store: SharedStor
         .map_err(|e| ActorError::Config(format!("the arrived tasks: {e}")))?;
     // As in training: a task's context follows a warm-up's worth of chain.
     let chain = cfg.chain.unwrap_or(learner.cfg.warmup.max(learner.cfg.contexts.len()));
-    let tasks = extract_contexts(&learner, &pool, cfg.sets, chain, cfg.seed).map_err(config_err)?;
+    let at = Rounds { rounds: cfg.rounds.max(1), reset: cfg.reset_each_round, chain };
+    let tasks = extract_contexts(&learner, &pool, cfg.sets, cfg.extraction, at, cfg.seed).map_err(config_err)?;
     let groups = &learner.cfg.contexts;
     let factor_sets = learner.cfg.group_factors(&names);
-    let share = between_group_share(&tasks, groups.len(), names.len());
+    let shares = |tasks: &[TaskExtraction]| {
+        let share = between_group_share(tasks, groups.len(), names.len());
+        let losses: Vec<f64> = tasks.iter().flat_map(|t| t.loss.iter().copied()).collect();
+        let by_name: BTreeMap<&str, BTreeMap<&str, f64>> = groups
+            .iter()
+            .zip(&share)
+            .map(|(g, row)| (g.name.as_str(), names.iter().map(String::as_str).zip(row.iter().copied()).collect()))
+            .collect();
+        serde_json::json!({
+            "mean_loss": losses.iter().sum::<f64>() / losses.len().max(1) as f64,
+            "between_group_share": by_name,
+        })
+    };
+    let other = match cfg.extraction {
+        Extraction::OwnSamples => Extraction::Chain,
+        Extraction::Chain => Extraction::OwnSamples,
+    };
+    let compared = (cfg.compare && (other == Extraction::OwnSamples || pool.is_full_grid()))
+        .then(|| extract_contexts(&learner, &pool, cfg.sets, other, at, cfg.seed))
+        .transpose()
+        .map_err(config_err)?
+        .map(|t| serde_json::json!({ other.name(): shares(&t) }));
     if let Some(path) = &cfg.csv {
         write_csv(path, &tasks, &pool, &learner).map_err(|e| ActorError::Failed(format!("{}: {e}", path.display())))?;
     }
@@ -115,30 +164,18 @@ fn extract(cfg: &ContextExtractorConfig, ck: &ModelCheckpoint, store: SharedStor
             })
         })
         .collect::<Result<Vec<_>, ActorError>>()?;
-    let losses: Vec<f64> = tasks.iter().flat_map(|t| t.loss.iter().copied()).collect();
-    let share_json: serde_json::Map<String, serde_json::Value> = groups
-        .iter()
-        .zip(&share)
-        .map(|(g, row)| {
-            (
-                g.name.clone(),
-                serde_json::json!(names
-                    .iter()
-                    .cloned()
-                    .zip(row.iter().copied())
-                    .collect::<std::collections::BTreeMap<_, _>>()),
-            )
-        })
-        .collect();
-    let summary = serde_json::json!({
+    let mut summary = serde_json::json!({
         "model": ck.model,
         "model_step": ck.step,
         "tasks": tasks.len(),
         "sets": cfg.sets,
-        "mean_loss": losses.iter().sum::<f64>() / losses.len().max(1) as f64,
-        "between_group_share": share_json,
+        "extraction": cfg.extraction.name(),
+        "compared": compared,
     });
-    Ok(Extraction { messages, summary })
+    if let (Some(s), serde_json::Value::Object(own)) = (summary.as_object_mut(), shares(&tasks)) {
+        s.extend(own);
+    }
+    Ok(Extracted { messages, summary })
 }
 
 fn write_csv(path: &Path, tasks: &[TaskExtraction], pool: &TaskPool, learner: &Learner) -> std::io::Result<()> {

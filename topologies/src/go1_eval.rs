@@ -3,7 +3,7 @@
 //! random contexts) and how disentangled the extracted contexts are.
 
 use anyhow::{Context, Result};
-use dmcm_actors::meta::extract::{between_group_share, extract_contexts};
+use dmcm_actors::meta::extract::{between_group_share, extract_contexts, Extraction, Rounds, OWN_SAMPLE_ROUNDS};
 use dmcm_actors::meta::pool_eval::POOL_EVAL_SEED;
 use dmcm_actors::meta::{evaluate_pool, Learner, Method, PoolEval, TaskPool, TaskSampler};
 use dmcm_common::bus::read_tasks;
@@ -17,10 +17,13 @@ pub struct Go1Eval {
     pub dataset: String,
     pub tasks_in_dataset: usize,
     pub readings: PoolEval,
-    /// `[context][factor]`: share of the context's variance between equal factor values.
     pub contexts: Vec<String>,
     pub factors: Vec<String>,
+    /// `[context][factor]`: share of the context's variance between equal factor values,
+    /// contexts adapted on each task's own points.
     pub between_group_share: Vec<Vec<f64>>,
+    /// The same with DMCM contexts extracted along chains of other tasks (a full grid).
+    pub between_group_share_chain: Vec<Vec<f64>>,
 }
 
 pub fn eval(checkpoint: &Path, dataset: &Path, points: usize, tasks: usize, sets: usize) -> Result<Go1Eval> {
@@ -35,13 +38,20 @@ pub fn eval(checkpoint: &Path, dataset: &Path, points: usize, tasks: usize, sets
         .with_context(|| format!("{}", dataset.display()))?;
     let readings = evaluate_pool(&learner, &mut pool, tasks, POOL_EVAL_SEED)?;
     let k = learner.cfg.contexts.len();
-    let share = if matches!(learner.cfg.method, Method::Dmcm | Method::Cavia) {
-        let chain = learner.cfg.warmup.max(k);
-        let extracted = extract_contexts(&learner, &pool, sets, chain, POOL_EVAL_SEED)?;
-        between_group_share(&extracted, k, pool.factor_names().len())
-    } else {
-        Vec::new()
+    // The paper's S_adapt rounds on the task's own points, each context reset at its turn.
+    let at = Rounds {
+        rounds: learner.cfg.eval_rounds.max(OWN_SAMPLE_ROUNDS),
+        reset: true,
+        chain: learner.cfg.warmup.max(k),
     };
+    let share = |how: Extraction| -> Result<Vec<Vec<f64>>> {
+        if !matches!(learner.cfg.method, Method::Dmcm | Method::Cavia) {
+            return Ok(Vec::new());
+        }
+        let extracted = extract_contexts(&learner, &pool, sets, how, at, POOL_EVAL_SEED)?;
+        Ok(between_group_share(&extracted, k, pool.factor_names().len()))
+    };
+    let (own, along) = (share(Extraction::OwnSamples)?, share(Extraction::Chain)?);
     Ok(Go1Eval {
         model: ck.model.clone(),
         step: ck.step,
@@ -50,7 +60,8 @@ pub fn eval(checkpoint: &Path, dataset: &Path, points: usize, tasks: usize, sets
         readings,
         contexts: learner.cfg.contexts.iter().map(|c| c.name.clone()).collect(),
         factors: pool.factor_names(),
-        between_group_share: share,
+        between_group_share: own,
+        between_group_share_chain: along,
     })
 }
 
@@ -66,10 +77,13 @@ pub fn text(e: &Go1Eval) -> String {
     out += &row("self-adapted", Some(&e.readings.self_adapted));
     out += &row("zero-shot recombined", e.readings.recombined.as_ref());
     out += &row("contexts of other factor values", e.readings.random_context.as_ref());
-    if !e.between_group_share.is_empty() {
-        out += "share of each context's variance between tasks of equal value:\n";
+    for (how, shares) in [("own samples", &e.between_group_share), ("chains", &e.between_group_share_chain)] {
+        if shares.is_empty() {
+            continue;
+        }
+        out += &format!("share of each context's variance between tasks of equal value (adapted on {how}):\n");
         out += &format!("  {:<12}{}\n", "context", e.factors.iter().map(|f| format!("{f:>10}")).collect::<String>());
-        for (c, row) in e.contexts.iter().zip(&e.between_group_share) {
+        for (c, row) in e.contexts.iter().zip(shares) {
             out += &format!("  {c:<12}{}\n", row.iter().map(|v| format!("{v:>10.3}")).collect::<String>());
         }
     }

@@ -1,6 +1,9 @@
 //! Context extraction: a trained model's contexts adapted on every task of a pool (each
 //! task `sets` times, from fresh points), with the loss of the joined contexts on other
-//! points of the task, and how disentangled they are: for context j and factor f, the share of the
+//! points of the task, and how disentangled they are. Two ways (`Extraction`): on the
+//! task's own samples only (the paper: S_adapt sequential rounds, each context in turn,
+//! on 700 points of the task; works for any set of tasks), or at the end of a chain of
+//! other tasks as in training (needs a full grid). Disentanglement: for context j and factor f, the share of the
 //! contexts' variance that lies between the groups of tasks sharing f's value (eta
 //! squared). A disentangled terrain context has a share near 1 for terrain and near 0
 //! for the robot.
@@ -16,6 +19,44 @@ use tch::{Kind, Tensor};
 
 /// Adaptations in one batch (bounds memory).
 const CHUNK: usize = 25;
+
+/// How a task's contexts are adapted.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Extraction {
+    /// On the task's own points: `Rounds::rounds` sequential rounds over the contexts (in
+    /// `eval_order`, `inner_steps` each; the paper's S_adapt), each context reset at its
+    /// turn while the others are carried (`Rounds::reset`).
+    #[default]
+    OwnSamples,
+    /// DMCM: context j at the end of a chain of other tasks that ends at the task by a
+    /// change of context j's factors, each step adapting only the changed context.
+    Chain,
+}
+
+/// The paper's S_adapt for the Go1 model.
+pub const OWN_SAMPLE_ROUNDS: usize = 10;
+
+/// The settings of an extraction: own-sample rounds, and the chain's length.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Rounds {
+    pub rounds: usize,
+    /// Each context restarts from zero at its turn. Without it the first context adapted
+    /// takes up what both factors do (measured on a synthetic pool: terrain context 48 %
+    /// between terrains, 52 % between robots; with it 98 % and 1 %).
+    pub reset: bool,
+    /// DMCM chains: tasks before the target.
+    pub chain: usize,
+}
+
+impl Extraction {
+    pub fn name(&self) -> &'static str {
+        match self {
+            Extraction::OwnSamples => "own_samples",
+            Extraction::Chain => "chain",
+        }
+    }
+}
 
 /// The contexts of one task.
 #[derive(Clone, Debug, PartialEq)]
@@ -62,16 +103,14 @@ fn chain_to(
     cells
 }
 
-/// Adapts every task of `pool` `sets` times with `learner` (CAVIA or DMCM). DMCM's
-/// context j of a task comes from the regime it was trained in: a chain of `chain` tasks
-/// (each changing one context's factors, in turn) ending at the task by a change of
-/// context j's factors, each step adapting only the changed context and carrying the
-/// others. CAVIA adapts its one context on the task.
+/// Adapts every task of `pool` `sets` times with `learner` (CAVIA or DMCM), as `how`
+/// says, with the settings `at`. CAVIA adapts its one context on the task either way.
 pub fn extract_contexts(
     learner: &Learner,
     pool: &TaskPool,
     sets: usize,
-    chain: usize,
+    how: Extraction,
+    at: Rounds,
     seed: u64,
 ) -> Result<Vec<TaskExtraction>, MetaError> {
     let dmcm = match learner.cfg.method {
@@ -92,7 +131,15 @@ pub fn extract_contexts(
     let sizes = pool.sizes();
     let groups = learner.cfg.group_factors(&pool.factor_names());
     let k = learner.spec.contexts.len();
-    let len = if dmcm { chain } else { 0 };
+    let (own_only, len) = match how {
+        Extraction::OwnSamples => (true, 0),
+        Extraction::Chain => (!dmcm, if dmcm { at.chain } else { 0 }),
+    };
+    if !own_only && !pool.is_full_grid() {
+        return Err(MetaError::Tasks(
+            "chain extraction needs a full grid of tasks; extract on the tasks' own samples instead".into(),
+        ));
+    }
     let draw = |cell: &[ValueId], rng: &mut ChaCha8Rng| {
         pool.split(cell, rng)
             .map(|(own, _)| own)
@@ -106,7 +153,7 @@ pub fn extract_contexts(
             let (own, test) =
                 pool.split(cell, &mut rng).ok_or_else(|| MetaError::Tasks(format!("the pool has no task {cell:?}")))?;
             let mut chains = Vec::with_capacity(k);
-            for j in 0..k.max(1) {
+            for j in 0..if own_only { 1 } else { k.max(1) } {
                 let path = chain_to(cell, j, len, &groups, &sizes, &mut rng);
                 let mut data = path[..len].iter().map(|c| draw(c, &mut rng)).collect::<Result<Vec<_>, _>>()?;
                 data.push(own.clone());
@@ -126,9 +173,22 @@ pub fn extract_contexts(
         .collect();
     let packed = |data: Vec<&TaskData>| pack(&[data], learner.dims(), learner.kind);
     for chunk in jobs.chunks(CHUNK) {
-        // Context j of every job in the chunk, each from its own chain.
+        // Context j of every job in the chunk, each from its own chain, or all of them from
+        // one adaptation on the task's own points.
         let mut joined: Vec<Tensor> = Vec::with_capacity(k);
-        for j in 0..k {
+        if own_only {
+            let own = packed(chunk.iter().map(|job| &job.chains[0][0]).collect())?;
+            // One context (CAVIA) has nothing to carry: it is never reset between rounds.
+            let adapted = match how {
+                Extraction::OwnSamples => learner.adapt_rounds(&own, at.rounds, at.reset && k > 1, false)?,
+                Extraction::Chain => learner.adapt(&own)?,
+            };
+            let Adapted::Contexts(ctx) = adapted else {
+                return Err(MetaError::Config("the model adapted weights, not contexts".into()));
+            };
+            joined = ctx;
+        }
+        for j in (0..k).filter(|_| !own_only) {
             let at = |p: usize| packed(chunk.iter().map(|job| &job.chains[j][p]).collect());
             let Adapted::Contexts(mut ctx) = learner.adapt(&at(0)?)? else {
                 return Err(MetaError::Config("the model adapted weights, not contexts".into()));

@@ -522,25 +522,35 @@ impl Learner {
     /// `eval_order` that does not name the contexts (the config is public and may have
     /// changed since the learner was built).
     pub fn adapt(&self, train: &PackedTasks) -> Result<Adapted, MetaError> {
+        self.adapt_rounds(train, self.cfg.eval_rounds, self.cfg.eval_reset, self.cfg.eval_keep_best)
+    }
+
+    /// `adapt` with its rounds given: `rounds` rounds over the contexts; with `reset`,
+    /// each context restarts from zero at its turn (the others carried), as in a chain.
+    pub fn adapt_rounds(
+        &self,
+        train: &PackedTasks,
+        rounds: usize,
+        reset: bool,
+        keep_best: bool,
+    ) -> Result<Adapted, MetaError> {
         let order = self.cfg.test_order().map_err(MetaError::Config)?;
         Ok(tch::no_grad(|| {
             let m = train.x.size()[1];
             let steps = self.cfg.inner_steps;
             match self.cfg.method {
-                Method::Maml | Method::Anil => {
-                    Adapted::Weights(self.adapt_weights(&train.x, &train.y, steps * self.cfg.eval_rounds))
-                }
+                Method::Maml | Method::Anil => Adapted::Weights(self.adapt_weights(&train.x, &train.y, steps * rounds)),
                 _ => {
                     let mut ctx = zero_contexts(&self.spec, self.runs as i64, m, self.kind);
                     let mut best: Option<(Vec<Tensor>, Tensor)> = None;
-                    for _ in 0..self.cfg.eval_rounds {
+                    for _ in 0..rounds {
                         for &j in &order {
-                            if self.cfg.eval_reset {
+                            if reset {
                                 ctx[j] = ctx[j].zeros_like();
                             }
                             ctx = self.adapt_contexts(&train.x, &train.y, ctx, &self.only(j), steps);
                         }
-                        if self.cfg.eval_keep_best {
+                        if keep_best {
                             best = Some(self.keep_better(best, &ctx, train));
                         }
                     }

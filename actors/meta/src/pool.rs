@@ -79,6 +79,8 @@ pub struct TaskPool {
     dims: (usize, usize),
     points: usize,
     pub norm: Normalizer,
+    /// Every combination of factor values has a task (chains can go anywhere).
+    full: bool,
 }
 
 fn read(store: &SharedStore) -> RwLockReadGuard<'_, TaskStore> {
@@ -88,16 +90,16 @@ fn read(store: &SharedStore) -> RwLockReadGuard<'_, TaskStore> {
 
 type Index = (Vec<Vec<String>>, BTreeMap<Cell, Vec<usize>>);
 
-/// Factor values (sorted ids) and grid cells of `tasks`; fails unless they form a full
-/// grid with at least two values per factor.
-fn index(names: &[String], tasks: &[PoolTask]) -> Result<Index, PoolError> {
+/// Factor values (sorted ids) and grid cells of `tasks`; with `full`, fails unless they
+/// form a full grid with at least two values per factor.
+fn index(names: &[String], tasks: &[PoolTask], full: bool) -> Result<Index, PoolError> {
     let ids: Vec<Vec<&str>> =
         tasks.iter().map(|t| t.labels.factors.iter().map(|f| f.value_id.as_str()).collect()).collect();
     let mut values: Vec<Vec<String>> = vec![Vec::new(); names.len()];
     for (f, vals) in values.iter_mut().enumerate() {
         let set: std::collections::BTreeSet<&str> = ids.iter().map(|v| v[f]).collect();
         *vals = set.into_iter().map(str::to_string).collect();
-        if vals.len() < 2 {
+        if full && vals.len() < 2 {
             return Err(PoolError::OneValue { factor: names[f].clone(), value: vals[0].clone() });
         }
     }
@@ -111,7 +113,7 @@ fn index(names: &[String], tasks: &[PoolTask]) -> Result<Index, PoolError> {
         cells.entry(key).or_default().push(i);
     }
     let total: usize = values.iter().map(Vec::len).product();
-    if cells.len() < total {
+    if full && cells.len() < total {
         let example = grid(&values).into_iter().find(|c| !cells.contains_key(c)).map(|c| {
             c.iter()
                 .zip(names)
@@ -145,6 +147,17 @@ impl TaskPool {
     /// are normalised by `norm` (a resumed model's), or by their own statistics if
     /// `None`: in place, once, unless they carry that normalisation already.
     pub fn over(store: SharedStore, points: usize, norm: Option<Normalizer>) -> Result<TaskPool, PoolError> {
+        Self::indexed(store, points, norm, true)
+    }
+
+    /// A pool of every task in `store`, whatever grid they form: for reading tasks one
+    /// by one (own-sample context extraction needs no other task). Chains need a full
+    /// grid: such a pool's `first` and `next` draw any of its cells.
+    pub fn over_tasks(store: SharedStore, points: usize, norm: Option<Normalizer>) -> Result<TaskPool, PoolError> {
+        Self::indexed(store, points, norm, false)
+    }
+
+    fn indexed(store: SharedStore, points: usize, norm: Option<Normalizer>, full: bool) -> Result<TaskPool, PoolError> {
         let mut s = store.write().unwrap_or_else(PoisonError::into_inner);
         if s.is_empty() {
             return Err(PoolError::Empty);
@@ -152,7 +165,8 @@ impl TaskPool {
         let (names, dims) = (s.names().to_vec(), s.dims());
         let tasks: Vec<PoolTask> =
             s.tasks().iter().map(|t| PoolTask { id: t.id.clone(), labels: t.labels.clone(), rows: t.rows }).collect();
-        let (values, cells) = index(&names, &tasks)?;
+        let (values, cells) = index(&names, &tasks, full)?;
+        let full = full || cells.len() == values.iter().map(Vec::len).product::<usize>();
         let norm = norm.unwrap_or_else(|| s.normalizer());
         s.normalize(&norm)?;
         drop(s);
@@ -165,7 +179,13 @@ impl TaskPool {
             dims,
             points,
             norm,
+            full,
         })
+    }
+
+    /// Whether every combination of the factor values has a task.
+    pub fn is_full_grid(&self) -> bool {
+        self.full
     }
 
     /// The store this pool indexes.
@@ -279,6 +299,10 @@ impl TaskSampler for TaskPool {
     }
 
     fn first(&mut self, rng: &mut ChaCha8Rng) -> SampledTask {
+        if !self.full {
+            let cell = self.cells.keys().nth(rng.random_range(0..self.cells.len())).cloned().unwrap_or_default();
+            return self.task(cell, rng);
+        }
         // Drawn as usize, as before ids were typed: the same seeds give the same chains.
         let cell = self.values.iter().map(|vals| ValueId(rng.random_range(0..vals.len()) as u32)).collect();
         self.task(cell, rng)
@@ -288,7 +312,7 @@ impl TaskSampler for TaskPool {
     /// the combination exists.
     fn next(&mut self, prev: &SampledTask, changed: &[usize], rng: &mut ChaCha8Rng) -> SampledTask {
         // A task of another sampler (no cell of this pool) starts a fresh chain.
-        let Some(mut cell) = cell_of(&prev.factors).filter(|c| self.cells.contains_key(c)) else {
+        let Some(mut cell) = cell_of(&prev.factors).filter(|c| self.full && self.cells.contains_key(c)) else {
             return self.first(rng);
         };
         for &f in changed {
