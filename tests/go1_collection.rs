@@ -38,6 +38,41 @@ fn a_collected_task_has_the_papers_shapes_and_round_trips_through_the_codec() {
 }
 
 #[test]
+fn a_grid_of_fixed_robots_collects_exactly_their_values() {
+    let c = cfg(r#"
+terrains = [0, 5]
+control_steps = 60
+robots = [{ name = "mass+1.5kg", payload_kg = 1.5 }, { name = "massX" }, { name = "comx+4cm", com_x_m = 0.04, kp_offset = -4.0 }]
+"#);
+    let grid = my_tasks(&c).unwrap();
+    assert_eq!(grid.len(), 6);
+    assert_eq!(grid[0].task_id, "go1/dynamics/t00/mass+1.5kg");
+    let task = collect(&c, &grid[5]).unwrap();
+    let robot = task.factors.get("robot").unwrap();
+    assert_eq!(robot.value_id, "comx+4cm");
+    // payload, COM x, COM y, delay, Kp, Kd, torque limit.
+    assert_eq!(robot.values, vec![0.0, 0.04, 0.0, 0.0, 16.0, 0.5, 30.0]);
+    let massx = collect(&c, &grid[4]).unwrap();
+    assert_eq!(massx.factors.get("robot").unwrap().values, vec![0.0, 0.0, 0.0, 0.0, 20.0, 0.5, 30.0]);
+
+    let e = my_tasks(&cfg("terrains = [0]
+property_sets = 2
+robots = [{ name = \"a\" }]"))
+    .unwrap_err();
+    assert!(e.to_string().contains("give property_sets or robots, not both"), "{e}");
+    let e = my_tasks(&cfg("terrains = [0]")).unwrap_err();
+    assert!(e.to_string().contains("give property_sets (> 0) or robots"), "{e}");
+    let e = my_tasks(&cfg("terrains = [0]
+robots = [{ name = \"a\" }, { name = \"a\", payload_kg = 1.0 }]"))
+    .unwrap_err();
+    assert!(e.to_string().contains("robot name \"a\" is used twice"), "{e}");
+    let e = my_tasks(&cfg("terrains = [0]
+robots = [{ name = \"weak\", kp_offset = -30.0 }]"))
+    .unwrap_err();
+    assert!(e.to_string().contains("robot \"weak\": kp_offset leaves Kp at or below 0"), "{e}");
+}
+
+#[test]
 fn the_grid_splits_between_collectors_without_overlap() {
     let ids = |w: u32, n: u32| -> Vec<String> {
         my_tasks(&cfg(&format!("terrains = [0, 7, 30]\nproperty_sets = 5\nworker = {w}\nworkers = {n}")))

@@ -38,6 +38,7 @@ fn task(t: usize, r: usize, rng: &mut ChaCha8Rng) -> Task {
         inputs: F32Array::new(vec![SAMPLES as u32, 2], &x).unwrap(),
         targets: F32Array::new(vec![SAMPLES as u32, 1], &y).unwrap(),
         rollout: None,
+        commands: vec![],
     }
 }
 

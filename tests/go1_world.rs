@@ -58,7 +58,7 @@ fn walk(t: Terrain, seconds: f64) -> dmcm_actors::go1::rollout::RolloutStats {
     let mut w = World::new(t, RobotProperties::default()).unwrap();
     let mut p = NaiveTrot::new(TrotParams::default());
     let cmd = Command { vx: 0.5, ..Default::default() };
-    let s = rollout(&mut w, &mut p, &cmd, (seconds / 0.02) as u64, false).unwrap().1;
+    let s = rollout(&mut w, &mut p, &cmd.into(), (seconds / 0.02) as u64, false).unwrap().1;
     eprintln!("{} over {seconds} s: {s:?}", w.terrain.spec.label());
     s
 }

@@ -8,11 +8,12 @@ use crate::go1::rollout::{rollout, Samples, INPUT_DIM};
 use crate::go1::terrain::{terrain_set, TerrainSet};
 use crate::go1::world::STATE_DIM;
 use crate::go1::{
-    default_property_set, default_terrain_set, labels, Command, NaiveTrot, PropertySet, Terrain, TrotParams, World,
+    default_property_set, default_terrain_set, labels, CommandSchedule, FixedRobot, NaiveTrot, PropertySet,
+    RobotProperties, Terrain, TrotParams, World,
 };
 use dmcm_common::actor::{run_blocking, Actor, ActorError, Ctx, Flow, Output, OutputSpec, Outputs};
 use dmcm_common::bus::{read_tasks, Qos};
-use dmcm_common::schema::{F32Array, FactorLabels, RolloutStats, Task};
+use dmcm_common::schema::{CommandSpan, F32Array, FactorLabels, RolloutStats, Task};
 use dmcm_common::topics::Plane;
 use serde::{Deserialize, Serialize};
 use std::collections::{HashSet, VecDeque};
@@ -30,8 +31,13 @@ pub struct CollectorConfig {
     pub terrains: Option<Vec<u32>>,
     #[serde(default = "default_property_set")]
     pub property_set: PropertySet,
-    /// Property sets per terrain: indices 0..n of `property_set`.
+    /// Property sets per terrain: indices 0..n of `property_set` (or give `robots`).
+    #[serde(default)]
     pub property_sets: u32,
+    /// Robots given by their values instead of sampled sets (e.g. the paper's Mass+ and
+    /// MassX: `[{ name = "mass+1.5kg", payload_kg = 1.5 }, { name = "massX" }]`).
+    #[serde(default)]
+    pub robots: Vec<FixedRobot>,
     #[serde(default)]
     pub seed: u64,
     /// Control steps per task (50 Hz; the paper's 2000 = 40 s).
@@ -45,9 +51,13 @@ pub struct CollectorConfig {
     /// Worlds simulated side by side, one per thread.
     #[serde(default = "one")]
     pub threads: u32,
-    /// Forward velocity command (m/s).
+    /// Forward velocity command (m/s), held throughout (unless `commands` is given).
     #[serde(default = "default_vx")]
     pub command_vx: f64,
+    /// Commands resampled within ranges (e.g. `{ every_s = 4.0, vx = [-1.0, 1.0], vy =
+    /// [-1.0, 1.0], yaw_rate = [-3.14, 3.14] }`, the paper's); each task draws its own.
+    #[serde(default)]
+    pub commands: Option<CommandSchedule>,
     #[serde(default)]
     pub policy: TrotParams,
     /// A dataset recorded earlier: tasks whose ids it holds are not collected again.
@@ -71,7 +81,16 @@ pub struct GridTask {
     pub index: u64,
     pub task_id: String,
     pub terrain: u32,
-    pub property_index: u32,
+    /// Index into the sampled property sets, or into `robots`.
+    pub robot: u32,
+}
+
+/// The id and properties of robot `index` of the grid: a fixed robot, or a sampled set.
+pub fn robot(cfg: &CollectorConfig, index: u32) -> Result<(String, RobotProperties), ActorError> {
+    match cfg.robots.get(index as usize) {
+        Some(r) => Ok((r.name.clone(), r.properties().map_err(|e| ActorError::Config(format!("collector: {e}")))?)),
+        None => Ok(cfg.property_set.sample(index, cfg.seed)),
+    }
 }
 
 /// This collector's tasks, in grid order: every (terrain, property set) whose grid index
@@ -89,14 +108,24 @@ pub fn my_tasks(cfg: &CollectorConfig) -> Result<Vec<GridTask>, ActorError> {
             all.len()
         )));
     }
+    let robots = match (cfg.robots.len() as u32, cfg.property_sets) {
+        (0, 0) => return Err(ActorError::Config("collector: give property_sets (> 0) or robots".into())),
+        (0, n) => n,
+        (n, 0) => n,
+        _ => return Err(ActorError::Config("collector: give property_sets or robots, not both".into())),
+    };
+    let mut names = HashSet::new();
+    if let Some(r) = cfg.robots.iter().find(|r| !names.insert(r.name.as_str())) {
+        return Err(ActorError::Config(format!("collector: robot name {:?} is used twice", r.name)));
+    }
     let mut out = Vec::new();
     for (ti, &terrain) in terrains.iter().enumerate() {
-        for p in 0..cfg.property_sets {
-            let index = ti as u64 * cfg.property_sets as u64 + p as u64;
+        for p in 0..robots {
+            let index = ti as u64 * robots as u64 + p as u64;
             if index % cfg.workers as u64 == cfg.worker as u64 {
-                let (pid, _) = cfg.property_set.sample(p, cfg.seed);
+                let (pid, _) = robot(cfg, p)?;
                 let task_id = format!("go1/{}/t{terrain:02}/{pid}", cfg.terrain_set.name());
-                out.push(GridTask { index, task_id, terrain, property_index: p });
+                out.push(GridTask { index, task_id, terrain, robot: p });
             }
         }
     }
@@ -107,13 +136,21 @@ pub fn my_tasks(cfg: &CollectorConfig) -> Result<Vec<GridTask>, ActorError> {
 pub fn collect(cfg: &CollectorConfig, g: &GridTask) -> Result<Task, ActorError> {
     let fail = |e: &dyn std::fmt::Display| ActorError::Failed(format!("{}: {e}", g.task_id));
     let terrain = Terrain::generate(cfg.terrain_set, g.terrain, cfg.seed).map_err(|e| fail(&e))?;
-    let (pid, props) = cfg.property_set.sample(g.property_index, cfg.seed);
+    let (pid, props) = robot(cfg, g.robot)?;
     let labels = labels(&terrain, &pid, &props);
     let mut world = World::new(terrain, props).map_err(|e| fail(&e))?;
     let mut policy = NaiveTrot::new(cfg.policy);
-    let cmd = Command { vx: cfg.command_vx, ..Default::default() };
-    let (samples, stats) = rollout(&mut world, &mut policy, &cmd, cfg.control_steps, true).map_err(|e| fail(&e))?;
-    task_message(g.task_id.clone(), labels, &samples, stats).map_err(|e| fail(&e))
+    let schedule = cfg.commands.unwrap_or(CommandSchedule::constant(cfg.command_vx));
+    // Each task its own commands, the same in every run.
+    let plan = schedule.plan(cfg.control_steps, cfg.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ g.index);
+    let (samples, stats) = rollout(&mut world, &mut policy, &plan, cfg.control_steps, true).map_err(|e| fail(&e))?;
+    let mut task = task_message(g.task_id.clone(), labels, &samples, stats).map_err(|e| fail(&e))?;
+    task.commands = plan
+        .0
+        .iter()
+        .map(|&(from_step, c)| CommandSpan { from_step, vx: c.vx as f32, vy: c.vy as f32, yaw_rate: c.yaw_rate as f32 })
+        .collect();
+    Ok(task)
 }
 
 fn task_message(
@@ -129,6 +166,7 @@ fn task_message(
         inputs: F32Array::new(vec![n, INPUT_DIM as u32], &s.inputs)?,
         targets: F32Array::new(vec![n, STATE_DIM as u32], &s.targets)?,
         rollout: Some(stats),
+        commands: Vec::new(),
     })
 }
 
@@ -179,10 +217,11 @@ impl Actor for Collector {
                 cfg.worker, cfg.workers
             )));
         }
-        if cfg.threads == 0 || cfg.control_steps == 0 || cfg.property_sets == 0 {
-            return Err(ActorError::Config(
-                "collector: threads, control_steps and property_sets must be positive".into(),
-            ));
+        if cfg.threads == 0 || cfg.control_steps == 0 {
+            return Err(ActorError::Config("collector: threads and control_steps must be positive".into()));
+        }
+        if let Some(c) = &cfg.commands {
+            c.check().map_err(|e| ActorError::Config(format!("collector: {e}")))?;
         }
         let skip = match &cfg.skip_recorded {
             None => HashSet::new(),

@@ -64,6 +64,7 @@ pub fn synthetic_task(cfg: &LoadSourceConfig, i: u64) -> Result<Task, ActorError
         inputs: F32Array::new(vec![n, di], &fill(2 * base, (n * di) as usize)).map_err(err)?,
         targets: F32Array::new(vec![n, dt], &fill(2 * base + 1, (n * dt) as usize)).map_err(err)?,
         rollout: None,
+        commands: vec![],
     })
 }
 

@@ -83,6 +83,7 @@ impl SineSource {
             inputs: F32Array::new(vec![n, 1], &xs).map_err(err)?,
             targets: F32Array::new(vec![n, 1], &ys).map_err(err)?,
             rollout: None,
+            commands: vec![],
         })
     }
 }

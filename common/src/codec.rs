@@ -180,6 +180,7 @@ mod tests {
             inputs: F32Array::new(vec![2, 2], &[1.0, 2.0, 3.0, 4.0]).unwrap(),
             targets: F32Array::new(vec![2, 1], &[5.0, 6.0]).unwrap(),
             rollout: None,
+            commands: vec![],
         }
     }
 

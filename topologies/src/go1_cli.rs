@@ -137,7 +137,7 @@ fn one_thread(terrain: &Terrain, steps: u64, reps: usize) -> Result<(Vec<f64>, V
         let mut policy = Recording { inner: NaiveTrot::new(TrotParams::default()), sent: vec![] };
         let cmd = Command { vx: 0.5, ..Default::default() };
         let t0 = Instant::now();
-        let (samples, _) = rollout(&mut world, &mut policy, &cmd, steps, true)?;
+        let (samples, _) = rollout(&mut world, &mut policy, &cmd.into(), steps, true)?;
         coll.push(steps as f64 / t0.elapsed().as_secs_f64());
         std::hint::black_box(samples);
         // The bare loop: the same targets through the world's own PD and MuJoCo steps,

@@ -2,6 +2,7 @@
 //! properties, the PD controller, the naive walking policy and rollouts that turn into
 //! factor-labelled tasks.
 
+pub mod commands;
 pub mod kinematics;
 pub mod labels;
 pub mod pd;
@@ -12,8 +13,9 @@ pub mod scene;
 pub mod terrain;
 pub mod world;
 
+pub use commands::{CommandPlan, CommandSchedule};
 pub use labels::{default_property_set, default_terrain_set, labels};
 pub use policy::{Command, NaiveTrot, Policy, TrotParams};
-pub use properties::{PropertySet, RobotProperties};
+pub use properties::{FixedRobot, FixedRobotError, PropertySet, RobotProperties};
 pub use terrain::{Terrain, TerrainKind, TerrainSet, TerrainSpec};
 pub use world::{State, World, WorldError};

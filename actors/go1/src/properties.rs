@@ -137,9 +137,82 @@ impl PropertySet {
     }
 }
 
+/// A robot given by its values (the paper's Mass+ / MassX datasets: +1.5 kg, or none):
+/// offsets from the defaults; what is not given stays at the default.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FixedRobot {
+    /// Its id in task labels and task ids, e.g. `mass+1.5kg`.
+    pub name: String,
+    #[serde(default)]
+    pub payload_kg: f64,
+    #[serde(default)]
+    pub com_x_m: f64,
+    #[serde(default)]
+    pub com_y_m: f64,
+    #[serde(default)]
+    pub action_delay_s: f64,
+    #[serde(default)]
+    pub kp_offset: f64,
+    #[serde(default)]
+    pub kd_offset: f64,
+    #[serde(default)]
+    pub torque_limit_offset: f64,
+}
+
+#[derive(Debug, thiserror::Error)]
+#[error("robot {name:?}: {reason}")]
+pub struct FixedRobotError {
+    pub name: String,
+    pub reason: String,
+}
+
+impl FixedRobot {
+    /// Exactly these values, or an error naming the robot and the value that cannot be.
+    pub fn properties(&self) -> Result<RobotProperties, FixedRobotError> {
+        let bad = |reason: String| FixedRobotError { name: self.name.clone(), reason };
+        if self.name.is_empty() || !self.name.chars().all(|c| c.is_ascii_alphanumeric() || "+-_.".contains(c)) {
+            return Err(bad("a name is one or more of A-Z a-z 0-9 + - _ .".into()));
+        }
+        let p = RobotProperties {
+            payload_kg: self.payload_kg,
+            com_shift_m: [self.com_x_m, self.com_y_m],
+            action_delay_s: self.action_delay_s,
+            kp: DEFAULT_KP + self.kp_offset,
+            kd: DEFAULT_KD + self.kd_offset,
+            torque_limit: DEFAULT_TORQUE_LIMIT + self.torque_limit_offset,
+        };
+        let checks = [
+            (p.values().iter().all(|v| v.is_finite()), "every value must be finite"),
+            (p.payload_kg > -5.0, "payload_kg must leave the trunk a mass (above -5 kg)"),
+            (p.action_delay_s >= 0.0, "action_delay_s must not be negative"),
+            (p.kp > 0.0, "kp_offset leaves Kp at or below 0"),
+            (p.kd >= 0.0, "kd_offset leaves Kd below 0"),
+            (p.torque_limit > 0.0, "torque_limit_offset leaves the torque limit at or below 0"),
+        ];
+        match checks.iter().find(|(ok, _)| !ok) {
+            Some((_, why)) => Err(bad(why.to_string())),
+            None => Ok(p),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_fixed_robot_applies_exactly_its_values_and_names_a_bad_one() {
+        let r: FixedRobot = toml::from_str("name = \"mass+1.5kg\"\npayload_kg = 1.5\nkp_offset = -4.0").unwrap();
+        let p = r.properties().unwrap();
+        assert_eq!(p, RobotProperties { payload_kg: 1.5, kp: 16.0, ..RobotProperties::default() });
+        let x: FixedRobot = toml::from_str("name = \"massX\"").unwrap();
+        assert_eq!(x.properties().unwrap(), RobotProperties::default());
+        let e = FixedRobot { kp_offset: -25.0, ..r.clone() }.properties().unwrap_err().to_string();
+        assert_eq!(e, "robot \"mass+1.5kg\": kp_offset leaves Kp at or below 0");
+        let e = FixedRobot { name: "a b".into(), ..r }.properties().unwrap_err().to_string();
+        assert!(e.contains("a name is one or more of"), "{e}");
+    }
 
     #[test]
     fn samples_are_stable_and_inside_their_ranges() {

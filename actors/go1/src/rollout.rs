@@ -3,7 +3,8 @@
 //! (12); target (33): the state at t. A fall resets the robot to the start and is
 //! counted; the transition across a reset is not a sample.
 
-use super::policy::{Command, Policy};
+use super::commands::CommandPlan;
+use super::policy::Policy;
 use super::world::{World, STATE_DIM};
 pub use dmcm_schema::RolloutStats;
 use std::time::Instant;
@@ -30,7 +31,7 @@ impl Samples {
 pub fn rollout(
     world: &mut World,
     policy: &mut dyn Policy,
-    command: &Command,
+    commands: &CommandPlan,
     steps: u64,
     record: bool,
 ) -> Result<(Samples, RolloutStats), super::WorldError> {
@@ -50,8 +51,8 @@ pub fn rollout(
         stats.best_episode_m = stats.best_episode_m.max(d);
     };
     let mut state = world.state();
-    for _ in 0..steps {
-        let q_des = policy.act(&state, command);
+    for step in 0..steps {
+        let q_des = policy.act(&state, &commands.at(step));
         world.step(&q_des);
         let next = world.state();
         if world.fallen() {

@@ -13,7 +13,37 @@
 //! `backward()` still differentiates through it (second order). ReLU's mask is a
 //! constant there, exactly as in autograd (its second derivative is zero).
 
+use std::cell::Cell;
 use tch::{Kind, Tensor};
+
+thread_local! {
+    static MATMUL_FLOPS: Cell<u64> = const { Cell::new(0) };
+    static NO_GRAPH_FLOPS: Cell<u64> = const { Cell::new(0) };
+}
+
+/// FLOPs of the weight products (`a @ w`, 2 per multiply-add) this thread has built so
+/// far, with those of their backward: one more product per operand that needs a
+/// gradient (a graph's backward computes exactly those). What `dmcm bench meta`
+/// divides by time.
+pub fn matmul_flops() -> u64 {
+    MATMUL_FLOPS.with(Cell::get)
+}
+
+/// The part of `matmul_flops` built without a graph (no-grad passes: no backward).
+pub fn matmul_flops_no_graph() -> u64 {
+    NO_GRAPH_FLOPS.with(Cell::get)
+}
+
+fn count(a: &Tensor, w: &Tensor, out: &Tensor, contracted: i64) {
+    // Without a graph (`no_grad`) nothing is differentiated, whatever the operands say.
+    let graph = out.requires_grad();
+    let products = if graph { 1 + u64::from(a.requires_grad()) + u64::from(w.requires_grad()) } else { 1 };
+    let flops = products * 2 * out.numel() as u64 * contracted.max(0) as u64;
+    MATMUL_FLOPS.with(|c| c.set(c.get().wrapping_add(flops)));
+    if !graph {
+        NO_GRAPH_FLOPS.with(|c| c.set(c.get().wrapping_add(flops)));
+    }
+}
 
 /// Where a context vector joins the network.
 #[derive(Clone, Debug, PartialEq)]
@@ -133,11 +163,13 @@ pub fn layer_contexts(spec: &MlpSpec, contexts: &[Tensor]) -> Vec<Option<Tensor>
 /// weights to every task (which copies them T times, forward and backward).
 fn apply(a: &Tensor, w: &Tensor) -> Tensor {
     let (s, ws) = (a.size(), w.size());
-    if ws[1] == 1 && s[1] != 1 {
+    let out = if ws[1] == 1 && s[1] != 1 {
         a.reshape([s[0], s[1] * s[2], s[3]]).matmul(&w.squeeze_dim(1)).reshape([-1, s[1], s[2], ws[3]])
     } else {
         a.matmul(w)
-    }
+    };
+    count(a, w, &out, s[3]);
+    out
 }
 
 /// The context term `ctx @ Wc` as a bias `[R, T, 1, h]` (ctx `[R, T, c]`, Wc `[R, 1, c, h]`).
@@ -211,7 +243,9 @@ pub fn backward_scaled(weights: &Weights, fwd: &Forward, y: &Tensor, want: Want,
     let mut g = Grads { w: no_contexts(layers), b: no_contexts(layers), ctx: no_contexts(layers) };
     for l in (lowest..layers).rev() {
         if want != Want::Contexts {
-            g.w[l] = Some(fwd.inputs[l].transpose(-1, -2).matmul(&delta));
+            let gw = fwd.inputs[l].transpose(-1, -2).matmul(&delta);
+            count(&fwd.inputs[l], &delta, &gw, delta.size()[2]);
+            g.w[l] = Some(gw);
             g.b[l] = Some(delta.sum_dim_intlist([2i64].as_slice(), true, None));
         }
         if want == Want::Contexts {
@@ -249,4 +283,30 @@ pub fn zero_contexts(spec: &MlpSpec, runs: i64, tasks: i64, kind: Kind) -> Vec<T
 /// `n` empty slots (no context at any layer).
 pub fn no_contexts(n: usize) -> Vec<Option<Tensor>> {
     (0..n).map(|_| None).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::params::init_weights;
+
+    #[test]
+    fn the_flop_counter_counts_each_product_and_its_backward() {
+        let spec = MlpSpec { input: 3, hidden: vec![8, 4], output: 2, contexts: vec![] };
+        // Weights need a gradient, the input does not: layer 0's product has a backward
+        // for its weight only (2 products), the later ones for both operands (3).
+        let weights = init_weights(&spec, 1, 0, Kind::Float);
+        let x = Tensor::ones([1, 5, 7, 3], (Kind::Float, tch::Device::Cpu));
+        let before = (matmul_flops(), matmul_flops_no_graph());
+        let _ = forward(&weights, &x, &no_contexts(3));
+        let rows = 5 * 7;
+        let want = 2 * rows * (2 * 3 * 8 + 3 * 8 * 4 + 3 * 4 * 2);
+        assert_eq!(matmul_flops() - before.0, want as u64);
+        assert_eq!(matmul_flops_no_graph(), before.1, "every product here had a graph");
+        // Without a graph: each product once, all counted as no-graph.
+        let before = (matmul_flops(), matmul_flops_no_graph());
+        tch::no_grad(|| forward(&weights, &x, &no_contexts(3)));
+        let plain = 2 * rows * (3 * 8 + 8 * 4 + 4 * 2);
+        assert_eq!((matmul_flops() - before.0, matmul_flops_no_graph() - before.1), (plain as u64, plain as u64));
+    }
 }

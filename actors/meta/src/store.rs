@@ -314,6 +314,7 @@ mod tests {
             inputs: F32Array::new(vec![rows as u32, 3], &x).unwrap(),
             targets: F32Array::new(vec![rows as u32, 2], &y).unwrap(),
             rollout: None,
+            commands: vec![],
         }
     }
 

@@ -15,7 +15,7 @@ pub use contexts::{ContextVectors, TaskContexts};
 pub use control::{ActorResult, Control, SnapshotStats};
 pub use factors::FactorLabels;
 pub use metrics::Metrics;
-pub use task::{RolloutStats, Task, TaskView};
+pub use task::{CommandSpan, RolloutStats, Task, TaskView};
 
 use serde::{de::DeserializeOwned, Serialize};
 

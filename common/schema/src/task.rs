@@ -16,6 +16,20 @@ pub struct Task {
     /// How the rollout behind a collected task went (none for generated tasks).
     #[serde(default)]
     pub rollout: Option<RolloutStats>,
+    /// The velocity commands the rollout followed, each from its control step on (empty:
+    /// not a rollout, or recorded before commands were).
+    #[serde(default)]
+    pub commands: Vec<CommandSpan>,
+}
+
+/// A velocity command and the control step from which it held.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct CommandSpan {
+    pub from_step: u64,
+    /// Forward, sideways (m/s), yaw rate (rad/s).
+    pub vx: f32,
+    pub vy: f32,
+    pub yaw_rate: f32,
 }
 
 /// A `Task` read in place from a received message: the arrays stay in the message's

@@ -46,6 +46,21 @@ pub enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// One DMCM meta-step at the paper's Go1 setting (35 tasks x 700 points,
+    /// 512-256-128-64, 10 inner steps) against libtorch matrix products of the same
+    /// shapes on the same threads: achieved FLOP rate over that rate (`flops_ratio`).
+    Meta {
+        #[arg(long, default_value_t = 700)]
+        points: usize,
+        /// Timed meta-steps per thread count (after one warm-up step).
+        #[arg(long, default_value_t = 2)]
+        steps: usize,
+        /// libtorch thread counts to time, comma-separated.
+        #[arg(long, value_delimiter = ',', default_value = "1,2")]
+        threads: Vec<i32>,
+        #[arg(long)]
+        json: bool,
+    },
     /// The receiving process of `bench bus` (started by it).
     #[command(hide = true)]
     BusSink {
@@ -116,6 +131,25 @@ pub async fn bench(what: BenchCommand) -> Result<()> {
                     );
                 }
                 s + &format!("time per task, longest / shortest stream: {:.2}", b.per_task_ratio)
+            })
+        }
+        BenchCommand::Meta { points, steps, threads, json } => {
+            let pb = spinner("bench meta");
+            let b =
+                tokio::task::spawn_blocking(move || dmcm::bench_meta::bench_meta(points, steps, &threads)).await??;
+            pb.finish_and_clear();
+            print(json, &b, || {
+                let mut out = format!(
+                    "DMCM meta-step, {} tasks x {} points, hidden {:?}, {} inner steps (counted FLOPs: weight products and their backward)\n",
+                    b.tasks_per_step, b.points, b.hidden, b.inner_steps
+                );
+                for r in &b.runs {
+                    out += &format!(
+                        "  {} thread(s): {:.2} s per meta-step, {:.1} GFLOP, {:.1} GFLOP/s; matmuls of the same shapes {:.1} GFLOP/s; ratio {:.2}\n",
+                        r.threads, r.meta_step_s, r.meta_step_gflop, r.achieved_gflops, r.matmul_gflops, r.flops_ratio
+                    );
+                }
+                out + &format!("flops_ratio (best) {:.2} (goal >= 0.5)", b.flops_ratio)
             })
         }
         BenchCommand::Store { tasks, reps, json } => {
