@@ -107,3 +107,15 @@ fn an_unknown_setting_names_its_line() {
     let err = Topology::parse(Path::new("meta.toml"), &text).err().unwrap().to_string();
     assert!(err.contains("meta.toml") && err.contains("inner_rate"), "{err}");
 }
+
+#[tokio::test]
+async fn a_device_that_is_not_there_fails_the_learner_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let t = Topology::parse(Path::new("meta.toml"), &topology(dir.path(), "device = \"cuda:4096\"")).unwrap();
+    let e = run_in_process(&t, Arc::new(InProcessBus::new())).await.unwrap_err().to_string();
+    assert!(e.contains("device \"cuda:4096\" was asked for, but"), "{e}");
+    assert!(!dir.path().join("learner.ckpt").exists(), "nothing trained, nothing written");
+    let bad = topology(dir.path(), "device = \"tpu\"");
+    let e = Topology::parse(Path::new("meta.toml"), &bad).unwrap_err().to_string();
+    assert!(e.contains("device \"tpu\" is not one of"), "{e}");
+}

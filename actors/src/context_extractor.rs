@@ -11,7 +11,7 @@
 //! factor's value.
 
 use crate::meta::extract::{between_group_share, extract_contexts, Extraction, Rounds, TaskExtraction};
-use crate::meta::{Learner, SharedStore, TaskPool, TaskSampler, TaskStore};
+use crate::meta::{DeviceSetting, Learner, SharedStore, TaskPool, TaskSampler, TaskStore};
 use crate::meta_learner::read_checkpoint;
 use dmcm_common::actor::{
     run_blocking, Actor, ActorError, Ctx, Inbound, Input, InputPort, Output, OutputSpec, Outputs,
@@ -59,6 +59,9 @@ pub struct ContextExtractorConfig {
     pub compare: bool,
     #[serde(default)]
     pub seed: u64,
+    /// Where the model adapts: "cpu" (default), "cuda", "cuda:N".
+    #[serde(default)]
+    pub device: DeviceSetting,
     /// Also write every context as a CSV row here.
     #[serde(default)]
     pub csv: Option<PathBuf>,
@@ -99,7 +102,8 @@ fn config_err(e: impl std::fmt::Display) -> ActorError {
 
 /// Adapts every arrived task with the checkpoint's model (blocking).
 fn extract(cfg: &ContextExtractorConfig, ck: &ModelCheckpoint, store: SharedStore) -> Result<Extracted, ActorError> {
-    let (learner, trained_on) = Learner::from_checkpoint(ck).map_err(config_err)?;
+    let (mut learner, trained_on) = Learner::from_checkpoint(ck).map_err(config_err)?;
+    learner.to_device(cfg.device.device().map_err(config_err)?);
     let pool = TaskPool::over_tasks(store, cfg.points, learner.normalizer.clone())
         .map_err(|e| ActorError::Config(format!("the arrived tasks: {e}")))?;
     let names = pool.factor_names();
@@ -228,6 +232,7 @@ impl Actor for ContextExtractor {
         if cfg.points == 0 || cfg.sets == 0 {
             return Err(ActorError::Config("context_extractor: points and sets must be at least 1".into()));
         }
+        cfg.device.device().map_err(|e| ActorError::Config(format!("context_extractor: {e}")))?;
         let newest = cfg.checkpoint.as_deref().map(read_checkpoint).transpose()?;
         let store = Arc::new(RwLock::new(TaskStore::new(cfg.points)));
         Ok(Self { cfg: cfg.clone(), newest, store, refused: 0, summary: None })

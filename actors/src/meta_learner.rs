@@ -7,7 +7,7 @@
 //! step.
 
 use crate::meta::inbox::InboxReport;
-use crate::meta::{FinalEval, Inbox, MetaConfig, MetaError, SourceConfig, TaskPool, Timing, Training};
+use crate::meta::{DeviceSetting, FinalEval, Inbox, MetaConfig, MetaError, SourceConfig, TaskPool, Timing, Training};
 use dmcm_common::actor::{
     Actor, ActorError, Ctx, Flow, Inbound, Input, InputPort, Output, OutputSpec, Outputs, Worker,
 };
@@ -45,6 +45,9 @@ pub struct MetaLearnerConfig {
     /// libtorch intra-op threads (the sine network's tensors are too small for more).
     #[serde(default = "default_threads")]
     pub torch_threads: i32,
+    /// Where the model trains: "cpu" (default), "cuda", "cuda:N".
+    #[serde(default)]
+    pub device: DeviceSetting,
 }
 
 fn default_metrics_every() -> u64 {
@@ -135,7 +138,9 @@ impl MetaLearner {
                 match t {
                     Some(t) => t.swap_pool(pool, keep_eval),
                     None => {
-                        *t = Some(Training::new(&cfg.meta, &cfg.source, resume.as_ref(), Some(pool)).map_err(config)?)
+                        let device = cfg.device.device().map_err(config)?;
+                        let training = Training::new(&cfg.meta, &cfg.source, resume.as_ref(), Some(pool), device);
+                        *t = Some(training.map_err(config)?)
                     }
                 }
                 Ok(t.as_ref().map_or(0, Training::step))
@@ -198,11 +203,13 @@ impl Actor for MetaLearner {
     }
 
     fn new(cfg: &Self::Config, ctx: &Ctx) -> Result<Self, ActorError> {
+        // A device that is not there fails the actor at once, not when tasks have come.
+        let device = cfg.device.device().map_err(config)?;
         let resume = cfg.resume_from.as_deref().map(read_checkpoint).transpose()?;
         let (training, inbox) = match &cfg.source {
             SourceConfig::Inputs(src) => (None, Some(Inbox::for_source(src, resume.as_ref()).map_err(config)?)),
             SourceConfig::Sine(_) => {
-                (Some(Training::new(&cfg.meta, &cfg.source, resume.as_ref(), None).map_err(config)?), None)
+                (Some(Training::new(&cfg.meta, &cfg.source, resume.as_ref(), None, device).map_err(config)?), None)
             }
         };
         let step = training.as_ref().map_or(resume.as_ref().map_or(0, |c| c.step), Training::step);
@@ -337,7 +344,9 @@ impl Actor for MetaLearner {
                 self.resume = Some(ck);
             }
             SourceConfig::Sine(_) => {
-                let training = Training::new(&self.cfg.meta, &self.cfg.source, Some(&ck), None).map_err(config)?;
+                let device = self.cfg.device.device().map_err(config)?;
+                let training =
+                    Training::new(&self.cfg.meta, &self.cfg.source, Some(&ck), None, device).map_err(config)?;
                 self.step = training.step();
                 self.worker = Worker::spawn("meta-learner-restored", move || Some(training))?;
             }

@@ -9,7 +9,7 @@
 //! for the robot.
 
 use super::config::Method;
-use super::learner::{pack, Adapted, Learner, MetaError};
+use super::learner::{Adapted, Learner, MetaError};
 use super::mlp::task_mse;
 use super::pool::TaskPool;
 use super::sampler::{Cell, TaskData, TaskSampler, ValueId};
@@ -171,7 +171,7 @@ pub fn extract_contexts(
             loss: Vec::new(),
         })
         .collect();
-    let packed = |data: Vec<&TaskData>| pack(&[data], learner.dims(), learner.kind);
+    let packed = |data: Vec<&TaskData>| learner.pack(&[data]);
     for chunk in jobs.chunks(CHUNK) {
         // Context j of every job in the chunk, each from its own chain, or all of them from
         // one adaptation on the task's own points.

@@ -16,7 +16,7 @@ use super::sampler::{SampledTask, TaskData, TaskSampler};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::time::Instant;
-use tch::{Kind, Tensor};
+use tch::{Device, Kind, Tensor};
 
 #[derive(Debug, thiserror::Error)]
 pub enum MetaError {
@@ -72,6 +72,11 @@ impl PackedTasks {
     pub fn shallow(&self) -> PackedTasks {
         PackedTasks { x: self.x.shallow_clone(), y: self.y.shallow_clone() }
     }
+
+    /// These points on `device` (no copy if they are there already).
+    pub fn on(&self, device: Device) -> PackedTasks {
+        PackedTasks { x: self.x.to_device(device), y: self.y.to_device(device) }
+    }
 }
 
 enum Adapt {
@@ -87,6 +92,8 @@ pub struct Learner {
     pub adam: Adam,
     pub runs: usize,
     pub kind: Kind,
+    /// Where every tensor of the learner lives (`to_device`); inputs are moved there.
+    pub device: Device,
     pub step: u64,
     pub timing: Timing,
     /// How the data was normalised (a pool of collected tasks); saved in checkpoints so
@@ -173,6 +180,7 @@ impl Learner {
             adam,
             runs,
             kind,
+            device: Device::Cpu,
             step: 0,
             timing: Timing::default(),
             normalizer: None,
@@ -182,6 +190,26 @@ impl Learner {
 
     pub fn dims(&self) -> (usize, usize) {
         (self.spec.input, self.spec.output)
+    }
+
+    /// Moves weights and optimiser state to `device`; everything the learner makes from
+    /// then on is made there.
+    pub fn to_device(&mut self, device: Device) {
+        if device == self.device {
+            return;
+        }
+        let mv = |t: &Tensor| t.detach().to_device(device).set_requires_grad(true);
+        self.weights.w = self.weights.w.iter().map(mv).collect();
+        self.weights.b = self.weights.b.iter().map(mv).collect();
+        self.weights.ctx_w = self.weights.ctx_w.iter().map(|c| c.as_ref().map(mv)).collect();
+        self.adam.m = self.adam.m.iter().map(|t| t.to_device(device)).collect();
+        self.adam.v = self.adam.v.iter().map(|t| t.to_device(device)).collect();
+        self.device = device;
+    }
+
+    /// `pack` onto this learner's device, in its kind.
+    pub fn pack(&self, rows: &[Vec<&TaskData>]) -> Result<PackedTasks, MetaError> {
+        Ok(pack(rows, self.dims(), self.kind)?.on(self.device))
     }
 
     /// The RNG for everything run `run` draws at meta-step `step`.
@@ -288,7 +316,7 @@ impl Learner {
         self.timing.sampling_s += elapsed(&mut clock);
         let mse = match self.cfg.method {
             Method::Cavia => {
-                let ctx = zero_contexts(&self.spec, self.runs as i64, n as i64, self.kind);
+                let ctx = zero_contexts(&self.spec, self.runs as i64, n as i64, (self.kind, self.device));
                 let ctx = self.adapt_contexts(&train.x, &train.y, ctx, &[Adapt::All], self.cfg.inner_steps);
                 task_mse(&forward(&self.weights, &test.x, &layer_contexts(&self.spec, &ctx)).out, &test.y)
             }
@@ -377,10 +405,8 @@ impl Learner {
                 .map(|run| run.iter().map(|ch| if test { &ch[i].test } else { &ch[i].train }).collect())
                 .collect()
         };
-        let train: Vec<PackedTasks> =
-            (0..n).map(|i| pack(&at(i, false), self.dims(), self.kind)).collect::<Result<_, _>>()?;
-        let test: Vec<PackedTasks> =
-            (0..n).map(|i| pack(&at(i, true), self.dims(), self.kind)).collect::<Result<_, _>>()?;
+        let train: Vec<PackedTasks> = (0..n).map(|i| self.pack(&at(i, false))).collect::<Result<_, _>>()?;
+        let test: Vec<PackedTasks> = (0..n).map(|i| self.pack(&at(i, true))).collect::<Result<_, _>>()?;
         // Tasks whose recombination data exist in every run and chain (the same
         // positions everywhere, since the schedule is shared).
         let recomb_at: Vec<usize> =
@@ -390,13 +416,13 @@ impl Learner {
             .map(|&i| {
                 let rows: Vec<Vec<&TaskData>> =
                     recomb.iter().map(|run| run.iter().filter_map(|ch| ch[i].as_ref()).collect()).collect();
-                pack(&rows, self.dims(), self.kind)
+                self.pack(&rows)
             })
             .collect::<Result<_, _>>()?;
         self.timing.sampling_s += elapsed(&mut clock);
         let steps = self.cfg.inner_steps;
         self.timing.inner_steps += (n * steps) as u64;
-        let zeros = zero_contexts(&self.spec, self.runs as i64, c as i64, self.kind);
+        let zeros = zero_contexts(&self.spec, self.runs as i64, c as i64, (self.kind, self.device));
 
         // adapted[i][j]: context j after task i (task i adapted context i % K).
         let (adapted, basic) = match self.cfg.carry {
@@ -448,7 +474,12 @@ impl Learner {
                     .map(|j| {
                         let m: Vec<f64> =
                             (b..n).flat_map(|i| std::iter::repeat_n(((i % k) == j) as u8 as f64, c)).collect();
-                        Adapt::Masked(Tensor::from_slice(&m).view([1, ((n - b) * c) as i64, 1]).to_kind(self.kind))
+                        Adapt::Masked(
+                            Tensor::from_slice(&m)
+                                .view([1, ((n - b) * c) as i64, 1])
+                                .to_kind(self.kind)
+                                .to_device(self.device),
+                        )
                     })
                     .collect();
                 let cat = |p: &[PackedTasks], y: bool| {
@@ -535,13 +566,14 @@ impl Learner {
         keep_best: bool,
     ) -> Result<Adapted, MetaError> {
         let order = self.cfg.test_order().map_err(MetaError::Config)?;
+        let train = &train.on(self.device);
         Ok(tch::no_grad(|| {
             let m = train.x.size()[1];
             let steps = self.cfg.inner_steps;
             match self.cfg.method {
                 Method::Maml | Method::Anil => Adapted::Weights(self.adapt_weights(&train.x, &train.y, steps * rounds)),
                 _ => {
-                    let mut ctx = zero_contexts(&self.spec, self.runs as i64, m, self.kind);
+                    let mut ctx = zero_contexts(&self.spec, self.runs as i64, m, (self.kind, self.device));
                     let mut best: Option<(Vec<Tensor>, Tensor)> = None;
                     for _ in 0..rounds {
                         for &j in &order {
@@ -571,7 +603,8 @@ impl Learner {
                 carried.len()
             )));
         }
-        let mut ctx: Vec<Tensor> = carried.iter().map(Tensor::shallow_clone).collect();
+        let train = &train.on(self.device);
+        let mut ctx: Vec<Tensor> = carried.iter().map(|t| t.to_device(self.device)).collect();
         ctx[j] = ctx[j].zeros_like();
         Ok(tch::no_grad(|| self.adapt_contexts(&train.x, &train.y, ctx, &self.only(j), self.cfg.inner_steps)))
     }
@@ -597,6 +630,7 @@ impl Learner {
 
     /// Predictions `[R, M, n, out]` at `x` after `adapted`.
     pub fn predict(&self, adapted: &Adapted, x: &Tensor) -> Tensor {
+        let x = &x.to_device(self.device);
         tch::no_grad(|| match adapted {
             Adapted::Weights(w) => forward(w, x, &no_contexts(self.spec.layers())).out,
             Adapted::Contexts(ctx) => forward(&self.weights, x, &layer_contexts(&self.spec, ctx)).out,
@@ -606,7 +640,7 @@ impl Learner {
     /// MSE of every task after adaptation on `train`, evaluated on `test`: `[run][task]`.
     pub fn evaluate(&self, train: &PackedTasks, test: &PackedTasks) -> Result<Vec<Vec<f64>>, MetaError> {
         let adapted = self.adapt(train)?;
-        self.per_run(&task_mse(&self.predict(&adapted, &test.x), &test.y))
+        self.per_run(&task_mse(&self.predict(&adapted, &test.x), &test.y.to_device(self.device)))
     }
 
     /// Zero-shot recombination: context j is adapted on `sources[j]` (tasks that share
@@ -615,7 +649,7 @@ impl Learner {
     pub fn zero_shot(&self, sources: &[PackedTasks], target: &PackedTasks) -> Result<Vec<Vec<f64>>, MetaError> {
         let joined = self.zero_shot_contexts(sources)?;
         let out = self.predict(&Adapted::Contexts(joined), &target.x);
-        self.per_run(&task_mse(&out, &target.y))
+        self.per_run(&task_mse(&out, &target.y.to_device(self.device)))
     }
 
     /// The joined contexts of zero-shot recombination: context j from adapting on

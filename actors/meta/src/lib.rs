@@ -6,6 +6,7 @@
 
 pub mod checkpoint;
 pub mod config;
+pub mod device;
 pub mod eval;
 pub mod extract;
 pub mod inbox;
@@ -21,6 +22,7 @@ pub mod store;
 pub mod training;
 
 pub use config::{Carry, ContextGroup, MetaConfig, Method};
+pub use device::DeviceSetting;
 pub use inbox::Inbox;
 pub use learner::{Adapted, Learner, MetaError, PackedTasks, StepLoss, Timing};
 pub use pool::{Normalizer, PoolError, SharedStore, TaskPool};

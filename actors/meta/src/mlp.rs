@@ -275,9 +275,9 @@ pub fn context_grads(spec: &MlpSpec, g: &Grads) -> Vec<Tensor> {
         .collect()
 }
 
-/// Zero contexts `[R, T, dim]` of the given kind.
-pub fn zero_contexts(spec: &MlpSpec, runs: i64, tasks: i64, kind: Kind) -> Vec<Tensor> {
-    spec.contexts.iter().map(|c| Tensor::zeros([runs, tasks, c.dim as i64], (kind, tch::Device::Cpu))).collect()
+/// Zero contexts `[R, T, dim]` of the given kind, on the given device.
+pub fn zero_contexts(spec: &MlpSpec, runs: i64, tasks: i64, at: (Kind, tch::Device)) -> Vec<Tensor> {
+    spec.contexts.iter().map(|c| Tensor::zeros([runs, tasks, c.dim as i64], at)).collect()
 }
 
 /// `n` empty slots (no context at any layer).

@@ -11,7 +11,7 @@
 
 use super::config::Method;
 use super::eval::{summarize, Summary};
-use super::learner::{pack, Learner, MetaError, PackedTasks};
+use super::learner::{Learner, MetaError, PackedTasks};
 use super::pool::TaskPool;
 use super::sampler::{Cell, TaskData, TaskSampler, ValueId};
 use rand::{Rng, SeedableRng};
@@ -83,7 +83,7 @@ fn draw_targets(learner: &Learner, pool: &mut TaskPool, n: usize, seed: u64) -> 
 }
 
 fn pack_all(learner: &Learner, data: &[&TaskData]) -> Result<PackedTasks, MetaError> {
-    pack(&[data.to_vec()], learner.dims(), learner.kind)
+    learner.pack(&[data.to_vec()])
 }
 
 /// The three readings over `tasks` targets drawn with `seed`.

@@ -47,13 +47,15 @@ pub struct Training {
 }
 
 impl Training {
-    /// A run from `source`'s settings, fresh or resumed from `from`. A source of collected
-    /// tasks trains from `pool` (required then) and evaluates on it unless told otherwise.
+    /// A run from `source`'s settings, fresh or resumed from `from`, on `device`. A
+    /// source of collected tasks trains from `pool` (required then) and evaluates on it
+    /// unless told otherwise.
     pub fn new(
         cfg: &MetaConfig,
         source: &SourceConfig,
         from: Option<&ModelCheckpoint>,
         pool: Option<TaskPool>,
+        device: tch::Device,
     ) -> Result<Training, MetaError> {
         let resumed = from.map(Learner::from_checkpoint).transpose()?;
         let (sampler, eval): (Box<dyn TaskSampler>, EvalSource) = match source {
@@ -74,6 +76,7 @@ impl Training {
         if let EvalSource::Pool(pool) = &eval {
             learner.normalizer = Some(pool.norm.clone());
         }
+        learner.to_device(device);
         let poison = Arc::new(AtomicBool::new(false));
         let samplers: Vec<Box<dyn TaskSampler>> = vec![Box::new(Poisoned { inner: sampler, armed: poison.clone() })];
         Ok(Training { learner, samplers, names, eval, poison })
