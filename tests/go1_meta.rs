@@ -3,6 +3,7 @@
 //! to end (collect a small grid, record it, meta-train on the recording, resume).
 
 use dmcm::{run_in_process, Topology};
+use dmcm_actors::meta::cross::cross_context_matrix;
 use dmcm_actors::meta::extract::{between_group_share, extract_contexts, Extraction, Rounds, TaskExtraction};
 use dmcm_actors::meta::sampler::cell_of;
 use dmcm_actors::meta::{evaluate_pool, Learner, MetaConfig, PoolError, TaskPool, TaskSampler, TaskStore, ValueId};
@@ -185,6 +186,24 @@ fn dmcm_on_a_pool_learns_contexts_that_recombine_across_tasks() {
         assert!(share[0][0] > 0.8 && share[0][1] < 0.2, "{how:?}: terrain context shares {:?}", share[0]);
         assert!(share[1][1] > 0.8 && share[1][0] < 0.2, "{how:?}: robot context shares {:?}", share[1]);
     }
+    // The cross-context matrix: every dataset's terrain context joined with every
+    // dataset's robot context predicts best where both come from its own values.
+    let m = cross_context_matrix(&learner, &eval_pool, 100, 4, at(true), 3).unwrap();
+    assert_eq!((m.datasets.len(), m.pairs.len()), (9, 9));
+    assert_eq!(
+        m.aligned_lowest(),
+        9,
+        "{:?}",
+        m.loss.iter().map(|r| r.iter().map(|s| s.mean).collect::<Vec<_>>()).collect::<Vec<_>>()
+    );
+    let mean = |f: &dyn Fn(usize, usize) -> bool| {
+        let v: Vec<f64> = (0..9)
+            .flat_map(|e| (0..9).filter(move |&p| f(e, p)).map(move |p| (e, p)))
+            .map(|(e, p)| m.loss[e][p].mean)
+            .collect();
+        v.iter().sum::<f64>() / v.len() as f64
+    };
+    assert!(mean(&|e, p| e == p) < 0.5 * mean(&|e, p| e != p), "aligned pairs fit far better than the others");
     // Own samples need no other task: a pool of only some cells still extracts (a chain
     // cannot, and says so).
     let mut some = grid(3, 3, 4);

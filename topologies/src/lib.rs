@@ -10,6 +10,7 @@ pub mod doctor;
 pub mod file;
 pub mod go1_cli;
 pub mod go1_eval;
+pub mod go1_matrix;
 pub mod registry;
 pub mod runner;
 

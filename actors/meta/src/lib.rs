@@ -6,6 +6,7 @@
 
 pub mod checkpoint;
 pub mod config;
+pub mod cross;
 pub mod device;
 pub mod eval;
 pub mod extract;

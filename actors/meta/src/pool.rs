@@ -183,6 +183,11 @@ impl TaskPool {
         })
     }
 
+    /// Points per draw (adaptation; as many for the meta-loss).
+    pub fn points(&self) -> usize {
+        self.points
+    }
+
     /// Whether every combination of the factor values has a task.
     pub fn is_full_grid(&self) -> bool {
         self.full
@@ -258,13 +263,36 @@ impl TaskPool {
         self.split(cell, rng).map(|(_, test)| test)
     }
 
+    /// Adaptation and test points of a task of this cell, disjoint, all from one window
+    /// of `window` consecutive samples at a random start (the paper's "20 seconds within
+    /// the 40"): `points` to adapt on, the window's other samples to test on (at most
+    /// `points`). `None` if the pool has no such task, the task is shorter than the
+    /// window, or the window leaves nothing to test on.
+    pub fn split_window(&self, cell: &[ValueId], window: usize, rng: &mut ChaCha8Rng) -> Option<(TaskData, TaskData)> {
+        let candidates = self.cells.get(cell)?;
+        let i = candidates[rng.random_range(0..candidates.len())];
+        let rows = self.tasks[i].rows;
+        if window > rows || window <= self.points {
+            return None;
+        }
+        let start = rng.random_range(0..=rows - window);
+        let test = self.points.min(window - self.points);
+        let picked = rand::seq::index::sample(rng, window, self.points + test).into_iter().map(|r| start + r);
+        let picked: Vec<usize> = picked.collect();
+        Some(self.take(i, &picked))
+    }
+
     /// `2 * points` distinct samples of one task of the cell: (inner-loop, meta-loss),
     /// gathered from the store (normalised there).
     fn draw(&self, cell: &[ValueId], rng: &mut ChaCha8Rng) -> (TaskData, TaskData) {
         let candidates = &self.cells[cell];
         let i = candidates[rng.random_range(0..candidates.len())];
-        let t = &self.tasks[i];
-        let rows = rand::seq::index::sample(rng, t.rows, 2 * self.points).into_vec();
+        let rows = rand::seq::index::sample(rng, self.tasks[i].rows, 2 * self.points).into_vec();
+        self.take(i, &rows)
+    }
+
+    /// Task `i`'s rows `rows`: the first `points` for adaptation, the rest for the test.
+    fn take(&self, i: usize, rows: &[usize]) -> (TaskData, TaskData) {
         let store = read(&self.store);
         let take = |rows: &[usize]| {
             let (di, dt) = self.dims;

@@ -13,7 +13,8 @@ const FONT_PATHS: [&str; 4] = [
     "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
 ];
 
-fn ensure_font() -> Result<()> {
+/// Registers the sans-serif font plot labels need (once), or says which to install.
+pub fn ensure_font() -> Result<()> {
     static FONT: OnceLock<bool> = OnceLock::new();
     let ok = *FONT.get_or_init(|| {
         for p in FONT_PATHS {

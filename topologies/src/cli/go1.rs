@@ -27,6 +27,28 @@ pub enum Go1Command {
         #[arg(long)]
         json: bool,
     },
+    /// The paper's cross-context matrix: every dataset's terrain context with every
+    /// dataset's robot context, on every dataset of a small recording (e.g. flat / wavy
+    /// x +1.5 kg / none from go1-collect-matrix.toml); text, CSV and a heat map.
+    Matrix {
+        #[arg(long)]
+        checkpoint: PathBuf,
+        #[arg(long)]
+        dataset: PathBuf,
+        /// Points per adaptation (and as many to test on), from one window.
+        #[arg(long, default_value_t = 700)]
+        points: usize,
+        /// The window the points come from, seconds of the 40 s rollout.
+        #[arg(long, default_value_t = 20.0)]
+        window_s: f64,
+        #[arg(long, default_value_t = 10)]
+        trials: usize,
+        /// Write `matrix.csv` and `matrix.png` here.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 #[derive(Subcommand)]
@@ -67,6 +89,18 @@ pub async fn go1(what: Go1Command) -> Result<()> {
                 tokio::task::spawn_blocking(move || dmcm::go1_eval::eval(&checkpoint, &dataset, points, tasks, sets))
                     .await??;
             print(json, &e, || dmcm::go1_eval::text(&e))
+        }
+        Go1Command::Matrix { checkpoint, dataset, points, window_s, trials, out, json } => {
+            let m = tokio::task::spawn_blocking(move || {
+                dmcm::go1_matrix::matrix(&checkpoint, &dataset, points, window_s, trials)
+            })
+            .await??;
+            if let Some(dir) = &out {
+                std::fs::create_dir_all(dir)?;
+                dmcm::go1_matrix::write_csv(&m, &dir.join("matrix.csv"))?;
+                dmcm::go1_matrix::write_png(&m, &dir.join("matrix.png"))?;
+            }
+            print(json, &m, || dmcm::go1_matrix::text(&m))
         }
     }
 }
