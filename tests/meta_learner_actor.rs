@@ -119,3 +119,21 @@ async fn a_device_that_is_not_there_fails_the_learner_naming_it() {
     let e = Topology::parse(Path::new("meta.toml"), &bad).unwrap_err().to_string();
     assert!(e.contains("device \"tpu\" is not one of"), "{e}");
 }
+
+#[tokio::test]
+async fn evaluation_along_training_gives_a_curve_that_ends_at_the_final_evaluation() {
+    let dir = tempfile::tempdir().unwrap();
+    let csv = dir.path().join("curve.csv");
+    let extra = format!("eval_every = 10\ncurve_csv = \"{}\"", csv.display());
+    let (report, _) = run(&topology(dir.path(), &extra), FaultPlan::default()).await;
+    let s = &report.actors["learner"].summary;
+    let curve = s["curve"].as_array().unwrap();
+    assert_eq!(curve.iter().map(|p| p["step"].as_u64().unwrap()).collect::<Vec<_>>(), vec![10, 20]);
+    assert_eq!(curve[1]["eval_mse"], s["eval_mse"], "the last point is the final evaluation of the same model");
+    assert_ne!(curve[0]["eval_mse"], curve[1]["eval_mse"], "training moved the model between the points");
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(lines.len(), 3, "{text}");
+    assert!(lines[0].starts_with("step,self_adapted,self_adapted_ci95,recombined"), "{text}");
+    assert!(lines[2].starts_with(&format!("20,{}", s["eval_mse"].as_f64().unwrap())), "{text}");
+}

@@ -42,6 +42,13 @@ pub struct MetaLearnerConfig {
     /// Tasks of the final evaluation (the paper's fixed set; 0 skips it).
     #[serde(default = "default_eval_tasks")]
     pub eval_tasks: usize,
+    /// Evaluate along training, every this many meta-steps (0: only at the end), as the
+    /// final evaluation does: a learning curve in the report and as metrics.
+    #[serde(default)]
+    pub eval_every: u64,
+    /// Also write that curve here as CSV (`dmcm go1 curves` plots it).
+    #[serde(default)]
+    pub curve_csv: Option<PathBuf>,
     /// libtorch intra-op threads (the sine network's tensors are too small for more).
     #[serde(default = "default_threads")]
     pub torch_threads: i32,
@@ -81,6 +88,17 @@ pub struct Progress {
     last_loss: Option<f64>,
     stopped: Option<String>,
     resumed_at: u64,
+    /// The evaluation along training so far.
+    #[serde(default)]
+    curve: Vec<CurvePoint>,
+}
+
+/// One evaluation along training.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CurvePoint {
+    pub step: u64,
+    #[serde(flatten)]
+    pub eval: FinalEval,
 }
 
 /// The actor's report.
@@ -93,6 +111,7 @@ struct Report {
     checkpoint_step: Option<u64>,
     stopped: Option<String>,
     timing: Option<Timing>,
+    curve: Vec<CurvePoint>,
     #[serde(flatten)]
     eval: FinalEval,
     #[serde(flatten)]
@@ -112,6 +131,32 @@ pub struct MetaLearner {
     snapshotted: Option<u64>,
     /// A test's fault plan: NaN targets at this meta-step.
     nan_at_step: Option<u64>,
+}
+
+/// The learning curve as CSV: step and each reading's mean and 95 % interval.
+fn write_curve(path: &Path, curve: &[CurvePoint]) -> std::io::Result<()> {
+    use std::io::Write;
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)?;
+    }
+    let mut f = std::io::BufWriter::new(std::fs::File::create(path)?);
+    writeln!(f, "step,self_adapted,self_adapted_ci95,recombined,recombined_ci95,random_context,random_context_ci95")?;
+    let v = |x: Option<f64>| x.map_or(String::new(), |x| x.to_string());
+    for p in curve {
+        let e = &p.eval;
+        writeln!(
+            f,
+            "{},{},{},{},{},{},{}",
+            p.step,
+            v(e.eval_mse),
+            v(e.eval_ci95),
+            v(e.eval_recombined_mse),
+            v(e.eval_recombined_ci95),
+            v(e.eval_random_context_mse),
+            v(e.eval_random_context_ci95)
+        )?;
+    }
+    f.flush()
 }
 
 fn failed(e: MetaError) -> ActorError {
@@ -161,6 +206,38 @@ impl MetaLearner {
         }
         out.send(&CHECKPOINTS, &ck).await?;
         self.progress.checkpoint = Some(ck);
+        Ok(())
+    }
+
+    /// The evaluation tasks as the evaluation pool, if a separate set has arrived.
+    async fn install_eval_pool(&mut self) -> Result<(), ActorError> {
+        if let Some(eval) = self.inbox.as_ref().and_then(Inbox::eval_pool) {
+            let eval = eval.map_err(|e| ActorError::Config(format!("the evaluation tasks: {e}")))?;
+            self.worker.call(move |t| t.as_mut().map(|t| t.eval = crate::meta::EvalSource::Pool(eval))).await?;
+        }
+        Ok(())
+    }
+
+    /// One point of the learning curve: the final evaluation at this step.
+    async fn evaluate_along(&mut self, step: u64, out: &Outputs) -> Result<(), ActorError> {
+        self.install_eval_pool().await?;
+        let tasks = self.cfg.eval_tasks;
+        let eval = self
+            .worker
+            .call(move |t| t.as_mut().map(|t| t.final_eval(tasks)).transpose())
+            .await?
+            .map_err(failed)?
+            .unwrap_or_default();
+        let mut values = vec![];
+        for (name, v) in [
+            ("eval_mse", eval.eval_mse),
+            ("eval_recombined_mse", eval.eval_recombined_mse),
+            ("eval_random_context_mse", eval.eval_random_context_mse),
+        ] {
+            values.extend(v.map(|v| (name, v)));
+        }
+        out.metrics(step, &values).await?;
+        self.progress.curve.push(CurvePoint { step, eval });
         Ok(())
     }
 
@@ -252,6 +329,9 @@ impl Actor for MetaLearner {
                 let (basic, recomb) = (loss.basic[0], loss.recombination[0]);
                 self.progress.last_loss = Some(basic + recomb);
                 out.metrics(step, &[("meta_loss", basic), ("recombination_loss", recomb)]).await?;
+                if self.cfg.eval_every > 0 && step.is_multiple_of(self.cfg.eval_every) {
+                    self.evaluate_along(step, out).await?;
+                }
                 if step.is_multiple_of(self.cfg.checkpoint_every.max(1)) || step >= self.cfg.steps {
                     self.publish_checkpoint(out).await?;
                 }
@@ -294,10 +374,7 @@ impl Actor for MetaLearner {
     }
 
     async fn finish(&mut self, _out: &Outputs) -> Result<serde_json::Value, ActorError> {
-        if let Some(eval) = self.inbox.as_ref().and_then(Inbox::eval_pool) {
-            let eval = eval.map_err(|e| ActorError::Config(format!("the evaluation tasks: {e}")))?;
-            self.worker.call(move |t| t.as_mut().map(|t| t.eval = crate::meta::EvalSource::Pool(eval))).await?;
-        }
+        self.install_eval_pool().await?;
         let tasks = self.cfg.eval_tasks;
         let (eval, timing) = self
             .worker
@@ -315,9 +392,14 @@ impl Actor for MetaLearner {
             checkpoint_step: self.progress.checkpoint.as_ref().map(|c| c.step),
             stopped: self.progress.stopped.clone(),
             timing,
+            curve: self.progress.curve.clone(),
             eval,
             store: self.inbox.as_ref().map(Inbox::report),
         };
+        if let Some(path) = &self.cfg.curve_csv {
+            write_curve(path, &self.progress.curve)
+                .map_err(|e| ActorError::Failed(format!("curve_csv {}: {e}", path.display())))?;
+        }
         serde_json::to_value(report).map_err(|e| ActorError::Failed(e.to_string()))
     }
 

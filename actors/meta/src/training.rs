@@ -23,7 +23,8 @@ pub enum EvalSource {
 
 /// The final evaluation: mean and 95 % interval of the MSE of self-adapted contexts, and
 /// on a pool of collected tasks also of recombined and of random contexts.
-#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, serde::Deserialize)]
+#[serde(default)]
 pub struct FinalEval {
     pub eval_mse: Option<f64>,
     pub eval_ci95: Option<f64>,

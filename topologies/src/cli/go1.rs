@@ -49,6 +49,15 @@ pub enum Go1Command {
         #[arg(long)]
         json: bool,
     },
+    /// Plot learning curves (the meta-learner's `curve_csv` files: e.g. DMCM and CAVIA):
+    /// losses with intervals, and the recombined-minus-random gap beside (`OUT-gap.png`).
+    Curves {
+        /// Curve CSVs, one per run; each run is labelled by its file name.
+        #[arg(long = "csv", required = true)]
+        csvs: Vec<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
+    },
 }
 
 #[derive(Subcommand)]
@@ -89,6 +98,14 @@ pub async fn go1(what: Go1Command) -> Result<()> {
                 tokio::task::spawn_blocking(move || dmcm::go1_eval::eval(&checkpoint, &dataset, points, tasks, sets))
                     .await??;
             print(json, &e, || dmcm::go1_eval::text(&e))
+        }
+        Go1Command::Curves { csvs, out } => {
+            if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+                std::fs::create_dir_all(dir)?;
+            }
+            dmcm::go1_curves::curves(&csvs, &out)?;
+            println!("{}", out.display());
+            Ok(())
         }
         Go1Command::Matrix { checkpoint, dataset, points, window_s, trials, out, json } => {
             let m = tokio::task::spawn_blocking(move || {
