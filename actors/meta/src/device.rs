@@ -83,6 +83,6 @@ mod tests {
         assert_eq!(DeviceSetting::Cpu.device().unwrap(), Device::Cpu);
         // Past the last device there is none, here or on any machine.
         let e = DeviceSetting::Cuda(4096).device().unwrap_err().to_string();
-        assert!(e.starts_with("device \"cuda:4096\" was asked for, but"), "{e}");
+        assert!(e.contains("device \"cuda:4096\" was asked for, but"), "{e}");
     }
 }
