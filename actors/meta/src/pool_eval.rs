@@ -44,6 +44,12 @@ fn other_cell(cell: &[ValueId], keep: &[usize], sizes: &[usize], rng: &mut ChaCh
     (0..cell.len()).map(|f| if keep.contains(&f) { cell[f] } else { other_value(cell[f], sizes[f], rng) }).collect()
 }
 
+/// A cell equal to `cell` outside the factors `change` and different in each of them:
+/// where a random (wrong) context comes from.
+fn wrong_cell(cell: &[ValueId], change: &[usize], sizes: &[usize], rng: &mut ChaCha8Rng) -> Cell {
+    (0..cell.len()).map(|f| if change.contains(&f) { other_value(cell[f], sizes[f], rng) } else { cell[f] }).collect()
+}
+
 /// Another of a factor's `n` values, uniformly.
 fn other_value(v: ValueId, n: usize, rng: &mut ChaCha8Rng) -> ValueId {
     ValueId(((v.0 as usize + rng.random_range(1..n)) % n) as u32)
@@ -65,11 +71,7 @@ fn draw_targets(learner: &Learner, pool: &mut TaskPool, n: usize, seed: u64) -> 
             for g in &groups {
                 shared.push(pool.test_points(&other_cell(&cell, g, &sizes, &mut rng), &mut rng));
                 // Keep the other factors, change this context's: a context from the wrong value.
-                let mut wrong = cell.clone();
-                for &f in g {
-                    wrong[f] = other_value(cell[f], sizes[f], &mut rng);
-                }
-                random.push(pool.test_points(&wrong, &mut rng));
+                random.push(pool.test_points(&wrong_cell(&cell, g, &sizes, &mut rng), &mut rng));
             }
             let some = |d: Option<TaskData>| d.unwrap_or(TaskData { x: vec![], y: vec![], n: 0 });
             Target {
@@ -109,4 +111,28 @@ pub fn evaluate_pool(learner: &Learner, pool: &mut TaskPool, tasks: usize, seed:
         recombined: dmcm.then(|| summarize(&recombined)),
         random_context: dmcm.then(|| summarize(&random)),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shared_and_random_contexts_come_from_the_right_cells() {
+        let sizes = [5, 3, 4];
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        for _ in 0..500 {
+            let cell: Cell = sizes.iter().map(|&s| ValueId(rng.random_range(0..s) as u32)).collect();
+            let g = [0usize, 2];
+            let shared = other_cell(&cell, &g, &sizes, &mut rng);
+            let wrong = wrong_cell(&cell, &g, &sizes, &mut rng);
+            for f in 0..3 {
+                // Shared: the context's factors kept, every other one changed.
+                assert_eq!(shared[f] == cell[f], g.contains(&f), "{cell:?} -> shared {shared:?}");
+                // Random: another value of each of the context's factors, the rest kept.
+                assert_eq!(wrong[f] == cell[f], !g.contains(&f), "{cell:?} -> wrong {wrong:?}");
+                assert!((wrong[f].0 as usize) < sizes[f] && (shared[f].0 as usize) < sizes[f]);
+            }
+        }
+    }
 }
