@@ -10,7 +10,7 @@
 
 use dmcm_actors::load_source::{synthetic_task, LoadSourceConfig};
 use dmcm_actors::meta::mlp::{matmul_flops, matmul_flops_no_graph};
-use dmcm_actors::meta::{Learner, MetaConfig, TaskPool, TaskSampler};
+use dmcm_actors::meta::{Carry, Learner, MetaConfig, TaskPool, TaskSampler};
 use dmcm_common::actor::ActorError;
 use serde::Serialize;
 use std::time::Instant;
@@ -57,6 +57,7 @@ pub struct ThreadsRun {
 #[derive(Clone, Debug, Serialize)]
 pub struct MetaBench {
     pub points: usize,
+    pub carry: Carry,
     pub tasks_per_step: usize,
     pub inner_steps: usize,
     pub hidden: Vec<usize>,
@@ -99,8 +100,9 @@ fn matmul_rate(dims: &[(i64, i64)], rows: i64, reps: usize) -> f64 {
     flops / median(times) / 1e9
 }
 
-pub fn bench_meta(points: usize, steps: usize, threads: &[i32]) -> Result<MetaBench, ActorError> {
-    let cfg: MetaConfig = toml::from_str(PAPER_GO1).map_err(failed)?;
+pub fn bench_meta(points: usize, steps: usize, threads: &[i32], carry: Carry) -> Result<MetaBench, ActorError> {
+    let mut cfg: MetaConfig = toml::from_str(PAPER_GO1).map_err(failed)?;
+    cfg.carry = carry;
     // 4 robots x 44 terrains of Go1-shaped synthetic tasks (45 -> 33).
     let load = LoadSourceConfig { tasks: 176, samples: 2000, input_dim: 45, target_dim: 33, seed: 5 };
     let tasks = (0..load.tasks).map(|i| synthetic_task(&load, i)).collect::<Result<Vec<_>, _>>()?;
@@ -145,6 +147,7 @@ pub fn bench_meta(points: usize, steps: usize, threads: &[i32]) -> Result<MetaBe
     let best = runs.iter().map(|r| r.flops_ratio).fold(0.0, f64::max);
     Ok(MetaBench {
         points,
+        carry,
         tasks_per_step: cfg.tasks_per_step,
         inner_steps: cfg.inner_steps,
         hidden: cfg.hidden.clone(),

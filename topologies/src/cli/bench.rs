@@ -58,6 +58,9 @@ pub enum BenchCommand {
         /// libtorch thread counts to time, comma-separated.
         #[arg(long, value_delimiter = ',', default_value = "1,2")]
         threads: Vec<i32>,
+        /// How carried contexts enter the meta-gradient: detached or differentiable.
+        #[arg(long, default_value = "detached", value_parser = parse_carry)]
+        carry: dmcm_actors::meta::Carry,
         #[arg(long)]
         json: bool,
     },
@@ -133,15 +136,15 @@ pub async fn bench(what: BenchCommand) -> Result<()> {
                 s + &format!("time per task, longest / shortest stream: {:.2}", b.per_task_ratio)
             })
         }
-        BenchCommand::Meta { points, steps, threads, json } => {
+        BenchCommand::Meta { points, steps, threads, carry, json } => {
             let pb = spinner("bench meta");
-            let b =
-                tokio::task::spawn_blocking(move || dmcm::bench_meta::bench_meta(points, steps, &threads)).await??;
+            let b = tokio::task::spawn_blocking(move || dmcm::bench_meta::bench_meta(points, steps, &threads, carry))
+                .await??;
             pb.finish_and_clear();
             print(json, &b, || {
                 let mut out = format!(
-                    "DMCM meta-step, {} tasks x {} points, hidden {:?}, {} inner steps (counted FLOPs: weight products and their backward)\n",
-                    b.tasks_per_step, b.points, b.hidden, b.inner_steps
+                    "DMCM meta-step ({:?} carry), {} tasks x {} points, hidden {:?}, {} inner steps (counted FLOPs: weight products and their backward)\n",
+                    b.carry, b.tasks_per_step, b.points, b.hidden, b.inner_steps
                 );
                 for r in &b.runs {
                     out += &format!(
@@ -174,5 +177,13 @@ pub async fn bench(what: BenchCommand) -> Result<()> {
             println!("{v}");
             Ok(())
         }
+    }
+}
+
+fn parse_carry(s: &str) -> Result<dmcm_actors::meta::Carry, String> {
+    match s {
+        "detached" => Ok(dmcm_actors::meta::Carry::Detached),
+        "differentiable" => Ok(dmcm_actors::meta::Carry::Differentiable),
+        _ => Err(format!("`{s}` is not a carry mode (detached, differentiable)")),
     }
 }
