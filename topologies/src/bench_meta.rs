@@ -47,8 +47,9 @@ pub struct ThreadsRun {
     pub no_graph_share: f64,
     /// libtorch matrix products of the network's shapes (forward and both backward
     /// products of each layer) on the same threads: at `points` rows for the no-graph
-    /// share, at (tasks - B) x `points` rows (the tasks re-adapted side by side in one
-    /// graph) for the rest, combined by those shares.
+    /// share, and for the rest at (tasks - B) x `points` rows (detached carry: the tasks
+    /// re-adapted side by side in one graph) or `points` rows (differentiable: one task
+    /// at a time), combined by those shares.
     pub matmul_gflops: f64,
     /// achieved / matmul (goal >= 0.5).
     pub flops_ratio: f64,
@@ -111,7 +112,13 @@ pub fn bench_meta(points: usize, steps: usize, threads: &[i32], carry: Carry) ->
     let mut dims = vec![(45, cfg.hidden[0] as i64)];
     dims.extend(cfg.hidden.windows(2).map(|w| (w[0] as i64, w[1] as i64)));
     dims.push((*cfg.hidden.last().unwrap_or(&33) as i64, 33));
-    let rows = (cfg.tasks_per_step.saturating_sub(cfg.warmup).max(1) * points) as i64;
+    // The graph's products: the detached carry re-adapts the tasks after warm-up side by
+    // side (one product over all their points); the differentiable carry walks the chain
+    // one task at a time.
+    let rows = match carry {
+        Carry::Detached => (cfg.tasks_per_step.saturating_sub(cfg.warmup).max(1) * points) as i64,
+        Carry::Differentiable => points as i64,
+    };
     let mut runs = Vec::new();
     for &t in threads {
         tch::set_num_threads(t.max(1));
