@@ -64,7 +64,8 @@ pub struct BusBench {
     pub reps: usize,
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
+/// The middle value of the repetitions (the upper one of an even count).
+pub(crate) fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
 }

@@ -8,6 +8,7 @@
 //! needs a gradient (what the backward through the graph computes). Elementwise work
 //! (ReLU masks, biases, the loss) and products built without a graph are counted once.
 
+use crate::bench::median;
 use dmcm_actors::load_source::{synthetic_task, LoadSourceConfig};
 use dmcm_actors::meta::mlp::{matmul_flops, matmul_flops_no_graph};
 use dmcm_actors::meta::{Carry, Learner, MetaConfig, TaskPool, TaskSampler};
@@ -69,11 +70,6 @@ pub struct MetaBench {
 
 fn failed(e: impl std::fmt::Display) -> ActorError {
     ActorError::Failed(e.to_string())
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
 }
 
 /// GFLOP/s of the forward and the two backward products of every layer at `rows` rows.

@@ -4,6 +4,7 @@
 //! bytes per sample against the 312 raw bytes of 78 f32; and the time to draw a
 //! meta-batch of 35 tasks x 700 points (+ 700 for the meta-loss) from it.
 
+use crate::bench::median;
 use dmcm_actors::load_source::{synthetic_task, LoadSourceConfig};
 use dmcm_actors::meta::{TaskPool, TaskSampler, TaskStore};
 use dmcm_common::actor::ActorError;
@@ -34,11 +35,6 @@ pub struct StoreBench {
     pub bytes_per_sample_ratio: f64,
     /// Median time to draw 35 tasks x (700 + 700) points, normalised.
     pub draw_ms_per_meta_batch: f64,
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
 }
 
 fn failed(e: impl std::fmt::Display) -> ActorError {

@@ -2,6 +2,7 @@
 //! preview` (a terrain as a top-view height map) and `dmcm bench sim` (collector
 //! throughput against a bare MuJoCo loop on the same model and substeps).
 
+use crate::bench::median;
 use anyhow::{Context, Result};
 use dmcm_actors::go1::rollout::rollout;
 use dmcm_actors::go1::{Command, NaiveTrot, RobotProperties, Terrain, TerrainSet, TrotParams, World};
@@ -121,11 +122,6 @@ pub struct SimBench {
     pub control_steps: u64,
     pub reps: usize,
     pub rates: Vec<SimRate>,
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(|a, b| a.total_cmp(b));
-    v[v.len() / 2]
 }
 
 /// One thread's (collector, bare) rates for `reps` repetitions.

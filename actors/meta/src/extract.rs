@@ -13,7 +13,7 @@ use super::learner::{Adapted, Learner, MetaError};
 use super::mlp::task_mse;
 use super::pool::TaskPool;
 use super::sampler::{Cell, TaskData, TaskSampler, ValueId};
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use tch::{Kind, Tensor};
 
@@ -95,7 +95,7 @@ fn chain_to(
         let s = (j + k * len - back) % k;
         let mut prev = cells.last().cloned().unwrap_or_default();
         for &f in &groups[s] {
-            prev[f] = ValueId(((prev[f].0 as usize + rng.random_range(1..sizes[f])) % sizes[f]) as u32);
+            prev[f] = prev[f].other(sizes[f], rng);
         }
         cells.push(prev);
     }

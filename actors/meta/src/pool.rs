@@ -344,8 +344,7 @@ impl TaskSampler for TaskPool {
             return self.first(rng);
         };
         for &f in changed {
-            let n = self.values[f].len();
-            cell[f] = ValueId(((cell[f].0 as usize + rng.random_range(1..n)) % n) as u32);
+            cell[f] = cell[f].other(self.values[f].len(), rng);
         }
         self.task(cell, rng)
     }

@@ -41,18 +41,13 @@ struct Target {
 
 /// A cell equal to `cell` in the factors `keep` and different in every other factor.
 fn other_cell(cell: &[ValueId], keep: &[usize], sizes: &[usize], rng: &mut ChaCha8Rng) -> Cell {
-    (0..cell.len()).map(|f| if keep.contains(&f) { cell[f] } else { other_value(cell[f], sizes[f], rng) }).collect()
+    (0..cell.len()).map(|f| if keep.contains(&f) { cell[f] } else { cell[f].other(sizes[f], rng) }).collect()
 }
 
 /// A cell equal to `cell` outside the factors `change` and different in each of them:
 /// where a random (wrong) context comes from.
 fn wrong_cell(cell: &[ValueId], change: &[usize], sizes: &[usize], rng: &mut ChaCha8Rng) -> Cell {
-    (0..cell.len()).map(|f| if change.contains(&f) { other_value(cell[f], sizes[f], rng) } else { cell[f] }).collect()
-}
-
-/// Another of a factor's `n` values, uniformly.
-fn other_value(v: ValueId, n: usize, rng: &mut ChaCha8Rng) -> ValueId {
-    ValueId(((v.0 as usize + rng.random_range(1..n)) % n) as u32)
+    (0..cell.len()).map(|f| if change.contains(&f) { cell[f].other(sizes[f], rng) } else { cell[f] }).collect()
 }
 
 fn draw_targets(learner: &Learner, pool: &mut TaskPool, n: usize, seed: u64) -> Vec<Target> {

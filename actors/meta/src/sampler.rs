@@ -19,6 +19,13 @@ pub struct TaskData {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub struct ValueId(pub u32);
 
+impl ValueId {
+    /// Another of a factor's `n` values, uniformly (one draw of `rng`, as usize).
+    pub fn other(self, n: usize, rng: &mut ChaCha8Rng) -> ValueId {
+        ValueId(((self.0 as usize + rng.random_range(1..n)) % n) as u32)
+    }
+}
+
 /// A cell of a grid of collected tasks: one value per factor.
 pub type Cell = Vec<ValueId>;
 
