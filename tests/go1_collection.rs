@@ -73,6 +73,25 @@ robots = [{ name = \"weak\", kp_offset = -30.0 }]"))
 }
 
 #[test]
+fn where_episodes_start_is_a_setting_and_each_task_starts_the_same_in_every_run() {
+    // Where the robot stands is checked in tests/go1_world.rs; here: the collector passes
+    // the setting through, and a task's starts are drawn from its seed.
+    let grid = "terrains = [17]\nrobots = [{ name = \"default\" }]\ncontrol_steps = 100\n";
+    let on = cfg(grid);
+    let task = collect(&on, &my_tasks(&on).unwrap()[0]).unwrap();
+    let again = collect(&on, &my_tasks(&on).unwrap()[0]).unwrap();
+    assert!(again.inputs == task.inputs && again.targets == task.targets, "the same task, the same samples");
+    let start = cfg(&format!("{grid}spawn = \"course_start\""));
+    let from_start = collect(&start, &my_tasks(&start).unwrap()[0]).unwrap();
+    assert_ne!(from_start.inputs, task.inputs);
+    let other_seed = cfg(&format!("{grid}seed = 1"));
+    assert_ne!(collect(&other_seed, &my_tasks(&other_seed).unwrap()[0]).unwrap().inputs, task.inputs);
+    let bad: Result<CollectorConfig, _> = toml::from_str("terrains = [0]\nspawn = \"anywhere\"");
+    let e = bad.unwrap_err().to_string();
+    assert!(e.contains("unknown variant `anywhere`") && e.contains("on_terrain"), "{e}");
+}
+
+#[test]
 fn the_grid_splits_between_collectors_without_overlap() {
     let ids = |w: u32, n: u32| -> Vec<String> {
         my_tasks(&cfg(&format!("terrains = [0, 7, 30]\nproperty_sets = 5\nworker = {w}\nworkers = {n}")))

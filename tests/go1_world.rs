@@ -3,7 +3,9 @@
 
 use dmcm_actors::go1::rollout::rollout;
 use dmcm_actors::go1::world::home_pose;
-use dmcm_actors::go1::{Command, NaiveTrot, RobotProperties, Terrain, TerrainKind, TerrainSet, TrotParams, World};
+use dmcm_actors::go1::{
+    Command, NaiveTrot, RobotProperties, Spawner, Terrain, TerrainKind, TerrainSet, TrotParams, World,
+};
 
 fn flat() -> Terrain {
     Terrain::generate(TerrainSet::Dynamics, 0, 0).unwrap()
@@ -58,7 +60,8 @@ fn walk(t: Terrain, seconds: f64) -> dmcm_actors::go1::rollout::RolloutStats {
     let mut w = World::new(t, RobotProperties::default()).unwrap();
     let mut p = NaiveTrot::new(TrotParams::default());
     let cmd = Command { vx: 0.5, ..Default::default() };
-    let s = rollout(&mut w, &mut p, &cmd.into(), (seconds / 0.02) as u64, false).unwrap().1;
+    let s =
+        rollout(&mut w, &mut p, &cmd.into(), &mut Spawner::course_start(), (seconds / 0.02) as u64, false).unwrap().1;
     eprintln!("{} over {seconds} s: {s:?}", w.terrain.spec.label());
     s
 }
@@ -135,4 +138,65 @@ fn a_lower_torque_limit_clips_the_torques() {
     let (_, strong) = stand(RobotProperties::default(), 2.0);
     // The knees need about 5 N m to hold the trunk: at 3 N m they give way.
     assert!(weak.last().unwrap() < &(strong.last().unwrap() - 0.02), "{:?} vs {:?}", weak.last(), strong.last());
+}
+
+/// Runs one command for `seconds` from the course start: (world displacement x, y, turned
+/// heading in rad, falls).
+fn follow(cmd: Command, seconds: f64) -> (f64, f64, f64, u64) {
+    let mut w = World::new(flat(), RobotProperties::default()).unwrap();
+    let mut p = NaiveTrot::new(TrotParams::default());
+    let (mut heading, mut falls) = (0.0, 0);
+    w.reset().unwrap();
+    let mut s = w.state();
+    for _ in 0..(seconds / 0.02) as usize {
+        w.step(&dmcm_actors::go1::Policy::act(&mut p, &s, &cmd));
+        s = w.state();
+        heading += s.ang_vel[2] * 0.02;
+        falls += w.fallen() as u64;
+    }
+    let [x, y, _] = w.base_position();
+    eprintln!("{cmd:?}: x {x:.2} y {y:.2} heading {heading:.2} falls {falls}");
+    (x, y, heading, falls)
+}
+
+#[test]
+fn the_naive_policy_walks_sideways_and_turns_on_command() {
+    let (x, y, _, falls) = follow(Command { vy: 0.4, ..Default::default() }, 10.0);
+    assert!(y > 2.0 && x.abs() < 0.25 * y && falls == 0, "sideways: x {x:.2} y {y:.2}, {falls} falls");
+    let (_, y, _, falls) = follow(Command { vy: -0.4, ..Default::default() }, 10.0);
+    assert!(y < -2.0 && falls == 0, "sideways to the right: y {y:.2}, {falls} falls");
+    let (_, _, turned, falls) = follow(Command { yaw_rate: 1.5, ..Default::default() }, 4.0);
+    assert!(turned > 3.0 && falls == 0, "turning left: {turned:.2} rad in 4 s, {falls} falls");
+    let (_, _, turned, falls) = follow(Command { vx: 0.5, yaw_rate: -1.0, ..Default::default() }, 4.0);
+    assert!(turned < -2.0 && falls == 0, "walking and turning right: {turned:.2} rad in 4 s, {falls} falls");
+}
+
+#[test]
+fn a_start_on_terrain_stands_on_the_features_not_inside_them() {
+    let lay = dmcm_actors::go1::terrain::layout().unwrap();
+    let mut spawner = Spawner::new(dmcm_actors::go1::Spawn::OnTerrain, lay, TerrainKind::StairsUp, 3);
+    let mut w = World::new(terrain("stairs_up-0.09"), RobotProperties::default()).unwrap();
+    let mut standing = 0;
+    for _ in 0..20 {
+        let pose = spawner.draw();
+        w.reset_to(pose).unwrap();
+        let [x, y, z] = w.base_position();
+        assert_eq!((x, y), (pose.x, pose.y));
+        let ground = w.terrain.height_at(x, y);
+        assert!(ground > 0.09, "start {pose:?} is on the stairs, ground {ground:.2} m");
+        assert!(z - ground > 0.27, "trunk {:.3} m over the ground at the start", z - ground);
+        let heading = 2.0 * w.data.qpos()[6].atan2(w.data.qpos()[3]);
+        let d =
+            (heading - pose.yaw + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI;
+        assert!(d.abs() < 1e-9, "heading {heading:.2} for a start at {:.2}", pose.yaw);
+        // The trot stepping in place for 1 s, as a rollout starts.
+        let mut p = NaiveTrot::new(TrotParams::default());
+        for _ in 0..50 {
+            let q = dmcm_actors::go1::Policy::act(&mut p, &w.state(), &Command::default());
+            w.step(&q);
+        }
+        standing += !w.fallen() as usize;
+    }
+    // A start across a step edge may still tip over (a fall like any other).
+    assert!(standing >= 16, "{standing} of 20 starts on stairs stand after 1 s");
 }

@@ -5,11 +5,11 @@
 //! a recorded dataset), so nothing is collected twice. Several worlds run on threads.
 
 use crate::go1::rollout::{rollout, Samples, INPUT_DIM};
-use crate::go1::terrain::{terrain_set, TerrainSet};
+use crate::go1::terrain::{layout, terrain_set, TerrainSet};
 use crate::go1::world::STATE_DIM;
 use crate::go1::{
     default_property_set, default_terrain_set, labels, CommandSchedule, FixedRobot, NaiveTrot, PropertySet,
-    RobotProperties, Terrain, TrotParams, World,
+    RobotProperties, Spawn, Spawner, Terrain, TrotParams, World,
 };
 use dmcm_common::actor::{run_blocking, Actor, ActorError, Ctx, Flow, Output, OutputSpec, Outputs};
 use dmcm_common::bus::{read_tasks, Qos};
@@ -60,6 +60,10 @@ pub struct CollectorConfig {
     pub commands: Option<CommandSchedule>,
     #[serde(default)]
     pub policy: TrotParams,
+    /// Where each episode starts: `on_terrain` (default: a random pose over the terrain's
+    /// features, anew after each fall) or `course_start` (the origin, before the run-up).
+    #[serde(default)]
+    pub spawn: Spawn,
     /// A dataset recorded earlier: tasks whose ids it holds are not collected again.
     #[serde(default)]
     pub skip_recorded: Option<PathBuf>,
@@ -143,7 +147,11 @@ pub fn collect(cfg: &CollectorConfig, g: &GridTask) -> Result<Task, ActorError> 
     let schedule = cfg.commands.unwrap_or(CommandSchedule::constant(cfg.command_vx));
     // Each task its own commands, the same in every run.
     let plan = schedule.plan(cfg.control_steps, cfg.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ g.index);
-    let (samples, stats) = rollout(&mut world, &mut policy, &plan, cfg.control_steps, true).map_err(|e| fail(&e))?;
+    let lay = layout().map_err(|e| fail(&e))?;
+    let kind = world.terrain.spec.kind;
+    let mut spawner = Spawner::new(cfg.spawn, lay, kind, cfg.seed.wrapping_mul(0xD1B5_4A32_D192_ED03) ^ g.index);
+    let (samples, stats) =
+        rollout(&mut world, &mut policy, &plan, &mut spawner, cfg.control_steps, true).map_err(|e| fail(&e))?;
     let mut task = task_message(g.task_id.clone(), labels, &samples, stats).map_err(|e| fail(&e))?;
     task.commands = plan
         .0

@@ -5,8 +5,8 @@
 use crate::bench::median;
 use anyhow::{Context, Result};
 use dmcm_actors::go1::rollout::rollout;
-use dmcm_actors::go1::{Command, NaiveTrot, RobotProperties, Terrain, TerrainSet, TrotParams, World};
-use dmcm_common::bus::{read_tasks, tasks_per_factor};
+use dmcm_actors::go1::{Command, NaiveTrot, RobotProperties, Spawner, Terrain, TerrainSet, TrotParams, World};
+use dmcm_common::bus::{count_factors, each_task, FactorCounts};
 use plotters::prelude::*;
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -26,31 +26,37 @@ pub struct DatasetSummary {
     pub per_terrain: BTreeMap<String, (u64, u64, f64)>,
 }
 
+/// Reads the recording one task at a time (the paper's 15,400-task grid is 9 GB; a
+/// summary needs only counts).
 pub fn summarize_dataset(path: &Path) -> Result<DatasetSummary> {
-    let tasks = read_tasks(path).with_context(|| format!("reading {}", path.display()))?;
     let mut ids = std::collections::HashSet::new();
-    let (mut samples, mut falls, mut dist) = (0, 0, 0.0);
+    let (mut tasks, mut samples, mut falls, mut dist) = (0usize, 0, 0, 0.0);
     let mut per_terrain: BTreeMap<String, (u64, u64, f64)> = BTreeMap::new();
-    for (_, t) in &tasks {
+    let mut per_factor = FactorCounts::new();
+    each_task(path, |_, t| {
         if let (Some(f), Some(r)) = (t.factors.get("terrain"), t.rollout) {
             let e = per_terrain.entry(f.value_id.clone()).or_default();
             e.0 += 1;
             e.1 += r.falls;
             e.2 += r.distance_m;
         }
-        ids.insert(t.task_id.clone());
+        count_factors(&mut per_factor, &t);
         let r = t.rollout.unwrap_or_default();
         samples += t.targets.shape().first().copied().unwrap_or(0) as u64;
         falls += r.falls;
         dist += r.distance_m;
-    }
+        tasks += 1;
+        ids.insert(t.task_id);
+        true
+    })
+    .with_context(|| format!("reading {}", path.display()))?;
     Ok(DatasetSummary {
-        tasks: tasks.len(),
+        tasks,
         samples,
         falls,
-        mean_distance_m: if tasks.is_empty() { 0.0 } else { dist / tasks.len() as f64 },
-        duplicate_ids: tasks.len() - ids.len(),
-        per_factor: tasks_per_factor(tasks.iter().map(|(_, t)| t)),
+        mean_distance_m: if tasks == 0 { 0.0 } else { dist / tasks as f64 },
+        duplicate_ids: tasks - ids.len(),
+        per_factor,
         per_terrain: per_terrain.into_iter().map(|(k, (n, f, d))| (k, (n, f, d / n.max(1) as f64))).collect(),
     })
 }
@@ -133,7 +139,7 @@ fn one_thread(terrain: &Terrain, steps: u64, reps: usize) -> Result<(Vec<f64>, V
         let mut policy = Recording { inner: NaiveTrot::new(TrotParams::default()), sent: vec![] };
         let cmd = Command { vx: 0.5, ..Default::default() };
         let t0 = Instant::now();
-        let (samples, _) = rollout(&mut world, &mut policy, &cmd.into(), steps, true)?;
+        let (samples, _) = rollout(&mut world, &mut policy, &cmd.into(), &mut Spawner::course_start(), steps, true)?;
         coll.push(steps as f64 / t0.elapsed().as_secs_f64());
         std::hint::black_box(samples);
         // The bare loop: the same targets through the world's own PD and MuJoCo steps,

@@ -10,6 +10,7 @@ pub mod policy;
 pub mod properties;
 pub mod rollout;
 pub mod scene;
+pub mod spawn;
 pub mod terrain;
 pub mod world;
 
@@ -17,5 +18,6 @@ pub use commands::{CommandPlan, CommandSchedule};
 pub use labels::{default_property_set, default_terrain_set, labels};
 pub use policy::{Command, NaiveTrot, Policy, TrotParams};
 pub use properties::{FixedRobot, FixedRobotError, PropertySet, RobotProperties};
+pub use spawn::{Spawn, Spawner, StartPose};
 pub use terrain::{Terrain, TerrainKind, TerrainSet, TerrainSpec};
 pub use world::{State, World, WorldError};

@@ -25,9 +25,11 @@ pub trait Policy: Send {
 /// The trot's settings. Why each feedback term is there: an open-loop position trot makes
 /// no progress at Kp 20 (FACTS.md §6): the stance legs sag and the feet slip. Feed-forward
 /// stance forces (gravity shared by the stance feet, mapped through the leg Jacobian and
-/// added to the targets as tau / Kp) carry the weight; a Raibert-style touchdown offset
-/// from the velocity error keeps the speed; leg-length changes against roll hold the
-/// trunk level; a stride difference between the sides holds the heading.
+/// added to the targets as tau / Kp) carry the weight. Each stance foot moves against the
+/// commanded twist at its hip (forward, sideways and the yaw rate's share, v + w x r), so
+/// sideways and turning commands are walked, not only forward ones; a Raibert-style
+/// touchdown offset from the velocity error keeps the speed; leg-length changes against
+/// roll hold the trunk level; yaw-rate and heading feedback hold the turn.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrotParams {
@@ -49,10 +51,20 @@ pub struct TrotParams {
     /// Leg-length change per radian of pitch and of roll (m/rad).
     pub pitch_gain: f64,
     pub roll_gain: f64,
-    /// Stride difference per rad/s of yaw-rate error (m per rad/s).
+    /// Yaw rate added to the walked twist per rad/s of yaw-rate error.
     pub yaw_gain: f64,
-    /// Yaw-rate correction per radian of heading drift (integrated from the gyro).
+    /// Yaw rate added per radian of heading drift (integrated from the gyro, held
+    /// within `max_heading` so a turn the gait cannot follow does not wind it up).
     pub heading_gain: f64,
+    pub max_heading: f64,
+    /// The largest yaw rate (rad/s) and sideways speed (m/s) the trot tries to walk;
+    /// larger commands are walked at these.
+    pub max_yaw_rate: f64,
+    pub max_vy: f64,
+    /// The fastest a stance foot may sweep under the trunk (m/s): a command whose twist
+    /// asks more at some hip (fast and turning) is walked scaled down to it, since a
+    /// longer stride leaves the legs' reach.
+    pub max_foot_speed: f64,
 }
 
 impl Default for TrotParams {
@@ -66,13 +78,37 @@ impl Default for TrotParams {
             nominal_kp: 20.0,
             nominal_mass: 12.743,
             velocity_gain: 0.15,
-            lateral_gain: 0.0,
+            lateral_gain: 0.1,
             pitch_gain: 0.05,
             roll_gain: 0.15,
-            yaw_gain: 0.2,
-            heading_gain: 1.0,
+            yaw_gain: 1.5,
+            heading_gain: 3.0,
+            max_heading: 1.0,
+            max_yaw_rate: 3.2,
+            max_vy: 0.6,
+            max_foot_speed: 0.6,
         }
     }
+}
+
+/// Hip positions in the trunk frame (m), legs FR, FL, RR, RL (data/go1/go1.xml), with
+/// the leg plane's sideways offset: where each foot stands at the home pose.
+const HIP_X: f64 = 0.1881;
+const HIP_Y: f64 = 0.04675 + LEG_OFFSET;
+
+/// The twist the trot walks for a command: sideways speed and yaw rate within their
+/// limits, then all of it scaled so that no hip's stance foot sweeps faster than
+/// `max_foot_speed`.
+fn walked(p: &TrotParams, cmd: &Command) -> (f64, f64, f64) {
+    let (vx, vy, w) = (cmd.vx, cmd.vy.clamp(-p.max_vy, p.max_vy), cmd.yaw_rate.clamp(-p.max_yaw_rate, p.max_yaw_rate));
+    let fastest = (0..4)
+        .map(|leg| {
+            let (rx, ry) = (FRONT[leg] * HIP_X, SIDE[leg] * HIP_Y);
+            (vx - w * ry).hypot(vy + w * rx)
+        })
+        .fold(0.0, f64::max);
+    let k = if fastest > p.max_foot_speed { p.max_foot_speed / fastest } else { 1.0 };
+    (k * vx, k * vy, k * w)
 }
 
 /// Trot phase offsets (FR, FL, RR, RL): diagonal pairs together.
@@ -102,29 +138,35 @@ impl Policy for NaiveTrot {
         let g = s.gravity;
         let roll = g[1].atan2(-g[2]);
         let pitch = (-g[0]).atan2(-g[2]);
-        let yaw_err = s.ang_vel[2] - cmd.yaw_rate + p.heading_gain * self.heading;
-        let stride = cmd.vx * p.duty / p.frequency;
-        let side_step = p.lateral_gain * (s.lin_vel[1] - cmd.vy);
+        let (vx_cmd, vy_cmd, yaw_cmd) = walked(p, cmd);
+        let w = yaw_cmd - p.yaw_gain * (s.ang_vel[2] - yaw_cmd) - p.heading_gain * self.heading;
+        let stance_s = p.duty / p.frequency;
         let mut q_des = [0.0; 12];
         let mut stance = [false; 4];
         for leg in 0..4 {
             let phase = (p.frequency * self.t + PHASE[leg]).rem_euclid(1.0);
             let dz = p.pitch_gain * pitch * FRONT[leg] + p.roll_gain * roll * SIDE[leg];
-            let l = stride + SIDE[leg] * p.yaw_gain * yaw_err * p.duty / p.frequency;
-            let touchdown = 0.5 * l + p.velocity_gain * (s.lin_vel[0] - cmd.vx);
+            // The ground under this foot moves at -(v + w x r) in the trunk frame.
+            let (rx, ry) = (FRONT[leg] * HIP_X, SIDE[leg] * HIP_Y);
+            let l = [(vx_cmd - w * ry) * stance_s, (vy_cmd + w * rx) * stance_s];
+            let touchdown = [
+                0.5 * l[0] + p.velocity_gain * (s.lin_vel[0] - vx_cmd),
+                0.5 * l[1] + p.lateral_gain * (s.lin_vel[1] - vy_cmd),
+            ];
             let z0 = -(p.height + dz);
             let (x, y, z) = if phase < p.duty {
                 let u = phase / p.duty;
                 stance[leg] = true;
-                (touchdown - l * u, side_step * (1.0 - 2.0 * u), z0)
+                (touchdown[0] - l[0] * u, touchdown[1] - l[1] * u, z0)
             } else {
                 // Cycloid forward, a raised cosine up and down.
                 let u = (phase - p.duty) / (1.0 - p.duty);
-                let w = 2.0 * std::f64::consts::PI * u;
+                let c = 2.0 * std::f64::consts::PI * u;
+                let ahead = u - c.sin() / (2.0 * std::f64::consts::PI);
                 (
-                    touchdown - l + l * (u - w.sin() / (2.0 * std::f64::consts::PI)),
-                    -side_step + 2.0 * side_step * u,
-                    z0 + 0.5 * p.lift * (1.0 - w.cos()),
+                    touchdown[0] - l[0] + l[0] * ahead,
+                    touchdown[1] - l[1] + l[1] * ahead,
+                    z0 + 0.5 * p.lift * (1.0 - c.cos()),
                 )
             };
             let q = inverse([x, LEG_OFFSET * SIDE[leg] + y, z], SIDE[leg]);
@@ -141,7 +183,7 @@ impl Policy for NaiveTrot {
             }
         }
         self.t += CONTROL_DT;
-        self.heading += (s.ang_vel[2] - cmd.yaw_rate) * CONTROL_DT;
+        self.heading = (self.heading + (s.ang_vel[2] - yaw_cmd) * CONTROL_DT).clamp(-p.max_heading, p.max_heading);
         q_des
     }
 }

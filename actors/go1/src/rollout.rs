@@ -1,10 +1,11 @@
 //! A rollout: one world, one policy, a fixed number of control steps, recorded as the
 //! paper's samples. Input (45): the state at t-1 (33) and the joint targets sent at t-1
-//! (12); target (33): the state at t. A fall resets the robot to the start and is
-//! counted; the transition across a reset is not a sample.
+//! (12); target (33): the state at t. A fall resets the robot to a new start (the
+//! spawner's) and is counted; the transition across a reset is not a sample.
 
 use super::commands::CommandPlan;
 use super::policy::Policy;
+use super::spawn::{Spawner, StartPose};
 use super::world::{World, STATE_DIM};
 pub use dmcm_schema::RolloutStats;
 use std::time::Instant;
@@ -27,16 +28,19 @@ impl Samples {
     }
 }
 
-/// Runs `steps` control steps from a reset and returns the samples and statistics.
+/// Runs `steps` control steps from a start of `spawner` and returns the samples and
+/// statistics. An episode's progress is measured along the heading it started with.
 pub fn rollout(
     world: &mut World,
     policy: &mut dyn Policy,
     commands: &CommandPlan,
+    spawner: &mut Spawner,
     steps: u64,
     record: bool,
 ) -> Result<(Samples, RolloutStats), super::WorldError> {
     let clock = Instant::now();
-    world.reset()?;
+    let mut start = spawner.draw();
+    world.reset_to(start)?;
     policy.reset();
     let mut stats = RolloutStats { control_steps: steps, ..Default::default() };
     let mut out = Samples::default();
@@ -44,9 +48,8 @@ pub fn rollout(
         out.inputs.reserve(steps as usize * INPUT_DIM);
         out.targets.reserve(steps as usize * STATE_DIM);
     }
-    let mut start_x = world.base_position()[0];
-    let finish = |x: f64, stats: &mut RolloutStats, start: f64| {
-        let d = x - start;
+    let finish = |p: [f64; 3], stats: &mut RolloutStats, s: &StartPose| {
+        let d = (p[0] - s.x) * s.yaw.cos() + (p[1] - s.y) * s.yaw.sin();
         stats.distance_m += d;
         stats.best_episode_m = stats.best_episode_m.max(d);
     };
@@ -57,10 +60,10 @@ pub fn rollout(
         let next = world.state();
         if world.fallen() {
             stats.falls += 1;
-            finish(world.base_position()[0], &mut stats, start_x);
-            world.reset()?;
+            finish(world.base_position(), &mut stats, &start);
+            start = spawner.draw();
+            world.reset_to(start)?;
             policy.reset();
-            start_x = world.base_position()[0];
             state = world.state();
             continue;
         }
@@ -72,7 +75,7 @@ pub fn rollout(
         stats.samples += 1;
         state = next;
     }
-    finish(world.base_position()[0], &mut stats, start_x);
+    finish(world.base_position(), &mut stats, &start);
     stats.sim_wall_s = clock.elapsed().as_secs_f64();
     Ok((out, stats))
 }

@@ -4,7 +4,8 @@
 use super::kinematics::HOME_LEG;
 use super::pd::Pd;
 use super::properties::RobotProperties;
-use super::scene::{scene_xml, SceneError};
+use super::scene::{scene_xml, SceneError, HOME_HEIGHT};
+use super::spawn::StartPose;
 use super::terrain::Terrain;
 use mujoco_rs::prelude::{MjData, MjModel};
 use std::sync::Arc;
@@ -90,6 +91,26 @@ impl World {
         Ok(())
     }
 
+    /// The home keyframe moved to `pose`: the trunk at its home height over the highest
+    /// ground under its feet (so no foot starts inside a step), turned to the heading.
+    pub fn reset_to(&mut self, pose: StartPose) -> Result<(), WorldError> {
+        self.data.reset_keyframe(0).map_err(|_| WorldError::Keyframe)?;
+        let (c, s) = (pose.yaw.cos(), pose.yaw.sin());
+        let ground = FOOTPRINT
+            .iter()
+            .map(|&[bx, by]| self.terrain.height_at(pose.x + c * bx - s * by, pose.y + s * bx + c * by))
+            .fold(f64::NEG_INFINITY, f64::max);
+        let qp = self.data.qpos_mut();
+        qp[0] = pose.x;
+        qp[1] = pose.y;
+        qp[2] = HOME_HEIGHT + ground + 0.02;
+        let half = 0.5 * pose.yaw;
+        qp[3..7].copy_from_slice(&[half.cos(), 0.0, 0.0, half.sin()]);
+        self.pd.reset(home_pose());
+        self.data.forward();
+        Ok(())
+    }
+
     pub fn physics_dt(&self) -> f64 {
         self.data.model().opt().timestep
     }
@@ -153,6 +174,20 @@ impl World {
         to_body([qp[3], qp[4], qp[5], qp[6]], [0.0, 0.0, -1.0])[2] > -0.5 || self.clearance() < 0.12
     }
 }
+
+/// Points under the trunk (trunk frame, m) whose ground a start clears: the feet of the
+/// home pose, the trunk's corners and its centre.
+const FOOTPRINT: [[f64; 2]; 9] = [
+    [0.0, 0.0],
+    [0.19, 0.13],
+    [0.19, -0.13],
+    [-0.19, 0.13],
+    [-0.19, -0.13],
+    [0.3, 0.1],
+    [0.3, -0.1],
+    [-0.3, 0.1],
+    [-0.3, -0.1],
+];
 
 /// The home pose of all four legs.
 pub fn home_pose() -> [f64; 12] {

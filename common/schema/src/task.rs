@@ -51,7 +51,7 @@ pub struct RolloutStats {
     /// Transitions kept (a fall's reset is not one).
     pub samples: u64,
     pub falls: u64,
-    /// Forward progress (+x) summed over the episodes (m).
+    /// Forward progress summed over the episodes (m), each along its start heading.
     pub distance_m: f64,
     /// Longest forward progress of one episode (m).
     pub best_episode_m: f64,

@@ -34,8 +34,9 @@ fn task_of(path: &Path, index: usize, msg: &mcap::Message<'_>) -> Result<Option<
 
 /// Hands every task of the file, in recorded order, with its topic to `take`, until it
 /// returns false. The file is mapped, not read: a recording larger than memory streams
-/// through the page cache.
-fn each_task(path: &Path, mut take: impl FnMut(&str, Task) -> bool) -> Result<(), DatasetError> {
+/// through the page cache, and a caller that keeps only what it needs of each task (a
+/// summary) holds one task at a time.
+pub fn each_task(path: &Path, mut take: impl FnMut(&str, Task) -> bool) -> Result<(), DatasetError> {
     let bytes = super::record::map_recording(path)?;
     let merr = |source| McapError::Mcap { path: path.to_path_buf(), source };
     for (index, msg) in mcap::MessageStream::new(&bytes).map_err(merr)?.enumerate() {
@@ -87,12 +88,19 @@ pub fn stream_tasks(
 }
 
 /// Tasks per factor value: factor name -> value id -> count.
-pub fn tasks_per_factor<'a>(tasks: impl IntoIterator<Item = &'a Task>) -> BTreeMap<String, BTreeMap<String, u64>> {
-    let mut out: BTreeMap<String, BTreeMap<String, u64>> = BTreeMap::new();
+pub type FactorCounts = BTreeMap<String, BTreeMap<String, u64>>;
+
+/// Counts one task in `counts`.
+pub fn count_factors(counts: &mut FactorCounts, task: &Task) {
+    for f in &task.factors.factors {
+        *counts.entry(f.name.clone()).or_default().entry(f.value_id.clone()).or_default() += 1;
+    }
+}
+
+pub fn tasks_per_factor<'a>(tasks: impl IntoIterator<Item = &'a Task>) -> FactorCounts {
+    let mut out = FactorCounts::new();
     for t in tasks {
-        for f in &t.factors.factors {
-            *out.entry(f.name.clone()).or_default().entry(f.value_id.clone()).or_default() += 1;
-        }
+        count_factors(&mut out, t);
     }
     out
 }

@@ -62,7 +62,10 @@ pub(crate) fn map_recording(path: &Path) -> Result<memmap2::Mmap, McapError> {
     // SAFETY: a recording is written once and then only read; a file truncated by
     // another process while mapped would fault the reader (a recording is not
     // rewritten in place by dmcm).
-    unsafe { memmap2::Mmap::map(&file) }.map_err(io)
+    let map = unsafe { memmap2::Mmap::map(&file) }.map_err(io)?;
+    // Every reader goes front to back once: read ahead, and let pages behind go early.
+    map.advise(memmap2::Advice::Sequential).map_err(io)?;
+    Ok(map)
 }
 
 /// Owns the MCAP writer thread.

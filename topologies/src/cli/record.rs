@@ -93,10 +93,16 @@ pub async fn replay(a: ReplayArgs) -> Result<()> {
 pub fn inspect(a: InspectArgs) -> Result<()> {
     let file = &a.file;
     let channels = bus::inspect(file).with_context(|| format!("inspecting {}", file.display()))?;
-    let tasks = bus::read_tasks(file).with_context(|| format!("reading tasks of {}", file.display()))?;
-    let per_factor = bus::tasks_per_factor(tasks.iter().map(|(_, t)| t));
+    // One task at a time: a recording may be larger than memory.
+    let (mut tasks, mut per_factor) = (0usize, bus::FactorCounts::new());
+    bus::each_task(file, |_, t| {
+        bus::count_factors(&mut per_factor, &t);
+        tasks += 1;
+        true
+    })
+    .with_context(|| format!("reading tasks of {}", file.display()))?;
     let value =
-        serde_json::json!({ "file": file, "channels": channels, "tasks": tasks.len(), "tasks_per_factor": per_factor });
+        serde_json::json!({ "file": file, "channels": channels, "tasks": tasks, "tasks_per_factor": per_factor });
     print(a.json, &value, || {
         let mut s = format!("{:<56} {:<22} {:>9} {:>14} {:>10}\n", "channel", "schema", "messages", "bytes", "seconds");
         for c in &channels {
