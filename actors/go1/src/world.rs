@@ -85,10 +85,7 @@ impl World {
 
     /// Back to the home keyframe at the start of the course, targets at the home pose.
     pub fn reset(&mut self) -> Result<(), WorldError> {
-        self.data.reset_keyframe(0).map_err(|_| WorldError::Keyframe)?;
-        self.pd.reset(home_pose());
-        self.data.forward();
-        Ok(())
+        self.reset_to(StartPose::default())
     }
 
     /// The home keyframe moved to `pose`: the trunk at its home height over the highest

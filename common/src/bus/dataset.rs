@@ -96,11 +96,3 @@ pub fn count_factors(counts: &mut FactorCounts, task: &Task) {
         *counts.entry(f.name.clone()).or_default().entry(f.value_id.clone()).or_default() += 1;
     }
 }
-
-pub fn tasks_per_factor<'a>(tasks: impl IntoIterator<Item = &'a Task>) -> FactorCounts {
-    let mut out = FactorCounts::new();
-    for t in tasks {
-        count_factors(&mut out, t);
-    }
-    out
-}

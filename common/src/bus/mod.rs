@@ -12,7 +12,7 @@ mod replay;
 mod zenoh_bus;
 mod zenoh_config;
 
-pub use dataset::{count_factors, each_task, read_tasks, stream_tasks, tasks_per_factor, DatasetError, FactorCounts};
+pub use dataset::{count_factors, each_task, read_tasks, stream_tasks, DatasetError, FactorCounts};
 pub use in_process::InProcessBus;
 pub use record::{inspect, ChannelStats, McapError, Recorded, Recorder, RecorderStats, Tap};
 pub use replay::{replay, Pace, ReplayStats};
