@@ -169,6 +169,10 @@ fn dmcm_on_a_pool_learns_contexts_that_recombine_across_tasks() {
     );
     // Contexts taken from tasks that share the factor fit; contexts of the wrong value do not.
     assert!(recombined < 0.5 * random, "recombined {recombined}, random contexts {random}");
+    // The paired gap: per target, on the same test points; its mean is the difference of means.
+    let gap = after.gap.unwrap();
+    assert!((gap.mean - (recombined - random)).abs() < 1e-9, "{gap:?}");
+    assert!(gap.mean + gap.ci95 < 0.0, "the gap's interval excludes 0: {gap:?}");
     // Extracted contexts are disentangled: the terrain context varies with the terrain
     // and hardly with the robot, the robot context the other way round.
     // Own samples with contexts that continue from round to round do not separate: the

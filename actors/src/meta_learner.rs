@@ -140,20 +140,22 @@ fn write_curve(path: &Path, curve: &[CurvePoint]) -> std::io::Result<()> {
         std::fs::create_dir_all(dir)?;
     }
     let mut f = std::io::BufWriter::new(std::fs::File::create(path)?);
-    writeln!(f, "step,self_adapted,self_adapted_ci95,recombined,recombined_ci95,random_context,random_context_ci95")?;
+    writeln!(f, "step,self_adapted,self_adapted_ci95,recombined,recombined_ci95,random_context,random_context_ci95,gap,gap_ci95")?;
     let v = |x: Option<f64>| x.map_or(String::new(), |x| x.to_string());
     for p in curve {
         let e = &p.eval;
         writeln!(
             f,
-            "{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{}",
             p.step,
             v(e.eval_mse),
             v(e.eval_ci95),
             v(e.eval_recombined_mse),
             v(e.eval_recombined_ci95),
             v(e.eval_random_context_mse),
-            v(e.eval_random_context_ci95)
+            v(e.eval_random_context_ci95),
+            v(e.eval_gap),
+            v(e.eval_gap_ci95)
         )?;
     }
     f.flush()
@@ -233,6 +235,7 @@ impl MetaLearner {
             ("eval_mse", eval.eval_mse),
             ("eval_recombined_mse", eval.eval_recombined_mse),
             ("eval_random_context_mse", eval.eval_random_context_mse),
+            ("eval_gap", eval.eval_gap),
         ] {
             values.extend(v.map(|v| (name, v)));
         }

@@ -30,8 +30,9 @@ fn read(path: &Path) -> Result<Curve> {
     };
     for (i, line) in lines.enumerate() {
         let v: Vec<f64> = line.split(',').map(|x| x.parse().unwrap_or(f64::NAN)).collect();
-        if v.len() != 7 || !v[0].is_finite() {
-            bail!("{}: line {} is not 7 numbers: {line:?}", path.display(), i + 2);
+        // 7 columns, or 9 with the paired gap (read from the other columns here).
+        if !(v.len() == 7 || v.len() == 9) || !v[0].is_finite() {
+            bail!("{}: line {} is not 7 or 9 numbers: {line:?}", path.display(), i + 2);
         }
         c.step.push(v[0]);
         for (k, r) in c.readings.iter_mut().enumerate() {

@@ -77,6 +77,7 @@ pub fn text(e: &Go1Eval) -> String {
     out += &row("self-adapted", Some(&e.readings.self_adapted));
     out += &row("zero-shot recombined", e.readings.recombined.as_ref());
     out += &row("contexts of other factor values", e.readings.random_context.as_ref());
+    out += &row("recombined - other values (paired)", e.readings.gap.as_ref());
     for (how, shares) in [("own samples", &e.between_group_share), ("chains", &e.between_group_share_chain)] {
         if shares.is_empty() {
             continue;

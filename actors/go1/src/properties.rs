@@ -79,6 +79,8 @@ pub enum PropertySet {
     Rl,
     /// Out-of-distribution evaluation: mass +5..+6 kg and Kp -5..-4.
     Ood,
+    /// The paper's OOD policy evaluation: the RL range with mass +5..+6 kg and Kp -5..-4.
+    RlOod,
     /// Every property at its default (one set).
     Default,
 }
@@ -89,6 +91,7 @@ impl PropertySet {
             Self::Training => "training",
             Self::Rl => "rl",
             Self::Ood => "ood",
+            Self::RlOod => "rl_ood",
             Self::Default => "default",
         }
     }
@@ -106,6 +109,7 @@ impl PropertySet {
             Self::Training => training,
             Self::Rl => PropertyRanges { kp_offset: [-2.5, 2.5], torque_limit_offset: [0.0, 0.0], ..training },
             Self::Ood => PropertyRanges { payload_kg: [5.0, 6.0], kp_offset: [-5.0, -4.0], ..training },
+            Self::RlOod => PropertyRanges { payload_kg: [5.0, 6.0], kp_offset: [-5.0, -4.0], ..Self::Rl.ranges() },
             Self::Default => PropertyRanges {
                 payload_kg: [0.0, 0.0],
                 com_shift_m: [0.0, 0.0],
@@ -226,6 +230,10 @@ mod tests {
             let (_, p) = PropertySet::Rl.sample(i, 1);
             assert_eq!(p.torque_limit, DEFAULT_TORQUE_LIMIT);
             assert!((17.5..=22.5).contains(&p.kp));
+            // The paper's OOD policy evaluation: the RL range, heavier and softer.
+            let (_, p) = PropertySet::RlOod.sample(i, 1);
+            assert!((5.0..=6.0).contains(&p.payload_kg) && (15.0..=16.0).contains(&p.kp), "{p:?}");
+            assert_eq!(p.torque_limit, DEFAULT_TORQUE_LIMIT);
         }
         assert_eq!(PropertySet::Default.sample(0, 0).1, RobotProperties::default());
     }

@@ -42,6 +42,8 @@ impl TerrainKind {
 pub enum TerrainSet {
     Dynamics,
     Rl,
+    /// Policy evaluation (the paper's appendix "Evaluation Settings").
+    Eval,
 }
 
 impl TerrainSet {
@@ -49,6 +51,7 @@ impl TerrainSet {
         match self {
             Self::Dynamics => "dynamics",
             Self::Rl => "rl",
+            Self::Eval => "eval",
         }
     }
 }
@@ -80,6 +83,7 @@ pub struct Layout {
 struct Table {
     dynamics: Vec<Family>,
     rl: Vec<Family>,
+    eval: Vec<Family>,
     layout: Layout,
 }
 
@@ -115,8 +119,13 @@ pub enum TerrainError {
     UnknownId { set: &'static str, id: u32, len: usize },
 }
 
-/// The dynamics set, the RL set and the course layout, parsed once.
-type Sets = (Vec<TerrainSpec>, Vec<TerrainSpec>, Layout);
+/// The dynamics, RL and evaluation sets and the course layout, parsed once.
+struct Sets {
+    dynamics: Vec<TerrainSpec>,
+    rl: Vec<TerrainSpec>,
+    eval: Vec<TerrainSpec>,
+    layout: Layout,
+}
 
 fn table() -> Result<&'static Sets, TerrainError> {
     static T: OnceLock<Result<Sets, String>> = OnceLock::new();
@@ -139,7 +148,12 @@ fn table() -> Result<&'static Sets, TerrainError> {
             }
             out
         };
-        Ok((expand(TerrainSet::Dynamics, &t.dynamics), expand(TerrainSet::Rl, &t.rl), t.layout))
+        Ok(Sets {
+            dynamics: expand(TerrainSet::Dynamics, &t.dynamics),
+            rl: expand(TerrainSet::Rl, &t.rl),
+            eval: expand(TerrainSet::Eval, &t.eval),
+            layout: t.layout,
+        })
     })
     .as_ref()
     .map_err(|e| TerrainError::Table(e.clone()))
@@ -147,15 +161,16 @@ fn table() -> Result<&'static Sets, TerrainError> {
 
 /// Every terrain of a set, in id order.
 pub fn terrain_set(set: TerrainSet) -> Result<&'static [TerrainSpec], TerrainError> {
-    let (d, r, _) = table()?;
+    let t = table()?;
     Ok(match set {
-        TerrainSet::Dynamics => d,
-        TerrainSet::Rl => r,
+        TerrainSet::Dynamics => &t.dynamics,
+        TerrainSet::Rl => &t.rl,
+        TerrainSet::Eval => &t.eval,
     })
 }
 
 pub fn layout() -> Result<&'static Layout, TerrainError> {
-    Ok(&table()?.2)
+    Ok(&table()?.layout)
 }
 
 pub fn spec(set: TerrainSet, id: u32) -> Result<&'static TerrainSpec, TerrainError> {
@@ -357,6 +372,11 @@ mod tests {
             .map(|s| s.level)
             .fold(0.0, f64::max);
         assert_eq!(steepest, 0.27);
+        // Policy evaluation: that stair with the 0.31 m treads, the sweep's 5 cm stairs, and
+        // random heights beyond the RL set's (OOD terrain).
+        let eval: Vec<String> = terrain_set(TerrainSet::Eval).unwrap().iter().map(|s| s.label()).collect();
+        assert_eq!(eval, ["stairs_up-0.27", "stairs_up-0.05", "rough-0.15"]);
+        assert_eq!(layout().unwrap().tread, 0.31);
         assert!(matches!(spec(TerrainSet::Dynamics, 44), Err(TerrainError::UnknownId { .. })));
     }
 

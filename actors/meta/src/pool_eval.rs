@@ -28,6 +28,9 @@ pub struct PoolEval {
     pub self_adapted: Summary,
     pub recombined: Option<Summary>,
     pub random_context: Option<Summary>,
+    /// Recombined minus random on the same targets and test points: a paired interval,
+    /// which leaves out how much the targets differ from each other.
+    pub gap: Option<Summary>,
 }
 
 struct Target {
@@ -105,12 +108,28 @@ pub fn evaluate_pool(learner: &Learner, pool: &mut TaskPool, tasks: usize, seed:
         self_adapted: summarize(&own),
         recombined: dmcm.then(|| summarize(&recombined)),
         random_context: dmcm.then(|| summarize(&random)),
+        gap: dmcm.then(|| summarize(&paired_difference(&recombined, &random))),
     })
+}
+
+/// Per target: `a[i] - b[i]`.
+fn paired_difference(a: &[f64], b: &[f64]) -> Vec<f64> {
+    a.iter().zip(b).map(|(x, y)| x - y).collect()
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_paired_gap_is_narrower_than_the_intervals_when_targets_vary_together() {
+        // Targets that differ a lot from each other, with random always 0.1 above.
+        let recombined: Vec<f64> = (0..50).map(|i| 0.02 + 0.002 * i as f64).collect();
+        let random: Vec<f64> = recombined.iter().map(|x| x + 0.1).collect();
+        let gap = summarize(&paired_difference(&recombined, &random));
+        assert!((gap.mean + 0.1).abs() < 1e-12, "{gap:?}");
+        assert!(gap.ci95 < 1e-9 && summarize(&recombined).ci95 > 0.01, "{gap:?}");
+    }
 
     #[test]
     fn shared_and_random_contexts_come_from_the_right_cells() {

@@ -36,6 +36,11 @@ pub struct FinalEval {
     pub eval_random_context_mse: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub eval_random_context_ci95: Option<f64>,
+    /// Recombined minus random, paired on the same targets.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub eval_gap: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub eval_gap_ci95: Option<f64>,
 }
 
 pub struct Training {
@@ -135,6 +140,8 @@ impl Training {
                     eval_recombined_ci95: e.recombined.map(|s| s.ci95),
                     eval_random_context_mse: e.random_context.map(|s| s.mean),
                     eval_random_context_ci95: e.random_context.map(|s| s.ci95),
+                    eval_gap: e.gap.map(|s| s.mean),
+                    eval_gap_ci95: e.gap.map(|s| s.ci95),
                 })
             }
         }

@@ -75,7 +75,7 @@ pub struct PolicySettings {
     pub obs_dim: usize,
 }
 
-fn mlp(p: nn::Path, input: i64, hidden: &[i64], output: i64) -> nn::Sequential {
+pub(crate) fn mlp(p: nn::Path, input: i64, hidden: &[i64], output: i64) -> nn::Sequential {
     let mut seq = nn::seq();
     let mut d = input;
     for (i, &h) in hidden.iter().enumerate() {

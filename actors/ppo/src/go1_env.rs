@@ -15,7 +15,7 @@ use super::contexts::ContextBank;
 use super::env::{StepOut, VecEnv};
 use dmcm_go1::world::home_pose;
 use dmcm_go1::{default_property_set, default_terrain_set, labels};
-use dmcm_go1::{Command, PropertySet, Terrain, TerrainSet, World};
+use dmcm_go1::{Command, PropertySet, State, Terrain, TerrainSet, World};
 use dmcm_schema::FactorLabels;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -123,19 +123,7 @@ impl Slot {
     }
 
     fn observe(&self, out: &mut Vec<f32>) {
-        let s = self.world.state();
-        let home = home_pose();
-        let c = &self.command;
-        let mut push = |v: f64| out.push(v as f32);
-        s.lin_vel.iter().for_each(|&v| push(2.0 * v));
-        s.ang_vel.iter().for_each(|&v| push(0.25 * v));
-        s.gravity.iter().for_each(|&v| push(v));
-        [2.0 * c.vx, 2.0 * c.vy, 0.25 * c.yaw_rate].into_iter().for_each(&mut push);
-        s.q.iter().zip(&home).for_each(|(&q, &h)| push(q - h));
-        s.qd.iter().for_each(|&v| push(0.05 * v));
-        self.last_action.iter().for_each(|&v| push(v));
-        push(self.world.clearance());
-        out.extend_from_slice(&self.contexts);
+        observation(&self.world, &self.command, &self.last_action, &self.contexts, out);
     }
 
     /// One control step; the reward and whether the episode ended (fall, time).
@@ -149,19 +137,43 @@ impl Slot {
         }
         self.world.step(&q_des);
         let s = self.world.state();
-        let c = &self.command;
-        let err_xy = (s.lin_vel[0] - c.vx).powi(2) + (s.lin_vel[1] - c.vy).powi(2);
-        let err_yaw = (s.ang_vel[2] - c.yaw_rate).powi(2);
-        let rate: f64 = a.iter().zip(&self.last_action).map(|(x, y)| (x - y).powi(2)).sum();
-        let r = (-err_xy / 0.25).exp() + 0.5 * (-err_yaw / 0.25).exp()
-            - 2.0 * s.lin_vel[2].powi(2)
-            - 0.05 * (s.ang_vel[0].powi(2) + s.ang_vel[1].powi(2))
-            - 0.01 * rate;
+        let (r, err_xy) = reward(&s, &self.command, &a, &self.last_action);
         self.last_action = a;
         self.steps += 1;
         let fell = self.world.fallen();
         (r as f32 * dmcm_go1::world::CONTROL_DT as f32, fell, fell, err_xy)
     }
+}
+
+/// The policy's observation (without contexts: `contexts` is appended as given), the
+/// same in training and in evaluation.
+pub fn observation(world: &World, command: &Command, last_action: &[f64; 12], contexts: &[f32], out: &mut Vec<f32>) {
+    let s = world.state();
+    let home = home_pose();
+    let c = command;
+    let mut push = |v: f64| out.push(v as f32);
+    s.lin_vel.iter().for_each(|&v| push(2.0 * v));
+    s.ang_vel.iter().for_each(|&v| push(0.25 * v));
+    s.gravity.iter().for_each(|&v| push(v));
+    [2.0 * c.vx, 2.0 * c.vy, 0.25 * c.yaw_rate].into_iter().for_each(&mut push);
+    s.q.iter().zip(&home).for_each(|(&q, &h)| push(q - h));
+    s.qd.iter().for_each(|&v| push(0.05 * v));
+    last_action.iter().for_each(|&v| push(v));
+    push(world.clearance());
+    out.extend_from_slice(contexts);
+}
+
+/// The reward rate (per second: times the control dt per step) after an action, and the
+/// squared horizontal velocity error it tracks.
+pub fn reward(s: &State, c: &Command, action: &[f64; 12], last_action: &[f64; 12]) -> (f64, f64) {
+    let err_xy = (s.lin_vel[0] - c.vx).powi(2) + (s.lin_vel[1] - c.vy).powi(2);
+    let err_yaw = (s.ang_vel[2] - c.yaw_rate).powi(2);
+    let rate: f64 = action.iter().zip(last_action).map(|(x, y)| (x - y).powi(2)).sum();
+    let r = (-err_xy / 0.25).exp() + 0.5 * (-err_yaw / 0.25).exp()
+        - 2.0 * s.lin_vel[2].powi(2)
+        - 0.05 * (s.ang_vel[0].powi(2) + s.ang_vel[1].powi(2))
+        - 0.01 * rate;
+    (r, err_xy)
 }
 
 impl Go1Env {

@@ -2,14 +2,16 @@
 //! disentangled contexts as input: a vectorised environment trait, a Gaussian
 //! actor-critic, the clipped-surrogate update with GAE and a KL-adaptive learning rate
 //! (the paper's settings: horizon 25, lr 3e-4, KL target 0.008, gamma 0.99, entropy 0.001,
-//! clip 0.2), and the Go1 environment with its context bank.
+//! clip 0.2), the Go1 environment with its context bank, and the paper's policy evaluation.
 
 pub mod algo;
 pub mod contexts;
 pub mod env;
 pub mod go1_env;
+pub mod policy_eval;
 
 pub use algo::{IterationStats, PolicySettings, Ppo, PpoConfig};
 pub use contexts::ContextBank;
 pub use env::{StepOut, VecEnv};
 pub use go1_env::{Go1Env, Go1EnvConfig};
+pub use policy_eval::{paper_conditions, Condition, ConditionResult, Controller, TrainedPolicy, Trot};

@@ -1,4 +1,4 @@
-//! `dmcm go1 eval` and `dmcm terrain list|preview`.
+//! `dmcm go1 eval|matrix|policy-eval|curves` and `dmcm terrain list|preview`.
 
 use super::output::print;
 use anyhow::Result;
@@ -49,6 +49,30 @@ pub enum Go1Command {
         #[arg(long)]
         json: bool,
     },
+    /// The paper's policy evaluation: trials on the steepest stair (0.27 m), an OOD random
+    /// terrain, OOD robots on that stair, and payloads 0/3/6/9 kg on 5 cm stairs; success
+    /// counter, velocity RMSE, reward, lifespan and distance beside the paper's numbers.
+    PolicyEval {
+        /// A PPO learner's `policy_path` checkpoint, or `trot` (the naive collection policy).
+        #[arg(long)]
+        policy: String,
+        /// Trials per condition (the paper: 2000).
+        #[arg(long, default_value_t = 2000)]
+        trials: usize,
+        #[arg(long, default_value_t = 20.0)]
+        episode_s: f64,
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Conditions to run (repeatable; all when absent).
+        #[arg(long = "condition")]
+        conditions: Vec<String>,
+        #[arg(long)]
+        csv: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
     /// Plot learning curves (the meta-learner's `curve_csv` files: e.g. DMCM and CAVIA):
     /// losses with intervals, and the recombined-minus-random gap beside (`OUT-gap.png`).
     Curves {
@@ -87,7 +111,8 @@ fn parse_set(s: &str) -> Result<TerrainSet, String> {
     match s {
         "dynamics" => Ok(TerrainSet::Dynamics),
         "rl" => Ok(TerrainSet::Rl),
-        _ => Err(format!("`{s}` is not a terrain set (dynamics, rl)")),
+        "eval" => Ok(TerrainSet::Eval),
+        _ => Err(format!("`{s}` is not a terrain set (dynamics, rl, eval)")),
     }
 }
 
@@ -98,6 +123,16 @@ pub async fn go1(what: Go1Command) -> Result<()> {
                 tokio::task::spawn_blocking(move || dmcm::go1_eval::eval(&checkpoint, &dataset, points, tasks, sets))
                     .await??;
             print(json, &e, || dmcm::go1_eval::text(&e))
+        }
+        Go1Command::PolicyEval { policy, trials, episode_s, threads, seed, conditions, csv, json } => {
+            let e = tokio::task::spawn_blocking(move || {
+                dmcm::go1_policy_eval::run(&policy, trials, episode_s, threads, seed, &conditions)
+            })
+            .await??;
+            if let Some(path) = &csv {
+                dmcm::go1_policy_eval::write_csv(&e, path)?;
+            }
+            print(json, &e, || dmcm::go1_policy_eval::text(&e))
         }
         Go1Command::Curves { csvs, out } => {
             if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {

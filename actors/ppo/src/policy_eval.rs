@@ -1,0 +1,310 @@
+//! The paper's policy evaluation (appendix "Evaluation Settings"): trials of one episode
+//! each, every trial a fresh world with its own terrain draw (friction), robot and
+//! commands, the same seeds for every policy. Per condition: the success counter (trials
+//! that never fell), RMSE of the horizontal velocity against the command, the reward
+//! without a termination term, the lifespan (share of the episode lived) and the
+//! distance walked by the successful trials.
+
+use crate::algo::{mlp, PolicySettings};
+use crate::go1_env::{observation, reward, BASE_OBS};
+use dmcm_go1::world::{home_pose, CONTROL_DT};
+use dmcm_go1::{Command, CommandSchedule, NaiveTrot, Policy, PropertySet, Terrain, TerrainSet, TrotParams, World};
+use dmcm_schema::ModelCheckpoint;
+use serde::Serialize;
+use tch::nn::{self, Module};
+use tch::{Device, Tensor};
+
+/// Builds a thread's controller (each evaluation thread has its own).
+pub type MakeController = dyn Fn() -> Result<Box<dyn Controller>, PolicyEvalError> + Sync;
+
+/// What walks the robot in a trial.
+pub trait Controller {
+    /// A new episode.
+    fn reset(&mut self);
+    /// Joint targets for the next control step.
+    fn act(&mut self, world: &World, command: &Command) -> [f64; 12];
+    /// Joint-target offset per unit of action, so that the action-rate reward term reads
+    /// every controller's targets in the same units.
+    fn action_scale(&self) -> f64;
+}
+
+/// The naive trot (the data-collection policy): the paper's baseline row.
+pub struct Trot(pub NaiveTrot);
+
+impl Trot {
+    pub fn new() -> Trot {
+        Trot(NaiveTrot::new(TrotParams::default()))
+    }
+}
+
+impl Default for Trot {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// The action scale of the PPO environment's default, used to read the trot's targets.
+const TROT_ACTION_SCALE: f64 = 0.25;
+
+impl Controller for Trot {
+    fn reset(&mut self) {
+        self.0.reset();
+    }
+    fn act(&mut self, world: &World, command: &Command) -> [f64; 12] {
+        self.0.act(&world.state(), command)
+    }
+    fn action_scale(&self) -> f64 {
+        TROT_ACTION_SCALE
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum PolicyEvalError {
+    #[error("policy checkpoint: {0}")]
+    Checkpoint(String),
+    #[error(
+        "the policy reads {0} context values, and policy-eval has no context source yet: only policies \
+         without contexts (vanilla) and the trot can be evaluated"
+    )]
+    NeedsContexts(usize),
+    #[error("evaluation world: {0}")]
+    World(String),
+    #[error("{0}")]
+    Bad(String),
+}
+
+/// A PPO policy from the PPO learner's checkpoint, acting on its mean action.
+pub struct TrainedPolicy {
+    _vs: nn::VarStore,
+    actor: nn::Sequential,
+    scale: f64,
+    last_action: [f64; 12],
+    obs: Vec<f32>,
+}
+
+impl TrainedPolicy {
+    pub fn from_checkpoint(ck: &ModelCheckpoint) -> Result<TrainedPolicy, PolicyEvalError> {
+        let bad = |e: String| PolicyEvalError::Checkpoint(e);
+        if ck.model != "ppo/go1" {
+            return Err(bad(format!("model `{}` is not a Go1 PPO policy (ppo/go1)", ck.model)));
+        }
+        let s: PolicySettings = ck.settings().map_err(|e| bad(format!("settings: {e}")))?;
+        if s.obs_dim != BASE_OBS {
+            return Err(PolicyEvalError::NeedsContexts(s.obs_dim.saturating_sub(BASE_OBS)));
+        }
+        let mut vs = nn::VarStore::new(Device::Cpu);
+        let actor = mlp(vs.root() / "actor", s.obs_dim as i64, &s.ppo.hidden, 12);
+        let names: Vec<String> = vs.variables().into_keys().collect();
+        let tensors = dmcm_meta::params::from_safetensors(&ck.safetensors, &names).map_err(|e| bad(e.to_string()))?;
+        let mut vars = vs.variables();
+        tch::no_grad(|| -> Result<(), PolicyEvalError> {
+            for (name, t) in names.iter().zip(tensors) {
+                let v = vars.get_mut(name).ok_or_else(|| bad(format!("no variable {name}")))?;
+                if v.size() != t.size() {
+                    return Err(bad(format!("{name}: shape {:?} in the file, {:?} in the policy", t.size(), v.size())));
+                }
+                v.copy_(&t);
+            }
+            Ok(())
+        })?;
+        vs.freeze();
+        Ok(TrainedPolicy { _vs: vs, actor, scale: s.env.action_scale, last_action: [0.0; 12], obs: Vec::new() })
+    }
+
+    /// The action of the last step (clipped), which the next observation carries.
+    pub fn last_action(&self) -> [f64; 12] {
+        self.last_action
+    }
+}
+
+impl Controller for TrainedPolicy {
+    fn reset(&mut self) {
+        self.last_action = [0.0; 12];
+    }
+    fn act(&mut self, world: &World, command: &Command) -> [f64; 12] {
+        self.obs.clear();
+        observation(world, command, &self.last_action, &[], &mut self.obs);
+        let mean = tch::no_grad(|| self.actor.forward(&Tensor::from_slice(&self.obs).view([1, -1])));
+        let a = Vec::<f32>::try_from(mean.flatten(0, -1)).unwrap_or_else(|_| vec![0.0; 12]);
+        let home = home_pose();
+        let mut q = [0.0; 12];
+        for j in 0..12 {
+            // The clip of the training environment.
+            self.last_action[j] = (a.get(j).copied().unwrap_or(0.0) as f64).clamp(-10.0, 10.0);
+            q[j] = home[j] + self.scale * self.last_action[j];
+        }
+        q
+    }
+    fn action_scale(&self) -> f64 {
+        self.scale
+    }
+}
+
+/// One evaluation condition: a terrain of the `eval` set, a robot range (and a fixed
+/// payload where the sweep sets one), and the commands.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Condition {
+    pub name: String,
+    pub terrain: u32,
+    pub robots: PropertySet,
+    pub payload_kg: Option<f64>,
+    pub commands: CommandSchedule,
+}
+
+/// The paper's conditions. Commands are resampled every 10 s (legged_gym's default).
+/// On the high stair (and on the payload sweep's stairs, read as a climb too) the paper's
+/// stair limits: vx 0.4..0.6, vy 0, yaw rate -0.6..0.6; elsewhere its full ranges.
+pub fn paper_conditions() -> Vec<Condition> {
+    let climb = CommandSchedule { every_s: 10.0, vx: [0.4, 0.6], vy: [0.0, 0.0], yaw_rate: [-0.6, 0.6] };
+    let c = |name: &str, terrain, robots, payload_kg, commands| Condition {
+        name: name.into(),
+        terrain,
+        robots,
+        payload_kg,
+        commands,
+    };
+    let mut out = vec![
+        c("stairs_0.27", 0, PropertySet::Rl, None, climb),
+        c("ood_terrain", 2, PropertySet::Rl, None, CommandSchedule::paper(10.0)),
+        c("ood_robot", 0, PropertySet::RlOod, None, climb),
+    ];
+    for kg in [0.0, 3.0, 6.0, 9.0] {
+        out.push(c(&format!("payload_{kg}kg"), 1, PropertySet::Rl, Some(kg), climb));
+    }
+    out
+}
+
+/// One condition's readings.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ConditionResult {
+    pub name: String,
+    pub trials: usize,
+    pub successes: usize,
+    /// Over every control step before a fall, all trials (m/s).
+    pub velocity_rmse: f64,
+    /// Mean over trials of the episode's summed reward (times dt), no termination term.
+    pub reward: f64,
+    /// Mean share of the episode lived.
+    pub lifespan: f64,
+    /// Mean path length of the trunk over the ground (m) of the successful trials.
+    pub distance_success: Option<f64>,
+    /// Mean over trials of the ground height under the trunk at the end (or the fall)
+    /// over that at the start (m): whether a stair was climbed, not only survived.
+    pub ground_gain_m: f64,
+}
+
+struct Trial {
+    lived: u64,
+    survived: bool,
+    sq_err: f64,
+    steps: u64,
+    reward: f64,
+    distance: f64,
+    ground_gain: f64,
+}
+
+fn trial_seed(seed: u64, i: usize) -> u64 {
+    seed ^ (i as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+}
+
+fn run_trial(
+    cond: &Condition,
+    ctl: &mut dyn Controller,
+    i: usize,
+    steps: u64,
+    seed: u64,
+) -> Result<Trial, PolicyEvalError> {
+    let s = trial_seed(seed, i);
+    let terrain =
+        Terrain::generate(TerrainSet::Eval, cond.terrain, s).map_err(|e| PolicyEvalError::World(e.to_string()))?;
+    let (_, mut props) = cond.robots.sample(i as u32, seed);
+    if let Some(kg) = cond.payload_kg {
+        props.payload_kg = kg;
+    }
+    let mut world = World::new(terrain, props).map_err(|e| PolicyEvalError::World(e.to_string()))?;
+    world.reset().map_err(|e| PolicyEvalError::World(e.to_string()))?;
+    let plan = cond.commands.plan(steps, s);
+    ctl.reset();
+    let (home, scale) = (home_pose(), ctl.action_scale());
+    let ground = |w: &World| {
+        let [x, y, _] = w.base_position();
+        w.terrain.height_at(x, y)
+    };
+    let start_ground = ground(&world);
+    let mut t = Trial { lived: 0, survived: true, sq_err: 0.0, steps: 0, reward: 0.0, distance: 0.0, ground_gain: 0.0 };
+    let mut last = [0.0; 12];
+    let mut at = world.base_position();
+    for k in 0..steps {
+        let cmd = plan.at(k);
+        let q = ctl.act(&world, &cmd);
+        world.step(&q);
+        let mut a = [0.0; 12];
+        for j in 0..12 {
+            a[j] = (q[j] - home[j]) / scale;
+        }
+        let (r, err) = reward(&world.state(), &cmd, &a, &last);
+        last = a;
+        let now = world.base_position();
+        t.distance += ((now[0] - at[0]).powi(2) + (now[1] - at[1]).powi(2)).sqrt();
+        at = now;
+        if world.fallen() {
+            t.survived = false;
+            break;
+        }
+        t.lived = k + 1;
+        t.reward += r * CONTROL_DT;
+        t.sq_err += err;
+        t.steps += 1;
+    }
+    t.ground_gain = ground(&world) - start_ground;
+    Ok(t)
+}
+
+/// Runs `trials` trials of `cond`, each `episode_s` long, over `threads` threads; each
+/// thread builds its own controller with `make`. Trial `i` is the same world, robot and
+/// commands for every controller (from `seed`).
+pub fn evaluate(
+    cond: &Condition,
+    make: &MakeController,
+    trials: usize,
+    episode_s: f64,
+    threads: usize,
+    seed: u64,
+) -> Result<ConditionResult, PolicyEvalError> {
+    if trials == 0 || episode_s.is_nan() || episode_s <= 0.0 {
+        return Err(PolicyEvalError::Bad(format!("trials ({trials}) and episode_s ({episode_s}) must be positive")));
+    }
+    let steps = (episode_s / CONTROL_DT).round().max(1.0) as u64;
+    let threads = threads.clamp(1, trials);
+    let per = trials.div_ceil(threads);
+    let results: Vec<Result<Vec<Trial>, PolicyEvalError>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..threads)
+            .map(|w| {
+                scope.spawn(move || -> Result<Vec<Trial>, PolicyEvalError> {
+                    let mut ctl = make()?;
+                    (w * per..((w + 1) * per).min(trials))
+                        .map(|i| run_trial(cond, ctl.as_mut(), i, steps, seed))
+                        .collect()
+                })
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e))).collect()
+    });
+    let mut all = Vec::with_capacity(trials);
+    for r in results {
+        all.extend(r?);
+    }
+    let n = all.len() as f64;
+    let won: Vec<&Trial> = all.iter().filter(|t| t.survived).collect();
+    let (sq, cnt) = all.iter().fold((0.0, 0u64), |(s, c), t| (s + t.sq_err, c + t.steps));
+    Ok(ConditionResult {
+        name: cond.name.clone(),
+        trials: all.len(),
+        successes: won.len(),
+        velocity_rmse: (sq / cnt.max(1) as f64).sqrt(),
+        reward: all.iter().map(|t| t.reward).sum::<f64>() / n,
+        lifespan: all.iter().map(|t| t.lived as f64 / steps as f64).sum::<f64>() / n,
+        distance_success: (!won.is_empty()).then(|| won.iter().map(|t| t.distance).sum::<f64>() / won.len() as f64),
+        ground_gain_m: all.iter().map(|t| t.ground_gain).sum::<f64>() / n,
+    })
+}

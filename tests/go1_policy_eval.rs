@@ -1,0 +1,120 @@
+//! The paper's policy evaluation (`dmcm go1 policy-eval`): its readings mean what they
+//! say on controllers whose behaviour is known, trials repeat from their seed, and a
+//! saved PPO policy acts as it did in training.
+
+use dmcm_actors::go1::world::home_pose;
+use dmcm_actors::go1::{Command, World};
+use dmcm_actors::meta::params::to_safetensors;
+use dmcm_actors::ppo::policy_eval::{evaluate, PolicyEvalError};
+use dmcm_actors::ppo::{paper_conditions, Condition, Controller, Go1Env, Go1EnvConfig, PolicySettings, Ppo, PpoConfig};
+use dmcm_actors::ppo::{ContextBank, TrainedPolicy, Trot};
+use dmcm_common::schema::ModelCheckpoint;
+
+/// Holds the home pose: stands where it starts.
+struct Stand;
+
+impl Controller for Stand {
+    fn reset(&mut self) {}
+    fn act(&mut self, _world: &World, _command: &Command) -> [f64; 12] {
+        home_pose()
+    }
+    fn action_scale(&self) -> f64 {
+        0.25
+    }
+}
+
+fn condition(name: &str) -> Condition {
+    paper_conditions().into_iter().find(|c| c.name == name).unwrap()
+}
+
+fn stand() -> Result<Box<dyn Controller>, PolicyEvalError> {
+    Ok(Box::new(Stand))
+}
+
+fn trot() -> Result<Box<dyn Controller>, PolicyEvalError> {
+    Ok(Box::new(Trot::new()))
+}
+
+#[test]
+fn a_robot_that_stands_survives_every_trial_and_goes_nowhere() {
+    let c = condition("stairs_0.27");
+    let r = evaluate(&c, &stand, 6, 4.0, 2, 0).unwrap();
+    assert_eq!((r.trials, r.successes), (6, 6), "{r:?}");
+    assert!((r.lifespan - 1.0).abs() < 1e-12, "{r:?}");
+    assert!(r.distance_success.unwrap() < 0.3 && r.ground_gain_m.abs() < 1e-9, "{r:?}");
+    // Standing against commands of 0.4-0.6 m/s forward: the error is the command itself.
+    assert!(r.velocity_rmse > 0.38 && r.velocity_rmse < 0.65, "{r:?}");
+}
+
+#[test]
+fn the_trot_walks_the_low_stairs_and_a_heavy_payload_costs_it_lifespan() {
+    let light = evaluate(&condition("payload_0kg"), &trot, 8, 10.0, 2, 0).unwrap();
+    let heavy = evaluate(&condition("payload_9kg"), &trot, 8, 10.0, 2, 0).unwrap();
+    assert!(light.distance_success.unwrap_or(0.0) > 2.0, "{light:?}");
+    assert!(light.lifespan > heavy.lifespan + 0.2, "0 kg {light:?}\n9 kg {heavy:?}");
+    assert!(light.reward > heavy.reward, "0 kg {light:?}\n9 kg {heavy:?}");
+}
+
+#[test]
+fn trials_repeat_from_their_seed() {
+    let c = condition("ood_terrain");
+    let a = evaluate(&c, &trot, 4, 3.0, 2, 7).unwrap();
+    assert_eq!(a, evaluate(&c, &trot, 4, 3.0, 1, 7).unwrap(), "threads must not change the trials");
+    assert_ne!(a, evaluate(&c, &trot, 4, 3.0, 2, 8).unwrap());
+}
+
+fn saved_policy(env: &Go1EnvConfig, ppo: &Ppo, obs_dim: usize) -> ModelCheckpoint {
+    let vars = ppo.variables();
+    let named: Vec<(String, &tch::Tensor)> = vars.iter().map(|(n, v)| (n.clone(), v)).collect();
+    let settings = PolicySettings { ppo: ppo.cfg.clone(), env: env.clone(), obs_dim };
+    ModelCheckpoint::with_settings("ppo/go1".into(), 3, &settings, to_safetensors(&named).unwrap()).unwrap()
+}
+
+#[test]
+fn a_saved_policy_acts_as_the_trained_one() {
+    let cfg: Go1EnvConfig = toml::from_str("terrains = [0]\nproperty_sets = 1\nenvs = 2\nepisode_s = 1.0").unwrap();
+    let mut env = Go1Env::new(cfg.clone(), ContextBank::default()).unwrap();
+    let ppo = Ppo::new(PpoConfig { hidden: vec![32, 16], seed: 5, ..PpoConfig::default() }, &mut env).unwrap();
+    let ck = saved_policy(&cfg, &ppo, dmcm_actors::ppo::go1_env::BASE_OBS);
+    let mut policy = TrainedPolicy::from_checkpoint(&ck).unwrap();
+
+    let terrain = dmcm_actors::go1::Terrain::generate(cfg.terrain_set, 0, 0).unwrap();
+    let mut world = World::new(terrain, Default::default()).unwrap();
+    world.reset().unwrap();
+    let command = Command { vx: 0.5, vy: 0.1, yaw_rate: -0.3 };
+    policy.reset();
+    for _ in 0..3 {
+        let mut obs = Vec::new();
+        // The observation after the previous action: the last action is the policy's own.
+        let last = policy.last_action();
+        dmcm_actors::ppo::go1_env::observation(&world, &command, &last, &[], &mut obs);
+        let mean = ppo.act(&tch::Tensor::from_slice(&obs).view([1, -1]));
+        let want: Vec<f32> = Vec::try_from(mean.flatten(0, -1)).unwrap();
+        let q = policy.act(&world, &command);
+        let home = home_pose();
+        for j in 0..12 {
+            let a = (q[j] - home[j]) / cfg.action_scale;
+            assert!((a - (want[j] as f64).clamp(-10.0, 10.0)).abs() < 1e-5, "joint {j}: {a} vs {}", want[j]);
+        }
+        world.step(&q);
+    }
+}
+
+#[test]
+fn a_policy_that_reads_contexts_is_refused_with_the_reason() {
+    let cfg: Go1EnvConfig = toml::from_str("terrains = [0]\nproperty_sets = 1\nenvs = 1").unwrap();
+    let mut env = Go1Env::new(cfg.clone(), ContextBank::default()).unwrap();
+    let ppo = Ppo::new(PpoConfig { hidden: vec![8], ..PpoConfig::default() }, &mut env).unwrap();
+    let ck = saved_policy(&cfg, &ppo, dmcm_actors::ppo::go1_env::BASE_OBS + 40);
+    let e = TrainedPolicy::from_checkpoint(&ck).err().unwrap().to_string();
+    assert!(e.contains("40 context values"), "{e}");
+    let meta = ModelCheckpoint { model: "meta/DMCM".into(), ..ck };
+    let e = TrainedPolicy::from_checkpoint(&meta).err().unwrap().to_string();
+    assert!(e.contains("meta/DMCM") && e.contains("ppo/go1"), "{e}");
+}
+
+#[test]
+fn an_unknown_condition_is_named_with_the_ones_there_are() {
+    let e = dmcm::go1_policy_eval::run("trot", 1, 1.0, 1, 0, &["stairs".into()]).unwrap_err().to_string();
+    assert!(e.contains("`stairs`") && e.contains("stairs_0.27") && e.contains("payload_9kg"), "{e}");
+}

@@ -1,0 +1,159 @@
+//! `dmcm go1 policy-eval`: a locomotion policy (a PPO learner's checkpoint, or the naive
+//! trot) through the paper's evaluation conditions, printed beside the paper's numbers.
+
+use anyhow::{bail, Context, Result};
+use dmcm_actors::ppo::policy_eval::{evaluate, MakeController};
+use dmcm_actors::ppo::{paper_conditions, ConditionResult, Controller, TrainedPolicy, Trot};
+use dmcm_common::schema::ModelCheckpoint;
+use serde::Serialize;
+use std::path::Path;
+
+/// One published row: policy, success counter (of 2000), velocity RMSE, reward without
+/// termination, lifespan, distance of successful runs (None where the paper omits it).
+type PaperRow = (&'static str, f64, Option<f64>, Option<f64>, f64, Option<f64>);
+
+/// The paper's tables (2000 trials each, Isaac Gym): "Comparison of three policies" and
+/// "Naive vs vanilla"; the payload sweep reports the lifespan only.
+fn paper(condition: &str) -> Vec<PaperRow> {
+    match condition {
+        "stairs_0.27" => vec![
+            ("multi-DMCM", 1892.0, Some(0.0816), Some(21.9682), 0.9851, Some(8.4581)),
+            ("single-CAVIA", 1905.0, Some(0.0798), Some(22.1789), 0.9852, Some(8.5203)),
+            ("vanilla", 1580.0, Some(0.1552), Some(17.4848), 0.9190, Some(7.3806)),
+            ("naive", 404.0, Some(0.2276), Some(12.0252), 0.5886, Some(4.8803)),
+        ],
+        "ood_terrain" => vec![
+            ("multi-DMCM", 281.0, Some(0.2486), Some(10.0295), 0.5476, None),
+            ("single-CAVIA", 149.0, Some(0.2844), Some(7.5442), 0.4530, None),
+            ("vanilla", 205.0, Some(0.2555), Some(8.5807), 0.4737, None),
+            ("naive", 98.0, Some(0.2912), Some(5.9131), 0.3522, None),
+        ],
+        "ood_robot" => vec![
+            ("multi-DMCM", 602.0, Some(0.0944), Some(19.2283), 0.6009, Some(7.9205)),
+            ("single-CAVIA", 500.0, Some(0.1287), Some(17.8395), 0.5844, Some(6.0237)),
+            ("vanilla", 48.0, None, None, 0.3050, Some(6.0990)),
+            ("naive", 0.0, None, None, 0.2586, None),
+        ],
+        _ => {
+            let lifespans: [(&str, [f64; 4]); 3] = [
+                ("multi-DMCM", [0.998, 0.996, 0.987, 0.953]),
+                ("single-CAVIA", [0.996, 0.988, 0.942, 0.745]),
+                ("vanilla", [0.998, 0.996, 0.986, 0.897]),
+            ];
+            let k = ["payload_0kg", "payload_3kg", "payload_6kg", "payload_9kg"].iter().position(|c| *c == condition);
+            k.map(|k| lifespans.iter().map(|(p, l)| (*p, f64::NAN, None, None, l[k], None)).collect())
+                .unwrap_or_default()
+        }
+    }
+}
+
+#[derive(Debug, Serialize)]
+pub struct PolicyEval {
+    pub policy: String,
+    pub trials: usize,
+    pub episode_s: f64,
+    pub seed: u64,
+    pub conditions: Vec<ConditionResult>,
+}
+
+fn controller_factory(policy: &str) -> Result<Box<MakeController>> {
+    if policy == "trot" {
+        return Ok(Box::new(|| Ok(Box::new(Trot::new()) as Box<dyn Controller>)));
+    }
+    let ck = ModelCheckpoint::read(Path::new(policy)).with_context(|| format!("--policy {policy}"))?;
+    // Fail here, once, on a checkpoint that cannot be a policy, not in every thread.
+    TrainedPolicy::from_checkpoint(&ck).with_context(|| format!("--policy {policy}"))?;
+    Ok(Box::new(move || Ok(Box::new(TrainedPolicy::from_checkpoint(&ck)?) as Box<dyn Controller>)))
+}
+
+/// `only`: condition names to run (all when empty).
+pub fn run(
+    policy: &str,
+    trials: usize,
+    episode_s: f64,
+    threads: usize,
+    seed: u64,
+    only: &[String],
+) -> Result<PolicyEval> {
+    let all = paper_conditions();
+    for name in only {
+        if !all.iter().any(|c| &c.name == name) {
+            let names: Vec<&str> = all.iter().map(|c| c.name.as_str()).collect();
+            bail!("no condition `{name}`; the conditions are {}", names.join(", "));
+        }
+    }
+    let make = controller_factory(policy)?;
+    tch::set_num_threads(1);
+    let mut conditions = Vec::new();
+    for c in all.iter().filter(|c| only.is_empty() || only.contains(&c.name)) {
+        conditions.push(evaluate(c, make.as_ref(), trials, episode_s, threads, seed)?);
+    }
+    Ok(PolicyEval { policy: policy.into(), trials, episode_s, seed, conditions })
+}
+
+fn opt(v: Option<f64>, digits: usize) -> String {
+    v.filter(|v| v.is_finite()).map_or("-".into(), |v| format!("{v:.digits$}"))
+}
+
+pub fn text(e: &PolicyEval) -> String {
+    let mut out = format!(
+        "policy {} ({} trials per condition, {} s episodes, seed {}); the paper's rows scaled to {} trials:\n",
+        e.policy, e.trials, e.episode_s, e.seed, e.trials
+    );
+    let head = format!(
+        "  {:<20} {:>9} {:>9} {:>9} {:>9} {:>10} {:>9}\n",
+        "", "success", "vel RMSE", "reward", "lifespan", "dist succ", "ground +"
+    );
+    for c in &e.conditions {
+        out += &format!("{}\n{head}", c.name);
+        out += &format!(
+            "  {:<20} {:>9} {:>9} {:>9} {:>9} {:>10} {:>9}\n",
+            "ours",
+            c.successes,
+            format!("{:.4}", c.velocity_rmse),
+            format!("{:.3}", c.reward),
+            format!("{:.4}", c.lifespan),
+            opt(c.distance_success, 3),
+            format!("{:.3}", c.ground_gain_m)
+        );
+        for (who, success, rmse, reward, life, dist) in paper(&c.name) {
+            let scaled = (success.is_finite()).then(|| success * e.trials as f64 / 2000.0);
+            out += &format!(
+                "  {:<20} {:>9} {:>9} {:>9} {:>9} {:>10}\n",
+                format!("paper {who}"),
+                opt(scaled, 0),
+                opt(rmse, 4),
+                opt(reward, 3),
+                format!("{life:.4}"),
+                opt(dist, 3)
+            );
+        }
+    }
+    out
+}
+
+pub fn write_csv(e: &PolicyEval, path: &Path) -> Result<()> {
+    use std::fmt::Write;
+    let mut s = String::from(
+        "policy,condition,trials,successes,velocity_rmse,reward,lifespan,distance_success,ground_gain_m\n",
+    );
+    for c in &e.conditions {
+        writeln!(
+            s,
+            "{},{},{},{},{},{},{},{},{}",
+            e.policy,
+            c.name,
+            c.trials,
+            c.successes,
+            c.velocity_rmse,
+            c.reward,
+            c.lifespan,
+            c.distance_success.map_or(String::new(), |d| d.to_string()),
+            c.ground_gain_m
+        )?;
+    }
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)?;
+    }
+    std::fs::write(path, s).with_context(|| format!("{}", path.display()))
+}
