@@ -118,3 +118,44 @@ fn an_unknown_condition_is_named_with_the_ones_there_are() {
     let e = dmcm::go1_policy_eval::run("trot", 1, 1.0, 1, 0, &["stairs".into()]).unwrap_err().to_string();
     assert!(e.contains("`stairs`") && e.contains("stairs_0.27") && e.contains("payload_9kg"), "{e}");
 }
+
+const VANILLA: &str = r#"
+run = "vanilla"
+[[actor]]
+name = "policy"
+[actor.ppo_learner]
+iterations = 6
+contexts = "none"
+metrics_every = 1
+policy_path = "FINAL"
+best_policy_path = "BEST"
+[actor.ppo_learner.env]
+terrains = [0]
+property_sets = 2
+envs = 4
+episode_s = 0.5
+[actor.ppo_learner.ppo]
+hidden = [16]
+horizon = 10
+"#;
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_ppo_learner_keeps_its_best_policy_and_policy_eval_reads_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let (final_path, best_path) = (dir.path().join("final.ckpt"), dir.path().join("best.ckpt"));
+    let text = VANILLA.replace("FINAL", final_path.to_str().unwrap()).replace("BEST", best_path.to_str().unwrap());
+    let t = dmcm::Topology::parse(std::path::Path::new("vanilla.toml"), &text).unwrap();
+    let report = dmcm::run_in_process(&t, std::sync::Arc::new(dmcm_common::bus::InProcessBus::new())).await.unwrap();
+    let p = &report.actors["policy"].summary;
+    let best = p["best_episode_return"].as_f64().unwrap();
+    for end in ["first", "last"] {
+        if let Some(r) = p[end]["episode_return"].as_f64() {
+            assert!(best >= r, "best {best} below the {end} window's {r}: {p}");
+        }
+    }
+    let (best_ck, final_ck) = (ModelCheckpoint::read(&best_path).unwrap(), ModelCheckpoint::read(&final_path).unwrap());
+    assert_eq!(Some(best_ck.step), p["best_iteration"].as_u64(), "{p}");
+    assert_eq!(final_ck.step, 6);
+    let e = dmcm::go1_policy_eval::run(best_path.to_str().unwrap(), 2, 0.5, 1, 0, &["stairs_0.27".into()]).unwrap();
+    assert_eq!((e.conditions.len(), e.conditions[0].trials), (1, 2));
+}

@@ -56,7 +56,7 @@ impl VecEnv for Reach {
             }
             done.push(end);
         }
-        StepOut { obs: self.obs(), reward, done }
+        StepOut { obs: self.obs(), reward, done, timeout: vec![] }
     }
 }
 
@@ -73,6 +73,60 @@ fn ppo_learns_to_reach_a_goal() {
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
     // Returns are negative: a quarter of the first ones' size means the point gets to its goal.
     assert!(mean(&last) > 0.25 * mean(&first), "episode return {first:?} -> {last:?}");
+}
+
+/// Reward 1 at every step, the same observation throughout, episodes cut after 20 steps:
+/// as a timeout (not terminal) or as a terminal state.
+struct Endless {
+    t: Vec<u32>,
+    timeouts: bool,
+}
+
+impl VecEnv for Endless {
+    fn envs(&self) -> usize {
+        self.t.len()
+    }
+    fn obs_dim(&self) -> usize {
+        1
+    }
+    fn act_dim(&self) -> usize {
+        1
+    }
+    fn reset(&mut self) -> Vec<f32> {
+        self.t.iter_mut().for_each(|t| *t = 0);
+        vec![1.0; self.envs()]
+    }
+    fn step(&mut self, _actions: &[f32]) -> StepOut {
+        let done: Vec<bool> = self
+            .t
+            .iter_mut()
+            .map(|t| {
+                *t = (*t + 1) % 20;
+                *t == 0
+            })
+            .collect();
+        let timeout = if self.timeouts { done.clone() } else { vec![] };
+        StepOut { obs: vec![1.0; self.envs()], reward: vec![1.0; self.envs()], done, timeout }
+    }
+}
+
+#[test]
+fn a_timeout_is_bootstrapped_and_a_terminal_state_is_not() {
+    let value_after = |timeouts: bool| {
+        // Staggered episode ends, as in a running batch of worlds.
+        let mut env = Endless { t: (0..32).map(|i| i % 20).collect(), timeouts };
+        let cfg = PpoConfig { hidden: vec![16], seed: 2, ..PpoConfig::default() };
+        let mut ppo = Ppo::new(cfg, &mut env).unwrap();
+        for _ in 0..50 {
+            ppo.iterate(&mut env);
+        }
+        ppo.value(&tch::Tensor::from_slice(&[1.0f32]).view([1, 1])).double_value(&[0])
+    };
+    // Cut episodes: the return from a random step of 20 is at most 18.2 (gamma 0.99), about
+    // 9.5 on average. Timeouts: the return goes on, towards 1 / (1 - gamma) = 100.
+    let (terminal, timeout) = (value_after(false), value_after(true));
+    assert!(terminal < 18.2, "terminal {terminal}");
+    assert!(timeout > 50.0, "timeout {timeout}, terminal {terminal}");
 }
 
 fn env_cfg(envs: usize) -> Go1EnvConfig {

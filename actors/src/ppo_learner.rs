@@ -40,6 +40,11 @@ pub struct PpoLearnerConfig {
     pub metrics_every: u64,
     #[serde(default)]
     pub policy_path: Option<PathBuf>,
+    /// Where the best policy goes: the weights of the metrics window (`metrics_every`
+    /// iterations) with the highest mean episode return, as the paper selects its
+    /// policies ("the highest reward after training").
+    #[serde(default)]
+    pub best_policy_path: Option<PathBuf>,
     #[serde(default = "default_threads")]
     pub torch_threads: i32,
 }
@@ -51,11 +56,20 @@ fn default_threads() -> i32 {
     1
 }
 
+/// The best metrics window so far: its last iteration, mean episode return, and the
+/// weights at its end.
+struct Best {
+    iteration: u64,
+    episode_return: f64,
+    variables: Vec<(String, tch::Tensor)>,
+}
+
 struct Training {
     ppo: Ppo,
     env: Go1Env,
     first: Option<IterationStats>,
     last: Option<IterationStats>,
+    best: Option<Best>,
 }
 
 pub struct PpoLearner {
@@ -72,7 +86,32 @@ fn build(cfg: &PpoLearnerConfig, bank: ContextBank) -> Result<Training, ActorErr
     let mut env = Go1Env::new(cfg.env.clone(), bank).map_err(|e| ActorError::Config(e.to_string()))?;
     let ppo =
         Ppo::new(cfg.ppo.clone(), &mut env).map_err(|e| ActorError::Failed(format!("building the policy: {e}")))?;
-    Ok(Training { ppo, env, first: None, last: None })
+    Ok(Training { ppo, env, first: None, last: None, best: None })
+}
+
+/// Keeps the weights if this window's mean episode return is the best so far.
+fn keep_if_best(t: &mut Training, returns: &[f64]) {
+    if returns.is_empty() {
+        return;
+    }
+    let mean = returns.iter().sum::<f64>() / returns.len() as f64;
+    if t.best.as_ref().is_none_or(|b| mean > b.episode_return) {
+        let variables = t.ppo.variables().into_iter().map(|(n, v)| (n, v.detach().copy())).collect();
+        t.best = Some(Best { iteration: t.ppo.iteration, episode_return: mean, variables });
+    }
+}
+
+fn policy_checkpoint(
+    cfg: &PpoLearnerConfig,
+    obs_dim: usize,
+    step: u64,
+    vars: &[(String, tch::Tensor)],
+) -> Result<ModelCheckpoint, ActorError> {
+    let named: Vec<(String, &tch::Tensor)> = vars.iter().map(|(n, v)| (n.clone(), v)).collect();
+    let settings = PolicySettings { ppo: cfg.ppo.clone(), env: cfg.env.clone(), obs_dim };
+    let weights = to_safetensors(&named).map_err(|e| ActorError::Failed(e.to_string()))?;
+    ModelCheckpoint::with_settings("ppo/go1".into(), step, &settings, weights)
+        .map_err(|e| ActorError::Failed(e.to_string()))
 }
 
 impl PpoLearner {
@@ -149,12 +188,15 @@ impl Actor for PpoLearner {
             .call(move |t| {
                 let t = t.as_mut()?;
                 let mut last = None;
+                let mut returns = Vec::new();
                 for _ in 0..chunk {
                     let s = t.ppo.iterate(&mut t.env);
                     t.first.get_or_insert_with(|| s.clone());
+                    returns.extend(s.episode_return);
                     last = Some(s);
                 }
                 t.last.clone_from(&last);
+                keep_if_best(t, &returns);
                 last.map(|s| (s, t.env.falls, t.env.episodes))
             })
             .await?
@@ -177,16 +219,15 @@ impl Actor for PpoLearner {
             .worker
             .call(move |t| -> Result<Option<(ModelCheckpoint, serde_json::Value)>, ActorError> {
                 let Some(t) = t.as_ref() else { return Ok(None) };
-                let vars = t.ppo.variables();
-                let named: Vec<(String, &tch::Tensor)> = vars.iter().map(|(n, v)| (n.clone(), v)).collect();
-                let settings = PolicySettings {
-                    ppo: cfg.ppo.clone(),
-                    env: cfg.env.clone(),
-                    obs_dim: crate::ppo::go1_env::BASE_OBS + t.env.context_width(),
+                let obs_dim = crate::ppo::go1_env::BASE_OBS + t.env.context_width();
+                let ck = policy_checkpoint(&cfg, obs_dim, t.ppo.iteration, &t.ppo.variables())?;
+                let best = match &t.best {
+                    Some(b) => Some((policy_checkpoint(&cfg, obs_dim, b.iteration, &b.variables)?, b)),
+                    None => None,
                 };
-                let weights = to_safetensors(&named).map_err(|e| ActorError::Failed(e.to_string()))?;
-                let ck = ModelCheckpoint::with_settings("ppo/go1".into(), t.ppo.iteration, &settings, weights)
-                    .map_err(|e| ActorError::Failed(e.to_string()))?;
+                if let (Some(path), Some((best, _))) = (&cfg.best_policy_path, &best) {
+                    best.write(path).map_err(|e| ActorError::Failed(e.to_string()))?;
+                }
                 let e = &t.env;
                 let summary = serde_json::json!({
                     "iterations": t.ppo.iteration,
@@ -198,6 +239,8 @@ impl Actor for PpoLearner {
                     "episodes": e.episodes,
                     "falls": e.falls,
                     "velocity_rmse": (e.tracking_sq / e.tracking_n.max(1) as f64).sqrt(),
+                    "best_iteration": best.as_ref().map(|(_, b)| b.iteration),
+                    "best_episode_return": best.as_ref().map(|(_, b)| b.episode_return),
                 });
                 Ok(Some((ck, summary)))
             })

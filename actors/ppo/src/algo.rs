@@ -181,6 +181,11 @@ impl Ppo {
         )
     }
 
+    /// The critic's value of `[N, obs]` observations, `[N]`.
+    pub fn value(&self, obs: &Tensor) -> Tensor {
+        tch::no_grad(|| self.critic.forward(obs).squeeze_dim(-1))
+    }
+
     /// The policy's mean action for `[N, obs]` observations (deployment).
     pub fn act(&self, obs: &Tensor) -> Tensor {
         tch::no_grad(|| self.actor.forward(obs))
@@ -210,11 +215,19 @@ impl Ppo {
                         self.running[i] = (0.0, 0);
                     }
                 }
+                // A timeout is no terminal state: its return goes on past the cut, which
+                // the value of the state the step started from stands in for (rsl_rl's
+                // bootstrap), since the next observation is already the new episode's.
+                let mut learn = out.reward.clone();
+                let v_now = Vec::<f32>::try_from(&v).unwrap_or_default();
+                for (i, _) in out.timeout.iter().enumerate().filter(|(_, &t)| t) {
+                    learn[i] += (self.cfg.gamma as f32) * v_now.get(i).copied().unwrap_or(0.0);
+                }
                 obs.push(self.obs.shallow_clone());
                 actions.push(action);
                 logp.push(lp);
                 values.push(v);
-                rewards.push(Tensor::from_slice(&out.reward));
+                rewards.push(Tensor::from_slice(&learn));
                 dones.push(Tensor::from_slice(&out.done.iter().map(|&d| d as u8 as f32).collect::<Vec<_>>()));
                 self.obs = Tensor::from_slice(&out.obs).view([n, env.obs_dim() as i64]);
             }

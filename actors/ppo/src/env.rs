@@ -9,6 +9,9 @@ pub struct StepOut {
     pub reward: Vec<f32>,
     /// The episode ended at this step (fell, or ran out of time).
     pub done: Vec<bool>,
+    /// Of those, the ones that ran out of time: not a terminal state, so PPO bootstraps
+    /// their return from the value (empty: none did).
+    pub timeout: Vec<bool>,
 }
 
 pub trait VecEnv {

@@ -281,10 +281,12 @@ impl VecEnv for Go1Env {
             // A world that panicked takes the step down with it (the supervisor restarts the actor).
             handles.into_iter().flat_map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e))).collect()
         });
-        let mut out = StepOut { obs: Vec::with_capacity(n * self.obs_dim()), reward: vec![], done: vec![] };
+        let mut out =
+            StepOut { obs: Vec::with_capacity(n * self.obs_dim()), reward: vec![], done: vec![], timeout: vec![] };
         for (r, done, fell, err, o) in results {
             out.reward.push(r);
             out.done.push(done);
+            out.timeout.push(done && !fell);
             out.obs.extend(o);
             self.episodes += done as u64;
             self.falls += fell as u64;
