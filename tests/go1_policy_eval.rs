@@ -2,6 +2,7 @@
 //! say on controllers whose behaviour is known, trials repeat from their seed, and a
 //! saved PPO policy acts as it did in training.
 
+use dmcm::go1_policy_eval::Plan;
 use dmcm_actors::go1::world::home_pose;
 use dmcm_actors::go1::{Command, World};
 use dmcm_actors::meta::params::to_safetensors;
@@ -38,7 +39,7 @@ fn trot() -> Result<Box<dyn Controller>, PolicyEvalError> {
 #[test]
 fn a_robot_that_stands_survives_every_trial_and_goes_nowhere() {
     let c = condition("stairs_0.27");
-    let r = evaluate(&c, &stand, 6, 4.0, 2, 0).unwrap();
+    let r = evaluate(&c, &stand, 6, 4.0, 2, 0, 0).unwrap();
     assert_eq!((r.trials, r.successes), (6, 6), "{r:?}");
     assert!((r.lifespan - 1.0).abs() < 1e-12, "{r:?}");
     assert!(r.distance_success.unwrap() < 0.3 && r.ground_gain_m.abs() < 1e-9, "{r:?}");
@@ -48,8 +49,8 @@ fn a_robot_that_stands_survives_every_trial_and_goes_nowhere() {
 
 #[test]
 fn the_trot_walks_the_low_stairs_and_a_heavy_payload_costs_it_lifespan() {
-    let light = evaluate(&condition("payload_0kg"), &trot, 8, 10.0, 2, 0).unwrap();
-    let heavy = evaluate(&condition("payload_9kg"), &trot, 8, 10.0, 2, 0).unwrap();
+    let light = evaluate(&condition("payload_0kg"), &trot, 8, 10.0, 2, 0, 0).unwrap();
+    let heavy = evaluate(&condition("payload_9kg"), &trot, 8, 10.0, 2, 0, 0).unwrap();
     assert!(light.distance_success.unwrap_or(0.0) > 2.0, "{light:?}");
     assert!(light.lifespan > heavy.lifespan + 0.2, "0 kg {light:?}\n9 kg {heavy:?}");
     assert!(light.reward > heavy.reward, "0 kg {light:?}\n9 kg {heavy:?}");
@@ -58,9 +59,9 @@ fn the_trot_walks_the_low_stairs_and_a_heavy_payload_costs_it_lifespan() {
 #[test]
 fn trials_repeat_from_their_seed() {
     let c = condition("ood_terrain");
-    let a = evaluate(&c, &trot, 4, 3.0, 2, 7).unwrap();
-    assert_eq!(a, evaluate(&c, &trot, 4, 3.0, 1, 7).unwrap(), "threads must not change the trials");
-    assert_ne!(a, evaluate(&c, &trot, 4, 3.0, 2, 8).unwrap());
+    let a = evaluate(&c, &trot, 4, 3.0, 2, 7, 0).unwrap();
+    assert_eq!(a, evaluate(&c, &trot, 4, 3.0, 1, 7, 0).unwrap(), "threads must not change the trials");
+    assert_ne!(a, evaluate(&c, &trot, 4, 3.0, 2, 8, 0).unwrap());
 }
 
 fn saved_policy(env: &Go1EnvConfig, ppo: &Ppo, obs_dim: usize) -> ModelCheckpoint {
@@ -115,7 +116,9 @@ fn a_policy_that_reads_contexts_is_refused_with_the_reason() {
 
 #[test]
 fn an_unknown_condition_is_named_with_the_ones_there_are() {
-    let e = dmcm::go1_policy_eval::run("trot", 1, 1.0, 1, 0, &["stairs".into()]).unwrap_err().to_string();
+    let only = ["stairs".to_string()];
+    let plan = Plan { policy: "trot", trials: 1, episode_s: 1.0, threads: 1, seed: 0, only: &only, keep: 0 };
+    let e = dmcm::go1_policy_eval::run(&plan).unwrap_err().to_string();
     assert!(e.contains("`stairs`") && e.contains("stairs_0.27") && e.contains("payload_9kg"), "{e}");
 }
 
@@ -156,6 +159,47 @@ async fn the_ppo_learner_keeps_its_best_policy_and_policy_eval_reads_it() {
     let (best_ck, final_ck) = (ModelCheckpoint::read(&best_path).unwrap(), ModelCheckpoint::read(&final_path).unwrap());
     assert_eq!(Some(best_ck.step), p["best_iteration"].as_u64(), "{p}");
     assert_eq!(final_ck.step, 6);
-    let e = dmcm::go1_policy_eval::run(best_path.to_str().unwrap(), 2, 0.5, 1, 0, &["stairs_0.27".into()]).unwrap();
+    let only = ["stairs_0.27".to_string()];
+    let plan = Plan {
+        policy: best_path.to_str().unwrap(),
+        trials: 2,
+        episode_s: 0.5,
+        threads: 1,
+        seed: 0,
+        only: &only,
+        keep: 0,
+    };
+    let e = dmcm::go1_policy_eval::run(&plan).unwrap();
     assert_eq!((e.conditions.len(), e.conditions[0].trials), (1, 2));
+}
+
+#[test]
+fn kept_trials_go_to_an_mcap_that_foxglove_reads() {
+    let c = condition("stairs_0.27");
+    let r = evaluate(&c, &stand, 3, 1.0, 2, 0, 2).unwrap();
+    assert_eq!(r.trajectories.iter().map(|t| t.trial).collect::<Vec<_>>(), [0, 1]);
+    let t = &r.trajectories[0];
+    assert_eq!(t.poses.len(), 51, "the start and one pose per control step");
+    assert!(!t.blocks.is_empty(), "the stairs' steps go with the trial");
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("watch.mcap");
+    let n = dmcm::go1_trajectories::write(&path, &[(c.name.clone(), r.trajectories.clone())]).unwrap();
+    assert_eq!(n, 2 * (51 + 1));
+    let bytes = std::fs::read(&path).unwrap();
+    let mut trunk = Vec::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        let schema = m.channel.schema.as_ref().unwrap();
+        assert_eq!((schema.encoding.as_str(), m.channel.message_encoding.as_str()), ("jsonschema", "json"));
+        let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+        if m.channel.topic == "/stairs_0.27/trial_0/trunk" {
+            assert_eq!(schema.name, "foxglove.FrameTransform");
+            trunk.push([v["translation"]["x"].as_f64().unwrap(), v["translation"]["z"].as_f64().unwrap()]);
+        } else if m.channel.topic == "/stairs_0.27/trial_0/scene" {
+            assert_eq!(schema.name, "foxglove.SceneUpdate");
+            assert_eq!(v["entities"][1]["cubes"].as_array().unwrap().len(), t.blocks.len());
+        }
+    }
+    assert_eq!(trunk.len(), 51);
+    assert_eq!(trunk[50], [t.poses[50].0[0], t.poses[50].0[2]]);
 }

@@ -66,15 +66,21 @@ fn controller_factory(policy: &str) -> Result<Box<MakeController>> {
     Ok(Box::new(move || Ok(Box::new(TrainedPolicy::from_checkpoint(&ck)?) as Box<dyn Controller>)))
 }
 
-/// `only`: condition names to run (all when empty).
-pub fn run(
-    policy: &str,
-    trials: usize,
-    episode_s: f64,
-    threads: usize,
-    seed: u64,
-    only: &[String],
-) -> Result<PolicyEval> {
+/// What to run: the policy (`trot` or a checkpoint path), trials per condition, episode
+/// length, threads, seed, the conditions (all when empty), and how many trials of each to
+/// keep the trunk's path of (for `go1_trajectories`).
+pub struct Plan<'a> {
+    pub policy: &'a str,
+    pub trials: usize,
+    pub episode_s: f64,
+    pub threads: usize,
+    pub seed: u64,
+    pub only: &'a [String],
+    pub keep: usize,
+}
+
+pub fn run(plan: &Plan) -> Result<PolicyEval> {
+    let Plan { policy, trials, episode_s, threads, seed, only, keep } = *plan;
     let all = paper_conditions();
     for name in only {
         if !all.iter().any(|c| &c.name == name) {
@@ -86,7 +92,7 @@ pub fn run(
     tch::set_num_threads(1);
     let mut conditions = Vec::new();
     for c in all.iter().filter(|c| only.is_empty() || only.contains(&c.name)) {
-        conditions.push(evaluate(c, make.as_ref(), trials, episode_s, threads, seed)?);
+        conditions.push(evaluate(c, make.as_ref(), trials, episode_s, threads, seed, keep)?);
     }
     Ok(PolicyEval { policy: policy.into(), trials, episode_s, seed, conditions })
 }

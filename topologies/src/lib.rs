@@ -13,6 +13,7 @@ pub mod go1_curves;
 pub mod go1_eval;
 pub mod go1_matrix;
 pub mod go1_policy_eval;
+pub mod go1_trajectories;
 pub mod registry;
 pub mod runner;
 

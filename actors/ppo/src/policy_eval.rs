@@ -191,9 +191,23 @@ pub struct ConditionResult {
     /// Mean over trials of the ground height under the trunk at the end (or the fall)
     /// over that at the start (m): whether a stair was climbed, not only survived.
     pub ground_gain_m: f64,
+    /// The trunk's path in the first trials (for viewing; not serialised).
+    #[serde(skip)]
+    pub trajectories: Vec<Trajectory>,
+}
+
+/// One trial's trunk poses, one per control step from the start: position (m) and
+/// orientation as a (w, x, y, z) quaternion, in the world; and the steps of its terrain.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Trajectory {
+    pub trial: usize,
+    pub fell: bool,
+    pub poses: Vec<([f64; 3], [f64; 4])>,
+    pub blocks: Vec<dmcm_go1::terrain::Block>,
 }
 
 struct Trial {
+    path: Option<Trajectory>,
     lived: u64,
     survived: bool,
     sq_err: f64,
@@ -207,12 +221,18 @@ fn trial_seed(seed: u64, i: usize) -> u64 {
     seed ^ (i as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15)
 }
 
+fn trunk_pose(world: &World) -> ([f64; 3], [f64; 4]) {
+    let q = world.data.qpos();
+    (world.base_position(), [q[3], q[4], q[5], q[6]])
+}
+
 fn run_trial(
     cond: &Condition,
     ctl: &mut dyn Controller,
     i: usize,
     steps: u64,
     seed: u64,
+    keep_path: bool,
 ) -> Result<Trial, PolicyEvalError> {
     let s = trial_seed(seed, i);
     let terrain =
@@ -231,7 +251,21 @@ fn run_trial(
         w.terrain.height_at(x, y)
     };
     let start_ground = ground(&world);
-    let mut t = Trial { lived: 0, survived: true, sq_err: 0.0, steps: 0, reward: 0.0, distance: 0.0, ground_gain: 0.0 };
+    let mut t = Trial {
+        path: keep_path.then(|| Trajectory {
+            trial: i,
+            fell: false,
+            poses: vec![trunk_pose(&world)],
+            blocks: world.terrain.blocks.clone(),
+        }),
+        lived: 0,
+        survived: true,
+        sq_err: 0.0,
+        steps: 0,
+        reward: 0.0,
+        distance: 0.0,
+        ground_gain: 0.0,
+    };
     let mut last = [0.0; 12];
     let mut at = world.base_position();
     for k in 0..steps {
@@ -244,6 +278,9 @@ fn run_trial(
         }
         let (r, err) = reward(&world.state(), &cmd, &a, &last);
         last = a;
+        if let Some(p) = &mut t.path {
+            p.poses.push(trunk_pose(&world));
+        }
         let now = world.base_position();
         t.distance += ((now[0] - at[0]).powi(2) + (now[1] - at[1]).powi(2)).sqrt();
         at = now;
@@ -257,12 +294,16 @@ fn run_trial(
         t.steps += 1;
     }
     t.ground_gain = ground(&world) - start_ground;
+    if let Some(p) = &mut t.path {
+        p.fell = !t.survived;
+    }
     Ok(t)
 }
 
 /// Runs `trials` trials of `cond`, each `episode_s` long, over `threads` threads; each
 /// thread builds its own controller with `make`. Trial `i` is the same world, robot and
-/// commands for every controller (from `seed`).
+/// commands for every controller (from `seed`). The trunk's path is kept for the first
+/// `keep` trials.
 pub fn evaluate(
     cond: &Condition,
     make: &MakeController,
@@ -270,6 +311,7 @@ pub fn evaluate(
     episode_s: f64,
     threads: usize,
     seed: u64,
+    keep: usize,
 ) -> Result<ConditionResult, PolicyEvalError> {
     if trials == 0 || episode_s.is_nan() || episode_s <= 0.0 {
         return Err(PolicyEvalError::Bad(format!("trials ({trials}) and episode_s ({episode_s}) must be positive")));
@@ -283,7 +325,7 @@ pub fn evaluate(
                 scope.spawn(move || -> Result<Vec<Trial>, PolicyEvalError> {
                     let mut ctl = make()?;
                     (w * per..((w + 1) * per).min(trials))
-                        .map(|i| run_trial(cond, ctl.as_mut(), i, steps, seed))
+                        .map(|i| run_trial(cond, ctl.as_mut(), i, steps, seed, i < keep))
                         .collect()
                 })
             })
@@ -294,6 +336,7 @@ pub fn evaluate(
     for r in results {
         all.extend(r?);
     }
+    let trajectories = all.iter_mut().filter_map(|t| t.path.take()).collect();
     let n = all.len() as f64;
     let won: Vec<&Trial> = all.iter().filter(|t| t.survived).collect();
     let (sq, cnt) = all.iter().fold((0.0, 0u64), |(s, c), t| (s + t.sq_err, c + t.steps));
@@ -306,5 +349,6 @@ pub fn evaluate(
         lifespan: all.iter().map(|t| t.lived as f64 / steps as f64).sum::<f64>() / n,
         distance_success: (!won.is_empty()).then(|| won.iter().map(|t| t.distance).sum::<f64>() / won.len() as f64),
         ground_gain_m: all.iter().map(|t| t.ground_gain).sum::<f64>() / n,
+        trajectories,
     })
 }

@@ -70,6 +70,12 @@ pub enum Go1Command {
         conditions: Vec<String>,
         #[arg(long)]
         csv: Option<PathBuf>,
+        /// Write the first `--watch` trials of each condition here, as an MCAP that
+        /// Foxglove draws (the trunk's pose at 50 Hz, its box and the stairs).
+        #[arg(long)]
+        trajectories: Option<PathBuf>,
+        #[arg(long, default_value_t = 3)]
+        watch: usize,
         #[arg(long)]
         json: bool,
     },
@@ -124,13 +130,39 @@ pub async fn go1(what: Go1Command) -> Result<()> {
                     .await??;
             print(json, &e, || dmcm::go1_eval::text(&e))
         }
-        Go1Command::PolicyEval { policy, trials, episode_s, threads, seed, conditions, csv, json } => {
+        Go1Command::PolicyEval {
+            policy,
+            trials,
+            episode_s,
+            threads,
+            seed,
+            conditions,
+            csv,
+            trajectories,
+            watch,
+            json,
+        } => {
+            let keep = if trajectories.is_some() { watch } else { 0 };
             let e = tokio::task::spawn_blocking(move || {
-                dmcm::go1_policy_eval::run(&policy, trials, episode_s, threads, seed, &conditions)
+                let plan = dmcm::go1_policy_eval::Plan {
+                    policy: &policy,
+                    trials,
+                    episode_s,
+                    threads,
+                    seed,
+                    only: &conditions,
+                    keep,
+                };
+                dmcm::go1_policy_eval::run(&plan)
             })
             .await??;
             if let Some(path) = &csv {
                 dmcm::go1_policy_eval::write_csv(&e, path)?;
+            }
+            if let Some(path) = &trajectories {
+                let kept: Vec<_> = e.conditions.iter().map(|c| (c.name.clone(), c.trajectories.clone())).collect();
+                let n = dmcm::go1_trajectories::write(path, &kept)?;
+                eprintln!("{n} messages of {} conditions' trials: {}", kept.len(), path.display());
             }
             print(json, &e, || dmcm::go1_policy_eval::text(&e))
         }
