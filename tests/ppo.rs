@@ -208,3 +208,22 @@ fn ppo_with_the_same_seed_repeats_itself() {
     };
     assert_eq!(run(), run());
 }
+
+#[test]
+fn reward_scales_come_from_the_env_config() {
+    let standing_reward = |rewards: &str| {
+        let text = format!("terrains = [0]\nproperty_sets = 1\nenvs = 1\n[rewards]\n{rewards}");
+        let mut env = Go1Env::new(toml::from_str(&text).unwrap(), ContextBank::default()).unwrap();
+        env.reset();
+        (0..10).map(|_| env.step(&[0.0; 12]).reward[0]).sum::<f32>()
+    };
+    // Standing at the home pose against a command of 0..1 m/s: the tracking terms pay a
+    // little; with only the torque term the reward is the (negative) torque cost.
+    let default = standing_reward("");
+    let torques_only = standing_reward(
+        "tracking_lin_vel = 0.0\ntracking_ang_vel = 0.0\nlin_vel_z = 0.0\nang_vel_xy = 0.0\ndof_acc = 0.0\naction_rate = 0.0\ntorques = -1.0",
+    );
+    assert!(default > 0.0 && torques_only < 0.0, "default {default}, torques only {torques_only}");
+    let e = toml::from_str::<Go1EnvConfig>("property_sets = 1\nenvs = 1\n[rewards]\ntorque = -1.0").unwrap_err();
+    assert!(e.to_string().contains("unknown field `torque`"), "{e}");
+}

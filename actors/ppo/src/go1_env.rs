@@ -7,15 +7,15 @@
 //! command 3, joint positions relative to home 12, joint velocities 12, last action 12,
 //! trunk height over the ground 1, then the contexts drawn for the episode. Action: 12
 //! joint-target offsets, q_des = home + `action_scale` x action, through the world's PD.
-//! Reward per control step (legged_gym's terms, times dt): velocity tracking
-//! exp(-|v_xy - cmd|^2 / 0.25) + 0.5 exp(-(w_z - cmd)^2 / 0.25), minus 2 v_z^2, 0.05
-//! |w_xy|^2 and 0.01 |a - a_prev|^2. An episode ends on a fall or after `episode_s`.
+//! Reward per control step: legged_gym's terms with the scales of `[env.rewards]`
+//! (`rewards.rs`). An episode ends on a fall or after `episode_s`.
 
 use super::contexts::ContextBank;
 use super::env::{StepOut, VecEnv};
+use super::rewards::{step_reward, Reading, RewardScales};
 use dmcm_go1::world::home_pose;
 use dmcm_go1::{default_property_set, default_terrain_set, labels};
-use dmcm_go1::{Command, PropertySet, State, Terrain, TerrainSet, World};
+use dmcm_go1::{Command, PropertySet, Terrain, TerrainSet, World};
 use dmcm_schema::FactorLabels;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -54,6 +54,9 @@ pub struct Go1EnvConfig {
     pub vy: (f64, f64),
     #[serde(default)]
     pub yaw_rate: (f64, f64),
+    /// The reward terms' scales (`[env.rewards]`; legged_gym's by default).
+    #[serde(default)]
+    pub rewards: RewardScales,
 }
 
 fn default_threads() -> usize {
@@ -127,7 +130,7 @@ impl Slot {
     }
 
     /// One control step; the reward and whether the episode ended (fall, time).
-    fn step(&mut self, action: &[f32], scale: f64) -> (f32, bool, bool, f64) {
+    fn step(&mut self, action: &[f32], scale: f64, scales: &RewardScales) -> (f32, bool, bool, f64) {
         let home = home_pose();
         let mut a = [0.0; 12];
         let mut q_des = [0.0; 12];
@@ -135,13 +138,26 @@ impl Slot {
             a[j] = (action[j] as f64).clamp(-10.0, 10.0);
             q_des[j] = home[j] + scale * a[j];
         }
+        let last_qd = self.world.state().qd;
         self.world.step(&q_des);
         let s = self.world.state();
-        let (r, err_xy) = reward(&s, &self.command, &a, &self.last_action);
+        let fell = self.world.fallen();
+        let r = step_reward(
+            scales,
+            &Reading {
+                state: &s,
+                command: &self.command,
+                action: &a,
+                last_action: &self.last_action,
+                torques: self.world.data.ctrl(),
+                last_qd: &last_qd,
+                clearance: self.world.clearance(),
+                fell,
+            },
+        );
         self.last_action = a;
         self.steps += 1;
-        let fell = self.world.fallen();
-        (r as f32 * dmcm_go1::world::CONTROL_DT as f32, fell, fell, err_xy)
+        (r.total as f32, fell, fell, r.velocity_sq_err)
     }
 }
 
@@ -161,19 +177,6 @@ pub fn observation(world: &World, command: &Command, last_action: &[f64; 12], co
     last_action.iter().for_each(|&v| push(v));
     push(world.clearance());
     out.extend_from_slice(contexts);
-}
-
-/// The reward rate (per second: times the control dt per step) after an action, and the
-/// squared horizontal velocity error it tracks.
-pub fn reward(s: &State, c: &Command, action: &[f64; 12], last_action: &[f64; 12]) -> (f64, f64) {
-    let err_xy = (s.lin_vel[0] - c.vx).powi(2) + (s.lin_vel[1] - c.vy).powi(2);
-    let err_yaw = (s.ang_vel[2] - c.yaw_rate).powi(2);
-    let rate: f64 = action.iter().zip(last_action).map(|(x, y)| (x - y).powi(2)).sum();
-    let r = (-err_xy / 0.25).exp() + 0.5 * (-err_yaw / 0.25).exp()
-        - 2.0 * s.lin_vel[2].powi(2)
-        - 0.05 * (s.ang_vel[0].powi(2) + s.ang_vel[1].powi(2))
-        - 0.01 * rate;
-    (r, err_xy)
 }
 
 impl Go1Env {
@@ -265,7 +268,7 @@ impl VecEnv for Go1Env {
                             .iter_mut()
                             .zip(acts.chunks(12))
                             .map(|(s, a)| {
-                                let (r, fell, _, err) = s.step(a, scale);
+                                let (r, fell, _, err) = s.step(a, scale, &cfg.rewards);
                                 let done = fell || s.steps >= max_steps;
                                 if done {
                                     let _ = s.begin(cfg, bank);

@@ -9,6 +9,7 @@ pub mod contexts;
 pub mod env;
 pub mod go1_env;
 pub mod policy_eval;
+pub mod rewards;
 
 pub use algo::{IterationStats, PolicySettings, Ppo, PpoConfig};
 pub use contexts::ContextBank;

@@ -6,7 +6,8 @@
 //! distance walked by the successful trials.
 
 use crate::algo::{mlp, PolicySettings};
-use crate::go1_env::{observation, reward, BASE_OBS};
+use crate::go1_env::{observation, BASE_OBS};
+use crate::rewards::{step_reward, Reading, RewardScales};
 use dmcm_go1::world::{home_pose, CONTROL_DT};
 use dmcm_go1::{Command, CommandSchedule, NaiveTrot, Policy, PropertySet, Terrain, TerrainSet, TrotParams, World};
 use dmcm_schema::ModelCheckpoint;
@@ -246,6 +247,8 @@ fn run_trial(
     let plan = cond.commands.plan(steps, s);
     ctl.reset();
     let (home, scale) = (home_pose(), ctl.action_scale());
+    // legged_gym's scales: the same reward for every policy evaluated.
+    let scales = RewardScales::default();
     let ground = |w: &World| {
         let [x, y, _] = w.base_position();
         w.terrain.height_at(x, y)
@@ -271,12 +274,27 @@ fn run_trial(
     for k in 0..steps {
         let cmd = plan.at(k);
         let q = ctl.act(&world, &cmd);
+        let last_qd = world.state().qd;
         world.step(&q);
         let mut a = [0.0; 12];
         for j in 0..12 {
             a[j] = (q[j] - home[j]) / scale;
         }
-        let (r, err) = reward(&world.state(), &cmd, &a, &last);
+        let fell = world.fallen();
+        let state = world.state();
+        let r = step_reward(
+            &scales,
+            &Reading {
+                state: &state,
+                command: &cmd,
+                action: &a,
+                last_action: &last,
+                torques: world.data.ctrl(),
+                last_qd: &last_qd,
+                clearance: world.clearance(),
+                fell,
+            },
+        );
         last = a;
         if let Some(p) = &mut t.path {
             p.poses.push(trunk_pose(&world));
@@ -284,13 +302,13 @@ fn run_trial(
         let now = world.base_position();
         t.distance += ((now[0] - at[0]).powi(2) + (now[1] - at[1]).powi(2)).sqrt();
         at = now;
-        if world.fallen() {
+        if fell {
             t.survived = false;
             break;
         }
         t.lived = k + 1;
-        t.reward += r * CONTROL_DT;
-        t.sq_err += err;
+        t.reward += r.without_termination;
+        t.sq_err += r.velocity_sq_err;
         t.steps += 1;
     }
     t.ground_gain = ground(&world) - start_ground;

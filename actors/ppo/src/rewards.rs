@@ -1,0 +1,133 @@
+//! The locomotion reward: legged_gym's terms (`LeggedRobotCfg.rewards`), each with its
+//! scale in the config (`[env.rewards]`), the defaults legged_gym's. A step's reward is
+//! the scaled sum times the control dt, as legged_gym's. Not yet here: feet air time,
+//! collisions and joint-limit terms, which need contact and limit readings the world
+//! does not give yet.
+
+use dmcm_go1::world::CONTROL_DT;
+use dmcm_go1::{Command, State};
+use serde::{Deserialize, Serialize};
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RewardScales {
+    /// exp(-|v_xy - command|^2 / sigma).
+    pub tracking_lin_vel: f64,
+    /// exp(-(w_z - command)^2 / sigma).
+    pub tracking_ang_vel: f64,
+    pub tracking_sigma: f64,
+    /// v_z^2.
+    pub lin_vel_z: f64,
+    /// |w_xy|^2.
+    pub ang_vel_xy: f64,
+    /// |projected gravity_xy|^2 (the trunk's tilt).
+    pub orientation: f64,
+    /// Sum of squared joint torques.
+    pub torques: f64,
+    /// Sum of squared joint accelerations.
+    pub dof_acc: f64,
+    /// Sum of squared action changes.
+    pub action_rate: f64,
+    /// (trunk height over the ground - target)^2.
+    pub base_height: f64,
+    pub base_height_target: f64,
+    /// 1 on the step the robot falls.
+    pub termination: f64,
+}
+
+impl Default for RewardScales {
+    fn default() -> Self {
+        RewardScales {
+            tracking_lin_vel: 1.0,
+            tracking_ang_vel: 0.5,
+            tracking_sigma: 0.25,
+            lin_vel_z: -2.0,
+            ang_vel_xy: -0.05,
+            orientation: 0.0,
+            torques: -1e-5,
+            dof_acc: -2.5e-7,
+            action_rate: -0.01,
+            base_height: 0.0,
+            base_height_target: 0.3,
+            termination: 0.0,
+        }
+    }
+}
+
+/// What the terms read after one control step.
+pub struct Reading<'a> {
+    pub state: &'a State,
+    pub command: &'a Command,
+    pub action: &'a [f64; 12],
+    pub last_action: &'a [f64; 12],
+    pub torques: &'a [f64],
+    /// Joint velocities before the step.
+    pub last_qd: &'a [f64; 12],
+    pub clearance: f64,
+    pub fell: bool,
+}
+
+/// One step's reward, with and without the termination term (the paper reports the
+/// latter), and the squared horizontal velocity error.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StepReward {
+    pub total: f64,
+    pub without_termination: f64,
+    pub velocity_sq_err: f64,
+}
+
+fn sq(v: impl IntoIterator<Item = f64>) -> f64 {
+    v.into_iter().map(|x| x * x).sum()
+}
+
+pub fn step_reward(k: &RewardScales, r: &Reading) -> StepReward {
+    let (s, c) = (r.state, r.command);
+    let err_xy = (s.lin_vel[0] - c.vx).powi(2) + (s.lin_vel[1] - c.vy).powi(2);
+    let err_yaw = (s.ang_vel[2] - c.yaw_rate).powi(2);
+    let sigma = k.tracking_sigma.max(1e-9);
+    let acc = (0..12).map(|j| (s.qd[j] - r.last_qd[j]) / CONTROL_DT);
+    let rate = (0..12).map(|j| r.action[j] - r.last_action[j]);
+    let rate_sum = k.tracking_lin_vel * (-err_xy / sigma).exp()
+        + k.tracking_ang_vel * (-err_yaw / sigma).exp()
+        + k.lin_vel_z * s.lin_vel[2].powi(2)
+        + k.ang_vel_xy * (s.ang_vel[0].powi(2) + s.ang_vel[1].powi(2))
+        + k.orientation * (s.gravity[0].powi(2) + s.gravity[1].powi(2))
+        + k.torques * sq(r.torques.iter().copied())
+        + k.dof_acc * sq(acc)
+        + k.action_rate * sq(rate)
+        + k.base_height * (r.clearance - k.base_height_target).powi(2);
+    let without = rate_sum * CONTROL_DT;
+    let termination = if r.fell { k.termination * CONTROL_DT } else { 0.0 };
+    StepReward { total: without + termination, without_termination: without, velocity_sq_err: err_xy }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn state() -> State {
+        State { q: [0.0; 12], qd: [0.0; 12], gravity: [0.0, 0.0, -1.0], lin_vel: [0.5, 0.0, 0.0], ang_vel: [0.0; 3] }
+    }
+
+    #[test]
+    fn perfect_tracking_at_rest_earns_the_tracking_scales_and_each_penalty_its_own() {
+        let (s, c, zero) = (state(), Command { vx: 0.5, vy: 0.0, yaw_rate: 0.0 }, [0.0; 12]);
+        let read = |torques, fell| Reading {
+            state: &s,
+            command: &c,
+            action: &zero,
+            last_action: &zero,
+            torques,
+            last_qd: &zero,
+            clearance: 0.3,
+            fell,
+        };
+        let k = RewardScales { termination: -100.0, ..RewardScales::default() };
+        let r = step_reward(&k, &read(&[0.0; 12], false));
+        assert!((r.total - 1.5 * CONTROL_DT).abs() < 1e-12, "{r:?}");
+        let r = step_reward(&k, &read(&[10.0; 12], true));
+        let torque = -1e-5 * 1200.0;
+        assert!((r.without_termination - (1.5 + torque) * CONTROL_DT).abs() < 1e-12, "{r:?}");
+        assert!((r.total - r.without_termination + 100.0 * CONTROL_DT).abs() < 1e-12, "{r:?}");
+    }
+}
