@@ -18,7 +18,8 @@ test: setup
 # task grid and an evaluation grid (datasets in MCAP); the meta-learner actor trains the
 # DMCM dynamics model on the first, the context extractor adapts terrain and robot
 # contexts on the second, two PPO learners train briefly with and without those contexts,
-# `dmcm go1 eval` reads the model;
+# `dmcm go1 eval` reads the model, `dmcm go1 policy-eval` runs the paper's policy
+# evaluation briefly (50 trials per condition) on the vanilla policy and the naive trot;
 # then DMCM on sine tasks (metrics and checkpoints recorded to MCAP) and a quick zero-shot
 # recombination experiment write tables and plots.
 run: setup
@@ -28,10 +29,12 @@ run: setup
 	$(CARGO) run --release -- terrain preview 27 --out $(OUT)/terrain-stairs.png
 	$(CARGO) run --release -- run data/topologies/go1-meta.toml --record $(OUT)/go1-meta.mcap --json > $(OUT)/go1-meta.json
 	$(CARGO) run --release -- go1 eval --checkpoint $(OUT)/go1-meta.ckpt --dataset $(OUT)/go1-eval.mcap | tee $(OUT)/go1-model.txt
+	$(CARGO) run --release -- go1 policy-eval --policy $(OUT)/go1-vanilla-best.ckpt --trials 50 --csv $(OUT)/go1-policy-eval-vanilla.csv | tee $(OUT)/go1-policy-eval.txt
+	$(CARGO) run --release -- go1 policy-eval --policy trot --trials 50 --csv $(OUT)/go1-policy-eval-trot.csv --trajectories $(OUT)/go1-watch.mcap | tee -a $(OUT)/go1-policy-eval.txt
 	$(CARGO) run --release -- run data/topologies/sine-meta.toml --record $(OUT)/sine-meta.mcap --json > $(OUT)/report.json
 	$(CARGO) run --release -- inspect $(OUT)/sine-meta.mcap | tee $(OUT)/recording.txt
 	$(CARGO) run --release -- sine zero-shot --quick --out $(OUT)/sine | tee $(OUT)/sine/zero-shot.txt
-	@echo "Go1 datasets: $(OUT)/go1-dataset.mcap, $(OUT)/go1-eval.mcap; Go1 model: $(OUT)/go1-meta.json, $(OUT)/go1-model.txt, contexts $(OUT)/go1-contexts.csv, policies $(OUT)/go1-policy.ckpt $(OUT)/go1-vanilla.ckpt; sine report: $(OUT)/report.json, recording: $(OUT)/sine-meta.mcap, tables and plots: $(OUT)/sine/"
+	@echo "Go1 datasets: $(OUT)/go1-dataset.mcap, $(OUT)/go1-eval.mcap; Go1 model: $(OUT)/go1-meta.json, $(OUT)/go1-model.txt, contexts $(OUT)/go1-contexts.csv, policies $(OUT)/go1-policy.ckpt $(OUT)/go1-vanilla.ckpt, their evaluation $(OUT)/go1-policy-eval.txt, trials to watch in Foxglove $(OUT)/go1-watch.mcap; sine report: $(OUT)/report.json, recording: $(OUT)/sine-meta.mcap, tables and plots: $(OUT)/sine/"
 
 bench: setup
 	$(CARGO) run --release -- bench bus

@@ -227,3 +227,38 @@ fn reward_scales_come_from_the_env_config() {
     let e = toml::from_str::<Go1EnvConfig>("property_sets = 1\nenvs = 1\n[rewards]\ntorque = -1.0").unwrap_err();
     assert!(e.to_string().contains("unknown field `torque`"), "{e}");
 }
+
+#[test]
+fn worlds_draw_their_cells_anew_with_the_stairs_share_and_follow_the_stair_limits() {
+    // Flat ground and the steepest RL stair (0.27 m), 40 % of the draws on the stair, an
+    // episode every 0.1 s (5 steps) so that cells are drawn often.
+    let text = "terrain_set = \"rl\"\nterrains = [0, 37]\nproperty_sets = 1\nenvs = 4\nepisode_s = 0.1\nstairs_share = 0.4\ncommand_every_s = 0.04";
+    let mut env = Go1Env::new(toml::from_str(text).unwrap(), ContextBank::default()).unwrap();
+    env.reset();
+    let (mut on_stairs, mut seen, mut changes) = (0, 0, 0);
+    let mut last: Vec<(u32, usize)> = (0..4).map(|i| env.cell_of(i)).collect();
+    let mut last_cmd: Vec<_> = (0..4).map(|i| env.command_of(i)).collect();
+    let mut command_changes = 0;
+    for _ in 0..150 {
+        let out = env.step(&[0.0; 4 * 12]);
+        for i in 0..4 {
+            let (cell, c) = (env.cell_of(i), env.command_of(i));
+            if cell.0 == 37 {
+                on_stairs += 1;
+                assert!((0.4..=0.6).contains(&c.vx) && c.vy == 0.0 && c.yaw_rate.abs() <= 0.6, "{c:?}");
+            } else {
+                assert!(c.vx.abs() <= 1.0 && c.vy.abs() <= 1.0 && c.yaw_rate.abs() <= std::f64::consts::PI);
+            }
+            seen += 1;
+            changes += (cell != last[i]) as u32;
+            command_changes += (!out.done[i] && c != last_cmd[i]) as u32;
+            last[i] = cell;
+            last_cmd[i] = c;
+        }
+    }
+    let share = on_stairs as f64 / seen as f64;
+    assert!((0.25..0.55).contains(&share), "share of world-steps on the stair: {share}");
+    assert!(changes > 20, "cells changed {changes} times");
+    // Within an episode, a new command every 2 steps.
+    assert!(command_changes > 100, "commands changed {command_changes} times within episodes");
+}

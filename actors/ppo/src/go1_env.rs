@@ -15,7 +15,7 @@ use super::env::{StepOut, VecEnv};
 use super::rewards::{step_reward, Reading, RewardScales};
 use dmcm_go1::world::home_pose;
 use dmcm_go1::{default_property_set, default_terrain_set, labels};
-use dmcm_go1::{Command, PropertySet, Terrain, TerrainSet, World};
+use dmcm_go1::{Command, PropertySet, RobotProperties, Terrain, TerrainKind, TerrainSet, World};
 use dmcm_schema::FactorLabels;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -47,13 +47,28 @@ pub struct Go1EnvConfig {
     pub episode_s: f64,
     #[serde(default = "default_action_scale")]
     pub action_scale: f64,
-    /// Command ranges: forward and sideways speed (m/s), yaw rate (rad/s).
-    #[serde(default = "default_vx")]
+    /// Command ranges: forward and sideways speed (m/s), yaw rate (rad/s); the paper's
+    /// by default (vx, vy in [-1, 1], yaw rate in [-pi, pi]).
+    #[serde(default = "default_speed")]
     pub vx: (f64, f64),
-    #[serde(default)]
+    #[serde(default = "default_speed")]
     pub vy: (f64, f64),
-    #[serde(default)]
+    #[serde(default = "default_yaw_rate")]
     pub yaw_rate: (f64, f64),
+    /// Seconds between command resamplings within an episode (legged_gym's 10).
+    #[serde(default = "default_command_every_s")]
+    pub command_every_s: f64,
+    /// The paper's velocity limits on high stairs.
+    #[serde(default)]
+    pub stair_commands: StairCommands,
+    /// Each new episode of a world (after a fall or a timeout) draws its grid cell, a
+    /// terrain and a robot, anew; otherwise a world keeps its cell.
+    #[serde(default = "default_true")]
+    pub resample_cells: bool,
+    /// Share of the draws that land on a stairs cell (the paper: 0.4); none: every cell
+    /// alike.
+    #[serde(default)]
+    pub stairs_share: Option<f64>,
     /// The reward terms' scales (`[env.rewards]`; legged_gym's by default).
     #[serde(default)]
     pub rewards: RewardScales,
@@ -68,8 +83,56 @@ fn default_episode_s() -> f64 {
 fn default_action_scale() -> f64 {
     0.25
 }
-fn default_vx() -> (f64, f64) {
-    (0.0, 1.0)
+fn default_speed() -> (f64, f64) {
+    (-1.0, 1.0)
+}
+fn default_yaw_rate() -> (f64, f64) {
+    (-std::f64::consts::PI, std::f64::consts::PI)
+}
+fn default_command_every_s() -> f64 {
+    10.0
+}
+fn default_true() -> bool {
+    true
+}
+
+/// Commands on stairs of at least `from_m` (the paper's "high stairs": vx 0.4-0.6 m/s,
+/// vy 0, yaw rate -0.6..0.6; which stairs are high it does not say, we take 0.15 m and
+/// up). `from_m = inf` turns the limits off.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StairCommands {
+    pub from_m: f64,
+    pub vx: (f64, f64),
+    pub vy: (f64, f64),
+    pub yaw_rate: (f64, f64),
+}
+
+impl Default for StairCommands {
+    fn default() -> Self {
+        StairCommands { from_m: 0.15, vx: (0.4, 0.6), vy: (0.0, 0.0), yaw_rate: (-0.6, 0.6) }
+    }
+}
+
+/// One cell of the grid: its terrain, robot and labels.
+struct Cell {
+    terrain: Terrain,
+    props: RobotProperties,
+    labels: FactorLabels,
+    stairs: bool,
+    high_stairs: bool,
+}
+
+/// A cell index: uniform over the grid, or with `share` of the draws on stairs cells.
+fn draw_cell(cells: &[Cell], share: Option<f64>, rng: &mut ChaCha8Rng) -> usize {
+    let (stairs, other): (Vec<usize>, Vec<usize>) = (0..cells.len()).partition(|&i| cells[i].stairs);
+    match share {
+        Some(p) if !stairs.is_empty() && !other.is_empty() => {
+            let from = if rng.random_bool(p.clamp(0.0, 1.0)) { &stairs } else { &other };
+            from[rng.random_range(0..from.len())]
+        }
+        _ => rng.random_range(0..cells.len()),
+    }
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -82,6 +145,7 @@ pub enum EnvError {
 
 struct Slot {
     world: World,
+    cell: usize,
     labels: FactorLabels,
     command: Command,
     contexts: Vec<f32>,
@@ -92,6 +156,7 @@ struct Slot {
 
 pub struct Go1Env {
     cfg: Go1EnvConfig,
+    cells: Vec<Cell>,
     slots: Vec<Slot>,
     bank: ContextBank,
     max_steps: u64,
@@ -112,17 +177,33 @@ fn uniform(rng: &mut ChaCha8Rng, (lo, hi): (f64, f64)) -> f64 {
 }
 
 impl Slot {
-    fn begin(&mut self, cfg: &Go1EnvConfig, bank: &ContextBank) -> Result<(), EnvError> {
+    /// A new episode; with `redraw`, on a newly drawn cell (a new world where it differs).
+    fn begin(&mut self, cfg: &Go1EnvConfig, bank: &ContextBank, cells: &[Cell], redraw: bool) -> Result<(), EnvError> {
+        if redraw {
+            let next = draw_cell(cells, cfg.stairs_share, &mut self.rng);
+            if next != self.cell {
+                let c = &cells[next];
+                self.world = World::new(c.terrain.clone(), c.props).map_err(|e| EnvError::Build(e.to_string()))?;
+                self.labels = c.labels.clone();
+                self.cell = next;
+            }
+        }
         self.world.reset().map_err(|e| EnvError::Build(e.to_string()))?;
-        self.command = Command {
-            vx: uniform(&mut self.rng, cfg.vx),
-            vy: uniform(&mut self.rng, cfg.vy),
-            yaw_rate: uniform(&mut self.rng, cfg.yaw_rate),
-        };
+        self.command = self.draw_command(cfg, &cells[self.cell]);
         self.contexts = if bank.is_empty() { Vec::new() } else { bank.draw(&self.labels, &mut self.rng)? };
         self.last_action = [0.0; 12];
         self.steps = 0;
         Ok(())
+    }
+
+    fn draw_command(&mut self, cfg: &Go1EnvConfig, cell: &Cell) -> Command {
+        let sc = &cfg.stair_commands;
+        let (vx, vy, yaw) = if cell.high_stairs { (sc.vx, sc.vy, sc.yaw_rate) } else { (cfg.vx, cfg.vy, cfg.yaw_rate) };
+        Command {
+            vx: uniform(&mut self.rng, vx),
+            vy: uniform(&mut self.rng, vy),
+            yaw_rate: uniform(&mut self.rng, yaw),
+        }
     }
 
     fn observe(&self, out: &mut Vec<f32>) {
@@ -130,7 +211,12 @@ impl Slot {
     }
 
     /// One control step; the reward and whether the episode ended (fall, time).
-    fn step(&mut self, action: &[f32], scale: f64, scales: &RewardScales) -> (f32, bool, bool, f64) {
+    fn step(&mut self, action: &[f32], cfg: &Go1EnvConfig, cells: &[Cell]) -> (f32, bool, bool, f64) {
+        let (scale, scales) = (cfg.action_scale, &cfg.rewards);
+        let every = ((cfg.command_every_s / dmcm_go1::world::CONTROL_DT).round() as u64).max(1);
+        if self.steps > 0 && self.steps.is_multiple_of(every) {
+            self.command = self.draw_command(cfg, &cells[self.cell]);
+        }
         let home = home_pose();
         let mut a = [0.0; 12];
         let mut q_des = [0.0; 12];
@@ -186,23 +272,36 @@ impl Go1Env {
         if cfg.envs == 0 || cfg.property_sets == 0 || terrains.is_empty() {
             return Err(EnvError::Build("envs, property_sets and terrains must not be empty".into()));
         }
-        let cells: Vec<(u32, u32)> =
-            terrains.iter().flat_map(|&t| (0..cfg.property_sets).map(move |p| (t, p))).collect();
-        let mut slots = Vec::with_capacity(cfg.envs);
-        for i in 0..cfg.envs {
-            let (t, p) = cells[i % cells.len()];
+        let mut cells = Vec::new();
+        for &t in &terrains {
             let terrain =
                 Terrain::generate(cfg.terrain_set, t, cfg.seed).map_err(|e| EnvError::Build(e.to_string()))?;
-            let (pid, props) = cfg.property_set.sample(p, cfg.seed);
-            let labels = labels(&terrain, &pid, &props);
-            if !bank.is_empty() {
-                bank.check(&labels)?;
+            let stairs = matches!(terrain.spec.kind, TerrainKind::StairsUp | TerrainKind::StairsDown);
+            let high_stairs = stairs && terrain.spec.level >= cfg.stair_commands.from_m;
+            for p in 0..cfg.property_sets {
+                let (pid, props) = cfg.property_set.sample(p, cfg.seed);
+                let labels = labels(&terrain, &pid, &props);
+                if !bank.is_empty() {
+                    bank.check(&labels)?;
+                }
+                cells.push(Cell { terrain: terrain.clone(), props, labels, stairs, high_stairs });
             }
-            let world = World::new(terrain, props).map_err(|e| EnvError::Build(e.to_string()))?;
-            let rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        }
+        let mut slots = Vec::with_capacity(cfg.envs);
+        for i in 0..cfg.envs {
+            let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+            // World i starts on cell i in turn, unless a stairs share asks for a draw.
+            let cell = if cfg.stairs_share.is_some() {
+                draw_cell(&cells, cfg.stairs_share, &mut rng)
+            } else {
+                i % cells.len()
+            };
+            let c = &cells[cell];
+            let world = World::new(c.terrain.clone(), c.props).map_err(|e| EnvError::Build(e.to_string()))?;
             slots.push(Slot {
                 world,
-                labels,
+                cell,
+                labels: c.labels.clone(),
                 command: Command::default(),
                 contexts: Vec::new(),
                 last_action: [0.0; 12],
@@ -211,11 +310,23 @@ impl Go1Env {
             });
         }
         let max_steps = (cfg.episode_s / dmcm_go1::world::CONTROL_DT).round().max(1.0) as u64;
-        let mut env = Go1Env { cfg, slots, bank, max_steps, falls: 0, episodes: 0, tracking_sq: 0.0, tracking_n: 0 };
+        let mut env =
+            Go1Env { cfg, cells, slots, bank, max_steps, falls: 0, episodes: 0, tracking_sq: 0.0, tracking_n: 0 };
         for s in &mut env.slots {
-            s.begin(&env.cfg, &env.bank)?;
+            s.begin(&env.cfg, &env.bank, &env.cells, false)?;
         }
         Ok(env)
+    }
+
+    /// The grid cell (terrain id, robot index) world `i` is on now.
+    pub fn cell_of(&self, i: usize) -> (u32, usize) {
+        let s = &self.slots[i];
+        (s.world.terrain.spec.id, s.cell % self.cfg.property_sets as usize)
+    }
+
+    /// The command world `i` follows now.
+    pub fn command_of(&self, i: usize) -> Command {
+        self.slots[i].command
     }
 
     pub fn context_width(&self) -> usize {
@@ -243,8 +354,8 @@ impl VecEnv for Go1Env {
     fn reset(&mut self) -> Vec<f32> {
         let mut obs = Vec::with_capacity(self.slots.len() * self.obs_dim());
         for s in &mut self.slots {
-            // The bank was checked for every slot's labels when the env was built.
-            let _ = s.begin(&self.cfg, &self.bank);
+            // The bank was checked for every cell's labels when the env was built.
+            let _ = s.begin(&self.cfg, &self.bank, &self.cells, false);
             s.observe(&mut obs);
         }
         obs
@@ -254,9 +365,8 @@ impl VecEnv for Go1Env {
         let n = self.slots.len();
         let threads = self.cfg.threads.clamp(1, n);
         let per = n.div_ceil(threads);
-        let scale = self.cfg.action_scale;
         let max_steps = self.max_steps;
-        let (cfg, bank) = (&self.cfg, &self.bank);
+        let (cfg, bank, cells) = (&self.cfg, &self.bank, &self.cells[..]);
         let results: Vec<(f32, bool, bool, f64, Vec<f32>)> = std::thread::scope(|scope| {
             let handles: Vec<_> = self
                 .slots
@@ -268,10 +378,11 @@ impl VecEnv for Go1Env {
                             .iter_mut()
                             .zip(acts.chunks(12))
                             .map(|(s, a)| {
-                                let (r, fell, _, err) = s.step(a, scale, &cfg.rewards);
+                                let (r, fell, _, err) = s.step(a, cfg, cells);
                                 let done = fell || s.steps >= max_steps;
                                 if done {
-                                    let _ = s.begin(cfg, bank);
+                                    // Every cell compiled and had contexts at build time.
+                                    let _ = s.begin(cfg, bank, cells, cfg.resample_cells);
                                 }
                                 let mut o = Vec::with_capacity(BASE_OBS + bank.width());
                                 s.observe(&mut o);
