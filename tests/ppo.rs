@@ -262,3 +262,16 @@ fn worlds_draw_their_cells_anew_with_the_stairs_share_and_follow_the_stair_limit
     // Within an episode, a new command every 2 steps.
     assert!(command_changes > 100, "commands changed {command_changes} times within episodes");
 }
+
+#[test]
+fn the_wrong_context_variant_gives_each_world_contexts_of_other_values() {
+    let bank = grid_bank().with_assignment(dmcm_actors::ppo::contexts::Assignment::Wrong);
+    let mut env = Go1Env::new(env_cfg(4), bank).unwrap();
+    let obs = env.reset();
+    // Env i sits on cell i of terrains [0, 8] x robots [0, 1]; with two values of each,
+    // the wrong context is the other value's.
+    for (i, (t, p)) in [(8.0, 11.0), (8.0, 10.0), (0.0, 11.0), (0.0, 10.0)].into_iter().enumerate() {
+        let o = &obs[i * env.obs_dim()..(i + 1) * env.obs_dim()];
+        assert_eq!(&o[BASE_OBS..], &[t, t, t, p, p], "env {i}");
+    }
+}

@@ -1,12 +1,15 @@
 //! The PPO-learner actor: trains a Go1 locomotion policy with PPO in its own MuJoCo
 //! worlds. With `contexts = "inputs"` (multi-DMCM) its observation carries terrain and
 //! robot contexts drawn per episode from the `TaskContexts` that arrive on its input (a
-//! context extractor's stream): it trains once that input has ended. With `"none"` it
+//! context extractor's stream): it trains once that input has ended; `assignment` picks
+//! how each episode draws them (probabilistic, deterministic or wrong: the paper's policy
+//! variants; a CAVIA extractor's one context gives single-CAVIA). With `"none"` it
 //! trains a vanilla policy at once. Metrics every `metrics_every` iterations; at the end
 //! the policy's weights go out as a `ModelCheckpoint` on its `policy` stream (and to
 //! `policy_path`).
 
 use crate::meta::params::to_safetensors;
+use crate::ppo::contexts::Assignment;
 use crate::ppo::{ContextBank, Go1Env, Go1EnvConfig, IterationStats, PolicySettings, Ppo, PpoConfig};
 use dmcm_common::actor::{
     Actor, ActorError, Ctx, Flow, Inbound, Input, InputPort, Output, OutputSpec, Outputs, Worker,
@@ -36,6 +39,10 @@ pub struct PpoLearnerConfig {
     pub ppo: PpoConfig,
     pub iterations: u64,
     pub contexts: ContextSource,
+    /// How each episode's contexts are drawn (`probabilistic`, the paper's multi-DMCM;
+    /// `deterministic`: from the world's own task; `wrong`: from other factor values).
+    #[serde(default)]
+    pub assignment: Assignment,
     #[serde(default = "default_metrics_every")]
     pub metrics_every: u64,
     #[serde(default)]
@@ -83,6 +90,7 @@ pub struct PpoLearner {
 }
 
 fn build(cfg: &PpoLearnerConfig, bank: ContextBank) -> Result<Training, ActorError> {
+    let bank = bank.with_assignment(cfg.assignment);
     let mut env = Go1Env::new(cfg.env.clone(), bank).map_err(|e| ActorError::Config(e.to_string()))?;
     let ppo =
         Ppo::new(cfg.ppo.clone(), &mut env).map_err(|e| ActorError::Failed(format!("building the policy: {e}")))?;

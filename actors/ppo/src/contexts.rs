@@ -3,17 +3,36 @@
 //! terrain context from a random task sharing the terrain and its robot context from one
 //! sharing the robot (the paper's "probabilistically drawn" multi-DMCM contexts). A
 //! context that carries several factors (single-CAVIA's, labelled terrain and robot) is
-//! keyed by all of them, so it is drawn from the same task's context sets.
+//! keyed by all of them, so it is drawn from the same task's context sets. The other
+//! assignments of the paper's tables: deterministic (every context from the world's own
+//! task) and wrong (each context from a task with another value of its factors).
 
 use dmcm_schema::TaskContexts;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
+
+/// How a world's contexts are drawn from the bank at each episode.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Assignment {
+    /// Each context from any task sharing its factors' values (the paper's multi-DMCM).
+    #[default]
+    Probabilistic,
+    /// Every context from the task of the world's own values (all factors equal).
+    Deterministic,
+    /// Each context from a task with another value of its factors (the paper's
+    /// wrong-context check).
+    Wrong,
+}
 
 #[derive(Debug, thiserror::Error)]
 pub enum ContextError {
     #[error("no contexts for {factor} = {value:?} (the bank has {known} values of it)")]
     Missing { factor: String, value: String, known: usize },
+    #[error("no context {name} from a task other than {value:?} to assign as a wrong one")]
+    NoOther { name: String, value: String },
     #[error("task {task}: context {name} is {found} wide, others are {expected}")]
     Width { task: String, name: String, found: usize, expected: usize },
 }
@@ -26,6 +45,8 @@ struct Group {
     factors: Vec<String>,
     dim: usize,
     by_value: BTreeMap<Vec<String>, Vec<Vec<f32>>>,
+    /// The same vectors keyed by all of their task's factor values.
+    by_task: BTreeMap<Vec<String>, Vec<Vec<f32>>>,
 }
 
 impl Group {
@@ -40,6 +61,13 @@ impl Group {
     }
 }
 
+/// Every factor of a task as `name=value`, by name.
+fn task_key(labels: &dmcm_schema::FactorLabels) -> Vec<String> {
+    let mut k: Vec<String> = labels.factors.iter().map(|f| format!("{}={}", f.name, f.value_id)).collect();
+    k.sort();
+    k
+}
+
 fn key_of(factors: &[String], labels: &dmcm_schema::FactorLabels) -> Option<Vec<String>> {
     factors.iter().map(|f| labels.get(f).map(|v| v.value_id.clone())).collect()
 }
@@ -47,9 +75,19 @@ fn key_of(factors: &[String], labels: &dmcm_schema::FactorLabels) -> Option<Vec<
 #[derive(Clone, Debug, Default)]
 pub struct ContextBank {
     groups: Vec<Group>,
+    assignment: Assignment,
 }
 
 impl ContextBank {
+    pub fn with_assignment(mut self, assignment: Assignment) -> Self {
+        self.assignment = assignment;
+        self
+    }
+
+    pub fn assignment(&self) -> Assignment {
+        self.assignment
+    }
+
     /// Adds every set of every context of a task under its factor's value.
     pub fn add(&mut self, t: &TaskContexts) -> Result<(), ContextError> {
         for c in &t.contexts {
@@ -64,6 +102,7 @@ impl ContextBank {
                         factors: c.factors.clone(),
                         dim,
                         by_value: BTreeMap::new(),
+                        by_task: BTreeMap::new(),
                     });
                     let last = self.groups.len() - 1;
                     &mut self.groups[last]
@@ -78,8 +117,9 @@ impl ContextBank {
                 });
             }
             let values = c.sets.to_vec();
-            let rows = g.by_value.entry(value).or_default();
-            rows.extend(values.chunks_exact(dim.max(1)).map(<[f32]>::to_vec));
+            let rows: Vec<Vec<f32>> = values.chunks_exact(dim.max(1)).map(<[f32]>::to_vec).collect();
+            g.by_task.entry(task_key(&t.factors)).or_default().extend(rows.iter().cloned());
+            g.by_value.entry(value).or_default().extend(rows);
         }
         Ok(())
     }
@@ -97,24 +137,40 @@ impl ContextBank {
         self.groups.iter().map(|g| g.name.clone()).collect()
     }
 
-    /// Checks that every group has vectors for the values `labels` gives its factors.
+    /// Checks that every group has vectors to draw for a world with these labels.
     pub fn check(&self, labels: &dmcm_schema::FactorLabels) -> Result<(), ContextError> {
         for g in &self.groups {
-            if !g.key(labels).is_some_and(|k| g.by_value.contains_key(&k)) {
-                return Err(g.missing(labels));
-            }
+            self.rows(g, labels)?;
         }
         Ok(())
     }
 
-    /// The contexts for a task with these labels: for each group, a random vector of a
-    /// task sharing that group's factor values, concatenated.
+    /// The vectors a group may draw from for a world with these labels.
+    fn rows<'a>(&self, g: &'a Group, labels: &dmcm_schema::FactorLabels) -> Result<Vec<&'a [f32]>, ContextError> {
+        let own = g.key(labels).filter(|k| g.by_value.contains_key(k)).ok_or_else(|| g.missing(labels))?;
+        let rows: Vec<&[f32]> = match self.assignment {
+            Assignment::Probabilistic => g.by_value[&own].iter().map(Vec::as_slice).collect(),
+            Assignment::Deterministic => {
+                let task = g.by_task.get(&task_key(labels)).ok_or_else(|| g.missing(labels))?;
+                task.iter().map(Vec::as_slice).collect()
+            }
+            Assignment::Wrong => {
+                g.by_value.iter().filter(|(k, _)| **k != own).flat_map(|(_, r)| r.iter().map(Vec::as_slice)).collect()
+            }
+        };
+        if rows.is_empty() {
+            return Err(ContextError::NoOther { name: g.name.clone(), value: own.join(" / ") });
+        }
+        Ok(rows)
+    }
+
+    /// The contexts for a world with these labels, one vector per group drawn as the
+    /// bank's assignment says, concatenated.
     pub fn draw(&self, labels: &dmcm_schema::FactorLabels, rng: &mut ChaCha8Rng) -> Result<Vec<f32>, ContextError> {
         let mut out = Vec::with_capacity(self.width());
         for g in &self.groups {
-            let rows = g.key(labels).and_then(|k| g.by_value.get(&k)).filter(|r| !r.is_empty());
-            let rows = rows.ok_or_else(|| g.missing(labels))?;
-            out.extend_from_slice(&rows[rng.random_range(0..rows.len())]);
+            let rows = self.rows(g, labels)?;
+            out.extend_from_slice(rows[rng.random_range(0..rows.len())]);
         }
         Ok(out)
     }
@@ -165,5 +221,30 @@ mod tests {
         assert_eq!(terrain_seen.into_iter().collect::<Vec<_>>(), vec![0, 1]);
         let e = bank.check(&labels("wavy", "b")).unwrap_err();
         assert_eq!(e.to_string(), "no contexts for terrain + robot = \"wavy / b\" (the bank has 3 values of it)");
+    }
+
+    #[test]
+    fn deterministic_contexts_come_from_the_own_task_and_wrong_ones_from_other_values() {
+        let mut bank = ContextBank::default();
+        for (i, (t, r)) in [("flat", "a"), ("flat", "b"), ("wavy", "a")].into_iter().enumerate() {
+            bank.add(&task(t, r, i as f32)).unwrap();
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        let own = bank.clone().with_assignment(Assignment::Deterministic);
+        let wrong = bank.with_assignment(Assignment::Wrong);
+        for _ in 0..50 {
+            // flat/b is task 1: both contexts from it.
+            assert_eq!(own.draw(&labels("flat", "b"), &mut rng).unwrap(), [1.0; 4]);
+            // Wrong: the task context from any other task (0 or 2), the terrain context
+            // from a task of another terrain (wavy: 2).
+            let w = wrong.draw(&labels("flat", "b"), &mut rng).unwrap();
+            assert!(w[0] == 0.0 || w[0] == 2.0, "{w:?}");
+            assert_eq!(w[2], 2.0, "{w:?}");
+        }
+        // One terrain only: no wrong terrain context to give, said so.
+        let mut single = ContextBank::default().with_assignment(Assignment::Wrong);
+        single.add(&task("flat", "a", 0.0)).unwrap();
+        let e = single.check(&labels("flat", "a")).unwrap_err().to_string();
+        assert!(e.contains("no context task from a task other than"), "{e}");
     }
 }
