@@ -275,3 +275,26 @@ fn the_wrong_context_variant_gives_each_world_contexts_of_other_values() {
         assert_eq!(&o[BASE_OBS..], &[t, t, t, p, p], "env {i}");
     }
 }
+
+#[test]
+fn the_curriculum_moves_each_world_through_the_levels_of_its_own_family() {
+    // The RL set's stairs up (ids 28..=37, levels 1..10) and flat ground (0..=3); with
+    // `curriculum_up_m = -1` every episode counts as walked far, so levels climb.
+    let text = "terrain_set = \"rl\"\nterrains = [0, 1, 28, 29, 30, 31, 32, 33, 34, 35, 36, 37]\nproperty_sets = 1\nenvs = 2\nepisode_s = 0.04\ncurriculum = true\ncurriculum_up_m = -1.0";
+    let mut env = Go1Env::new(toml::from_str(text).unwrap(), ContextBank::default()).unwrap();
+    env.reset();
+    assert_eq!(env.mean_level(), 1.0, "every world starts at its easiest level");
+    let families: Vec<bool> = (0..2).map(|i| env.cell_of(i).0 >= 28).collect();
+    assert_eq!(families, [false, true], "a family per world in turn");
+    let mut stair_levels = Vec::new();
+    for _ in 0..12 {
+        env.step(&[0.0; 24]);
+        let stairs = env.cell_of(1).0;
+        assert!((28..=37).contains(&stairs), "world 1 left the stairs: terrain {stairs}");
+        assert!(env.cell_of(0).0 <= 1, "world 0 left flat ground");
+        stair_levels.push(stairs - 27);
+    }
+    // One level per 2-step episode: 1, 2, 2, 3, ... on the stairs.
+    assert!(stair_levels.windows(2).all(|w| w[1] >= w[0]), "{stair_levels:?}");
+    assert!(*stair_levels.last().unwrap() >= 6, "{stair_levels:?}");
+}

@@ -205,15 +205,18 @@ impl Actor for PpoLearner {
                 }
                 t.last.clone_from(&last);
                 keep_if_best(t, &returns);
-                last.map(|s| (s, t.env.falls, t.env.episodes))
+                last.map(|s| (s, t.env.falls, t.env.episodes, t.env.mean_level()))
             })
             .await?
             .ok_or_else(|| ActorError::Failed("no policy".into()))?;
-        let (s, falls, episodes) = stats;
+        let (s, falls, episodes, level) = stats;
         self.iteration = s.iteration + 1;
         let mut values = vec![("mean_reward", s.mean_reward), ("lr", s.lr), ("kl", s.kl), ("action_std", s.action_std)];
         values.push(("falls", falls as f64));
         values.push(("episodes", episodes as f64));
+        if self.cfg.env.curriculum {
+            values.push(("terrain_level", level));
+        }
         if let Some(r) = s.episode_return {
             values.push(("episode_return", r));
         }

@@ -12,10 +12,11 @@
 
 use super::contexts::ContextBank;
 use super::env::{StepOut, VecEnv};
+use super::go1_grid::{next_level, Cell, Grid, GridSpec};
 use super::rewards::{step_reward, Reading, RewardScales};
 use dmcm_go1::world::home_pose;
-use dmcm_go1::{default_property_set, default_terrain_set, labels};
-use dmcm_go1::{Command, PropertySet, RobotProperties, Terrain, TerrainKind, TerrainSet, World};
+use dmcm_go1::{default_property_set, default_terrain_set};
+use dmcm_go1::{Command, PropertySet, TerrainKind, TerrainSet, World};
 use dmcm_schema::FactorLabels;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -66,9 +67,16 @@ pub struct Go1EnvConfig {
     #[serde(default = "default_true")]
     pub resample_cells: bool,
     /// Share of the draws that land on a stairs cell (the paper: 0.4); none: every cell
-    /// alike.
+    /// alike. With the curriculum: the share of worlds on stairs families.
     #[serde(default)]
     pub stairs_share: Option<f64>,
+    /// legged_gym's terrain curriculum: each world keeps a terrain family and starts at
+    /// its easiest level; an episode that walks more than `curriculum_up_m` moves it up a
+    /// level, one that walks less than half of what its command asked moves it down.
+    #[serde(default)]
+    pub curriculum: bool,
+    #[serde(default = "default_curriculum_up_m")]
+    pub curriculum_up_m: f64,
     /// The reward terms' scales (`[env.rewards]`; legged_gym's by default).
     #[serde(default)]
     pub rewards: RewardScales,
@@ -95,6 +103,9 @@ fn default_command_every_s() -> f64 {
 fn default_true() -> bool {
     true
 }
+fn default_curriculum_up_m() -> f64 {
+    4.0
+}
 
 /// Commands on stairs of at least `from_m` (the paper's "high stairs": vx 0.4-0.6 m/s,
 /// vy 0, yaw rate -0.6..0.6; which stairs are high it does not say, we take 0.15 m and
@@ -114,27 +125,6 @@ impl Default for StairCommands {
     }
 }
 
-/// One cell of the grid: its terrain, robot and labels.
-struct Cell {
-    terrain: Terrain,
-    props: RobotProperties,
-    labels: FactorLabels,
-    stairs: bool,
-    high_stairs: bool,
-}
-
-/// A cell index: uniform over the grid, or with `share` of the draws on stairs cells.
-fn draw_cell(cells: &[Cell], share: Option<f64>, rng: &mut ChaCha8Rng) -> usize {
-    let (stairs, other): (Vec<usize>, Vec<usize>) = (0..cells.len()).partition(|&i| cells[i].stairs);
-    match share {
-        Some(p) if !stairs.is_empty() && !other.is_empty() => {
-            let from = if rng.random_bool(p.clamp(0.0, 1.0)) { &stairs } else { &other };
-            from[rng.random_range(0..from.len())]
-        }
-        _ => rng.random_range(0..cells.len()),
-    }
-}
-
 #[derive(Debug, thiserror::Error)]
 pub enum EnvError {
     #[error("go1 env: {0}")]
@@ -146,6 +136,10 @@ pub enum EnvError {
 struct Slot {
     world: World,
     cell: usize,
+    /// Curriculum: the world's terrain family and level, and where its episode began.
+    family: TerrainKind,
+    level: u32,
+    start: [f64; 2],
     labels: FactorLabels,
     command: Command,
     contexts: Vec<f32>,
@@ -156,7 +150,7 @@ struct Slot {
 
 pub struct Go1Env {
     cfg: Go1EnvConfig,
-    cells: Vec<Cell>,
+    grid: Grid,
     slots: Vec<Slot>,
     bank: ContextBank,
     max_steps: u64,
@@ -177,19 +171,35 @@ fn uniform(rng: &mut ChaCha8Rng, (lo, hi): (f64, f64)) -> f64 {
 }
 
 impl Slot {
-    /// A new episode; with `redraw`, on a newly drawn cell (a new world where it differs).
-    fn begin(&mut self, cfg: &Go1EnvConfig, bank: &ContextBank, cells: &[Cell], redraw: bool) -> Result<(), EnvError> {
-        if redraw {
-            let next = draw_cell(cells, cfg.stairs_share, &mut self.rng);
-            if next != self.cell {
-                let c = &cells[next];
-                self.world = World::new(c.terrain.clone(), c.props).map_err(|e| EnvError::Build(e.to_string()))?;
-                self.labels = c.labels.clone();
-                self.cell = next;
-            }
+    /// The cell of the next episode, after this one: the same, drawn anew, or by the
+    /// curriculum from what this episode walked.
+    fn next_cell(&mut self, cfg: &Go1EnvConfig, grid: &Grid) -> usize {
+        if cfg.curriculum {
+            let [x, y, _] = self.world.base_position();
+            let walked = ((x - self.start[0]).powi(2) + (y - self.start[1]).powi(2)).sqrt();
+            let asked = self.command.vx.hypot(self.command.vy) * cfg.episode_s;
+            let max = grid.max_level(self.family);
+            self.level = next_level(self.level, max, walked, asked, cfg.curriculum_up_m, &mut self.rng);
+            grid.draw_at(self.family, self.level, &mut self.rng)
+        } else if cfg.resample_cells {
+            grid.draw(cfg.stairs_share, &mut self.rng)
+        } else {
+            self.cell
+        }
+    }
+
+    /// A new episode on cell `next` (a new world where it differs).
+    fn begin(&mut self, cfg: &Go1EnvConfig, bank: &ContextBank, grid: &Grid, next: usize) -> Result<(), EnvError> {
+        if next != self.cell {
+            let c = &grid.cells[next];
+            self.world = World::new(c.terrain.clone(), c.props).map_err(|e| EnvError::Build(e.to_string()))?;
+            self.labels = c.labels.clone();
+            self.cell = next;
         }
         self.world.reset().map_err(|e| EnvError::Build(e.to_string()))?;
-        self.command = self.draw_command(cfg, &cells[self.cell]);
+        let [x, y, _] = self.world.base_position();
+        self.start = [x, y];
+        self.command = self.draw_command(cfg, &grid.cells[self.cell]);
         self.contexts = if bank.is_empty() { Vec::new() } else { bank.draw(&self.labels, &mut self.rng)? };
         self.last_action = [0.0; 12];
         self.steps = 0;
@@ -211,11 +221,11 @@ impl Slot {
     }
 
     /// One control step; the reward and whether the episode ended (fall, time).
-    fn step(&mut self, action: &[f32], cfg: &Go1EnvConfig, cells: &[Cell]) -> (f32, bool, bool, f64) {
+    fn step(&mut self, action: &[f32], cfg: &Go1EnvConfig, grid: &Grid) -> (f32, bool, bool, f64) {
         let (scale, scales) = (cfg.action_scale, &cfg.rewards);
         let every = ((cfg.command_every_s / dmcm_go1::world::CONTROL_DT).round() as u64).max(1);
         if self.steps > 0 && self.steps.is_multiple_of(every) {
-            self.command = self.draw_command(cfg, &cells[self.cell]);
+            self.command = self.draw_command(cfg, &grid.cells[self.cell]);
         }
         let home = home_pose();
         let mut a = [0.0; 12];
@@ -272,35 +282,45 @@ impl Go1Env {
         if cfg.envs == 0 || cfg.property_sets == 0 || terrains.is_empty() {
             return Err(EnvError::Build("envs, property_sets and terrains must not be empty".into()));
         }
-        let mut cells = Vec::new();
-        for &t in &terrains {
-            let terrain =
-                Terrain::generate(cfg.terrain_set, t, cfg.seed).map_err(|e| EnvError::Build(e.to_string()))?;
-            let stairs = matches!(terrain.spec.kind, TerrainKind::StairsUp | TerrainKind::StairsDown);
-            let high_stairs = stairs && terrain.spec.level >= cfg.stair_commands.from_m;
-            for p in 0..cfg.property_sets {
-                let (pid, props) = cfg.property_set.sample(p, cfg.seed);
-                let labels = labels(&terrain, &pid, &props);
-                if !bank.is_empty() {
-                    bank.check(&labels)?;
-                }
-                cells.push(Cell { terrain: terrain.clone(), props, labels, stairs, high_stairs });
-            }
-        }
+        let spec = GridSpec {
+            set: cfg.terrain_set,
+            terrains: &terrains,
+            property_set: cfg.property_set,
+            property_sets: cfg.property_sets,
+            seed: cfg.seed,
+            high_stairs_m: cfg.stair_commands.from_m,
+        };
+        let check = |l: &FactorLabels| if bank.is_empty() { Ok(()) } else { bank.check(l).map_err(EnvError::from) };
+        let grid = Grid::build(&spec, check, EnvError::Build)?;
+        let families: Vec<TerrainKind> = {
+            let mut f: Vec<TerrainKind> = grid.cells.iter().map(|c| c.family).collect();
+            f.dedup();
+            f
+        };
         let mut slots = Vec::with_capacity(cfg.envs);
         for i in 0..cfg.envs {
             let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
-            // World i starts on cell i in turn, unless a stairs share asks for a draw.
-            let cell = if cfg.stairs_share.is_some() {
-                draw_cell(&cells, cfg.stairs_share, &mut rng)
+            let cell = if cfg.curriculum {
+                // A family per world in turn (or by the stairs share), at its easiest level.
+                let family = match cfg.stairs_share {
+                    Some(_) => grid.cells[grid.draw(cfg.stairs_share, &mut rng)].family,
+                    None => families[i % families.len()],
+                };
+                grid.draw_at(family, 1, &mut rng)
+            } else if cfg.stairs_share.is_some() {
+                grid.draw(cfg.stairs_share, &mut rng)
             } else {
-                i % cells.len()
+                // World i starts on cell i in turn.
+                i % grid.cells.len()
             };
-            let c = &cells[cell];
+            let c = &grid.cells[cell];
             let world = World::new(c.terrain.clone(), c.props).map_err(|e| EnvError::Build(e.to_string()))?;
             slots.push(Slot {
                 world,
                 cell,
+                family: c.family,
+                level: c.level,
+                start: [0.0; 2],
                 labels: c.labels.clone(),
                 command: Command::default(),
                 contexts: Vec::new(),
@@ -311,11 +331,17 @@ impl Go1Env {
         }
         let max_steps = (cfg.episode_s / dmcm_go1::world::CONTROL_DT).round().max(1.0) as u64;
         let mut env =
-            Go1Env { cfg, cells, slots, bank, max_steps, falls: 0, episodes: 0, tracking_sq: 0.0, tracking_n: 0 };
+            Go1Env { cfg, grid, slots, bank, max_steps, falls: 0, episodes: 0, tracking_sq: 0.0, tracking_n: 0 };
         for s in &mut env.slots {
-            s.begin(&env.cfg, &env.bank, &env.cells, false)?;
+            let cell = s.cell;
+            s.begin(&env.cfg, &env.bank, &env.grid, cell)?;
         }
         Ok(env)
+    }
+
+    /// The mean curriculum level of the worlds' cells now.
+    pub fn mean_level(&self) -> f64 {
+        self.slots.iter().map(|s| self.grid.cells[s.cell].level as f64).sum::<f64>() / self.slots.len() as f64
     }
 
     /// The grid cell (terrain id, robot index) world `i` is on now.
@@ -355,7 +381,8 @@ impl VecEnv for Go1Env {
         let mut obs = Vec::with_capacity(self.slots.len() * self.obs_dim());
         for s in &mut self.slots {
             // The bank was checked for every cell's labels when the env was built.
-            let _ = s.begin(&self.cfg, &self.bank, &self.cells, false);
+            let cell = s.cell;
+            let _ = s.begin(&self.cfg, &self.bank, &self.grid, cell);
             s.observe(&mut obs);
         }
         obs
@@ -366,7 +393,7 @@ impl VecEnv for Go1Env {
         let threads = self.cfg.threads.clamp(1, n);
         let per = n.div_ceil(threads);
         let max_steps = self.max_steps;
-        let (cfg, bank, cells) = (&self.cfg, &self.bank, &self.cells[..]);
+        let (cfg, bank, grid) = (&self.cfg, &self.bank, &self.grid);
         let results: Vec<(f32, bool, bool, f64, Vec<f32>)> = std::thread::scope(|scope| {
             let handles: Vec<_> = self
                 .slots
@@ -378,11 +405,12 @@ impl VecEnv for Go1Env {
                             .iter_mut()
                             .zip(acts.chunks(12))
                             .map(|(s, a)| {
-                                let (r, fell, _, err) = s.step(a, cfg, cells);
+                                let (r, fell, _, err) = s.step(a, cfg, grid);
                                 let done = fell || s.steps >= max_steps;
                                 if done {
                                     // Every cell compiled and had contexts at build time.
-                                    let _ = s.begin(cfg, bank, cells, cfg.resample_cells);
+                                    let next = s.next_cell(cfg, grid);
+                                    let _ = s.begin(cfg, bank, grid, next);
                                 }
                                 let mut o = Vec::with_capacity(BASE_OBS + bank.width());
                                 s.observe(&mut o);

@@ -8,6 +8,7 @@ pub mod algo;
 pub mod contexts;
 pub mod env;
 pub mod go1_env;
+mod go1_grid;
 pub mod policy_eval;
 pub mod rewards;
 
