@@ -298,3 +298,13 @@ fn the_curriculum_moves_each_world_through_the_levels_of_its_own_family() {
     assert!(stair_levels.windows(2).all(|w| w[1] >= w[0]), "{stair_levels:?}");
     assert!(*stair_levels.last().unwrap() >= 6, "{stair_levels:?}");
 }
+
+#[test]
+fn a_cuda_device_that_is_not_there_is_refused_naming_it() {
+    let mut env = Reach::new(2);
+    let device = dmcm_actors::meta::device::DeviceSetting::Cuda(4096);
+    let e = Ppo::new(PpoConfig { device, ..PpoConfig::default() }, &mut env).err().unwrap().to_string();
+    assert!(e.contains("device \"cuda:4096\" was asked for, but"), "{e}");
+    let e = toml::from_str::<PpoConfig>("device = \"tpu\"").unwrap_err().to_string();
+    assert!(e.contains("device \"tpu\" is not one of"), "{e}");
+}

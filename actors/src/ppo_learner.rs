@@ -10,7 +10,7 @@
 
 use crate::meta::params::to_safetensors;
 use crate::ppo::contexts::Assignment;
-use crate::ppo::{ContextBank, Go1Env, Go1EnvConfig, IterationStats, PolicySettings, Ppo, PpoConfig};
+use crate::ppo::{ContextBank, Go1Env, Go1EnvConfig, IterationStats, PolicySettings, Ppo, PpoConfig, PpoError};
 use dmcm_common::actor::{
     Actor, ActorError, Ctx, Flow, Inbound, Input, InputPort, Output, OutputSpec, Outputs, Worker,
 };
@@ -92,8 +92,10 @@ pub struct PpoLearner {
 fn build(cfg: &PpoLearnerConfig, bank: ContextBank) -> Result<Training, ActorError> {
     let bank = bank.with_assignment(cfg.assignment);
     let mut env = Go1Env::new(cfg.env.clone(), bank).map_err(|e| ActorError::Config(e.to_string()))?;
-    let ppo =
-        Ppo::new(cfg.ppo.clone(), &mut env).map_err(|e| ActorError::Failed(format!("building the policy: {e}")))?;
+    let ppo = Ppo::new(cfg.ppo.clone(), &mut env).map_err(|e| match e {
+        PpoError::Device(e) => ActorError::Config(e),
+        e => ActorError::Failed(format!("building the policy: {e}")),
+    })?;
     Ok(Training { ppo, env, first: None, last: None, best: None })
 }
 

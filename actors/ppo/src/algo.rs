@@ -4,12 +4,21 @@
 //! rsl_rl, which the paper's "KL threshold 0.008" refers to).
 
 use super::env::VecEnv;
+use dmcm_meta::device::DeviceSetting;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::sync::Mutex;
 use tch::nn::{self, Module, OptimizerConfig};
 use tch::{Device, Kind, Tensor};
+
+#[derive(Debug, thiserror::Error)]
+pub enum PpoError {
+    #[error("{0}")]
+    Device(String),
+    #[error(transparent)]
+    Torch(#[from] tch::TchError),
+}
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -28,6 +37,9 @@ pub struct PpoConfig {
     pub max_grad_norm: f64,
     pub init_std: f64,
     pub seed: i64,
+    /// Where the networks and the update run: `cpu` (default), `cuda`, `cuda:N` (the
+    /// meta-learner's setting); the worlds step on the CPU either way.
+    pub device: DeviceSetting,
 }
 
 impl Default for PpoConfig {
@@ -47,6 +59,7 @@ impl Default for PpoConfig {
             max_grad_norm: 1.0,
             init_std: 1.0,
             seed: 0,
+            device: DeviceSetting::Cpu,
         }
     }
 }
@@ -104,6 +117,7 @@ pub struct Ppo {
     /// so that two learners in one process do not draw from each other's sequence.
     rng: ChaCha8Rng,
     pub iteration: u64,
+    device: Device,
 }
 
 /// libtorch's generator seeds the initial weights: one learner at a time.
@@ -131,10 +145,11 @@ struct Rollout {
 }
 
 impl Ppo {
-    pub fn new(cfg: PpoConfig, env: &mut dyn VecEnv) -> Result<Ppo, tch::TchError> {
+    pub fn new(cfg: PpoConfig, env: &mut dyn VecEnv) -> Result<Ppo, PpoError> {
+        let device = cfg.device.device().map_err(|e| PpoError::Device(e.to_string()))?;
         let guard = INIT.lock().unwrap_or_else(|e| e.into_inner());
         tch::manual_seed(cfg.seed);
-        let (actor_vs, critic_vs) = (nn::VarStore::new(Device::Cpu), nn::VarStore::new(Device::Cpu));
+        let (actor_vs, critic_vs) = (nn::VarStore::new(device), nn::VarStore::new(device));
         let (o, a) = (env.obs_dim() as i64, env.act_dim() as i64);
         let actor = mlp(actor_vs.root() / "actor", o, &cfg.hidden, a);
         let critic = mlp(critic_vs.root() / "critic", o, &cfg.hidden, 1);
@@ -143,7 +158,7 @@ impl Ppo {
         let critic_opt = nn::Adam::default().build(&critic_vs, cfg.lr)?;
         drop(guard);
         let rng = ChaCha8Rng::seed_from_u64(cfg.seed as u64);
-        let obs = Tensor::from_slice(&env.reset()).view([env.envs() as i64, o]);
+        let obs = Tensor::from_slice(&env.reset()).view([env.envs() as i64, o]).to_device(device);
         let lr = cfg.lr;
         let running = vec![(0.0, 0); env.envs()];
         Ok(Ppo {
@@ -160,13 +175,20 @@ impl Ppo {
             running,
             rng,
             iteration: 0,
+            device,
         })
     }
 
-    /// Every weight of actor and critic, by name (`actor.l0.weight`, …, `log_std`).
+    /// Every weight of actor and critic, by name (`actor.l0.weight`, …, `log_std`), on
+    /// the CPU.
     pub fn variables(&self) -> Vec<(String, Tensor)> {
-        let mut out: Vec<(String, Tensor)> =
-            self.actor_vs.variables().into_iter().chain(self.critic_vs.variables()).collect();
+        let mut out: Vec<(String, Tensor)> = self
+            .actor_vs
+            .variables()
+            .into_iter()
+            .chain(self.critic_vs.variables())
+            .map(|(n, t)| (n, t.to_device(Device::Cpu)))
+            .collect();
         out.sort_by(|a, b| a.0.cmp(&b.0));
         out
     }
@@ -181,14 +203,14 @@ impl Ppo {
         )
     }
 
-    /// The critic's value of `[N, obs]` observations, `[N]`.
+    /// The critic's value of `[N, obs]` observations, `[N]`, on the CPU.
     pub fn value(&self, obs: &Tensor) -> Tensor {
-        tch::no_grad(|| self.critic.forward(obs).squeeze_dim(-1))
+        tch::no_grad(|| self.critic.forward(&obs.to_device(self.device)).squeeze_dim(-1).to_device(Device::Cpu))
     }
 
-    /// The policy's mean action for `[N, obs]` observations (deployment).
+    /// The policy's mean action for `[N, obs]` observations (deployment), on the CPU.
     pub fn act(&self, obs: &Tensor) -> Tensor {
-        tch::no_grad(|| self.actor.forward(obs))
+        tch::no_grad(|| self.actor.forward(&obs.to_device(self.device)).to_device(Device::Cpu))
     }
 
     fn collect(&mut self, env: &mut dyn VecEnv, stats: &mut IterationStats) -> Rollout {
@@ -199,11 +221,12 @@ impl Ppo {
         tch::no_grad(|| {
             for _ in 0..self.cfg.horizon {
                 let mean = self.actor.forward(&self.obs);
-                let noise = Tensor::from_slice(&normals(&mut self.rng, (n * a) as usize)).view([n, a]);
+                let noise =
+                    Tensor::from_slice(&normals(&mut self.rng, (n * a) as usize)).view([n, a]).to_device(self.device);
                 let action = &mean + noise * self.log_std.exp();
                 let lp = self.log_prob(&mean, &action);
                 let v = self.critic.forward(&self.obs).squeeze_dim(-1);
-                let flat = Vec::<f32>::try_from(action.flatten(0, -1)).unwrap_or_default();
+                let flat = Vec::<f32>::try_from(action.flatten(0, -1).to_device(Device::Cpu)).unwrap_or_default();
                 let out = env.step(&flat);
                 for (i, (&r, &d)) in out.reward.iter().zip(&out.done).enumerate() {
                     reward_sum += r as f64;
@@ -219,7 +242,7 @@ impl Ppo {
                 // the value of the state the step started from stands in for (rsl_rl's
                 // bootstrap), since the next observation is already the new episode's.
                 let mut learn = out.reward.clone();
-                let v_now = Vec::<f32>::try_from(&v).unwrap_or_default();
+                let v_now = Vec::<f32>::try_from(v.to_device(Device::Cpu)).unwrap_or_default();
                 for (i, _) in out.timeout.iter().enumerate().filter(|(_, &t)| t) {
                     learn[i] += (self.cfg.gamma as f32) * v_now.get(i).copied().unwrap_or(0.0);
                 }
@@ -227,9 +250,10 @@ impl Ppo {
                 actions.push(action);
                 logp.push(lp);
                 values.push(v);
-                rewards.push(Tensor::from_slice(&learn));
-                dones.push(Tensor::from_slice(&out.done.iter().map(|&d| d as u8 as f32).collect::<Vec<_>>()));
-                self.obs = Tensor::from_slice(&out.obs).view([n, env.obs_dim() as i64]);
+                rewards.push(Tensor::from_slice(&learn).to_device(self.device));
+                let done: Vec<f32> = out.done.iter().map(|&d| d as u8 as f32).collect();
+                dones.push(Tensor::from_slice(&done).to_device(self.device));
+                self.obs = Tensor::from_slice(&out.obs).view([n, env.obs_dim() as i64]).to_device(self.device);
             }
         });
         let mean = |v: &[f64]| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
@@ -289,7 +313,7 @@ impl Ppo {
             for i in (1..order.len()).rev() {
                 order.swap(i, self.rng.random_range(0..=i));
             }
-            let perm = Tensor::from_slice(&order);
+            let perm = Tensor::from_slice(&order).to_device(self.device);
             for start in (0..total).step_by(batch as usize) {
                 let idx = perm.narrow(0, start, batch.min(total - start));
                 let (ob, ac, olp, ret, ad) = (

@@ -12,7 +12,7 @@ mod go1_grid;
 pub mod policy_eval;
 pub mod rewards;
 
-pub use algo::{IterationStats, PolicySettings, Ppo, PpoConfig};
+pub use algo::{IterationStats, PolicySettings, Ppo, PpoConfig, PpoError};
 pub use contexts::ContextBank;
 pub use env::{StepOut, VecEnv};
 pub use go1_env::{Go1Env, Go1EnvConfig};
