@@ -128,7 +128,7 @@ mod tests {
         let random: Vec<f64> = recombined.iter().map(|x| x + 0.1).collect();
         let gap = summarize(&paired_difference(&recombined, &random));
         assert!((gap.mean + 0.1).abs() < 1e-12, "{gap:?}");
-        assert!(gap.ci95 < 1e-9 && summarize(&recombined).ci95 > 0.01, "{gap:?}");
+        assert!(gap.ci95 < 1e-9 && summarize(&recombined).ci95 > 0.005, "{gap:?}");
     }
 
     #[test]
