@@ -49,7 +49,7 @@ pub struct PpoLearnerConfig {
     pub policy_path: Option<PathBuf>,
     /// Where the best policy goes: the weights of the metrics window (`metrics_every`
     /// iterations) with the highest mean episode return, as the paper selects its
-    /// policies ("the highest reward after training").
+    /// policies ("the highest reward after training"); the last one if no episode ended.
     #[serde(default)]
     pub best_policy_path: Option<PathBuf>,
     #[serde(default = "default_threads")]
@@ -238,8 +238,10 @@ impl Actor for PpoLearner {
                     Some(b) => Some((policy_checkpoint(&cfg, obs_dim, b.iteration, &b.variables)?, b)),
                     None => None,
                 };
-                if let (Some(path), Some((best, _))) = (&cfg.best_policy_path, &best) {
-                    best.write(path).map_err(|e| ActorError::Failed(e.to_string()))?;
+                if let Some(path) = &cfg.best_policy_path {
+                    // No episode ended in any window: nothing to choose by, the last policy stands.
+                    let chosen = best.as_ref().map_or(&ck, |(b, _)| b);
+                    chosen.write(path).map_err(|e| ActorError::Failed(e.to_string()))?;
                 }
                 let e = &t.env;
                 let summary = serde_json::json!({
