@@ -200,3 +200,37 @@ fn a_start_on_terrain_stands_on_the_features_not_inside_them() {
     // A start across a step edge may still tip over (a fall like any other).
     assert!(standing >= 16, "{standing} of 20 starts on stairs stand after 1 s");
 }
+
+#[test]
+fn feet_touch_the_ground_standing_and_lift_in_the_trot() {
+    let (w, _) = stand(RobotProperties::default(), 2.0);
+    let h = w.foot_heights();
+    assert!(h.iter().all(|&h| h.abs() < 0.005), "standing feet at {h:?}");
+    assert_eq!(w.foot_contacts(), [true; 4]);
+    // On stairs the height is over the step under the foot, not over the floor.
+    let mut w = World::new(terrain("stairs_up-0.09"), RobotProperties::default()).unwrap();
+    w.reset_to(dmcm_actors::go1::StartPose { x: 3.0, y: 0.0, yaw: 0.0 }).unwrap();
+    for _ in 0..50 {
+        w.step(&home_pose());
+    }
+    // Across two steps some feet stand on their tread; none is inside a step.
+    let h = w.foot_heights();
+    assert!(h.iter().any(|&h| h.abs() < 0.005) && h.iter().all(|&h| h > -0.005), "feet on the stairs: {h:?}");
+    // Trotting on flat ground: each foot is off the ground part of the time, and lifts.
+    let mut w = World::new(flat(), RobotProperties::default()).unwrap();
+    let mut p = NaiveTrot::new(TrotParams::default());
+    let cmd = Command { vx: 0.5, vy: 0.0, yaw_rate: 0.0 };
+    let (mut airborne, mut highest) = ([0u32; 4], [0.0f64; 4]);
+    for _ in 0..250 {
+        let s = w.state();
+        w.step(&dmcm_actors::go1::Policy::act(&mut p, &s, &cmd));
+        for (f, (&c, &h)) in w.foot_contacts().iter().zip(&w.foot_heights()).enumerate() {
+            airborne[f] += !c as u32;
+            highest[f] = highest[f].max(h);
+        }
+    }
+    for f in 0..4 {
+        assert!((50..200).contains(&airborne[f]), "foot {f} in the air {} of 250 steps", airborne[f]);
+        assert!(highest[f] > 0.02, "foot {f} lifted at most {:.3} m", highest[f]);
+    }
+}

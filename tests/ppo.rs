@@ -221,7 +221,7 @@ fn reward_scales_come_from_the_env_config() {
     // little; with only the torque term the reward is the (negative) torque cost.
     let default = standing_reward("");
     let torques_only = standing_reward(
-        "tracking_lin_vel = 0.0\ntracking_ang_vel = 0.0\nlin_vel_z = 0.0\nang_vel_xy = 0.0\ndof_acc = 0.0\naction_rate = 0.0\ntorques = -1.0",
+        "tracking_lin_vel = 0.0\ntracking_ang_vel = 0.0\nlin_vel_z = 0.0\nang_vel_xy = 0.0\ndof_acc = 0.0\naction_rate = 0.0\nfeet_air_time = 0.0\ntorques = -1.0",
     );
     assert!(default > 0.0 && torques_only < 0.0, "default {default}, torques only {torques_only}");
     let e = toml::from_str::<Go1EnvConfig>("property_sets = 1\nenvs = 1\n[rewards]\ntorque = -1.0").unwrap_err();

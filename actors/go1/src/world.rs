@@ -8,6 +8,7 @@ use super::scene::{scene_xml, SceneError, HOME_HEIGHT};
 use super::spawn::StartPose;
 use super::terrain::Terrain;
 use mujoco_rs::prelude::{MjData, MjModel};
+use mujoco_rs::wrappers::mj_model::MjtObjBase;
 use std::sync::Arc;
 
 /// Control period (s): 50 Hz.
@@ -25,7 +26,16 @@ pub enum WorldError {
     Timestep(f64),
     #[error("the scene has no home keyframe")]
     Keyframe,
+    #[error("the scene has no foot site {0:?}")]
+    NoFoot(&'static str),
 }
+
+/// The foot sites of `data/go1/go1.xml` (the centres of the foot spheres), in leg order.
+const FOOT_SITES: [&str; 4] = ["FR", "FL", "RR", "RL"];
+/// The foot spheres' radius (m).
+const FOOT_RADIUS: f64 = 0.023;
+/// A foot this close to the ground (m, sphere bottom to ground) counts as in contact.
+pub const CONTACT_HEIGHT: f64 = 0.005;
 
 /// What the robot senses, in the trunk frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -65,6 +75,7 @@ pub struct World {
     pub terrain: Terrain,
     pub props: RobotProperties,
     substeps: usize,
+    feet: [usize; 4],
 }
 
 impl World {
@@ -78,7 +89,11 @@ impl World {
         }
         let delay_steps = (props.action_delay_s / dt).round() as usize;
         let pd = Pd::new(props.kp, props.kd, props.torque_limit, delay_steps, home_pose());
-        let mut w = World { data: MjData::new(model), pd, terrain, props, substeps };
+        let mut feet = [0; 4];
+        for (f, name) in feet.iter_mut().zip(FOOT_SITES) {
+            *f = model.name_to_id(MjtObjBase::mjOBJ_SITE, name).ok_or(WorldError::NoFoot(name))?;
+        }
+        let mut w = World { data: MjData::new(model), pd, terrain, props, substeps, feet };
         w.reset()?;
         Ok(w)
     }
@@ -163,6 +178,21 @@ impl World {
     pub fn clearance(&self) -> f64 {
         let [x, y, z] = self.base_position();
         z - self.terrain.height_at(x, y)
+    }
+
+    /// Each foot's height over the ground under it (m, the sphere's bottom), leg order
+    /// FR, FL, RR, RL: the paper's foot heights.
+    pub fn foot_heights(&self) -> [f64; 4] {
+        let xpos = self.data.site_xpos();
+        self.feet.map(|i| {
+            let [x, y, z] = xpos[i];
+            z - FOOT_RADIUS - self.terrain.height_at(x, y)
+        })
+    }
+
+    /// Which feet touch the ground (within `CONTACT_HEIGHT`).
+    pub fn foot_contacts(&self) -> [bool; 4] {
+        self.foot_heights().map(|h| h < CONTACT_HEIGHT)
     }
 
     /// Fallen: tilted past 60 degrees, or the trunk within 12 cm of the ground.

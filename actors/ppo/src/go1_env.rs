@@ -13,7 +13,7 @@
 use super::contexts::ContextBank;
 use super::env::{StepOut, VecEnv};
 use super::go1_grid::{next_level, Cell, Grid, GridSpec};
-use super::rewards::{step_reward, Reading, RewardScales};
+use super::rewards::{step_reward, FeetAir, Reading, RewardScales};
 use dmcm_go1::world::home_pose;
 use dmcm_go1::{default_property_set, default_terrain_set};
 use dmcm_go1::{Command, PropertySet, TerrainKind, TerrainSet, World};
@@ -144,6 +144,7 @@ struct Slot {
     command: Command,
     contexts: Vec<f32>,
     last_action: [f64; 12],
+    feet: FeetAir,
     steps: u64,
     rng: ChaCha8Rng,
 }
@@ -202,6 +203,7 @@ impl Slot {
         self.command = self.draw_command(cfg, &grid.cells[self.cell]);
         self.contexts = if bank.is_empty() { Vec::new() } else { bank.draw(&self.labels, &mut self.rng)? };
         self.last_action = [0.0; 12];
+        self.feet = FeetAir::default();
         self.steps = 0;
         Ok(())
     }
@@ -248,6 +250,7 @@ impl Slot {
                 torques: self.world.data.ctrl(),
                 last_qd: &last_qd,
                 clearance: self.world.clearance(),
+                touchdown_air: self.feet.step(self.world.foot_contacts()),
                 fell,
             },
         );
@@ -325,6 +328,7 @@ impl Go1Env {
                 command: Command::default(),
                 contexts: Vec::new(),
                 last_action: [0.0; 12],
+                feet: FeetAir::default(),
                 steps: 0,
                 rng,
             });

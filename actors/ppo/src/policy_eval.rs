@@ -7,7 +7,7 @@
 
 use crate::algo::{mlp, PolicySettings};
 use crate::go1_env::{observation, BASE_OBS};
-use crate::rewards::{step_reward, Reading, RewardScales};
+use crate::rewards::{step_reward, FeetAir, Reading, RewardScales};
 use dmcm_go1::world::{home_pose, CONTROL_DT};
 use dmcm_go1::{Command, CommandSchedule, NaiveTrot, Policy, PropertySet, Terrain, TerrainSet, TrotParams, World};
 use dmcm_schema::ModelCheckpoint;
@@ -270,6 +270,7 @@ fn run_trial(
         ground_gain: 0.0,
     };
     let mut last = [0.0; 12];
+    let mut feet = FeetAir::default();
     let mut at = world.base_position();
     for k in 0..steps {
         let cmd = plan.at(k);
@@ -292,6 +293,7 @@ fn run_trial(
                 torques: world.data.ctrl(),
                 last_qd: &last_qd,
                 clearance: world.clearance(),
+                touchdown_air: feet.step(world.foot_contacts()),
                 fell,
             },
         );

@@ -1,8 +1,8 @@
 //! The locomotion reward: legged_gym's terms (`LeggedRobotCfg.rewards`), each with its
 //! scale in the config (`[env.rewards]`), the defaults legged_gym's. A step's reward is
-//! the scaled sum times the control dt, as legged_gym's. Not yet here: feet air time,
-//! collisions and joint-limit terms, which need contact and limit readings the world
-//! does not give yet.
+//! the scaled sum times the control dt, as legged_gym's. Feet touch the ground when
+//! within `CONTACT_HEIGHT` of it (legged_gym reads contact forces). Not yet here:
+//! collisions and joint-limit terms.
 
 use dmcm_go1::world::CONTROL_DT;
 use dmcm_go1::{Command, State};
@@ -31,8 +31,39 @@ pub struct RewardScales {
     /// (trunk height over the ground - target)^2.
     pub base_height: f64,
     pub base_height_target: f64,
+    /// legged_gym's feet air time: at each touchdown, the foot's time in the air minus
+    /// 0.5 s, summed over the feet, while the command asks for more than 0.1 m/s.
+    pub feet_air_time: f64,
     /// 1 on the step the robot falls.
     pub termination: f64,
+}
+
+/// Each foot's time in the air, for the feet-air-time term (legged_gym's bookkeeping:
+/// a contact counts if it is there now or was at the last step).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct FeetAir {
+    air: [f64; 4],
+    last_contact: [bool; 4],
+}
+
+impl FeetAir {
+    /// After a control step with these contacts: the sum over touching-down feet of
+    /// their air time minus 0.5 s.
+    pub fn step(&mut self, contact: [bool; 4]) -> f64 {
+        let mut sum = 0.0;
+        for ((air, &now), &before) in self.air.iter_mut().zip(&contact).zip(&self.last_contact) {
+            let filtered = now || before;
+            *air += CONTROL_DT;
+            if filtered && *air > CONTROL_DT {
+                sum += *air - 0.5;
+            }
+            if filtered {
+                *air = 0.0;
+            }
+        }
+        self.last_contact = contact;
+        sum
+    }
 }
 
 impl Default for RewardScales {
@@ -49,6 +80,7 @@ impl Default for RewardScales {
             action_rate: -0.01,
             base_height: 0.0,
             base_height_target: 0.3,
+            feet_air_time: 1.0,
             termination: 0.0,
         }
     }
@@ -64,6 +96,8 @@ pub struct Reading<'a> {
     /// Joint velocities before the step.
     pub last_qd: &'a [f64; 12],
     pub clearance: f64,
+    /// `FeetAir::step` of this step.
+    pub touchdown_air: f64,
     pub fell: bool,
 }
 
@@ -95,7 +129,8 @@ pub fn step_reward(k: &RewardScales, r: &Reading) -> StepReward {
         + k.torques * sq(r.torques.iter().copied())
         + k.dof_acc * sq(acc)
         + k.action_rate * sq(rate)
-        + k.base_height * (r.clearance - k.base_height_target).powi(2);
+        + k.base_height * (r.clearance - k.base_height_target).powi(2)
+        + if c.vx.hypot(c.vy) > 0.1 { k.feet_air_time * r.touchdown_air } else { 0.0 };
     let without = rate_sum * CONTROL_DT;
     let termination = if r.fell { k.termination * CONTROL_DT } else { 0.0 };
     StepReward { total: without + termination, without_termination: without, velocity_sq_err: err_xy }
@@ -120,6 +155,7 @@ mod tests {
             torques,
             last_qd: &zero,
             clearance: 0.3,
+            touchdown_air: 0.0,
             fell,
         };
         let k = RewardScales { termination: -100.0, ..RewardScales::default() };
@@ -129,5 +165,22 @@ mod tests {
         let torque = -1e-5 * 1200.0;
         assert!((r.without_termination - (1.5 + torque) * CONTROL_DT).abs() < 1e-12, "{r:?}");
         assert!((r.total - r.without_termination + 100.0 * CONTROL_DT).abs() < 1e-12, "{r:?}");
+    }
+
+    #[test]
+    fn a_foot_pays_its_air_time_past_half_a_second_when_it_touches_down() {
+        let mut feet = FeetAir::default();
+        let down = [true; 4];
+        let mut lifted = down;
+        lifted[0] = false;
+        assert_eq!(feet.step(down), 0.0, "standing: no touchdown");
+        // 0.8 s (40 steps) in the air, then down: 0.8 - 0.5, with the step of the lift
+        // counted as contact (the last step's contact still holds).
+        let mut paid = 0.0;
+        for _ in 0..40 {
+            paid += feet.step(lifted);
+        }
+        paid += feet.step(down);
+        assert!((paid - (0.8 - 0.5)).abs() < 1e-9, "{paid}");
     }
 }
