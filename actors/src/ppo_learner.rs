@@ -234,14 +234,13 @@ impl Actor for PpoLearner {
                 let Some(t) = t.as_ref() else { return Ok(None) };
                 let obs_dim = crate::ppo::go1_env::BASE_OBS + t.env.context_width();
                 let ck = policy_checkpoint(&cfg, obs_dim, t.ppo.iteration, &t.ppo.variables())?;
-                let best = match &t.best {
-                    Some(b) => Some((policy_checkpoint(&cfg, obs_dim, b.iteration, &b.variables)?, b)),
-                    None => None,
-                };
                 if let Some(path) = &cfg.best_policy_path {
-                    // No episode ended in any window: nothing to choose by, the last policy stands.
-                    let chosen = best.as_ref().map_or(&ck, |(b, _)| b);
-                    chosen.write(path).map_err(|e| ActorError::Failed(e.to_string()))?;
+                    let write = |c: &ModelCheckpoint| c.write(path).map_err(|e| ActorError::Failed(e.to_string()));
+                    match &t.best {
+                        Some(b) => write(&policy_checkpoint(&cfg, obs_dim, b.iteration, &b.variables)?)?,
+                        // No episode ended in any window: nothing to choose by, the last policy stands.
+                        None => write(&ck)?,
+                    }
                 }
                 let e = &t.env;
                 let summary = serde_json::json!({
@@ -254,8 +253,8 @@ impl Actor for PpoLearner {
                     "episodes": e.episodes,
                     "falls": e.falls,
                     "velocity_rmse": (e.tracking_sq / e.tracking_n.max(1) as f64).sqrt(),
-                    "best_iteration": best.as_ref().map(|(_, b)| b.iteration),
-                    "best_episode_return": best.as_ref().map(|(_, b)| b.episode_return),
+                    "best_iteration": t.best.as_ref().map(|b| b.iteration),
+                    "best_episode_return": t.best.as_ref().map(|b| b.episode_return),
                 });
                 Ok(Some((ck, summary)))
             })

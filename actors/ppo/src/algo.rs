@@ -242,9 +242,12 @@ impl Ppo {
                 // the value of the state the step started from stands in for (rsl_rl's
                 // bootstrap), since the next observation is already the new episode's.
                 let mut learn = out.reward.clone();
-                let v_now = Vec::<f32>::try_from(v.to_device(Device::Cpu)).unwrap_or_default();
-                for (i, _) in out.timeout.iter().enumerate().filter(|(_, &t)| t) {
-                    learn[i] += (self.cfg.gamma as f32) * v_now.get(i).copied().unwrap_or(0.0);
+                if out.timeout.contains(&true) {
+                    // Values come off the device only on the steps that need them.
+                    let v_now = Vec::<f32>::try_from(v.to_device(Device::Cpu)).unwrap_or_default();
+                    for (i, _) in out.timeout.iter().enumerate().filter(|(_, &t)| t) {
+                        learn[i] += (self.cfg.gamma as f32) * v_now.get(i).copied().unwrap_or(0.0);
+                    }
                 }
                 obs.push(self.obs.shallow_clone());
                 actions.push(action);

@@ -204,12 +204,18 @@ mod tests {
         }
     }
 
-    #[test]
-    fn a_context_of_several_factors_is_drawn_from_the_same_task_only() {
+    /// Tasks flat/a, flat/b and wavy/a, each context of task i all i.
+    fn three_tasks() -> ContextBank {
         let mut bank = ContextBank::default();
         for (i, (t, r)) in [("flat", "a"), ("flat", "b"), ("wavy", "a")].into_iter().enumerate() {
             bank.add(&task(t, r, i as f32)).unwrap();
         }
+        bank
+    }
+
+    #[test]
+    fn a_context_of_several_factors_is_drawn_from_the_same_task_only() {
+        let bank = three_tasks();
         let mut rng = ChaCha8Rng::seed_from_u64(0);
         let mut terrain_seen = std::collections::BTreeSet::new();
         for _ in 0..50 {
@@ -225,10 +231,7 @@ mod tests {
 
     #[test]
     fn deterministic_contexts_come_from_the_own_task_and_wrong_ones_from_other_values() {
-        let mut bank = ContextBank::default();
-        for (i, (t, r)) in [("flat", "a"), ("flat", "b"), ("wavy", "a")].into_iter().enumerate() {
-            bank.add(&task(t, r, i as f32)).unwrap();
-        }
+        let bank = three_tasks();
         let mut rng = ChaCha8Rng::seed_from_u64(0);
         let own = bank.clone().with_assignment(Assignment::Deterministic);
         let wrong = bank.with_assignment(Assignment::Wrong);

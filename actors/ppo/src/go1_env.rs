@@ -13,11 +13,10 @@
 use super::contexts::ContextBank;
 use super::env::{StepOut, VecEnv};
 use super::go1_grid::{next_level, Cell, Grid, GridSpec};
-use super::rewards::{step_reward, FeetAir, Reading, RewardScales};
+use super::rewards::{step_world, FeetAir, RewardScales};
 use dmcm_go1::world::home_pose;
 use dmcm_go1::{default_property_set, default_terrain_set};
 use dmcm_go1::{Command, PropertySet, TerrainKind, TerrainSet, World};
-use dmcm_schema::FactorLabels;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -135,12 +134,12 @@ pub enum EnvError {
 
 struct Slot {
     world: World,
+    /// Its grid cell (terrain, robot, labels) and, for the curriculum, its level (the
+    /// cell's level, or the one asked for where the grid has no cell at it) and where its
+    /// episode began.
     cell: usize,
-    /// Curriculum: the world's terrain family and level, and where its episode began.
-    family: TerrainKind,
     level: u32,
     start: [f64; 2],
-    labels: FactorLabels,
     command: Command,
     contexts: Vec<f32>,
     last_action: [f64; 12],
@@ -179,9 +178,10 @@ impl Slot {
             let [x, y, _] = self.world.base_position();
             let walked = ((x - self.start[0]).powi(2) + (y - self.start[1]).powi(2)).sqrt();
             let asked = self.command.vx.hypot(self.command.vy) * cfg.episode_s;
-            let max = grid.max_level(self.family);
-            self.level = next_level(self.level, max, walked, asked, cfg.curriculum_up_m, &mut self.rng);
-            grid.draw_at(self.family, self.level, &mut self.rng)
+            let family = grid.cells[self.cell].family;
+            self.level =
+                next_level(self.level, grid.max_level(family), walked, asked, cfg.curriculum_up_m, &mut self.rng);
+            grid.draw_at(family, self.level, &mut self.rng)
         } else if cfg.resample_cells {
             grid.draw(cfg.stairs_share, &mut self.rng)
         } else {
@@ -194,14 +194,14 @@ impl Slot {
         if next != self.cell {
             let c = &grid.cells[next];
             self.world = World::new(c.terrain.clone(), c.props).map_err(|e| EnvError::Build(e.to_string()))?;
-            self.labels = c.labels.clone();
             self.cell = next;
         }
         self.world.reset().map_err(|e| EnvError::Build(e.to_string()))?;
         let [x, y, _] = self.world.base_position();
         self.start = [x, y];
         self.command = self.draw_command(cfg, &grid.cells[self.cell]);
-        self.contexts = if bank.is_empty() { Vec::new() } else { bank.draw(&self.labels, &mut self.rng)? };
+        let labels = &grid.cells[self.cell].labels;
+        self.contexts = if bank.is_empty() { Vec::new() } else { bank.draw(labels, &mut self.rng)? };
         self.last_action = [0.0; 12];
         self.feet = FeetAir::default();
         self.steps = 0;
@@ -236,24 +236,8 @@ impl Slot {
             a[j] = (action[j] as f64).clamp(-10.0, 10.0);
             q_des[j] = home[j] + scale * a[j];
         }
-        let last_qd = self.world.state().qd;
-        self.world.step(&q_des);
-        let s = self.world.state();
-        let fell = self.world.fallen();
-        let r = step_reward(
-            scales,
-            &Reading {
-                state: &s,
-                command: &self.command,
-                action: &a,
-                last_action: &self.last_action,
-                torques: self.world.data.ctrl(),
-                last_qd: &last_qd,
-                clearance: self.world.clearance(),
-                touchdown_air: self.feet.step(self.world.foot_contacts()),
-                fell,
-            },
-        );
+        let (r, fell) =
+            step_world(scales, &mut self.world, &q_des, &self.command, &a, &self.last_action, &mut self.feet);
         self.last_action = a;
         self.steps += 1;
         (r.total as f32, fell, fell, r.velocity_sq_err)
@@ -293,8 +277,7 @@ impl Go1Env {
             seed: cfg.seed,
             high_stairs_m: cfg.stair_commands.from_m,
         };
-        let check = |l: &FactorLabels| if bank.is_empty() { Ok(()) } else { bank.check(l).map_err(EnvError::from) };
-        let grid = Grid::build(&spec, check, EnvError::Build)?;
+        let grid = Grid::build(&spec, &bank)?;
         let families: Vec<TerrainKind> = {
             let mut f: Vec<TerrainKind> = grid.cells.iter().map(|c| c.family).collect();
             f.dedup();
@@ -321,10 +304,8 @@ impl Go1Env {
             slots.push(Slot {
                 world,
                 cell,
-                family: c.family,
                 level: c.level,
                 start: [0.0; 2],
-                labels: c.labels.clone(),
                 command: Command::default(),
                 contexts: Vec::new(),
                 last_action: [0.0; 12],

@@ -4,6 +4,8 @@
 //! climbs one difficulty level after walking far, drops one after walking less than half
 //! its command asked).
 
+use crate::contexts::ContextBank;
+use crate::go1_env::EnvError;
 use dmcm_go1::{PropertySet, RobotProperties, Terrain, TerrainKind, TerrainSet};
 use dmcm_schema::FactorLabels;
 use rand::Rng;
@@ -23,6 +25,9 @@ pub(crate) struct Cell {
 
 pub(crate) struct Grid {
     pub cells: Vec<Cell>,
+    /// Indices of the stairs cells and of the others (the stairs share draws from each).
+    stairs: Vec<usize>,
+    other: Vec<usize>,
 }
 
 /// What the grid needs of the environment's settings.
@@ -36,35 +41,33 @@ pub(crate) struct GridSpec<'a> {
 }
 
 impl Grid {
-    /// Every (terrain, robot) cell; `check` is asked of each cell's labels.
-    pub fn build<E>(
-        spec: &GridSpec,
-        mut check: impl FnMut(&FactorLabels) -> Result<(), E>,
-        err: impl Fn(String) -> E,
-    ) -> Result<Grid, E> {
+    /// Every (terrain, robot) cell; a non-empty bank must have contexts for each cell.
+    pub fn build(spec: &GridSpec, bank: &ContextBank) -> Result<Grid, EnvError> {
         let mut cells = Vec::new();
         for &t in spec.terrains {
-            let terrain = Terrain::generate(spec.set, t, spec.seed).map_err(|e| err(e.to_string()))?;
+            let terrain = Terrain::generate(spec.set, t, spec.seed).map_err(|e| EnvError::Build(e.to_string()))?;
             let kind = terrain.spec.kind;
             let stairs = matches!(kind, TerrainKind::StairsUp | TerrainKind::StairsDown);
             let high_stairs = stairs && terrain.spec.level >= spec.high_stairs_m;
             for p in 0..spec.property_sets {
                 let (pid, props) = spec.property_set.sample(p, spec.seed);
                 let labels = dmcm_go1::labels(&terrain, &pid, &props);
-                check(&labels)?;
+                if !bank.is_empty() {
+                    bank.check(&labels)?;
+                }
                 let level = terrain.spec.difficulty;
                 cells.push(Cell { terrain: terrain.clone(), props, labels, stairs, high_stairs, family: kind, level });
             }
         }
-        Ok(Grid { cells })
+        let (stairs, other) = (0..cells.len()).partition(|&i: &usize| cells[i].stairs);
+        Ok(Grid { cells, stairs, other })
     }
 
     /// A cell index: uniform over the grid, or with `share` of the draws on stairs cells.
     pub fn draw(&self, share: Option<f64>, rng: &mut ChaCha8Rng) -> usize {
-        let (stairs, other): (Vec<usize>, Vec<usize>) = (0..self.cells.len()).partition(|&i| self.cells[i].stairs);
         match share {
-            Some(p) if !stairs.is_empty() && !other.is_empty() => {
-                let from = if rng.random_bool(p.clamp(0.0, 1.0)) { &stairs } else { &other };
+            Some(p) if !self.stairs.is_empty() && !self.other.is_empty() => {
+                let from = if rng.random_bool(p.clamp(0.0, 1.0)) { &self.stairs } else { &self.other };
                 from[rng.random_range(0..from.len())]
             }
             _ => rng.random_range(0..self.cells.len()),

@@ -7,7 +7,7 @@
 
 use crate::algo::{mlp, PolicySettings};
 use crate::go1_env::{observation, BASE_OBS};
-use crate::rewards::{step_reward, FeetAir, Reading, RewardScales};
+use crate::rewards::{step_world, FeetAir, RewardScales};
 use dmcm_go1::world::{home_pose, CONTROL_DT};
 use dmcm_go1::{Command, CommandSchedule, NaiveTrot, Policy, PropertySet, Terrain, TerrainSet, TrotParams, World};
 use dmcm_schema::ModelCheckpoint;
@@ -275,28 +275,11 @@ fn run_trial(
     for k in 0..steps {
         let cmd = plan.at(k);
         let q = ctl.act(&world, &cmd);
-        let last_qd = world.state().qd;
-        world.step(&q);
         let mut a = [0.0; 12];
         for j in 0..12 {
             a[j] = (q[j] - home[j]) / scale;
         }
-        let fell = world.fallen();
-        let state = world.state();
-        let r = step_reward(
-            &scales,
-            &Reading {
-                state: &state,
-                command: &cmd,
-                action: &a,
-                last_action: &last,
-                torques: world.data.ctrl(),
-                last_qd: &last_qd,
-                clearance: world.clearance(),
-                touchdown_air: feet.step(world.foot_contacts()),
-                fell,
-            },
-        );
+        let (r, fell) = step_world(&scales, &mut world, &q, &cmd, &a, &last, &mut feet);
         last = a;
         if let Some(p) = &mut t.path {
             p.poses.push(trunk_pose(&world));

@@ -5,7 +5,7 @@
 //! collisions and joint-limit terms.
 
 use dmcm_go1::world::CONTROL_DT;
-use dmcm_go1::{Command, State};
+use dmcm_go1::{Command, State, World};
 use serde::{Deserialize, Serialize};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -134,6 +134,37 @@ pub fn step_reward(k: &RewardScales, r: &Reading) -> StepReward {
     let without = rate_sum * CONTROL_DT;
     let termination = if r.fell { k.termination * CONTROL_DT } else { 0.0 };
     StepReward { total: without + termination, without_termination: without, velocity_sq_err: err_xy }
+}
+
+/// One control step of `world` towards `q_des` and its reward: the one path training
+/// and evaluation both take. `action` is `q_des` in the policy's units (for the
+/// action-rate term); `feet` carries the feet's air times from step to step. Also says
+/// whether the robot fell.
+pub fn step_world(
+    k: &RewardScales,
+    world: &mut World,
+    q_des: &[f64; 12],
+    command: &Command,
+    action: &[f64; 12],
+    last_action: &[f64; 12],
+    feet: &mut FeetAir,
+) -> (StepReward, bool) {
+    let last_qd = world.state().qd;
+    world.step(q_des);
+    let state = world.state();
+    let fell = world.fallen();
+    let reading = Reading {
+        state: &state,
+        command,
+        action,
+        last_action,
+        torques: world.data.ctrl(),
+        last_qd: &last_qd,
+        clearance: world.clearance(),
+        touchdown_air: feet.step(world.foot_contacts()),
+        fell,
+    };
+    (step_reward(k, &reading), fell)
 }
 
 #[cfg(test)]
