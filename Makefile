@@ -20,8 +20,9 @@ test: setup
 # contexts on the second, two PPO learners train briefly with and without those contexts,
 # `dmcm go1 eval` reads the model, `dmcm go1 policy-eval` runs the paper's policy
 # evaluation briefly (50 trials per condition) on the vanilla policy and the naive trot;
-# then DMCM on sine tasks (metrics and checkpoints recorded to MCAP) and a quick zero-shot
-# recombination experiment write tables and plots.
+# then DMCM on sine tasks (metrics and checkpoints recorded to MCAP), a quick zero-shot
+# recombination experiment, and a walking policy (10 minutes of PPO) with its walking
+# check. It ends by printing one report of every stage (out/REPORT.md).
 run: setup
 	@mkdir -p $(OUT)/sine
 	$(CARGO) run --release -- collect data/topologies/go1-collect.toml --out $(OUT)/go1-dataset.mcap | tee $(OUT)/go1-dataset.txt
@@ -34,7 +35,20 @@ run: setup
 	$(CARGO) run --release -- run data/topologies/sine-meta.toml --record $(OUT)/sine-meta.mcap --json > $(OUT)/report.json
 	$(CARGO) run --release -- inspect $(OUT)/sine-meta.mcap | tee $(OUT)/recording.txt
 	$(CARGO) run --release -- sine zero-shot --quick --out $(OUT)/sine | tee $(OUT)/sine/zero-shot.txt
-	@echo "Go1 datasets: $(OUT)/go1-dataset.mcap, $(OUT)/go1-eval.mcap; Go1 model: $(OUT)/go1-meta.json, $(OUT)/go1-model.txt, contexts $(OUT)/go1-contexts.csv, policies $(OUT)/go1-policy.ckpt $(OUT)/go1-vanilla.ckpt, their evaluation $(OUT)/go1-policy-eval.txt, trials to watch in Foxglove $(OUT)/go1-watch.mcap; sine report: $(OUT)/report.json, recording: $(OUT)/sine-meta.mcap, tables and plots: $(OUT)/sine/"
+	$(CARGO) run --release -- run data/topologies/go1-walk-quick.toml --json > $(OUT)/go1-walk.json
+	$(CARGO) run --release -- go1 policy-eval --policy $(OUT)/go1-walk.ckpt --suite walk --trials 50 --csv $(OUT)/go1-walk-eval.csv --trajectories $(OUT)/go1-walk-watch.mcap > $(OUT)/go1-walk-eval.txt
+	$(CARGO) run --release -- go1 ppo-curves --csv $(OUT)/go1-walk-curve.csv --out $(OUT)/go1-walk.png > /dev/null
+	@$(CARGO) run --release --quiet -- report --title "make run" --out $(OUT)/REPORT.md \
+		"Go1 collection (training grid)=$(OUT)/go1-dataset.txt" \
+		"Go1 collection (evaluation grid)=$(OUT)/go1-eval.txt" \
+		"Go1 dynamics model: self-adapted, recombined and random contexts=$(OUT)/go1-model.txt" \
+		"Paper's policy evaluation (50 trials): the 150-iteration vanilla policy and the naive trot=$(OUT)/go1-policy-eval.txt" \
+		"Walking policy (600 PPO iterations): the walking check, 50 trials=$(OUT)/go1-walk-eval.txt" \
+		"Walking policy: episode return along training=$(OUT)/go1-walk-return.png" \
+		"Walking policy: episode length along training=$(OUT)/go1-walk-length.png" \
+		"Walking policy: velocity error along training=$(OUT)/go1-walk-rmse.png" \
+		"Sine: zero-shot recombination=$(OUT)/sine/zero-shot.txt"
+	@echo "(trials to watch in Foxglove: $(OUT)/go1-watch.mcap, $(OUT)/go1-walk-watch.mcap; recordings: $(OUT)/go1-meta.mcap, $(OUT)/sine-meta.mcap)"
 
 bench: setup
 	$(CARGO) run --release -- bench bus

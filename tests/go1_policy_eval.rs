@@ -2,7 +2,7 @@
 //! say on controllers whose behaviour is known, trials repeat from their seed, and a
 //! saved PPO policy acts as it did in training.
 
-use dmcm::go1_policy_eval::Plan;
+use dmcm::go1_policy_eval::{Plan, Suite};
 use dmcm_actors::go1::world::home_pose;
 use dmcm_actors::go1::{Command, World};
 use dmcm_actors::meta::params::to_safetensors;
@@ -117,9 +117,19 @@ fn a_policy_that_reads_contexts_is_refused_with_the_reason() {
 #[test]
 fn an_unknown_condition_is_named_with_the_ones_there_are() {
     let only = ["stairs".to_string()];
-    let plan = Plan { policy: "trot", trials: 1, episode_s: 1.0, threads: 1, seed: 0, only: &only, keep: 0 };
+    let plan = Plan {
+        suite: Suite::Paper,
+        policy: "trot",
+        trials: 1,
+        episode_s: 1.0,
+        threads: 1,
+        seed: 0,
+        only: &only,
+        keep: 0,
+    };
     let e = dmcm::go1_policy_eval::run(&plan).unwrap_err().to_string();
     assert!(e.contains("`stairs`") && e.contains("stairs_0.27") && e.contains("payload_9kg"), "{e}");
+    assert!(e.contains("walk_flat") && e.contains("walk_waves_0.04"), "{e}");
 }
 
 const VANILLA: &str = r#"
@@ -161,6 +171,7 @@ async fn the_ppo_learner_keeps_its_best_policy_and_policy_eval_reads_it() {
     assert_eq!(final_ck.step, 6);
     let only = ["stairs_0.27".to_string()];
     let plan = Plan {
+        suite: Suite::Paper,
         policy: best_path.to_str().unwrap(),
         trials: 2,
         episode_s: 0.5,
@@ -202,4 +213,26 @@ fn kept_trials_go_to_an_mcap_that_foxglove_reads() {
     }
     assert_eq!(trunk.len(), 51);
     assert_eq!(trunk[50], [t.poses[50].0[0], t.poses[50].0[2]]);
+}
+
+#[test]
+fn the_walking_check_asks_the_default_robot_to_walk_ahead_on_flat_ground_and_4_cm_waves() {
+    use dmcm_actors::go1::{PropertySet, Terrain, TerrainKind};
+    let walk = dmcm_actors::ppo::walk_conditions();
+    let kinds: Vec<(TerrainKind, f64)> = walk
+        .iter()
+        .map(|c| {
+            let t = Terrain::generate(c.terrain_set, c.terrain, 0).unwrap();
+            (t.spec.kind, t.spec.level)
+        })
+        .collect();
+    assert_eq!(kinds, [(TerrainKind::Flat, 0.0), (TerrainKind::Wavy, 0.04)]);
+    for c in &walk {
+        assert_eq!((c.robots, c.payload_kg), (PropertySet::Default, None));
+        let plan = c.commands.plan(1000, 7);
+        for k in (0..1000).step_by(50) {
+            let cmd = plan.at(k);
+            assert!((0.5..=1.0).contains(&cmd.vx) && cmd.vy == 0.0 && cmd.yaw_rate == 0.0, "{cmd:?}");
+        }
+    }
 }

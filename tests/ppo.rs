@@ -3,7 +3,7 @@
 //! meta-trained model, end to end.
 
 use dmcm_actors::ppo::go1_env::BASE_OBS;
-use dmcm_actors::ppo::{ContextBank, Go1Env, Go1EnvConfig, Ppo, PpoConfig, StepOut, VecEnv};
+use dmcm_actors::ppo::{ContextBank, Go1Env, Go1EnvConfig, IterationStats, Ppo, PpoConfig, StepOut, VecEnv};
 use dmcm_common::schema::{ContextVectors, F32Array, TaskContexts};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -204,7 +204,8 @@ fn ppo_with_the_same_seed_repeats_itself() {
         let mut env = Reach::new(8);
         let cfg = PpoConfig { hidden: vec![8], horizon: 10, seed: 5, ..PpoConfig::default() };
         let mut ppo = Ppo::new(cfg, &mut env).unwrap();
-        (0..3).map(|_| ppo.iterate(&mut env)).collect::<Vec<_>>()
+        // Wall times differ from run to run; everything else repeats.
+        (0..3).map(|_| IterationStats { rollout_s: 0.0, update_s: 0.0, ..ppo.iterate(&mut env) }).collect::<Vec<_>>()
     };
     assert_eq!(run(), run());
 }
@@ -220,10 +221,11 @@ fn reward_scales_come_from_the_env_config() {
     // Standing at the home pose against a command of 0..1 m/s: the tracking terms pay a
     // little; with only the torque term the reward is the (negative) torque cost.
     let default = standing_reward("");
-    let torques_only = standing_reward(
-        "tracking_lin_vel = 0.0\ntracking_ang_vel = 0.0\nlin_vel_z = 0.0\nang_vel_xy = 0.0\ndof_acc = 0.0\naction_rate = 0.0\nfeet_air_time = 0.0\ntorques = -1.0",
-    );
+    let only = "tracking_lin_vel = 0.0\ntracking_ang_vel = 0.0\nlin_vel_z = 0.0\nang_vel_xy = 0.0\ndof_acc = 0.0\naction_rate = 0.0\nfeet_air_time = 0.0\ntorques = -1.0";
+    let torques_only = standing_reward(&format!("{only}\nonly_positive_rewards = false"));
     assert!(default > 0.0 && torques_only < 0.0, "default {default}, torques only {torques_only}");
+    // legged_gym's only-positive sums (the default) clip the torque cost to nothing.
+    assert_eq!(standing_reward(only), 0.0);
     let e = toml::from_str::<Go1EnvConfig>("property_sets = 1\nenvs = 1\n[rewards]\ntorque = -1.0").unwrap_err();
     assert!(e.to_string().contains("unknown field `torque`"), "{e}");
 }

@@ -13,7 +13,9 @@ mod rng;
 
 pub mod collector;
 pub mod context_extractor;
+pub mod ppo_curve;
 pub mod ppo_learner;
+pub mod ppo_resume;
 
 // The engines are crates of their own (they build and test without zenoh); these names
 // keep `dmcm_actors::meta::…` and friends reading as before.

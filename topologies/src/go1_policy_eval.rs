@@ -3,7 +3,8 @@
 
 use anyhow::{bail, Context, Result};
 use dmcm_actors::ppo::policy_eval::{evaluate, MakeController};
-use dmcm_actors::ppo::{paper_conditions, ConditionResult, Controller, TrainedPolicy, Trot};
+use dmcm_actors::ppo::policy_eval::{WALK_RMSE, WALK_SUCCESS_SHARE};
+use dmcm_actors::ppo::{paper_conditions, walk_conditions, ConditionResult, Controller, TrainedPolicy, Trot};
 use dmcm_common::schema::ModelCheckpoint;
 use serde::Serialize;
 use std::path::Path;
@@ -66,10 +67,19 @@ fn controller_factory(policy: &str) -> Result<Box<MakeController>> {
     Ok(Box::new(move || Ok(Box::new(TrainedPolicy::from_checkpoint(&ck)?) as Box<dyn Controller>)))
 }
 
+/// Which conditions run when none is named: the paper's, or the walking check.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Suite {
+    Paper,
+    Walk,
+}
+
 /// What to run: the policy (`trot` or a checkpoint path), trials per condition, episode
-/// length, threads, seed, the conditions (all when empty), and how many trials of each to
-/// keep the trunk's path of (for `go1_trajectories`).
+/// length, threads, seed, the conditions (the suite's when empty; any of either suite by
+/// name), and how many trials of each to keep the trunk's path of (for
+/// `go1_trajectories`).
 pub struct Plan<'a> {
+    pub suite: Suite,
     pub policy: &'a str,
     pub trials: usize,
     pub episode_s: f64,
@@ -80,8 +90,16 @@ pub struct Plan<'a> {
 }
 
 pub fn run(plan: &Plan) -> Result<PolicyEval> {
-    let Plan { policy, trials, episode_s, threads, seed, only, keep } = *plan;
-    let all = paper_conditions();
+    let Plan { suite, policy, trials, episode_s, threads, seed, only, keep } = *plan;
+    let suite_conditions = match suite {
+        Suite::Paper => paper_conditions(),
+        Suite::Walk => walk_conditions(),
+    };
+    let all: Vec<_> = if only.is_empty() {
+        suite_conditions
+    } else {
+        paper_conditions().into_iter().chain(walk_conditions()).collect()
+    };
     for name in only {
         if !all.iter().any(|c| &c.name == name) {
             let names: Vec<&str> = all.iter().map(|c| c.name.as_str()).collect();
@@ -122,6 +140,17 @@ pub fn text(e: &PolicyEval) -> String {
             opt(c.distance_success, 3),
             format!("{:.3}", c.ground_gain_m)
         );
+        if walk_conditions().iter().any(|w| w.name == c.name) {
+            let share = c.successes as f64 / c.trials.max(1) as f64;
+            let met = share >= WALK_SUCCESS_SHARE && c.velocity_rmse <= WALK_RMSE;
+            out += &format!(
+                "  goal: >= {:.0} % of trials without a fall and velocity RMSE <= {WALK_RMSE} m/s: {} ({:.1} %, {:.4})\n",
+                100.0 * WALK_SUCCESS_SHARE,
+                if met { "met" } else { "NOT met" },
+                100.0 * share,
+                c.velocity_rmse
+            );
+        }
         for (who, success, rmse, reward, life, dist) in paper(&c.name) {
             let scaled = (success.is_finite()).then(|| success * e.trials as f64 / 2000.0);
             out += &format!(

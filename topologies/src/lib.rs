@@ -4,6 +4,7 @@
 
 pub mod bench;
 pub mod bench_meta;
+pub mod bench_ppo;
 pub mod bench_store;
 pub mod bench_stream;
 pub mod doctor;
@@ -14,7 +15,9 @@ pub mod go1_eval;
 pub mod go1_matrix;
 pub mod go1_policy_eval;
 pub mod go1_trajectories;
+pub mod ppo_curves;
 pub mod registry;
+pub mod report;
 pub mod runner;
 
 pub use file::{Topology, TopologyError};

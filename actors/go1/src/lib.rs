@@ -20,4 +20,4 @@ pub use policy::{Command, NaiveTrot, Policy, TrotParams};
 pub use properties::{FixedRobot, FixedRobotError, PropertySet, RobotProperties};
 pub use spawn::{Spawn, Spawner, StartPose};
 pub use terrain::{Terrain, TerrainKind, TerrainSet, TerrainSpec};
-pub use world::{State, World, WorldError};
+pub use world::{compile, Model, State, World, WorldError, WorldState};

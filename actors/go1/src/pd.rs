@@ -27,6 +27,21 @@ impl Pd {
         self.pending.extend(std::iter::repeat_n(initial, self.delay));
     }
 
+    /// The targets in the delay line, oldest first (for saving a world's state).
+    pub fn pending(&self) -> Vec<[f64; 12]> {
+        self.pending.iter().copied().collect()
+    }
+
+    /// Puts a saved delay line back; it must be as long as the delay.
+    pub fn set_pending(&mut self, pending: &[[f64; 12]]) -> Result<(), usize> {
+        if pending.len() != self.delay {
+            return Err(pending.len());
+        }
+        self.pending.clear();
+        self.pending.extend(pending.iter().copied());
+        Ok(())
+    }
+
     pub fn delay_steps(&self) -> usize {
         self.delay
     }

@@ -9,7 +9,7 @@ use super::spawn::StartPose;
 use super::terrain::Terrain;
 use mujoco_rs::prelude::{MjData, MjModel};
 use mujoco_rs::wrappers::mj_model::MjtObjBase;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 /// Control period (s): 50 Hz.
 pub const CONTROL_DT: f64 = 0.02;
@@ -26,6 +26,8 @@ pub enum WorldError {
     Timestep(f64),
     #[error("the scene has no home keyframe")]
     Keyframe,
+    #[error("saved world state: {0}")]
+    State(String),
     #[error("the scene has no foot site {0:?}")]
     NoFoot(&'static str),
 }
@@ -36,6 +38,21 @@ const FOOT_SITES: [&str; 4] = ["FR", "FL", "RR", "RL"];
 const FOOT_RADIUS: f64 = 0.023;
 /// A foot this close to the ground (m, sphere bottom to ground) counts as in contact.
 pub const CONTACT_HEIGHT: f64 = 0.005;
+
+/// MuJoCo's XML compiler is not safe to run on two threads at once: worlds built side by
+/// side on PPO threads failed with "unknown error in attribute 'elevation'" on the
+/// heightfield. One compile at a time in the process; stepping stays parallel.
+static COMPILE: Mutex<()> = Mutex::new(());
+
+/// A compiled scene, shared by the worlds built on it.
+pub type Model = Arc<MjModel>;
+
+/// The MuJoCo model of `terrain` with `props`' robot.
+pub fn compile(terrain: &Terrain, props: &RobotProperties) -> Result<Model, WorldError> {
+    let xml = scene_xml(terrain, props)?;
+    let _one = COMPILE.lock().unwrap_or_else(|e| e.into_inner());
+    Ok(Arc::new(MjModel::from_xml_string(&xml).map_err(|e| WorldError::Compile(e.to_string()))?))
+}
 
 /// What the robot senses, in the trunk frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -69,6 +86,18 @@ pub fn to_body(q: [f64; 4], v: [f64; 3]) -> [f64; 3] {
     [0, 1, 2].map(|c| r[0][c] * v[0] + r[1][c] * v[1] + r[2][c] * v[2])
 }
 
+/// Everything a world's next steps depend on beyond its model: MuJoCo's integration
+/// state (positions, velocities, controls, the solver's warm start, time) and the PD
+/// controller's delay line. Restored into a world of the same cell, it steps on exactly
+/// as the saved one would have.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct WorldState {
+    pub mujoco: Vec<f64>,
+    pub pending: Vec<[f64; 12]>,
+}
+
+const SAVED: u32 = mujoco_rs::wrappers::mj_data::MjtState::mjSTATE_INTEGRATION as u32;
+
 pub struct World {
     pub data: MjData<Arc<MjModel>>,
     pub pd: Pd,
@@ -80,8 +109,13 @@ pub struct World {
 
 impl World {
     pub fn new(terrain: Terrain, props: RobotProperties) -> Result<World, WorldError> {
-        let xml = scene_xml(&terrain, &props)?;
-        let model = Arc::new(MjModel::from_xml_string(&xml).map_err(|e| WorldError::Compile(e.to_string()))?);
+        let model = compile(&terrain, &props)?;
+        World::from_model(model, terrain, props)
+    }
+
+    /// A world on a model compiled before by `compile(&terrain, &props)` (worlds of one
+    /// cell share it: a new episode on a cell seen before compiles nothing).
+    pub fn from_model(model: Model, terrain: Terrain, props: RobotProperties) -> Result<World, WorldError> {
         let dt = model.opt().timestep;
         let substeps = (CONTROL_DT / dt).round() as usize;
         if substeps == 0 || ((substeps as f64) * dt - CONTROL_DT).abs() > 1e-9 {
@@ -123,6 +157,23 @@ impl World {
         Ok(())
     }
 
+    pub fn save_state(&self) -> WorldState {
+        WorldState { mujoco: self.data.state(SAVED).into_vec(), pending: self.pd.pending() }
+    }
+
+    pub fn restore_state(&mut self, s: &WorldState) -> Result<(), WorldError> {
+        let size = self.data.model().state_size(SAVED);
+        if s.mujoco.len() != size {
+            return Err(WorldError::State(format!("{} MuJoCo state values for a model of {size}", s.mujoco.len())));
+        }
+        self.data.set_state(&s.mujoco, SAVED).map_err(|e| WorldError::State(e.to_string()))?;
+        self.pd.set_pending(&s.pending).map_err(|n| {
+            WorldError::State(format!("{n} delayed targets for a delay of {} steps", self.pd.delay_steps()))
+        })?;
+        self.data.kinematics();
+        Ok(())
+    }
+
     pub fn physics_dt(&self) -> f64 {
         self.data.model().opt().timestep
     }
@@ -137,6 +188,9 @@ impl World {
         for _ in 0..self.substeps {
             self.physics_step(q_des);
         }
+        // mj_step leaves the derived positions (the foot sites) at the state before its
+        // integration; the feet's heights are read at the state the step reached.
+        self.data.kinematics();
     }
 
     fn physics_step(&mut self, q_des: &[f64; 12]) {

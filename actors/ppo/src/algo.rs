@@ -4,12 +4,14 @@
 //! rsl_rl, which the paper's "KL threshold 0.008" refers to).
 
 use super::env::VecEnv;
+use crate::adam::Adam;
+use crate::state::{NamedTensor, RngState};
 use dmcm_meta::device::DeviceSetting;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::sync::Mutex;
-use tch::nn::{self, Module, OptimizerConfig};
+use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
 
 #[derive(Debug, thiserror::Error)]
@@ -18,6 +20,23 @@ pub enum PpoError {
     Device(String),
     #[error(transparent)]
     Torch(#[from] tch::TchError),
+    #[error("saved training state: {0}")]
+    State(String),
+}
+
+/// A PPO learner's saved state (`Ppo::save_state`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PpoState {
+    pub iteration: u64,
+    pub lr: f64,
+    pub rng: RngState,
+    pub running: Vec<(f64, u64)>,
+    pub obs: NamedTensor,
+    pub actor: Vec<NamedTensor>,
+    pub critic: Vec<NamedTensor>,
+    /// Adam's first and second moments (in the variables' name order) and its step count.
+    pub actor_moments: (Vec<NamedTensor>, Vec<NamedTensor>, u64),
+    pub critic_moments: (Vec<NamedTensor>, Vec<NamedTensor>, u64),
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -65,7 +84,7 @@ impl Default for PpoConfig {
 }
 
 /// What one iteration did.
-#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct IterationStats {
     pub iteration: u64,
     /// Mean reward per environment step of the rollout.
@@ -77,6 +96,9 @@ pub struct IterationStats {
     pub lr: f64,
     pub kl: f64,
     pub action_std: f64,
+    /// Wall time of the rollout (simulation and inference) and of the update (s).
+    pub rollout_s: f64,
+    pub update_s: f64,
 }
 
 /// What a saved policy's checkpoint carries besides its weights: the settings that
@@ -88,14 +110,24 @@ pub struct PolicySettings {
     pub obs_dim: usize,
 }
 
+/// PyTorch's default `nn.Linear` initialisation (weights and biases uniform in
+/// +-1/sqrt(fan_in)), which rsl_rl's networks use. tch's default (Kaiming for ReLU, with
+/// no bias spread) is sqrt(6) times wider per layer: through four layers the untrained
+/// policy's actions came out large enough to throw the robot over in under a second.
+fn linear(p: nn::Path, input: i64, output: i64) -> nn::Linear {
+    let bound = 1.0 / (input as f64).sqrt();
+    let init = nn::Init::Uniform { lo: -bound, up: bound };
+    nn::linear(p, input, output, nn::LinearConfig { ws_init: init, bs_init: Some(init), bias: true })
+}
+
 pub(crate) fn mlp(p: nn::Path, input: i64, hidden: &[i64], output: i64) -> nn::Sequential {
     let mut seq = nn::seq();
     let mut d = input;
     for (i, &h) in hidden.iter().enumerate() {
-        seq = seq.add(nn::linear(&p / format!("l{i}"), d, h, Default::default())).add_fn(|x| x.elu());
+        seq = seq.add(linear(&p / format!("l{i}"), d, h)).add_fn(|x| x.elu());
         d = h;
     }
-    seq.add(nn::linear(&p / "out", d, output, Default::default()))
+    seq.add(linear(&p / "out", d, output))
 }
 
 /// Actor and critic keep their own variables and optimiser, so that each one's gradient
@@ -107,8 +139,8 @@ pub struct Ppo {
     actor: nn::Sequential,
     critic: nn::Sequential,
     log_std: Tensor,
-    actor_opt: nn::Optimizer,
-    critic_opt: nn::Optimizer,
+    actor_opt: Adam,
+    critic_opt: Adam,
     lr: f64,
     obs: Tensor,
     /// Per environment: return and length of the episode in progress.
@@ -118,6 +150,14 @@ pub struct Ppo {
     rng: ChaCha8Rng,
     pub iteration: u64,
     device: Device,
+}
+
+/// A var store's variables in the order of their names (the optimiser's and the saved
+/// state's order).
+fn by_name(vs: &nn::VarStore) -> Vec<Tensor> {
+    let mut named: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
+    named.sort_by(|a, b| a.0.cmp(&b.0));
+    named.into_iter().map(|(_, t)| t).collect()
 }
 
 /// libtorch's generator seeds the initial weights: one learner at a time.
@@ -154,8 +194,7 @@ impl Ppo {
         let actor = mlp(actor_vs.root() / "actor", o, &cfg.hidden, a);
         let critic = mlp(critic_vs.root() / "critic", o, &cfg.hidden, 1);
         let log_std = actor_vs.root().var("log_std", &[a], nn::Init::Const(cfg.init_std.ln()));
-        let actor_opt = nn::Adam::default().build(&actor_vs, cfg.lr)?;
-        let critic_opt = nn::Adam::default().build(&critic_vs, cfg.lr)?;
+        let (actor_opt, critic_opt) = (Adam::new(by_name(&actor_vs)), Adam::new(by_name(&critic_vs)));
         drop(guard);
         let rng = ChaCha8Rng::seed_from_u64(cfg.seed as u64);
         let obs = Tensor::from_slice(&env.reset()).view([env.envs() as i64, o]).to_device(device);
@@ -201,6 +240,71 @@ impl Ppo {
             false,
             Kind::Float,
         )
+    }
+
+    /// Everything the next iterations depend on (weights, optimiser moments, learning
+    /// rate, iteration, random generator, the episodes in progress, the observation).
+    pub fn save_state(&self) -> PpoState {
+        let named = |vs: &nn::VarStore| -> Vec<NamedTensor> {
+            let mut v: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
+            v.sort_by(|a, b| a.0.cmp(&b.0));
+            v.iter().map(|(n, t)| NamedTensor::of(n, t)).collect()
+        };
+        let moments = |opt: &Adam| {
+            let (m, v) = opt.moments();
+            let each = |ts: &[Tensor]| ts.iter().map(|t| NamedTensor::of("", t)).collect();
+            (each(m), each(v), opt.t)
+        };
+        PpoState {
+            iteration: self.iteration,
+            lr: self.lr,
+            rng: RngState::of(&self.rng),
+            running: self.running.clone(),
+            obs: NamedTensor::of("obs", &self.obs),
+            actor: named(&self.actor_vs),
+            critic: named(&self.critic_vs),
+            actor_moments: moments(&self.actor_opt),
+            critic_moments: moments(&self.critic_opt),
+        }
+    }
+
+    /// Puts a saved state back into a learner built with the same settings.
+    pub fn restore_state(&mut self, s: &PpoState) -> Result<(), PpoError> {
+        let bad = PpoError::State;
+        let device = self.device;
+        let load = |vs: &mut nn::VarStore, saved: &[NamedTensor]| -> Result<(), PpoError> {
+            let mut vars = vs.variables();
+            if vars.len() != saved.len() {
+                return Err(bad(format!("{} saved variables for {}", saved.len(), vars.len())));
+            }
+            tch::no_grad(|| {
+                for n in saved {
+                    let v = vars.get_mut(&n.name).ok_or_else(|| bad(format!("no variable {}", n.name)))?;
+                    let t = n.tensor(device).map_err(bad)?;
+                    if v.size() != t.size() {
+                        return Err(bad(format!("{}: shape {:?} saved, {:?} here", n.name, t.size(), v.size())));
+                    }
+                    v.copy_(&t);
+                }
+                Ok(())
+            })
+        };
+        load(&mut self.actor_vs, &s.actor)?;
+        load(&mut self.critic_vs, &s.critic)?;
+        let tensors = |ts: &[NamedTensor]| ts.iter().map(|t| t.tensor(device)).collect::<Result<Vec<_>, _>>();
+        for (opt, (m, v, t)) in [(&mut self.actor_opt, &s.actor_moments), (&mut self.critic_opt, &s.critic_moments)] {
+            opt.restore(&tensors(m).map_err(bad)?, &tensors(v).map_err(bad)?, *t).map_err(bad)?;
+        }
+        let obs = s.obs.tensor(device).map_err(bad)?;
+        if obs.size() != self.obs.size() || s.running.len() != self.running.len() {
+            return Err(bad(format!("a state of {:?} observations for {:?}", obs.size(), self.obs.size())));
+        }
+        self.obs = obs;
+        self.running.clone_from(&s.running);
+        self.rng = s.rng.rng();
+        self.lr = s.lr;
+        self.iteration = s.iteration;
+        Ok(())
     }
 
     /// The critic's value of `[N, obs]` observations, `[N]`, on the CPU.
@@ -298,7 +402,10 @@ impl Ppo {
     /// One PPO iteration: a rollout, then the update.
     pub fn iterate(&mut self, env: &mut dyn VecEnv) -> IterationStats {
         let mut stats = IterationStats { iteration: self.iteration, ..Default::default() };
+        let started = std::time::Instant::now();
         let r = self.collect(env, &mut stats);
+        stats.rollout_s = started.elapsed().as_secs_f64();
+        let started = std::time::Instant::now();
         let (adv, returns) = self.advantages(&r);
         let flat = |t: &Tensor, d: i64| if d == 0 { t.flatten(0, 1) } else { t.flatten(0, 1).view([-1, d]) };
         let (o, a) = (env.obs_dim() as i64, env.act_dim() as i64);
@@ -347,20 +454,17 @@ impl Ppo {
                     } else if kl < self.cfg.kl_target / 2.0 {
                         self.lr = (self.lr * 1.5).min(1e-2);
                     }
-                    self.actor_opt.set_lr(self.lr);
-                    self.critic_opt.set_lr(self.lr);
                 }
                 self.actor_opt.zero_grad();
                 self.critic_opt.zero_grad();
                 loss.backward();
-                self.actor_opt.clip_grad_norm(self.cfg.max_grad_norm);
-                self.critic_opt.clip_grad_norm(self.cfg.max_grad_norm);
-                self.actor_opt.step();
-                self.critic_opt.step();
+                self.actor_opt.step(self.lr, self.cfg.max_grad_norm);
+                self.critic_opt.step(self.lr, self.cfg.max_grad_norm);
             }
         }
         stats.lr = self.lr;
         stats.kl = kl_last;
+        stats.update_s = started.elapsed().as_secs_f64();
         stats.action_std = self.log_std.exp().mean(Kind::Float).double_value(&[]);
         self.iteration += 1;
         stats

@@ -14,9 +14,10 @@ use super::contexts::ContextBank;
 use super::env::{StepOut, VecEnv};
 use super::go1_grid::{next_level, Cell, Grid, GridSpec};
 use super::rewards::{step_world, FeetAir, RewardScales};
+use crate::state::RngState;
 use dmcm_go1::world::home_pose;
 use dmcm_go1::{default_property_set, default_terrain_set};
-use dmcm_go1::{Command, PropertySet, TerrainKind, TerrainSet, World};
+use dmcm_go1::{Command, PropertySet, TerrainKind, TerrainSet, World, WorldState};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -132,6 +133,31 @@ pub enum EnvError {
     Contexts(#[from] super::contexts::ContextError),
 }
 
+/// One world's saved episode (`Go1Env::save_state`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SlotState {
+    pub world: WorldState,
+    pub cell: usize,
+    pub level: u32,
+    pub start: [f64; 2],
+    pub command: Command,
+    pub contexts: Vec<f32>,
+    pub last_action: [f64; 12],
+    pub feet: FeetAir,
+    pub steps: u64,
+    pub rng: RngState,
+}
+
+/// The env's saved state: every world's, and the counters.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EnvState {
+    pub slots: Vec<SlotState>,
+    pub falls: u64,
+    pub episodes: u64,
+    pub tracking_sq: f64,
+    pub tracking_n: u64,
+}
+
 struct Slot {
     world: World,
     /// Its grid cell (terrain, robot, labels) and, for the curriculum, its level (the
@@ -192,8 +218,7 @@ impl Slot {
     /// A new episode on cell `next` (a new world where it differs).
     fn begin(&mut self, cfg: &Go1EnvConfig, bank: &ContextBank, grid: &Grid, next: usize) -> Result<(), EnvError> {
         if next != self.cell {
-            let c = &grid.cells[next];
-            self.world = World::new(c.terrain.clone(), c.props).map_err(|e| EnvError::Build(e.to_string()))?;
+            self.world = grid.world(next)?;
             self.cell = next;
         }
         self.world.reset().map_err(|e| EnvError::Build(e.to_string()))?;
@@ -299,12 +324,11 @@ impl Go1Env {
                 // World i starts on cell i in turn.
                 i % grid.cells.len()
             };
-            let c = &grid.cells[cell];
-            let world = World::new(c.terrain.clone(), c.props).map_err(|e| EnvError::Build(e.to_string()))?;
+            let world = grid.world(cell)?;
             slots.push(Slot {
                 world,
                 cell,
-                level: c.level,
+                level: grid.cells[cell].level,
                 start: [0.0; 2],
                 command: Command::default(),
                 contexts: Vec::new(),
@@ -324,6 +348,62 @@ impl Go1Env {
         Ok(env)
     }
 
+    /// Every world's state and the env's counters, for resuming a training.
+    pub fn save_state(&self) -> EnvState {
+        let slots = self
+            .slots
+            .iter()
+            .map(|s| SlotState {
+                world: s.world.save_state(),
+                cell: s.cell,
+                level: s.level,
+                start: s.start,
+                command: s.command,
+                contexts: s.contexts.clone(),
+                last_action: s.last_action,
+                feet: s.feet,
+                steps: s.steps,
+                rng: RngState::of(&s.rng),
+            })
+            .collect();
+        EnvState {
+            slots,
+            falls: self.falls,
+            episodes: self.episodes,
+            tracking_sq: self.tracking_sq,
+            tracking_n: self.tracking_n,
+        }
+    }
+
+    /// Puts a saved state back into an env built with the same settings.
+    pub fn restore_state(&mut self, saved: &EnvState) -> Result<(), EnvError> {
+        let bad = |e: String| EnvError::Build(format!("saved env state: {e}"));
+        if saved.slots.len() != self.slots.len() {
+            return Err(bad(format!("{} worlds saved, {} here", saved.slots.len(), self.slots.len())));
+        }
+        for (s, v) in self.slots.iter_mut().zip(&saved.slots) {
+            if v.cell >= self.grid.cells.len() {
+                return Err(bad(format!("cell {} of a grid of {}", v.cell, self.grid.cells.len())));
+            }
+            if v.cell != s.cell {
+                s.world = self.grid.world(v.cell)?;
+            }
+            s.world.restore_state(&v.world).map_err(|e| bad(e.to_string()))?;
+            s.cell = v.cell;
+            s.level = v.level;
+            s.start = v.start;
+            s.command = v.command;
+            s.contexts.clone_from(&v.contexts);
+            s.last_action = v.last_action;
+            s.feet = v.feet;
+            s.steps = v.steps;
+            s.rng = v.rng.rng();
+        }
+        (self.falls, self.episodes) = (saved.falls, saved.episodes);
+        (self.tracking_sq, self.tracking_n) = (saved.tracking_sq, saved.tracking_n);
+        Ok(())
+    }
+
     /// The mean curriculum level of the worlds' cells now.
     pub fn mean_level(&self) -> f64 {
         self.slots.iter().map(|s| self.grid.cells[s.cell].level as f64).sum::<f64>() / self.slots.len() as f64
@@ -338,6 +418,24 @@ impl Go1Env {
     /// The command world `i` follows now.
     pub fn command_of(&self, i: usize) -> Command {
         self.slots[i].command
+    }
+
+    /// The bare simulation of these worlds, for `dmcm bench ppo`: `steps` control steps
+    /// of every world towards the home pose on the same threads as `step`, with no
+    /// observation, reward or episode bookkeeping.
+    pub fn simulate(&mut self, steps: u64) {
+        let n = self.slots.len();
+        let per = n.div_ceil(self.cfg.threads.clamp(1, n));
+        let home = home_pose();
+        std::thread::scope(|scope| {
+            for slots in self.slots.chunks_mut(per) {
+                scope.spawn(move || {
+                    for _ in 0..steps {
+                        slots.iter_mut().for_each(|s| s.world.step(&home));
+                    }
+                });
+            }
+        });
     }
 
     pub fn context_width(&self) -> usize {

@@ -6,10 +6,11 @@
 
 use crate::contexts::ContextBank;
 use crate::go1_env::EnvError;
-use dmcm_go1::{PropertySet, RobotProperties, Terrain, TerrainKind, TerrainSet};
+use dmcm_go1::{compile, Model, PropertySet, RobotProperties, Terrain, TerrainKind, TerrainSet, World};
 use dmcm_schema::FactorLabels;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
+use std::sync::OnceLock;
 
 /// One cell: its terrain, robot and labels, and where it sits in the curriculum.
 pub(crate) struct Cell {
@@ -21,6 +22,8 @@ pub(crate) struct Cell {
     /// The terrain family (its kind) and the difficulty level within it (1 = easiest).
     pub family: TerrainKind,
     pub level: u32,
+    /// Its MuJoCo model, compiled the first time a world lands on the cell.
+    model: OnceLock<Model>,
 }
 
 pub(crate) struct Grid {
@@ -41,6 +44,19 @@ pub(crate) struct GridSpec<'a> {
 }
 
 impl Grid {
+    /// A fresh world on cell `i` (its model compiled once per cell).
+    pub fn world(&self, i: usize) -> Result<World, EnvError> {
+        let c = &self.cells[i];
+        let model = match c.model.get() {
+            Some(m) => m.clone(),
+            None => {
+                let m = compile(&c.terrain, &c.props).map_err(|e| EnvError::Build(e.to_string()))?;
+                c.model.get_or_init(|| m).clone()
+            }
+        };
+        World::from_model(model, c.terrain.clone(), c.props).map_err(|e| EnvError::Build(e.to_string()))
+    }
+
     /// Every (terrain, robot) cell; a non-empty bank must have contexts for each cell.
     pub fn build(spec: &GridSpec, bank: &ContextBank) -> Result<Grid, EnvError> {
         let mut cells = Vec::new();
@@ -56,7 +72,16 @@ impl Grid {
                     bank.check(&labels)?;
                 }
                 let level = terrain.spec.difficulty;
-                cells.push(Cell { terrain: terrain.clone(), props, labels, stairs, high_stairs, family: kind, level });
+                cells.push(Cell {
+                    terrain: terrain.clone(),
+                    props,
+                    labels,
+                    stairs,
+                    high_stairs,
+                    family: kind,
+                    level,
+                    model: OnceLock::new(),
+                });
             }
         }
         let (stairs, other) = (0..cells.len()).partition(|&i: &usize| cells[i].stairs);

@@ -4,6 +4,7 @@
 //! (the paper's settings: horizon 25, lr 3e-4, KL target 0.008, gamma 0.99, entropy 0.001,
 //! clip 0.2), the Go1 environment with its context bank, and the paper's policy evaluation.
 
+pub mod adam;
 pub mod algo;
 pub mod contexts;
 pub mod env;
@@ -11,9 +12,10 @@ pub mod go1_env;
 mod go1_grid;
 pub mod policy_eval;
 pub mod rewards;
+pub mod state;
 
-pub use algo::{IterationStats, PolicySettings, Ppo, PpoConfig, PpoError};
+pub use algo::{IterationStats, PolicySettings, Ppo, PpoConfig, PpoError, PpoState};
 pub use contexts::ContextBank;
 pub use env::{StepOut, VecEnv};
-pub use go1_env::{Go1Env, Go1EnvConfig};
-pub use policy_eval::{paper_conditions, Condition, ConditionResult, Controller, TrainedPolicy, Trot};
+pub use go1_env::{EnvState, Go1Env, Go1EnvConfig};
+pub use policy_eval::{paper_conditions, walk_conditions, Condition, ConditionResult, Controller, TrainedPolicy, Trot};

@@ -141,11 +141,12 @@ impl Controller for TrainedPolicy {
     }
 }
 
-/// One evaluation condition: a terrain of the `eval` set, a robot range (and a fixed
-/// payload where the sweep sets one), and the commands.
+/// One evaluation condition: a terrain (of the `eval` set for the paper's conditions), a
+/// robot range (and a fixed payload where the sweep sets one), and the commands.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Condition {
     pub name: String,
+    pub terrain_set: TerrainSet,
     pub terrain: u32,
     pub robots: PropertySet,
     pub payload_kg: Option<f64>,
@@ -159,6 +160,7 @@ pub fn paper_conditions() -> Vec<Condition> {
     let climb = CommandSchedule { every_s: 10.0, vx: [0.4, 0.6], vy: [0.0, 0.0], yaw_rate: [-0.6, 0.6] };
     let c = |name: &str, terrain, robots, payload_kg, commands| Condition {
         name: name.into(),
+        terrain_set: TerrainSet::Eval,
         terrain,
         robots,
         payload_kg,
@@ -174,6 +176,27 @@ pub fn paper_conditions() -> Vec<Condition> {
     }
     out
 }
+
+/// The walking check (issue 12): the default robot on flat ground (`rl` terrain 0) and
+/// on 4 cm waves of 1 m wavelength (`rl` terrain 6), asked to walk straight ahead at
+/// 0.5-1.0 m/s (one speed per 10 s, no sideways or turning command).
+pub fn walk_conditions() -> Vec<Condition> {
+    let ahead = CommandSchedule { every_s: 10.0, vx: [0.5, 1.0], vy: [0.0, 0.0], yaw_rate: [0.0, 0.0] };
+    let c = |name: &str, terrain| Condition {
+        name: name.into(),
+        terrain_set: TerrainSet::Rl,
+        terrain,
+        robots: PropertySet::Default,
+        payload_kg: None,
+        commands: ahead,
+    };
+    vec![c("walk_flat", 0), c("walk_waves_0.04", 6)]
+}
+
+/// What the walking check asks of a policy: this share of trials without a fall and
+/// this velocity RMSE or less.
+pub const WALK_SUCCESS_SHARE: f64 = 0.95;
+pub const WALK_RMSE: f64 = 0.15;
 
 /// One condition's readings.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -237,7 +260,7 @@ fn run_trial(
 ) -> Result<Trial, PolicyEvalError> {
     let s = trial_seed(seed, i);
     let terrain =
-        Terrain::generate(TerrainSet::Eval, cond.terrain, s).map_err(|e| PolicyEvalError::World(e.to_string()))?;
+        Terrain::generate(cond.terrain_set, cond.terrain, s).map_err(|e| PolicyEvalError::World(e.to_string()))?;
     let (_, mut props) = cond.robots.sample(i as u32, seed);
     if let Some(kg) = cond.payload_kg {
         props.payload_kg = kg;

@@ -36,11 +36,15 @@ pub struct RewardScales {
     pub feet_air_time: f64,
     /// 1 on the step the robot falls.
     pub termination: f64,
+    /// legged_gym's `only_positive_rewards`: a step's sum of terms (before the
+    /// termination term) is clipped at zero, so that early in training the penalties do
+    /// not make an early fall the best policy.
+    pub only_positive_rewards: bool,
 }
 
 /// Each foot's time in the air, for the feet-air-time term (legged_gym's bookkeeping:
 /// a contact counts if it is there now or was at the last step).
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct FeetAir {
     air: [f64; 4],
     last_contact: [bool; 4],
@@ -82,6 +86,7 @@ impl Default for RewardScales {
             base_height_target: 0.3,
             feet_air_time: 1.0,
             termination: 0.0,
+            only_positive_rewards: true,
         }
     }
 }
@@ -131,7 +136,7 @@ pub fn step_reward(k: &RewardScales, r: &Reading) -> StepReward {
         + k.action_rate * sq(rate)
         + k.base_height * (r.clearance - k.base_height_target).powi(2)
         + if c.vx.hypot(c.vy) > 0.1 { k.feet_air_time * r.touchdown_air } else { 0.0 };
-    let without = rate_sum * CONTROL_DT;
+    let without = if k.only_positive_rewards { rate_sum.max(0.0) } else { rate_sum } * CONTROL_DT;
     let termination = if r.fell { k.termination * CONTROL_DT } else { 0.0 };
     StepReward { total: without + termination, without_termination: without, velocity_sq_err: err_xy }
 }
@@ -196,6 +201,29 @@ mod tests {
         let torque = -1e-5 * 1200.0;
         assert!((r.without_termination - (1.5 + torque) * CONTROL_DT).abs() < 1e-12, "{r:?}");
         assert!((r.total - r.without_termination + 100.0 * CONTROL_DT).abs() < 1e-12, "{r:?}");
+    }
+
+    #[test]
+    fn only_positive_rewards_clips_the_sum_of_terms_but_not_the_termination() {
+        let (s, c, zero) = (state(), Command { vx: -1.0, vy: 0.0, yaw_rate: 0.0 }, [0.0; 12]);
+        // Tracking lost (1.5 m/s off) and large torques: the terms sum below zero.
+        let read = Reading {
+            state: &s,
+            command: &c,
+            action: &zero,
+            last_action: &zero,
+            torques: &[100.0; 12],
+            last_qd: &zero,
+            clearance: 0.3,
+            touchdown_air: 0.0,
+            fell: true,
+        };
+        let k = RewardScales { termination: -100.0, only_positive_rewards: false, ..RewardScales::default() };
+        let raw = step_reward(&k, &read);
+        assert!(raw.without_termination < -0.01, "{raw:?}");
+        let clipped = step_reward(&RewardScales { only_positive_rewards: true, ..k }, &read);
+        assert_eq!(clipped.without_termination, 0.0);
+        assert!((clipped.total + 100.0 * CONTROL_DT).abs() < 1e-12, "{clipped:?}");
     }
 
     #[test]

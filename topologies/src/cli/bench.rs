@@ -1,4 +1,4 @@
-//! `dmcm bench sim|bus|stream|store`: the collector against bare MuJoCo, the bus against raw
+//! `dmcm bench sim|bus|stream|store|meta|ppo`: the collector against bare MuJoCo, the bus against raw
 //! zenoh, and a long stream through a stateful actor.
 
 use super::output::{print, spinner};
@@ -61,6 +61,20 @@ pub enum BenchCommand {
         /// How carried contexts enter the meta-gradient: detached or differentiable.
         #[arg(long, default_value = "detached", value_parser = parse_carry)]
         carry: dmcm_actors::meta::Carry,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Env steps per second of the whole PPO training loop (simulation, inference,
+    /// update) against the bare simulation of the same worlds in the same run (`ratio`,
+    /// goal >= 0.6), on 1 and 2 threads.
+    Ppo {
+        #[arg(long, default_value_t = 256)]
+        envs: usize,
+        /// Timed PPO iterations per thread count (after one warm-up iteration).
+        #[arg(long, default_value_t = 10)]
+        iterations: u64,
+        #[arg(long, value_delimiter = ',', default_value = "1,2")]
+        threads: Vec<usize>,
         #[arg(long)]
         json: bool,
     },
@@ -153,6 +167,29 @@ pub async fn bench(what: BenchCommand) -> Result<()> {
                     );
                 }
                 out + &format!("flops_ratio (best) {:.2} (goal >= 0.5)", b.flops_ratio)
+            })
+        }
+        BenchCommand::Ppo { envs, iterations, threads, json } => {
+            let pb = spinner("bench ppo");
+            let b =
+                tokio::task::spawn_blocking(move || dmcm::bench_ppo::bench_ppo(envs, iterations, &threads)).await??;
+            pb.finish_and_clear();
+            print(json, &b, || {
+                let mut out = format!(
+                    "PPO training loop vs bare simulation, {} worlds x {} steps per iteration, {} iterations\n",
+                    b.envs, b.horizon, b.iterations
+                );
+                for r in &b.runs {
+                    out += &format!(
+                        "  {} thread(s): training {:.0} env steps/s (update {:.0} % of it), bare simulation {:.0} steps/s, ratio {:.2}\n",
+                        r.threads, r.train_steps_per_s, 100.0 * r.update_share, r.sim_steps_per_s, r.ratio
+                    );
+                }
+                out + &format!(
+                    "ratio ({} threads) {:.2} (goal >= 0.6)",
+                    b.runs.last().map_or(0, |r| r.threads),
+                    b.ratio
+                )
             })
         }
         BenchCommand::Store { tasks, reps, json } => {

@@ -1,4 +1,4 @@
-//! `dmcm go1 eval|matrix|policy-eval|curves` and `dmcm terrain list|preview`.
+//! `dmcm go1 eval|matrix|policy-eval|curves|ppo-curves` and `dmcm terrain list|preview`.
 
 use super::output::print;
 use anyhow::Result;
@@ -65,7 +65,11 @@ pub enum Go1Command {
         threads: usize,
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        /// Conditions to run (repeatable; all when absent).
+        /// The conditions run when none is named: `paper` (its tables) or `walk` (the
+        /// default robot walking ahead at 0.5-1.0 m/s on flat ground and 4 cm waves).
+        #[arg(long, value_enum, default_value = "paper")]
+        suite: dmcm::go1_policy_eval::Suite,
+        /// Conditions to run by name, of either suite (repeatable).
         #[arg(long = "condition")]
         conditions: Vec<String>,
         #[arg(long)]
@@ -82,6 +86,15 @@ pub enum Go1Command {
     /// Plot learning curves (the meta-learner's `curve_csv` files: e.g. DMCM and CAVIA):
     /// losses with intervals, and the recombined-minus-random gap beside (`OUT-gap.png`).
     Curves {
+        /// Curve CSVs, one per run; each run is labelled by its file name.
+        #[arg(long = "csv", required = true)]
+        csvs: Vec<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Plot PPO training curves (the PPO learner's `curve_path` files) over wall time:
+    /// `OUT-return.png`, `OUT-length.png`, `OUT-rmse.png`, `OUT-level.png`.
+    PpoCurves {
         /// Curve CSVs, one per run; each run is labelled by its file name.
         #[arg(long = "csv", required = true)]
         csvs: Vec<PathBuf>,
@@ -132,6 +145,7 @@ pub async fn go1(what: Go1Command) -> Result<()> {
         }
         Go1Command::PolicyEval {
             policy,
+            suite,
             trials,
             episode_s,
             threads,
@@ -145,6 +159,7 @@ pub async fn go1(what: Go1Command) -> Result<()> {
             let keep = if trajectories.is_some() { watch } else { 0 };
             let e = tokio::task::spawn_blocking(move || {
                 let plan = dmcm::go1_policy_eval::Plan {
+                    suite,
                     policy: &policy,
                     trials,
                     episode_s,
@@ -165,6 +180,15 @@ pub async fn go1(what: Go1Command) -> Result<()> {
                 eprintln!("{n} messages of {} conditions' trials: {}", kept.len(), path.display());
             }
             print(json, &e, || dmcm::go1_policy_eval::text(&e))
+        }
+        Go1Command::PpoCurves { csvs, out } => {
+            if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+                std::fs::create_dir_all(dir)?;
+            }
+            for p in dmcm::ppo_curves::curves(&csvs, &out)? {
+                println!("{}", p.display());
+            }
+            Ok(())
         }
         Go1Command::Curves { csvs, out } => {
             if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {

@@ -62,6 +62,17 @@ pub enum Command {
         #[command(subcommand)]
         what: bench::BenchCommand,
     },
+    /// One Markdown report from the outputs of a run's stages (text as tables, PNGs as
+    /// images), written to `--out` and printed.
+    Report {
+        #[arg(long, default_value = "dmcm report")]
+        title: String,
+        #[arg(long)]
+        out: std::path::PathBuf,
+        /// TITLE=PATH, in order (repeatable).
+        #[arg(value_parser = dmcm::report::parse_section, required = true)]
+        sections: Vec<dmcm::report::Section>,
+    },
 }
 
 impl Command {
@@ -77,6 +88,10 @@ impl Command {
             Command::Replay(a) => record::replay(a).await,
             Command::Inspect(a) => record::inspect(a),
             Command::Doctor(a) => doctor::doctor(a),
+            Command::Report { title, out, sections } => {
+                print!("{}", dmcm::report::report(&title, &sections, &out)?);
+                Ok(())
+            }
             Command::Sine { experiment } => {
                 let start = std::time::Instant::now();
                 tokio::task::spawn_blocking(move || dmcm::sine::run(&experiment)).await??;

@@ -1,0 +1,81 @@
+//! `dmcm bench ppo`: env steps per second of the whole PPO training loop (simulation,
+//! batched inference, the update) against the bare simulation of the same worlds on the
+//! same threads, measured side by side in one run, for each thread count.
+//!
+//! The worlds are the walking topology's: the default robot on flat ground and 4 cm
+//! waves (`data/topologies/go1-walk.toml`). The bare simulation steps them towards the
+//! home pose (the robots stand), the training loop with the policy's actions.
+
+use dmcm_actors::ppo::{Go1Env, Go1EnvConfig, Ppo, PpoConfig, VecEnv};
+use dmcm_common::actor::ActorError;
+use serde::Serialize;
+use std::time::Instant;
+
+#[derive(Clone, Debug, Serialize)]
+pub struct PpoThreadsRun {
+    pub threads: usize,
+    /// Env steps per second of the training loop (rollout and update).
+    pub train_steps_per_s: f64,
+    /// Control steps per second of the bare simulation of the same worlds.
+    pub sim_steps_per_s: f64,
+    /// Share of the training loop's time spent in the update.
+    pub update_share: f64,
+    /// train / sim (goal >= 0.6).
+    pub ratio: f64,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct PpoBench {
+    pub envs: usize,
+    pub horizon: usize,
+    pub iterations: u64,
+    pub runs: Vec<PpoThreadsRun>,
+    /// The ratio at the most threads timed.
+    pub ratio: f64,
+}
+
+fn failed(e: impl std::fmt::Display) -> ActorError {
+    ActorError::Failed(e.to_string())
+}
+
+fn env_config(envs: usize, threads: usize) -> Result<Go1EnvConfig, ActorError> {
+    let text = format!(
+        "terrain_set = \"rl\"\nterrains = [0, 6, 7]\nproperty_set = \"default\"\nproperty_sets = 1\nenvs = {envs}\nthreads = {threads}\n"
+    );
+    toml::from_str(&text).map_err(failed)
+}
+
+pub fn bench_ppo(envs: usize, iterations: u64, threads: &[usize]) -> Result<PpoBench, ActorError> {
+    let ppo_cfg = PpoConfig { horizon: 24, ..PpoConfig::default() };
+    let mut runs = Vec::new();
+    for &t in threads {
+        let t = t.max(1);
+        tch::set_num_threads(t as i32);
+        let mut env = Go1Env::new(env_config(envs, t)?, Default::default()).map_err(failed)?;
+        let mut ppo = Ppo::new(ppo_cfg.clone(), &mut env).map_err(failed)?;
+        ppo.iterate(&mut env); // warm-up: allocations, compiled cells
+        let start = Instant::now();
+        let mut update_s = 0.0;
+        for _ in 0..iterations.max(1) {
+            update_s += ppo.iterate(&mut env).update_s;
+        }
+        let train_s = start.elapsed().as_secs_f64();
+        let steps = (iterations.max(1) * ppo_cfg.horizon as u64 * env.envs() as u64) as f64;
+        let mut bare = Go1Env::new(env_config(envs, t)?, Default::default()).map_err(failed)?;
+        bare.simulate(ppo_cfg.horizon as u64);
+        let sim_steps = iterations.max(1) * ppo_cfg.horizon as u64;
+        let start = Instant::now();
+        bare.simulate(sim_steps);
+        let sim_s = start.elapsed().as_secs_f64();
+        let (train, sim) = (steps / train_s, (sim_steps * envs as u64) as f64 / sim_s);
+        runs.push(PpoThreadsRun {
+            threads: t,
+            train_steps_per_s: train,
+            sim_steps_per_s: sim,
+            update_share: update_s / train_s,
+            ratio: train / sim,
+        });
+    }
+    let ratio = runs.last().map(|r| r.ratio).unwrap_or(f64::NAN);
+    Ok(PpoBench { envs, horizon: ppo_cfg.horizon, iterations, runs, ratio })
+}
