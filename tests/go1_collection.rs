@@ -210,3 +210,52 @@ async fn a_recording_played_onto_the_bus_arrives_whole_and_once_across_a_restart
     assert_eq!(sender["first_task"].as_str(), Some(recorded[0].task_id.as_str()));
     assert_eq!(sender["last_task"].as_str(), Some(recorded[5].task_id.as_str()));
 }
+
+/// A policy checkpoint whose actor ignores its observation: zero weights, output bias
+/// `bias` (so every action is `bias` and every joint target home + 0.25 bias).
+fn constant_policy(bias: f32) -> dmcm_common::schema::ModelCheckpoint {
+    use dmcm_actors::ppo::{Go1Env, Go1EnvConfig, PolicySettings, Ppo, PpoConfig};
+    let env_cfg: Go1EnvConfig = toml::from_str("terrains = [0]\nproperty_sets = 1\nenvs = 1").unwrap();
+    let mut env = Go1Env::new(env_cfg.clone(), Default::default()).unwrap();
+    let ppo = Ppo::new(PpoConfig { hidden: vec![4], ..PpoConfig::default() }, &mut env).unwrap();
+    let vars: Vec<(String, tch::Tensor)> = ppo
+        .variables()
+        .into_iter()
+        .map(|(n, t)| {
+            let v = if n == "actor.out.bias" { t.ones_like() * bias as f64 } else { t.zeros_like() };
+            (n, v)
+        })
+        .collect();
+    let named: Vec<(String, &tch::Tensor)> = vars.iter().map(|(n, v)| (n.clone(), v)).collect();
+    let settings = PolicySettings { ppo: ppo.cfg.clone(), env: env_cfg, obs_dim: dmcm_actors::ppo::go1_env::BASE_OBS };
+    let weights = dmcm_actors::meta::params::to_safetensors(&named).unwrap();
+    dmcm_common::schema::ModelCheckpoint::with_settings("ppo/go1".into(), 1, &settings, weights).unwrap()
+}
+
+#[test]
+fn a_trained_policy_drives_the_collector_instead_of_the_trot() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("constant.ckpt");
+    constant_policy(0.4).write(&path).unwrap();
+    let text =
+        format!("terrains = [0]\nproperty_sets = 1\ncontrol_steps = 50\ntrained_policy = {:?}", path.to_str().unwrap());
+    let c = cfg(&text);
+    let task = collect(&c, &my_tasks(&c).unwrap()[0]).unwrap();
+    let home = dmcm_actors::go1::world::home_pose();
+    let x = task.inputs.to_vec();
+    assert!(x.len() >= 45 * 10, "{} samples", x.len() / 45);
+    for sample in x.chunks(45) {
+        for j in 0..12 {
+            let want = (home[j] + 0.25 * 0.4) as f32;
+            assert!((sample[33 + j] - want).abs() < 1e-6, "joint {j}: {} vs {want}", sample[33 + j]);
+        }
+    }
+    let trot = cfg("terrains = [0]\nproperty_sets = 1\ncontrol_steps = 50");
+    assert_ne!(collect(&trot, &my_tasks(&trot).unwrap()[0]).unwrap().inputs, task.inputs);
+    let bad = cfg(&format!(
+        "terrains = [0]\nproperty_sets = 1\ntrained_policy = {:?}",
+        dir.path().join("none.ckpt").to_str().unwrap()
+    ));
+    let e = collect(&bad, &my_tasks(&bad).unwrap()[0]).unwrap_err().to_string();
+    assert!(e.contains("trained_policy") && e.contains("none.ckpt"), "{e}");
+}

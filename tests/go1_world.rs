@@ -149,7 +149,7 @@ fn follow(cmd: Command, seconds: f64) -> (f64, f64, f64, u64) {
     w.reset().unwrap();
     let mut s = w.state();
     for _ in 0..(seconds / 0.02) as usize {
-        w.step(&dmcm_actors::go1::Policy::act(&mut p, &s, &cmd));
+        w.step(&p.act_on(&s, &cmd));
         s = w.state();
         heading += s.ang_vel[2] * 0.02;
         falls += w.fallen() as u64;
@@ -192,7 +192,7 @@ fn a_start_on_terrain_stands_on_the_features_not_inside_them() {
         // The trot stepping in place for 1 s, as a rollout starts.
         let mut p = NaiveTrot::new(TrotParams::default());
         for _ in 0..50 {
-            let q = dmcm_actors::go1::Policy::act(&mut p, &w.state(), &Command::default());
+            let q = p.act_on(&w.state(), &Command::default());
             w.step(&q);
         }
         standing += !w.fallen() as usize;
@@ -223,7 +223,7 @@ fn feet_touch_the_ground_standing_and_lift_in_the_trot() {
     let (mut airborne, mut highest) = ([0u32; 4], [0.0f64; 4]);
     for _ in 0..250 {
         let s = w.state();
-        w.step(&dmcm_actors::go1::Policy::act(&mut p, &s, &cmd));
+        w.step(&p.act_on(&s, &cmd));
         for (f, (&c, &h)) in w.foot_contacts().iter().zip(&w.foot_heights()).enumerate() {
             airborne[f] += !c as u32;
             highest[f] = highest[f].max(h);

@@ -8,12 +8,13 @@ use crate::go1::rollout::{rollout, Samples, INPUT_DIM};
 use crate::go1::terrain::{layout, terrain_set, TerrainSet};
 use crate::go1::world::STATE_DIM;
 use crate::go1::{
-    default_property_set, default_terrain_set, labels, CommandSchedule, FixedRobot, NaiveTrot, PropertySet,
+    default_property_set, default_terrain_set, labels, CommandSchedule, FixedRobot, NaiveTrot, Policy, PropertySet,
     RobotProperties, Spawn, Spawner, Terrain, TrotParams, World,
 };
+use crate::ppo::TrainedPolicy;
 use dmcm_common::actor::{run_blocking, Actor, ActorError, Ctx, Flow, Output, OutputSpec, Outputs};
 use dmcm_common::bus::{read_tasks, Qos};
-use dmcm_common::schema::{CommandSpan, F32Array, FactorLabels, RolloutStats, Task};
+use dmcm_common::schema::{CommandSpan, F32Array, FactorLabels, ModelCheckpoint, RolloutStats, Task};
 use dmcm_common::topics::Plane;
 use serde::{Deserialize, Serialize};
 use std::collections::{HashSet, VecDeque};
@@ -60,6 +61,10 @@ pub struct CollectorConfig {
     pub commands: Option<CommandSchedule>,
     #[serde(default)]
     pub policy: TrotParams,
+    /// A PPO learner's policy checkpoint (one without contexts) that drives the rollouts
+    /// instead of the trot (`policy` is then unused).
+    #[serde(default)]
+    pub trained_policy: Option<PathBuf>,
     /// Where each episode starts: `on_terrain` (default: a random pose over the terrain's
     /// features, anew after each fall) or `course_start` (the origin, before the run-up).
     #[serde(default)]
@@ -143,7 +148,16 @@ pub fn collect(cfg: &CollectorConfig, g: &GridTask) -> Result<Task, ActorError> 
     let (pid, props) = robot(cfg, g.robot)?;
     let labels = labels(&terrain, &pid, &props);
     let mut world = World::new(terrain, props).map_err(|e| fail(&e))?;
-    let mut policy = NaiveTrot::new(cfg.policy);
+    let mut policy: Box<dyn Policy> = match &cfg.trained_policy {
+        None => Box::new(NaiveTrot::new(cfg.policy)),
+        Some(path) => {
+            let ck = ModelCheckpoint::read(path).map_err(|e| ActorError::Config(format!("trained_policy: {e}")))?;
+            Box::new(
+                TrainedPolicy::from_checkpoint(&ck)
+                    .map_err(|e| ActorError::Config(format!("trained_policy {}: {e}", path.display())))?,
+            )
+        }
+    };
     let schedule = cfg.commands.unwrap_or(CommandSchedule::constant(cfg.command_vx));
     // Each task its own commands, the same in every run.
     let plan = schedule.plan(cfg.control_steps, cfg.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ g.index);
@@ -151,7 +165,7 @@ pub fn collect(cfg: &CollectorConfig, g: &GridTask) -> Result<Task, ActorError> 
     let kind = world.terrain.spec.kind;
     let mut spawner = Spawner::new(cfg.spawn, lay, kind, cfg.seed.wrapping_mul(0xD1B5_4A32_D192_ED03) ^ g.index);
     let (samples, stats) =
-        rollout(&mut world, &mut policy, &plan, &mut spawner, cfg.control_steps, true).map_err(|e| fail(&e))?;
+        rollout(&mut world, policy.as_mut(), &plan, &mut spawner, cfg.control_steps, true).map_err(|e| fail(&e))?;
     let mut task = task_message(g.task_id.clone(), labels, &samples, stats).map_err(|e| fail(&e))?;
     task.commands = plan
         .0

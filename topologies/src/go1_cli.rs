@@ -163,8 +163,8 @@ impl dmcm_actors::go1::Policy for Recording {
     fn reset(&mut self) {
         self.inner.reset();
     }
-    fn act(&mut self, s: &dmcm_actors::go1::State, c: &Command) -> [f64; 12] {
-        let q = self.inner.act(s, c);
+    fn act(&mut self, w: &World, c: &Command) -> [f64; 12] {
+        let q = self.inner.act_on(&w.state(), c);
         self.sent.push(q);
         q
     }

@@ -1,10 +1,10 @@
 //! Policies map what the robot senses (and a velocity command) to joint targets at 50 Hz.
 //! `NaiveTrot` is the data-collection policy: a trot that walks forward on most terrains,
-//! imperfectly, at the paper's low gains (Kp 20). A trained network implements the same
-//! trait later.
+//! imperfectly, at the paper's low gains (Kp 20). A trained PPO policy implements the same
+//! trait (`dmcm_ppo::TrainedPolicy`) and can drive the collectors instead.
 
 use super::kinematics::{inverse, jacobian, FRONT, LEG_OFFSET, SIDE};
-use super::world::{State, CONTROL_DT};
+use super::world::{State, World, CONTROL_DT};
 use serde::{Deserialize, Serialize};
 
 /// Desired base velocity: forward, sideways (m/s), yaw rate (rad/s).
@@ -18,8 +18,9 @@ pub struct Command {
 pub trait Policy: Send {
     /// Called after every reset of the world (a new episode).
     fn reset(&mut self);
-    /// Joint targets for the next control step.
-    fn act(&mut self, state: &State, command: &Command) -> [f64; 12];
+    /// Joint targets for the next control step, from the world as it is now (what the
+    /// robot senses, and for a trained policy its height over the ground).
+    fn act(&mut self, world: &World, command: &Command) -> [f64; 12];
 }
 
 /// The trot's settings. Why each feedback term is there: an open-loop position trot makes
@@ -133,7 +134,14 @@ impl Policy for NaiveTrot {
         self.heading = 0.0;
     }
 
-    fn act(&mut self, s: &State, cmd: &Command) -> [f64; 12] {
+    fn act(&mut self, world: &World, cmd: &Command) -> [f64; 12] {
+        self.act_on(&world.state(), cmd)
+    }
+}
+
+impl NaiveTrot {
+    /// The trot's targets from the sensed state alone.
+    pub fn act_on(&mut self, s: &State, cmd: &Command) -> [f64; 12] {
         let p = &self.params;
         let g = s.gravity;
         let roll = g[1].atan2(-g[2]);

@@ -55,7 +55,7 @@ pub fn rollout(
     };
     let mut state = world.state();
     for step in 0..steps {
-        let q_des = policy.act(&state, &commands.at(step));
+        let q_des = policy.act(world, &commands.at(step));
         world.step(&q_des);
         let next = world.state();
         if world.fallen() {

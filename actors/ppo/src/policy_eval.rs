@@ -52,7 +52,7 @@ impl Controller for Trot {
         self.0.reset();
     }
     fn act(&mut self, world: &World, command: &Command) -> [f64; 12] {
-        self.0.act(&world.state(), command)
+        self.0.act_on(&world.state(), command)
     }
     fn action_scale(&self) -> f64 {
         TROT_ACTION_SCALE
@@ -138,6 +138,17 @@ impl Controller for TrainedPolicy {
     }
     fn action_scale(&self) -> f64 {
         self.scale
+    }
+}
+
+/// A trained policy drives the collectors through the world's `Policy` trait (the paper
+/// collects its dynamics data with a trained policy).
+impl Policy for TrainedPolicy {
+    fn reset(&mut self) {
+        Controller::reset(self);
+    }
+    fn act(&mut self, world: &World, command: &Command) -> [f64; 12] {
+        Controller::act(self, world, command)
     }
 }
 
