@@ -205,7 +205,9 @@ fn ppo_with_the_same_seed_repeats_itself() {
         let cfg = PpoConfig { hidden: vec![8], horizon: 10, seed: 5, ..PpoConfig::default() };
         let mut ppo = Ppo::new(cfg, &mut env).unwrap();
         // Wall times differ from run to run; everything else repeats.
-        (0..3).map(|_| IterationStats { rollout_s: 0.0, update_s: 0.0, ..ppo.iterate(&mut env) }).collect::<Vec<_>>()
+        (0..3)
+            .map(|_| IterationStats { rollout_s: 0.0, env_s: 0.0, update_s: 0.0, ..ppo.iterate(&mut env) })
+            .collect::<Vec<_>>()
     };
     assert_eq!(run(), run());
 }

@@ -19,7 +19,7 @@ fn ppo_cfg() -> PpoConfig {
 }
 
 fn untimed(s: IterationStats) -> IterationStats {
-    IterationStats { rollout_s: 0.0, update_s: 0.0, ..s }
+    IterationStats { rollout_s: 0.0, env_s: 0.0, update_s: 0.0, ..s }
 }
 
 fn weights(ppo: &Ppo) -> Vec<(String, Vec<f32>)> {

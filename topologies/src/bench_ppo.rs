@@ -4,7 +4,10 @@
 //!
 //! The worlds are the walking topology's: the default robot on flat ground and 4 cm
 //! waves (`data/topologies/go1-walk.toml`). The bare simulation steps them towards the
-//! home pose (the robots stand), the training loop with the policy's actions.
+//! home pose (the robots stand), the training loop with the policy's actions; the loop's
+//! time is also split into the env's steps, the update and the rest (inference,
+//! tensors), so that what the ratio loses can be told apart from what walking costs the
+//! simulator over standing.
 
 use dmcm_actors::ppo::{Go1Env, Go1EnvConfig, Ppo, PpoConfig, VecEnv};
 use dmcm_common::actor::ActorError;
@@ -18,7 +21,12 @@ pub struct PpoThreadsRun {
     pub train_steps_per_s: f64,
     /// Control steps per second of the bare simulation of the same worlds.
     pub sim_steps_per_s: f64,
-    /// Share of the training loop's time spent in the update.
+    /// Steps per second of the env alone (simulation, observation, reward, episode
+    /// ends) with home-pose actions and no policy: what the env adds to the simulation.
+    pub env_steps_per_s: f64,
+    /// Shares of the training loop's time in the env's steps (simulation, observation,
+    /// reward) and in the update; the rest is the rollout's inference and bookkeeping.
+    pub env_share: f64,
     pub update_share: f64,
     /// train / sim (goal >= 0.6).
     pub ratio: f64,
@@ -55,9 +63,11 @@ pub fn bench_ppo(envs: usize, iterations: u64, threads: &[usize]) -> Result<PpoB
         let mut ppo = Ppo::new(ppo_cfg.clone(), &mut env).map_err(failed)?;
         ppo.iterate(&mut env); // warm-up: allocations, compiled cells
         let start = Instant::now();
-        let mut update_s = 0.0;
+        let (mut update_s, mut in_env_s) = (0.0, 0.0);
         for _ in 0..iterations.max(1) {
-            update_s += ppo.iterate(&mut env).update_s;
+            let s = ppo.iterate(&mut env);
+            update_s += s.update_s;
+            in_env_s += s.env_s;
         }
         let train_s = start.elapsed().as_secs_f64();
         let steps = (iterations.max(1) * ppo_cfg.horizon as u64 * env.envs() as u64) as f64;
@@ -67,11 +77,19 @@ pub fn bench_ppo(envs: usize, iterations: u64, threads: &[usize]) -> Result<PpoB
         let start = Instant::now();
         bare.simulate(sim_steps);
         let sim_s = start.elapsed().as_secs_f64();
+        let zeros = vec![0f32; envs * 12];
+        let start = Instant::now();
+        for _ in 0..sim_steps {
+            bare.step(&zeros);
+        }
+        let env_s = start.elapsed().as_secs_f64();
         let (train, sim) = (steps / train_s, (sim_steps * envs as u64) as f64 / sim_s);
         runs.push(PpoThreadsRun {
             threads: t,
             train_steps_per_s: train,
             sim_steps_per_s: sim,
+            env_steps_per_s: (sim_steps * envs as u64) as f64 / env_s,
+            env_share: in_env_s / train_s,
             update_share: update_s / train_s,
             ratio: train / sim,
         });

@@ -96,8 +96,10 @@ pub struct IterationStats {
     pub lr: f64,
     pub kl: f64,
     pub action_std: f64,
-    /// Wall time of the rollout (simulation and inference) and of the update (s).
+    /// Wall time of the rollout (simulation and inference), of its env steps alone, and
+    /// of the update (s).
     pub rollout_s: f64,
+    pub env_s: f64,
     pub update_s: f64,
 }
 
@@ -331,7 +333,9 @@ impl Ppo {
                 let lp = self.log_prob(&mean, &action);
                 let v = self.critic.forward(&self.obs).squeeze_dim(-1);
                 let flat = Vec::<f32>::try_from(action.flatten(0, -1).to_device(Device::Cpu)).unwrap_or_default();
+                let stepped = std::time::Instant::now();
                 let out = env.step(&flat);
+                stats.env_s += stepped.elapsed().as_secs_f64();
                 for (i, (&r, &d)) in out.reward.iter().zip(&out.done).enumerate() {
                     reward_sum += r as f64;
                     self.running[i].0 += r as f64;
