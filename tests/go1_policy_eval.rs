@@ -4,7 +4,7 @@
 
 use dmcm::go1_policy_eval::{Plan, Suite};
 use dmcm_actors::go1::world::home_pose;
-use dmcm_actors::go1::{Command, World};
+use dmcm_actors::go1::{Command, Policy, World};
 use dmcm_actors::meta::params::to_safetensors;
 use dmcm_actors::ppo::policy_eval::{evaluate, PolicyEvalError};
 use dmcm_actors::ppo::{paper_conditions, Condition, Controller, Go1Env, Go1EnvConfig, PolicySettings, Ppo, PpoConfig};
@@ -14,11 +14,14 @@ use dmcm_common::schema::ModelCheckpoint;
 /// Holds the home pose: stands where it starts.
 struct Stand;
 
-impl Controller for Stand {
+impl Policy for Stand {
     fn reset(&mut self) {}
     fn act(&mut self, _world: &World, _command: &Command) -> [f64; 12] {
         home_pose()
     }
+}
+
+impl Controller for Stand {
     fn action_scale(&self) -> f64 {
         0.25
     }

@@ -18,12 +18,9 @@ use tch::{Device, Tensor};
 /// Builds a thread's controller (each evaluation thread has its own).
 pub type MakeController = dyn Fn() -> Result<Box<dyn Controller>, PolicyEvalError> + Sync;
 
-/// What walks the robot in a trial.
-pub trait Controller {
-    /// A new episode.
-    fn reset(&mut self);
-    /// Joint targets for the next control step.
-    fn act(&mut self, world: &World, command: &Command) -> [f64; 12];
+/// What walks the robot in a trial: a world `Policy` (the collectors' trait) that also
+/// says its action scale.
+pub trait Controller: Policy {
     /// Joint-target offset per unit of action, so that the action-rate reward term reads
     /// every controller's targets in the same units.
     fn action_scale(&self) -> f64;
@@ -47,13 +44,16 @@ impl Default for Trot {
 /// The action scale of the PPO environment's default, used to read the trot's targets.
 const TROT_ACTION_SCALE: f64 = 0.25;
 
-impl Controller for Trot {
+impl Policy for Trot {
     fn reset(&mut self) {
         self.0.reset();
     }
     fn act(&mut self, world: &World, command: &Command) -> [f64; 12] {
-        self.0.act_on(&world.state(), command)
+        self.0.act(world, command)
     }
+}
+
+impl Controller for Trot {
     fn action_scale(&self) -> f64 {
         TROT_ACTION_SCALE
     }
@@ -118,7 +118,9 @@ impl TrainedPolicy {
     }
 }
 
-impl Controller for TrainedPolicy {
+/// A trained policy also drives the collectors through this trait (the paper collects its
+/// dynamics data with a trained policy).
+impl Policy for TrainedPolicy {
     fn reset(&mut self) {
         self.last_action = [0.0; 12];
     }
@@ -136,19 +138,11 @@ impl Controller for TrainedPolicy {
         }
         q
     }
-    fn action_scale(&self) -> f64 {
-        self.scale
-    }
 }
 
-/// A trained policy drives the collectors through the world's `Policy` trait (the paper
-/// collects its dynamics data with a trained policy).
-impl Policy for TrainedPolicy {
-    fn reset(&mut self) {
-        Controller::reset(self);
-    }
-    fn act(&mut self, world: &World, command: &Command) -> [f64; 12] {
-        Controller::act(self, world, command)
+impl Controller for TrainedPolicy {
+    fn action_scale(&self) -> f64 {
+        self.scale
     }
 }
 
