@@ -203,7 +203,7 @@ fn a_start_on_terrain_stands_on_the_features_not_inside_them() {
 
 #[test]
 fn feet_touch_the_ground_standing_and_lift_in_the_trot() {
-    let (w, _) = stand(RobotProperties::default(), 2.0);
+    let (mut w, _) = stand(RobotProperties::default(), 2.0);
     let h = w.foot_heights();
     assert!(h.iter().all(|&h| h.abs() < 0.005), "standing feet at {h:?}");
     assert_eq!(w.foot_contacts(), [true; 4]);

@@ -170,7 +170,6 @@ impl World {
         self.pd.set_pending(&s.pending).map_err(|n| {
             WorldError::State(format!("{n} delayed targets for a delay of {} steps", self.pd.delay_steps()))
         })?;
-        self.data.kinematics();
         Ok(())
     }
 
@@ -188,9 +187,6 @@ impl World {
         for _ in 0..self.substeps {
             self.physics_step(q_des);
         }
-        // mj_step leaves the derived positions (the foot sites) at the state before its
-        // integration; the feet's heights are read at the state the step reached.
-        self.data.kinematics();
     }
 
     fn physics_step(&mut self, q_des: &[f64; 12]) {
@@ -235,8 +231,11 @@ impl World {
     }
 
     /// Each foot's height over the ground under it (m, the sphere's bottom), leg order
-    /// FR, FL, RR, RL: the paper's foot heights.
-    pub fn foot_heights(&self) -> [f64; 4] {
+    /// FR, FL, RR, RL: the paper's foot heights. The sites' positions are computed here
+    /// from the state as it is: mj_step leaves them at the state before its integration,
+    /// and a restored world has none; only the readers of the feet pay for it.
+    pub fn foot_heights(&mut self) -> [f64; 4] {
+        self.data.kinematics();
         let xpos = self.data.site_xpos();
         self.feet.map(|i| {
             let [x, y, z] = xpos[i];
@@ -245,7 +244,7 @@ impl World {
     }
 
     /// Which feet touch the ground (within `CONTACT_HEIGHT`).
-    pub fn foot_contacts(&self) -> [bool; 4] {
+    pub fn foot_contacts(&mut self) -> [bool; 4] {
         self.foot_heights().map(|h| h < CONTACT_HEIGHT)
     }
 

@@ -158,6 +158,7 @@ pub fn step_world(
     world.step(q_des);
     let state = world.state();
     let fell = world.fallen();
+    let touchdown_air = feet.step(world.foot_contacts());
     let reading = Reading {
         state: &state,
         command,
@@ -166,7 +167,7 @@ pub fn step_world(
         torques: world.data.ctrl(),
         last_qd: &last_qd,
         clearance: world.clearance(),
-        touchdown_air: feet.step(world.foot_contacts()),
+        touchdown_air,
         fell,
     };
     (step_reward(k, &reading), fell)
