@@ -165,13 +165,11 @@ fn run_window(
     keep_if_best(t, episode_return);
     let obs_dim = crate::ppo::go1_env::BASE_OBS + t.env.context_width();
     if let Some(path) = &cfg.policy_path {
-        write_policy(path, &policy_checkpoint(cfg, obs_dim, t.ppo.iteration, &t.ppo.variables())?)?;
-    }
-    if let (Some(path), Some(every)) = (&cfg.policy_path, cfg.snapshot_every) {
-        if every > 0 && t.ppo.iteration.is_multiple_of(every) {
+        let latest = policy_checkpoint(cfg, obs_dim, t.ppo.iteration, &t.ppo.variables())?;
+        write_policy(path, &latest)?;
+        if cfg.snapshot_every.is_some_and(|every| every > 0 && t.ppo.iteration.is_multiple_of(every)) {
             let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-            let snap = path.with_file_name(format!("{stem}-{}.ckpt", t.ppo.iteration));
-            write_policy(&snap, &policy_checkpoint(cfg, obs_dim, t.ppo.iteration, &t.ppo.variables())?)?;
+            write_policy(&path.with_file_name(format!("{stem}-{}.ckpt", t.ppo.iteration)), &latest)?;
         }
     }
     if let (Some(path), Some(b)) = (&cfg.best_policy_path, &t.best) {

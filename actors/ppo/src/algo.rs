@@ -156,10 +156,14 @@ pub struct Ppo {
 
 /// A var store's variables in the order of their names (the optimiser's and the saved
 /// state's order).
-fn by_name(vs: &nn::VarStore) -> Vec<Tensor> {
+fn by_name(vs: &nn::VarStore) -> Vec<(String, Tensor)> {
     let mut named: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
     named.sort_by(|a, b| a.0.cmp(&b.0));
-    named.into_iter().map(|(_, t)| t).collect()
+    named
+}
+
+fn adam(vs: &nn::VarStore) -> Adam {
+    Adam::new(by_name(vs).into_iter().map(|(_, t)| t).collect())
 }
 
 /// libtorch's generator seeds the initial weights: one learner at a time.
@@ -196,7 +200,7 @@ impl Ppo {
         let actor = mlp(actor_vs.root() / "actor", o, &cfg.hidden, a);
         let critic = mlp(critic_vs.root() / "critic", o, &cfg.hidden, 1);
         let log_std = actor_vs.root().var("log_std", &[a], nn::Init::Const(cfg.init_std.ln()));
-        let (actor_opt, critic_opt) = (Adam::new(by_name(&actor_vs)), Adam::new(by_name(&critic_vs)));
+        let (actor_opt, critic_opt) = (adam(&actor_vs), adam(&critic_vs));
         drop(guard);
         let rng = ChaCha8Rng::seed_from_u64(cfg.seed as u64);
         let obs = Tensor::from_slice(&env.reset()).view([env.envs() as i64, o]).to_device(device);
@@ -248,9 +252,7 @@ impl Ppo {
     /// rate, iteration, random generator, the episodes in progress, the observation).
     pub fn save_state(&self) -> PpoState {
         let named = |vs: &nn::VarStore| -> Vec<NamedTensor> {
-            let mut v: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
-            v.sort_by(|a, b| a.0.cmp(&b.0));
-            v.iter().map(|(n, t)| NamedTensor::of(n, t)).collect()
+            by_name(vs).iter().map(|(n, t)| NamedTensor::of(n, t)).collect()
         };
         let moments = |opt: &Adam| {
             let (m, v) = opt.moments();
