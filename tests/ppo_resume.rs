@@ -125,6 +125,19 @@ async fn the_ppo_learner_resumes_from_its_state_file_and_its_curve_goes_on() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn resuming_a_training_that_already_ran_its_iterations_ends_at_once() {
+    let dir = tempfile::tempdir().unwrap();
+    run(dir.path(), 4, true).await;
+    let weights = || ModelCheckpoint::read(&dir.path().join("final.ckpt")).unwrap().safetensors;
+    let before = weights();
+    for iterations in [4, 2] {
+        let summary = run(dir.path(), iterations, true).await;
+        assert_eq!(summary["iterations"], 4, "{summary}");
+        assert!(weights() == before, "no iteration ran, the policy stays");
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_corrupt_state_file_is_named_and_left_as_it_was() {
     let dir = tempfile::tempdir().unwrap();
     let state = dir.path().join("state.msgpack");

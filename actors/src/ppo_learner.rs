@@ -347,6 +347,10 @@ impl Actor for PpoLearner {
                 return Ok(Flow::Waiting);
             }
             self.start().await?;
+            // A resumed state may have run every iteration asked for already.
+            if self.iteration >= self.cfg.iterations {
+                return Ok(Flow::Done);
+            }
         }
         let chunk = self.cfg.metrics_every.max(1).min(self.cfg.iterations - self.iteration);
         let (cfg, clock) = (self.cfg.clone(), (self.started, self.wall_offset));
