@@ -16,6 +16,8 @@ pub mod context_extractor;
 pub mod ppo_curve;
 pub mod ppo_learner;
 pub mod ppo_resume;
+pub mod ppo_rollout_worker;
+mod ppo_window;
 
 // The engines are crates of their own (they build and test without zenoh); these names
 // keep `dmcm_actors::meta::…` and friends reading as before.

@@ -7,24 +7,33 @@
 //! trains a vanilla policy at once. Metrics every `metrics_every` iterations; at the end
 //! the policy's weights go out as a `ModelCheckpoint` on its `policy` stream (and to
 //! `policy_path`).
+//!
+//! With `[workers]` it steps no worlds of its own: rollout workers (`ppo_rollout_worker`,
+//! in this process or others) act with the weights it publishes on `weights` after every
+//! update, and it updates once `per_update` of their rollouts are in hand. A rollout
+//! whose policy is more than `max_staleness` versions behind is dropped and counted; the
+//! ones within the bound are corrected by PPO's own ratio (against the log-probabilities
+//! of the policy that acted, which they carry).
 
-use crate::meta::params::to_safetensors;
 use crate::ppo::contexts::Assignment;
-use crate::ppo::state::NamedTensor;
-use crate::ppo::{ContextBank, Go1Env, Go1EnvConfig, IterationStats, PolicySettings, Ppo, PpoConfig, PpoError};
+use crate::ppo::go1_env::BASE_OBS;
+use crate::ppo::{ContextBank, Go1Env, Go1EnvConfig, Ppo, PpoConfig, PpoError, Rollout};
 use crate::ppo_curve::{CurveRow, CurveWriter};
 use crate::ppo_resume;
+use crate::ppo_window::{write_policy, Totals, Training, Window};
 use dmcm_common::actor::{
     Actor, ActorError, Ctx, Flow, Inbound, Input, InputPort, Output, OutputSpec, Outputs, Worker,
 };
 use dmcm_common::bus::Qos;
-use dmcm_common::schema::{ModelCheckpoint, TaskContexts};
+use dmcm_common::schema::{ModelCheckpoint, PolicyWeights, PpoRollout, TaskContexts};
 use dmcm_common::topics::Plane;
 use serde::Deserialize;
 use std::path::PathBuf;
 use std::time::Instant;
 
 pub const POLICY: Output<ModelCheckpoint> = Output::new("policy", Plane::Model, Qos::Reliable { depth: 4 });
+/// The policy after every update, for rollout workers (only with `[workers]`).
+pub const WEIGHTS: Output<PolicyWeights> = Output::new("weights", Plane::Model, Qos::Latest);
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -33,6 +42,18 @@ pub enum ContextSource {
     None,
     /// Contexts from the `TaskContexts` arriving on the inputs (multi-DMCM).
     Inputs,
+}
+
+/// Rollouts from workers instead of worlds of the learner's own.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WorkersConfig {
+    /// Rollouts that make one update (with synchronous workers: one per worker).
+    pub per_update: usize,
+    /// A rollout whose policy version is more than this many updates behind the
+    /// learner's is dropped and counted (0: only rollouts of the current policy).
+    #[serde(default)]
+    pub max_staleness: u64,
 }
 
 #[derive(Clone, Debug, Deserialize)]
@@ -47,6 +68,10 @@ pub struct PpoLearnerConfig {
     /// `deterministic`: from the world's own task; `wrong`: from other factor values).
     #[serde(default)]
     pub assignment: Assignment,
+    /// Rollouts from `ppo_rollout_worker`s wired into this learner (see the module
+    /// comment); `env` then only fixes the observation the policy reads.
+    #[serde(default)]
+    pub workers: Option<WorkersConfig>,
     #[serde(default = "default_metrics_every")]
     pub metrics_every: u64,
     #[serde(default)]
@@ -82,20 +107,16 @@ fn default_threads() -> i32 {
     1
 }
 
-/// The best metrics window so far: its last iteration, mean episode return, and the
-/// weights at its end.
-struct Best {
-    iteration: u64,
-    episode_return: f64,
-    variables: Vec<(String, tch::Tensor)>,
-}
-
-struct Training {
-    ppo: Ppo,
-    env: Go1Env,
-    first: Option<IterationStats>,
-    last: Option<IterationStats>,
-    best: Option<Best>,
+/// Rollouts received from workers and what became of them.
+#[derive(Default)]
+struct FromWorkers {
+    pending: Vec<PpoRollout>,
+    used: u64,
+    stale_dropped: u64,
+    /// Rollouts that arrived after the last update (the training was over).
+    late: u64,
+    /// The last weights went out (`last = true`): the workers finish.
+    ended: bool,
 }
 
 pub struct PpoLearner {
@@ -106,6 +127,7 @@ pub struct PpoLearner {
     context_tasks: u64,
     inputs_ended: bool,
     iteration: u64,
+    from_workers: FromWorkers,
     /// When this process's training began, the wall time of earlier runs it resumed,
     /// and the curve file.
     started: Instant,
@@ -115,111 +137,50 @@ pub struct PpoLearner {
 
 fn build(cfg: &PpoLearnerConfig, bank: ContextBank) -> Result<Training, ActorError> {
     let bank = bank.with_assignment(cfg.assignment);
-    let mut env = Go1Env::new(cfg.env.clone(), bank).map_err(|e| ActorError::Config(e.to_string()))?;
-    let ppo = Ppo::new(cfg.ppo.clone(), &mut env).map_err(|e| match e {
+    let config = |e: PpoError| match e {
         PpoError::Device(e) => ActorError::Config(e),
         e => ActorError::Failed(format!("building the policy: {e}")),
-    })?;
-    Ok(Training { ppo, env, first: None, last: None, best: None })
-}
-
-/// Keeps the weights if this window's mean episode return is the best so far.
-fn keep_if_best(t: &mut Training, window_return: Option<f64>) {
-    let Some(mean) = window_return else { return };
-    if t.best.as_ref().is_none_or(|b| mean > b.episode_return) {
-        let variables = t.ppo.variables().into_iter().map(|(n, v)| (n, v.detach().copy())).collect();
-        t.best = Some(Best { iteration: t.ppo.iteration, episode_return: mean, variables });
-    }
-}
-
-/// `chunk` iterations, the window's curve row, and the checkpoints as they stand (the
-/// last policy to `policy_path`, the best to `best_policy_path`), so that a run stopped
-/// early leaves both.
-fn run_window(
-    t: &mut Training,
-    cfg: &PpoLearnerConfig,
-    chunk: u64,
-    (started, wall_offset): (Instant, f64),
-) -> Result<CurveRow, ActorError> {
-    let (falls0, episodes0) = (t.env.falls, t.env.episodes);
-    let (sq0, n0) = (t.env.tracking_sq, t.env.tracking_n);
-    let (mut last, mut returns, mut lengths) = (None, Vec::new(), Vec::new());
-    let mut reward = 0.0;
-    for _ in 0..chunk {
-        let s = t.ppo.iterate(&mut t.env);
-        t.first.get_or_insert_with(|| s.clone());
-        reward += s.mean_reward;
-        if let (Some(r), Some(l)) = (s.episode_return, s.episode_length) {
-            returns.push((r, s.episodes));
-            lengths.push((l, s.episodes));
-        }
-        last = Some(s);
-    }
-    let s = last.ok_or_else(|| ActorError::Failed("an empty metrics window".into()))?;
-    t.last = Some(s.clone());
-    let weighted = |v: &[(f64, u64)]| {
-        let n: u64 = v.iter().map(|p| p.1).sum();
-        (n > 0).then(|| v.iter().map(|&(x, k)| x * k as f64).sum::<f64>() / n as f64)
     };
-    let episode_return = weighted(&returns);
-    keep_if_best(t, episode_return);
-    let obs_dim = crate::ppo::go1_env::BASE_OBS + t.env.context_width();
-    if let Some(path) = &cfg.policy_path {
-        let latest = policy_checkpoint(cfg, obs_dim, t.ppo.iteration, &t.ppo.variables())?;
-        write_policy(path, &latest)?;
-        if cfg.snapshot_every.is_some_and(|every| every > 0 && t.ppo.iteration.is_multiple_of(every)) {
-            let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-            write_policy(&path.with_file_name(format!("{stem}-{}.ckpt", t.ppo.iteration)), &latest)?;
-        }
-    }
-    if let (Some(path), Some(b)) = (&cfg.best_policy_path, &t.best) {
-        if b.iteration == t.ppo.iteration {
-            write_policy(path, &policy_checkpoint(cfg, obs_dim, b.iteration, &b.variables)?)?;
-        }
-    }
-    let wall_s = wall_offset + started.elapsed().as_secs_f64();
-    if let Some(path) = &cfg.state_path {
-        ppo_resume::save(path, &learner_state(t, wall_s)).map_err(|e| ActorError::Failed(e.to_string()))?;
-    }
-    let n = t.env.tracking_n - n0;
-    Ok(CurveRow {
-        iteration: s.iteration,
-        env_steps: t.ppo.iteration * cfg.ppo.horizon as u64 * t.env.envs_count() as u64,
-        wall_s,
-        mean_reward: reward / chunk as f64,
-        episode_return,
-        episode_length: weighted(&lengths),
-        episodes: t.env.episodes - episodes0,
-        falls: t.env.falls - falls0,
-        velocity_rmse: ((t.env.tracking_sq - sq0) / n.max(1) as f64).sqrt(),
-        terrain_level: t.env.mean_level(),
-        lr: s.lr,
-        kl: s.kl,
-        action_std: s.action_std,
+    let (ppo, env) = if cfg.workers.is_some() {
+        (Ppo::learner(cfg.ppo.clone(), BASE_OBS, 12).map_err(config)?, None)
+    } else {
+        let mut env = Go1Env::new(cfg.env.clone(), bank).map_err(|e| ActorError::Config(e.to_string()))?;
+        (Ppo::new(cfg.ppo.clone(), &mut env).map_err(config)?, Some(env))
+    };
+    let obs_dim = BASE_OBS + env.as_ref().map_or(0, Go1Env::context_width);
+    Ok(Training {
+        ppo,
+        env,
+        obs_dim,
+        first: None,
+        last: None,
+        best: None,
+        window: Window::default(),
+        totals: Totals::default(),
     })
 }
 
-fn write_policy(path: &std::path::Path, ck: &ModelCheckpoint) -> Result<(), ActorError> {
-    ck.write(path).map_err(|e| ActorError::Failed(format!("writing {}: {e}", path.display())))
-}
-
-fn policy_checkpoint(
-    cfg: &PpoLearnerConfig,
-    obs_dim: usize,
-    step: u64,
-    vars: &[(String, tch::Tensor)],
-) -> Result<ModelCheckpoint, ActorError> {
-    let named: Vec<(String, &tch::Tensor)> = vars.iter().map(|(n, v)| (n.clone(), v)).collect();
-    let settings = PolicySettings { ppo: cfg.ppo.clone(), env: cfg.env.clone(), obs_dim };
-    let weights = to_safetensors(&named).map_err(|e| ActorError::Failed(e.to_string()))?;
-    ModelCheckpoint::with_settings("ppo/go1".into(), step, &settings, weights)
-        .map_err(|e| ActorError::Failed(e.to_string()))
+/// Whether a metrics window ends after `iteration` updates.
+fn window_ends(cfg: &PpoLearnerConfig, iteration: u64) -> bool {
+    iteration.is_multiple_of(cfg.metrics_every.max(1)) || iteration >= cfg.iterations
 }
 
 impl PpoLearner {
     async fn start(&mut self) -> Result<(), ActorError> {
         if self.cfg.contexts == ContextSource::Inputs && self.bank.is_empty() {
             return Err(ActorError::Config("contexts = \"inputs\" but no TaskContexts arrived on the input".into()));
+        }
+        if self.cfg.workers.is_some() && self.cfg.contexts != ContextSource::None {
+            return Err(ActorError::Config(
+                "[workers] trains a vanilla policy (contexts = \"none\"): rollout workers draw no contexts".into(),
+            ));
+        }
+        if self.cfg.workers.is_some() && self.cfg.resume {
+            return Err(ActorError::Config(
+                "resume = true with [workers]: the workers keep acting with versions a restarted learner has not \
+                 made; resume a learner with worlds of its own"
+                    .into(),
+            ));
         }
         let saved = match (&self.cfg.state_path, self.cfg.resume) {
             (Some(path), true) if path.exists() => {
@@ -242,7 +203,7 @@ impl PpoLearner {
             .call(move |t| -> Result<(), ActorError> {
                 let mut training = build(&cfg, bank)?;
                 if let Some(s) = &saved {
-                    restore(&mut training, s)?;
+                    training.restore(s)?;
                 }
                 *t = Some(training);
                 Ok(())
@@ -254,41 +215,103 @@ impl PpoLearner {
         }
         Ok(())
     }
-}
 
-fn restore(t: &mut Training, s: &ppo_resume::LearnerState) -> Result<(), ActorError> {
-    let bad = |e: String| ActorError::Config(format!("resuming: {e}"));
-    t.ppo.restore_state(&s.ppo).map_err(|e| bad(e.to_string()))?;
-    t.env.restore_state(&s.env).map_err(|e| bad(e.to_string()))?;
-    t.best = match &s.best {
-        Some(b) => {
-            let variables = b
-                .variables
-                .iter()
-                .map(|n| n.tensor(tch::Device::Cpu).map(|v| (n.name.clone(), v)))
-                .collect::<Result<Vec<_>, _>>()
-                .map_err(bad)?;
-            Some(Best { iteration: b.iteration, episode_return: b.episode_return, variables })
+    /// Publishes the current policy for the workers (`last`: the training is over).
+    async fn send_weights(&mut self, out: &Outputs, last: bool) -> Result<(), ActorError> {
+        let cfg = self.cfg.clone();
+        let weights = self
+            .worker
+            .call(move |t| -> Result<PolicyWeights, ActorError> {
+                let t = t.as_ref().ok_or_else(|| ActorError::Failed("no policy".into()))?;
+                let policy = t.checkpoint(&cfg, t.ppo.iteration, &t.ppo.variables())?;
+                Ok(PolicyWeights { version: t.ppo.iteration, last, policy })
+            })
+            .await??;
+        self.from_workers.ended |= last;
+        tracing::debug!(version = weights.version, last, "weights sent");
+        out.send(&WEIGHTS, &weights).await
+    }
+
+    /// Own worlds: iterations up to the window's end, then the window's row.
+    async fn own_window(&mut self) -> Result<CurveRow, ActorError> {
+        let (cfg, clock) = (self.cfg.clone(), (self.started, self.wall_offset));
+        self.worker
+            .call(move |t| -> Result<CurveRow, ActorError> {
+                let t = t.as_mut().ok_or_else(|| ActorError::Failed("no policy".into()))?;
+                loop {
+                    let env = t.env.as_mut().ok_or_else(|| ActorError::Failed("no worlds".into()))?;
+                    let s = t.ppo.iterate(env);
+                    let steps = cfg.ppo.horizon as u64 * env.envs_count() as u64;
+                    t.record(s, steps);
+                    if window_ends(&cfg, t.ppo.iteration) {
+                        return t.close_window(&cfg, clock);
+                    }
+                }
+            })
+            .await?
+    }
+
+    /// Workers: drops what fell behind the bound, then one update if enough rollouts are
+    /// in hand (`None`: wait for more), and the row if a window ended.
+    async fn worker_update(&mut self, out: &Outputs) -> Result<Option<Option<CurveRow>>, ActorError> {
+        let Some(w) = self.cfg.workers.clone() else { return Ok(None) };
+        let now = self.iteration;
+        let f = &mut self.from_workers;
+        let before = f.pending.len();
+        f.pending.retain(|r| now.saturating_sub(r.policy_version) <= w.max_staleness);
+        f.stale_dropped += (before - f.pending.len()) as u64;
+        if f.pending.len() < w.per_update.max(1) {
+            return Ok(None);
         }
-        None => None,
-    };
-    t.first.clone_from(&s.first);
-    t.last.clone_from(&s.last);
-    Ok(())
-}
+        let mut batch: Vec<PpoRollout> = f.pending.drain(..w.per_update.max(1)).collect();
+        // The order of arrival varies between runs; the order of the update must not.
+        batch.sort_by_key(|r| (r.worker, r.policy_version));
+        f.used += batch.len() as u64;
+        let (cfg, clock) = (self.cfg.clone(), (self.started, self.wall_offset));
+        let row = self
+            .worker
+            .call(move |t| -> Result<Option<CurveRow>, ActorError> {
+                let t = t.as_mut().ok_or_else(|| ActorError::Failed("no policy".into()))?;
+                let rollouts = batch
+                    .iter()
+                    .map(|m| Rollout::from_message(m, t.obs_dim, 12, tch::Device::Cpu))
+                    .collect::<Result<Vec<_>, _>>()
+                    .map_err(|e| ActorError::Failed(format!("a worker's rollout: {e}")))?;
+                let steps = rollouts.iter().map(|r| r.shape()).map(|(a, b)| (a * b) as u64).sum();
+                let s = t.ppo.update(&rollouts);
+                t.record(s, steps);
+                if window_ends(&cfg, t.ppo.iteration) {
+                    return t.close_window(&cfg, clock).map(Some);
+                }
+                Ok(None)
+            })
+            .await??;
+        self.iteration += 1;
+        let last = self.iteration >= self.cfg.iterations;
+        self.send_weights(out, last).await?;
+        Ok(Some(row))
+    }
 
-fn learner_state(t: &Training, wall_s: f64) -> ppo_resume::LearnerState {
-    ppo_resume::LearnerState {
-        ppo: t.ppo.save_state(),
-        env: t.env.save_state(),
-        best: t.best.as_ref().map(|b| ppo_resume::BestState {
-            iteration: b.iteration,
-            episode_return: b.episode_return,
-            variables: b.variables.iter().map(|(n, v)| NamedTensor::of(n, v)).collect(),
-        }),
-        first: t.first.clone(),
-        last: t.last.clone(),
-        wall_s,
+    async fn publish_row(&mut self, row: &CurveRow, out: &Outputs) -> Result<(), ActorError> {
+        if let Some(w) = &self.curve {
+            w.append(row).map_err(|e| ActorError::Failed(format!("writing the curve: {e}")))?;
+        }
+        let mut values = vec![("mean_reward", row.mean_reward), ("lr", row.lr), ("kl", row.kl)];
+        values.extend([("action_std", row.action_std), ("falls", row.falls as f64), ("episodes", row.episodes as f64)]);
+        values.push(("velocity_rmse", row.velocity_rmse));
+        if self.cfg.env.curriculum {
+            values.push(("terrain_level", row.terrain_level));
+        }
+        if let Some(r) = row.episode_return {
+            values.push(("episode_return", r));
+        }
+        if let Some(l) = row.episode_length {
+            values.push(("episode_length", l));
+        }
+        if self.cfg.workers.is_some() {
+            values.push(("rollouts_stale_dropped", self.from_workers.stale_dropped as f64));
+        }
+        out.metrics(row.iteration + 1, &values).await
     }
 }
 
@@ -297,12 +320,15 @@ impl Actor for PpoLearner {
     type State = ();
     const KIND: &'static str = "ppo_learner";
 
-    fn outputs(_cfg: &Self::Config) -> Vec<OutputSpec> {
-        vec![POLICY.spec()]
+    fn outputs(cfg: &Self::Config) -> Vec<OutputSpec> {
+        match cfg.workers {
+            Some(_) => vec![POLICY.spec(), WEIGHTS.spec()],
+            None => vec![POLICY.spec()],
+        }
     }
 
     fn inputs(_cfg: &Self::Config) -> Vec<InputPort> {
-        vec![Input::<TaskContexts>::port()]
+        vec![Input::<TaskContexts>::port(), Input::<PpoRollout>::port()]
     }
 
     fn new(cfg: &Self::Config, ctx: &Ctx) -> Result<Self, ActorError> {
@@ -318,6 +344,7 @@ impl Actor for PpoLearner {
             context_tasks: 0,
             inputs_ended: false,
             iteration: 0,
+            from_workers: FromWorkers::default(),
             started: Instant::now(),
             wall_offset: 0.0,
             curve: None,
@@ -325,6 +352,25 @@ impl Actor for PpoLearner {
     }
 
     async fn handle(&mut self, msg: Inbound<'_>, _out: &Outputs) -> Result<(), ActorError> {
+        if msg.envelope.is::<PpoRollout>() {
+            let r: PpoRollout = msg.decode()?;
+            tracing::debug!(worker = r.worker, version = r.policy_version, "rollout received");
+            let f = &mut self.from_workers;
+            if self.cfg.workers.is_none() {
+                return Err(ActorError::Config("a rollout arrived, but this learner has no [workers] table".into()));
+            }
+            if f.ended {
+                f.late += 1;
+            } else if r.policy_version > self.iteration {
+                return Err(ActorError::Failed(format!(
+                    "worker {} sent a rollout of policy version {}, but this learner is at {} (another learner's worker?)",
+                    r.worker, r.policy_version, self.iteration
+                )));
+            } else {
+                f.pending.push(r);
+            }
+            return Ok(());
+        }
         let c: TaskContexts = msg.decode()?;
         if self.cfg.contexts == ContextSource::Inputs {
             self.bank.add(&c).map_err(|e| ActorError::Config(e.to_string()))?;
@@ -338,7 +384,11 @@ impl Actor for PpoLearner {
     }
 
     async fn produce(&mut self, out: &Outputs) -> Result<Flow, ActorError> {
+        let workers = self.cfg.workers.is_some();
         if self.iteration >= self.cfg.iterations {
+            if workers && !self.from_workers.ended {
+                self.send_weights(out, true).await?;
+            }
             return Ok(Flow::Done);
         }
         let ready = self.worker.call(|t| t.is_some()).await?;
@@ -351,33 +401,24 @@ impl Actor for PpoLearner {
             if self.iteration >= self.cfg.iterations {
                 return Ok(Flow::Done);
             }
+            if workers {
+                self.send_weights(out, false).await?;
+                return Ok(Flow::More);
+            }
         }
-        let chunk = self.cfg.metrics_every.max(1).min(self.cfg.iterations - self.iteration);
-        let (cfg, clock) = (self.cfg.clone(), (self.started, self.wall_offset));
-        let row = self
-            .worker
-            .call(move |t| -> Result<CurveRow, ActorError> {
-                let t = t.as_mut().ok_or_else(|| ActorError::Failed("no policy".into()))?;
-                run_window(t, &cfg, chunk, clock)
-            })
-            .await??;
-        self.iteration = row.iteration + 1;
-        if let Some(w) = &self.curve {
-            w.append(&row).map_err(|e| ActorError::Failed(format!("writing the curve: {e}")))?;
+        let row = if workers {
+            match self.worker_update(out).await? {
+                None => return Ok(Flow::Waiting),
+                Some(row) => row,
+            }
+        } else {
+            let row = self.own_window().await?;
+            self.iteration = row.iteration + 1;
+            Some(row)
+        };
+        if let Some(row) = row {
+            self.publish_row(&row, out).await?;
         }
-        let mut values = vec![("mean_reward", row.mean_reward), ("lr", row.lr), ("kl", row.kl)];
-        values.extend([("action_std", row.action_std), ("falls", row.falls as f64), ("episodes", row.episodes as f64)]);
-        values.push(("velocity_rmse", row.velocity_rmse));
-        if self.cfg.env.curriculum {
-            values.push(("terrain_level", row.terrain_level));
-        }
-        if let Some(r) = row.episode_return {
-            values.push(("episode_return", r));
-        }
-        if let Some(l) = row.episode_length {
-            values.push(("episode_length", l));
-        }
-        out.metrics(self.iteration, &values).await?;
         Ok(Flow::More)
     }
 
@@ -387,27 +428,28 @@ impl Actor for PpoLearner {
             .worker
             .call(move |t| -> Result<Option<(ModelCheckpoint, serde_json::Value)>, ActorError> {
                 let Some(t) = t.as_ref() else { return Ok(None) };
-                let obs_dim = crate::ppo::go1_env::BASE_OBS + t.env.context_width();
-                let ck = policy_checkpoint(&cfg, obs_dim, t.ppo.iteration, &t.ppo.variables())?;
+                let ck = t.checkpoint(&cfg, t.ppo.iteration, &t.ppo.variables())?;
                 if let Some(path) = &cfg.best_policy_path {
-                    let write = |c: &ModelCheckpoint| c.write(path).map_err(|e| ActorError::Failed(e.to_string()));
                     match &t.best {
-                        Some(b) => write(&policy_checkpoint(&cfg, obs_dim, b.iteration, &b.variables)?)?,
+                        Some(b) => write_policy(path, &t.checkpoint(&cfg, b.iteration, &b.variables)?)?,
                         // No episode ended in any window: nothing to choose by, the last policy stands.
-                        None => write(&ck)?,
+                        None => write_policy(path, &ck)?,
                     }
                 }
-                let e = &t.env;
+                let (episodes, falls, sq, n) = match &t.env {
+                    Some(e) => (e.episodes, e.falls, e.tracking_sq, e.tracking_n),
+                    None => (t.totals.episodes, t.totals.falls, t.totals.tracking_sq, t.totals.tracking_n),
+                };
                 let summary = serde_json::json!({
                     "iterations": t.ppo.iteration,
-                    "env_steps": t.ppo.iteration * cfg.ppo.horizon as u64 * e.envs_count() as u64,
-                    "obs_dim": crate::ppo::go1_env::BASE_OBS + e.context_width(),
-                    "context_width": e.context_width(),
+                    "env_steps": t.env_steps(&cfg),
+                    "obs_dim": t.obs_dim,
+                    "context_width": t.obs_dim - BASE_OBS,
                     "first": t.first,
                     "last": t.last,
-                    "episodes": e.episodes,
-                    "falls": e.falls,
-                    "velocity_rmse": (e.tracking_sq / e.tracking_n.max(1) as f64).sqrt(),
+                    "episodes": episodes,
+                    "falls": falls,
+                    "velocity_rmse": (sq / n.max(1) as f64).sqrt(),
                     "best_iteration": t.best.as_ref().map(|b| b.iteration),
                     "best_episode_return": t.best.as_ref().map(|b| b.episode_return),
                 });
@@ -418,11 +460,19 @@ impl Actor for PpoLearner {
             return Ok(serde_json::json!({ "iterations": 0 }));
         };
         if let Some(path) = &self.cfg.policy_path {
-            ck.write(path).map_err(|e| ActorError::Failed(e.to_string()))?;
+            write_policy(path, &ck)?;
         }
         out.send(&POLICY, &ck).await?;
         if let Some(o) = summary.as_object_mut() {
             o.insert("context_tasks".into(), self.context_tasks.into());
+            o.insert("wall_s".into(), (self.wall_offset + self.started.elapsed().as_secs_f64()).into());
+            if self.cfg.workers.is_some() {
+                let f = &self.from_workers;
+                o.insert("rollouts_used".into(), f.used.into());
+                o.insert("rollouts_stale_dropped".into(), f.stale_dropped.into());
+                o.insert("rollouts_late".into(), f.late.into());
+                o.insert("rollouts_pending".into(), (f.pending.len() as u64).into());
+            }
         }
         Ok(summary)
     }

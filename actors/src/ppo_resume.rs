@@ -28,7 +28,8 @@ pub struct BestState {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct LearnerState {
     pub ppo: PpoState,
-    pub env: EnvState,
+    /// The learner's own worlds (none when rollout workers step them).
+    pub env: Option<EnvState>,
     pub best: Option<BestState>,
     pub first: Option<IterationStats>,
     pub last: Option<IterationStats>,

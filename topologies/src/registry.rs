@@ -8,6 +8,7 @@ use dmcm_actors::dataset_source::{DatasetSource, DatasetSourceConfig};
 use dmcm_actors::load_source::{LoadSource, LoadSourceConfig};
 use dmcm_actors::meta_learner::{MetaLearner, MetaLearnerConfig};
 use dmcm_actors::ppo_learner::{PpoLearner, PpoLearnerConfig};
+use dmcm_actors::ppo_rollout_worker::{PpoRolloutWorker, RolloutWorkerConfig};
 use dmcm_actors::sine_source::{SineSource, SineSourceConfig};
 use dmcm_actors::task_stats::{TaskStats, TaskStatsConfig};
 use dmcm_common::actor::{run_supervised, Actor, ActorError, InputPort, OutputSpec, Supervision, Wiring};
@@ -107,6 +108,7 @@ actor_kinds! {
     Collector: Collector, CollectorConfig, collector, "rolls out the Go1 in MuJoCo over a terrain x robot grid";
     ContextExtractor: ContextExtractor, ContextExtractorConfig, context_extractor, "adapts terrain and robot contexts per task";
     PpoLearner: PpoLearner, PpoLearnerConfig, ppo_learner, "trains a Go1 locomotion policy with PPO, with contexts";
+    PpoRolloutWorker: PpoRolloutWorker, RolloutWorkerConfig, ppo_rollout_worker, "steps Go1 worlds with a PPO learner's latest weights, sends rollouts";
 }
 
 /// The help text's list of actor kinds (from the table above).

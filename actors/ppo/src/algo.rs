@@ -5,14 +5,15 @@
 
 use super::env::VecEnv;
 use crate::adam::Adam;
+use crate::nets::Nets;
+use crate::rollout::{collect, Acting, ActingState, Rollout};
 use crate::state::{NamedTensor, RngState};
 use dmcm_meta::device::DeviceSetting;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use std::sync::Mutex;
 use tch::nn::{self, Module};
-use tch::{Device, Kind, Tensor};
+use tch::{Kind, Tensor};
 
 #[derive(Debug, thiserror::Error)]
 pub enum PpoError {
@@ -22,6 +23,10 @@ pub enum PpoError {
     Torch(#[from] tch::TchError),
     #[error("saved training state: {0}")]
     State(String),
+    #[error("rollout: {0}")]
+    Rollout(String),
+    #[error("policy weights: {0}")]
+    Weights(String),
 }
 
 /// A PPO learner's saved state (`Ppo::save_state`).
@@ -29,9 +34,10 @@ pub enum PpoError {
 pub struct PpoState {
     pub iteration: u64,
     pub lr: f64,
+    /// The minibatch order's generator.
     pub rng: RngState,
-    pub running: Vec<(f64, u64)>,
-    pub obs: NamedTensor,
+    /// The acting state of the learner's own worlds (none when workers act).
+    pub acting: Option<ActingState>,
     pub actor: Vec<NamedTensor>,
     pub critic: Vec<NamedTensor>,
     /// Adam's first and second moments (in the variables' name order) and its step count.
@@ -96,8 +102,18 @@ pub struct IterationStats {
     pub lr: f64,
     pub kl: f64,
     pub action_std: f64,
-    /// Wall time of the rollout (simulation and inference), of its env steps alone, and
-    /// of the update (s).
+    /// Falls, squared velocity error and its steps during the rollout, and the worlds'
+    /// mean terrain level at its end.
+    #[serde(default)]
+    pub falls: u64,
+    #[serde(default)]
+    pub tracking_sq: f64,
+    #[serde(default)]
+    pub tracking_n: u64,
+    #[serde(default)]
+    pub terrain_level: f64,
+    /// Wall time of the rollout (simulation and inference; summed over workers' rollouts),
+    /// of its env steps alone, and of the update (s).
     pub rollout_s: f64,
     pub env_s: f64,
     pub update_s: f64,
@@ -112,46 +128,23 @@ pub struct PolicySettings {
     pub obs_dim: usize,
 }
 
-/// PyTorch's default `nn.Linear` initialisation (weights and biases uniform in
-/// +-1/sqrt(fan_in)), which rsl_rl's networks use. tch's default (Kaiming for ReLU, with
-/// no bias spread) is sqrt(6) times wider per layer: through four layers the untrained
-/// policy's actions came out large enough to throw the robot over in under a second.
-fn linear(p: nn::Path, input: i64, output: i64) -> nn::Linear {
-    let bound = 1.0 / (input as f64).sqrt();
-    let init = nn::Init::Uniform { lo: -bound, up: bound };
-    nn::linear(p, input, output, nn::LinearConfig { ws_init: init, bs_init: Some(init), bias: true })
-}
-
-pub(crate) fn mlp(p: nn::Path, input: i64, hidden: &[i64], output: i64) -> nn::Sequential {
-    let mut seq = nn::seq();
-    let mut d = input;
-    for (i, &h) in hidden.iter().enumerate() {
-        seq = seq.add(linear(&p / format!("l{i}"), d, h)).add_fn(|x| x.elu());
-        d = h;
-    }
-    seq.add(linear(&p / "out", d, output))
-}
-
-/// Actor and critic keep their own variables and optimiser, so that each one's gradient
-/// is clipped on its own (a large value loss must not shrink the policy's step).
+/// PPO: the networks it trains, their optimisers, the adaptive learning rate, and (when
+/// it steps worlds of its own) the acting state of those worlds. A learner fed by rollout
+/// workers has no worlds: `update` takes the rollouts they sent.
 pub struct Ppo {
     pub cfg: PpoConfig,
-    actor_vs: nn::VarStore,
-    critic_vs: nn::VarStore,
-    actor: nn::Sequential,
-    critic: nn::Sequential,
-    log_std: Tensor,
+    nets: Nets,
     actor_opt: Adam,
     critic_opt: Adam,
     lr: f64,
-    obs: Tensor,
-    /// Per environment: return and length of the episode in progress.
-    running: Vec<(f64, u64)>,
-    /// Action noise and minibatch order come from here, not libtorch's global generator,
-    /// so that two learners in one process do not draw from each other's sequence.
+    acting: Option<Acting>,
+    /// Minibatch order comes from here (and the action noise from `Acting`'s), not
+    /// libtorch's global generator, so that two learners in one process do not draw
+    /// from each other's sequence.
     rng: ChaCha8Rng,
     pub iteration: u64,
-    device: Device,
+    obs_dim: i64,
+    act_dim: i64,
 }
 
 /// A var store's variables in the order of their names (the optimiser's and the saved
@@ -166,90 +159,60 @@ fn adam(vs: &nn::VarStore) -> Adam {
     Adam::new(by_name(vs).into_iter().map(|(_, t)| t).collect())
 }
 
-/// libtorch's generator seeds the initial weights: one learner at a time.
-static INIT: Mutex<()> = Mutex::new(());
-
-/// `n` standard normal draws (Box-Muller).
-fn normals(rng: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
-    (0..n)
-        .map(|_| {
-            let (u, v): (f64, f64) = (rng.random_range(f64::EPSILON..1.0), rng.random_range(0.0..1.0));
-            ((-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()) as f32
-        })
-        .collect()
-}
-
-/// One rollout's tensors, `[T, N, ..]`.
-struct Rollout {
-    obs: Tensor,
-    actions: Tensor,
-    logp: Tensor,
-    values: Tensor,
-    rewards: Tensor,
-    dones: Tensor,
-    last_value: Tensor,
+/// The rollouts' counters summed into one iteration's statistics.
+fn tally(rollouts: &[Rollout], stats: &mut IterationStats) {
+    let (mut steps, mut worlds, mut level) = (0i64, 0i64, 0.0);
+    let (mut returns, mut lengths) = (Vec::new(), Vec::new());
+    for r in rollouts {
+        let c = &r.counters;
+        let (t, n) = r.shape();
+        steps += t * n;
+        worlds += n;
+        level += c.terrain_level * n as f64;
+        stats.mean_reward += c.reward_sum;
+        returns.extend_from_slice(&c.episode_returns);
+        lengths.extend_from_slice(&c.episode_lengths);
+        stats.falls += c.falls;
+        stats.tracking_sq += c.tracking_sq;
+        stats.tracking_n += c.tracking_n;
+        stats.rollout_s += c.rollout_s;
+        stats.env_s += c.env_s;
+    }
+    let mean = |v: &[f64]| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
+    stats.mean_reward /= steps.max(1) as f64;
+    stats.episodes = returns.len() as u64;
+    stats.episode_return = mean(&returns);
+    stats.episode_length = mean(&lengths);
+    stats.terrain_level = level / worlds.max(1) as f64;
 }
 
 impl Ppo {
+    /// A learner that steps `env`'s worlds itself.
     pub fn new(cfg: PpoConfig, env: &mut dyn VecEnv) -> Result<Ppo, PpoError> {
+        let mut ppo = Ppo::learner(cfg, env.obs_dim(), env.act_dim())?;
+        ppo.acting = Some(Acting::start(env, ppo.cfg.seed as u64, ppo.nets.device));
+        Ok(ppo)
+    }
+
+    /// A learner without worlds, for rollouts from workers (`update`).
+    pub fn learner(cfg: PpoConfig, obs_dim: usize, act_dim: usize) -> Result<Ppo, PpoError> {
         let device = cfg.device.device().map_err(|e| PpoError::Device(e.to_string()))?;
-        let guard = INIT.lock().unwrap_or_else(|e| e.into_inner());
-        tch::manual_seed(cfg.seed);
-        let (actor_vs, critic_vs) = (nn::VarStore::new(device), nn::VarStore::new(device));
-        let (o, a) = (env.obs_dim() as i64, env.act_dim() as i64);
-        let actor = mlp(actor_vs.root() / "actor", o, &cfg.hidden, a);
-        let critic = mlp(critic_vs.root() / "critic", o, &cfg.hidden, 1);
-        let log_std = actor_vs.root().var("log_std", &[a], nn::Init::Const(cfg.init_std.ln()));
-        let (actor_opt, critic_opt) = (adam(&actor_vs), adam(&critic_vs));
-        drop(guard);
+        let (o, a) = (obs_dim as i64, act_dim as i64);
+        let nets = Nets::new(device, &cfg.hidden, o, a, cfg.init_std, cfg.seed);
+        let (actor_opt, critic_opt) = (adam(&nets.actor_vs), adam(&nets.critic_vs));
         let rng = ChaCha8Rng::seed_from_u64(cfg.seed as u64);
-        let obs = Tensor::from_slice(&env.reset()).view([env.envs() as i64, o]).to_device(device);
         let lr = cfg.lr;
-        let running = vec![(0.0, 0); env.envs()];
-        Ok(Ppo {
-            cfg,
-            actor_vs,
-            critic_vs,
-            actor,
-            critic,
-            log_std,
-            actor_opt,
-            critic_opt,
-            lr,
-            obs,
-            running,
-            rng,
-            iteration: 0,
-            device,
-        })
+        Ok(Ppo { cfg, nets, actor_opt, critic_opt, lr, acting: None, rng, iteration: 0, obs_dim: o, act_dim: a })
     }
 
     /// Every weight of actor and critic, by name (`actor.l0.weight`, …, `log_std`), on
     /// the CPU.
     pub fn variables(&self) -> Vec<(String, Tensor)> {
-        let mut out: Vec<(String, Tensor)> = self
-            .actor_vs
-            .variables()
-            .into_iter()
-            .chain(self.critic_vs.variables())
-            .map(|(n, t)| (n, t.to_device(Device::Cpu)))
-            .collect();
-        out.sort_by(|a, b| a.0.cmp(&b.0));
-        out
-    }
-
-    fn log_prob(&self, mean: &Tensor, actions: &Tensor) -> Tensor {
-        let std = self.log_std.exp();
-        let z = (actions - mean) / &std;
-        (z.square() * -0.5 - &self.log_std - 0.5 * (2.0 * std::f64::consts::PI).ln()).sum_dim_intlist(
-            -1,
-            false,
-            Kind::Float,
-        )
+        self.nets.variables()
     }
 
     /// Everything the next iterations depend on (weights, optimiser moments, learning
-    /// rate, iteration, random generator, the episodes in progress, the observation).
+    /// rate, iteration, random generator, and the acting state of its own worlds).
     pub fn save_state(&self) -> PpoState {
         let named = |vs: &nn::VarStore| -> Vec<NamedTensor> {
             by_name(vs).iter().map(|(n, t)| NamedTensor::of(n, t)).collect()
@@ -263,10 +226,9 @@ impl Ppo {
             iteration: self.iteration,
             lr: self.lr,
             rng: RngState::of(&self.rng),
-            running: self.running.clone(),
-            obs: NamedTensor::of("obs", &self.obs),
-            actor: named(&self.actor_vs),
-            critic: named(&self.critic_vs),
+            acting: self.acting.as_ref().map(Acting::save),
+            actor: named(&self.nets.actor_vs),
+            critic: named(&self.nets.critic_vs),
             actor_moments: moments(&self.actor_opt),
             critic_moments: moments(&self.critic_opt),
         }
@@ -275,7 +237,7 @@ impl Ppo {
     /// Puts a saved state back into a learner built with the same settings.
     pub fn restore_state(&mut self, s: &PpoState) -> Result<(), PpoError> {
         let bad = PpoError::State;
-        let device = self.device;
+        let device = self.nets.device;
         let load = |vs: &mut nn::VarStore, saved: &[NamedTensor]| -> Result<(), PpoError> {
             let mut vars = vs.variables();
             if vars.len() != saved.len() {
@@ -293,18 +255,18 @@ impl Ppo {
                 Ok(())
             })
         };
-        load(&mut self.actor_vs, &s.actor)?;
-        load(&mut self.critic_vs, &s.critic)?;
+        load(&mut self.nets.actor_vs, &s.actor)?;
+        load(&mut self.nets.critic_vs, &s.critic)?;
         let tensors = |ts: &[NamedTensor]| ts.iter().map(|t| t.tensor(device)).collect::<Result<Vec<_>, _>>();
         for (opt, (m, v, t)) in [(&mut self.actor_opt, &s.actor_moments), (&mut self.critic_opt, &s.critic_moments)] {
             opt.restore(&tensors(m).map_err(bad)?, &tensors(v).map_err(bad)?, *t).map_err(bad)?;
         }
-        let obs = s.obs.tensor(device).map_err(bad)?;
-        if obs.size() != self.obs.size() || s.running.len() != self.running.len() {
-            return Err(bad(format!("a state of {:?} observations for {:?}", obs.size(), self.obs.size())));
+        match (&mut self.acting, &s.acting) {
+            (Some(acting), Some(saved)) => acting.restore(saved, device)?,
+            (None, None) => {}
+            (Some(_), None) => return Err(bad("a state without worlds for a learner with worlds".into())),
+            (None, Some(_)) => return Err(bad("a state with worlds for a learner without worlds".into())),
         }
-        self.obs = obs;
-        self.running.clone_from(&s.running);
         self.rng = s.rng.rng();
         self.lr = s.lr;
         self.iteration = s.iteration;
@@ -313,113 +275,42 @@ impl Ppo {
 
     /// The critic's value of `[N, obs]` observations, `[N]`, on the CPU.
     pub fn value(&self, obs: &Tensor) -> Tensor {
-        tch::no_grad(|| self.critic.forward(&obs.to_device(self.device)).squeeze_dim(-1).to_device(Device::Cpu))
+        self.nets.value(obs)
     }
 
     /// The policy's mean action for `[N, obs]` observations (deployment), on the CPU.
     pub fn act(&self, obs: &Tensor) -> Tensor {
-        tch::no_grad(|| self.actor.forward(&obs.to_device(self.device)).to_device(Device::Cpu))
+        self.nets.act(obs)
     }
 
-    fn collect(&mut self, env: &mut dyn VecEnv, stats: &mut IterationStats) -> Rollout {
-        let (n, a) = (env.envs() as i64, env.act_dim() as i64);
-        let (mut obs, mut actions, mut logp, mut values, mut rewards, mut dones) =
-            (vec![], vec![], vec![], vec![], vec![], vec![]);
-        let (mut reward_sum, mut ep_returns, mut ep_lengths) = (0.0, vec![], vec![]);
-        tch::no_grad(|| {
-            for _ in 0..self.cfg.horizon {
-                let mean = self.actor.forward(&self.obs);
-                let noise =
-                    Tensor::from_slice(&normals(&mut self.rng, (n * a) as usize)).view([n, a]).to_device(self.device);
-                let action = &mean + noise * self.log_std.exp();
-                let lp = self.log_prob(&mean, &action);
-                let v = self.critic.forward(&self.obs).squeeze_dim(-1);
-                let flat = Vec::<f32>::try_from(action.flatten(0, -1).to_device(Device::Cpu)).unwrap_or_default();
-                let stepped = std::time::Instant::now();
-                let out = env.step(&flat);
-                stats.env_s += stepped.elapsed().as_secs_f64();
-                for (i, (&r, &d)) in out.reward.iter().zip(&out.done).enumerate() {
-                    reward_sum += r as f64;
-                    self.running[i].0 += r as f64;
-                    self.running[i].1 += 1;
-                    if d {
-                        ep_returns.push(self.running[i].0);
-                        ep_lengths.push(self.running[i].1 as f64);
-                        self.running[i] = (0.0, 0);
-                    }
-                }
-                // A timeout is no terminal state: its return goes on past the cut, which
-                // the value of the state the step started from stands in for (rsl_rl's
-                // bootstrap), since the next observation is already the new episode's.
-                let mut learn = out.reward.clone();
-                if out.timeout.contains(&true) {
-                    // Values come off the device only on the steps that need them.
-                    let v_now = Vec::<f32>::try_from(v.to_device(Device::Cpu)).unwrap_or_default();
-                    for (i, _) in out.timeout.iter().enumerate().filter(|(_, &t)| t) {
-                        learn[i] += (self.cfg.gamma as f32) * v_now.get(i).copied().unwrap_or(0.0);
-                    }
-                }
-                obs.push(self.obs.shallow_clone());
-                actions.push(action);
-                logp.push(lp);
-                values.push(v);
-                rewards.push(Tensor::from_slice(&learn).to_device(self.device));
-                let done: Vec<f32> = out.done.iter().map(|&d| d as u8 as f32).collect();
-                dones.push(Tensor::from_slice(&done).to_device(self.device));
-                self.obs = Tensor::from_slice(&out.obs).view([n, env.obs_dim() as i64]).to_device(self.device);
-            }
-        });
-        let mean = |v: &[f64]| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
-        stats.mean_reward = reward_sum / (self.cfg.horizon as f64 * n as f64);
-        stats.episodes = ep_returns.len() as u64;
-        stats.episode_return = mean(&ep_returns);
-        stats.episode_length = mean(&ep_lengths);
-        let last_value = tch::no_grad(|| self.critic.forward(&self.obs).squeeze_dim(-1));
-        Rollout {
-            obs: Tensor::stack(&obs, 0),
-            actions: Tensor::stack(&actions, 0),
-            logp: Tensor::stack(&logp, 0),
-            values: Tensor::stack(&values, 0),
-            rewards: Tensor::stack(&rewards, 0),
-            dones: Tensor::stack(&dones, 0),
-            last_value,
-        }
-    }
-
-    /// Generalised advantage estimates and returns, `[T, N]` each.
-    fn advantages(&self, r: &Rollout) -> (Tensor, Tensor) {
-        let t = r.rewards.size()[0];
-        let mut adv = Vec::with_capacity(t as usize);
-        let mut next_value = r.last_value.shallow_clone();
-        let mut gae = next_value.zeros_like();
-        for i in (0..t).rev() {
-            let not_done = 1.0 - r.dones.get(i);
-            let delta = r.rewards.get(i) + &next_value * &not_done * self.cfg.gamma - r.values.get(i);
-            gae = delta + gae * &not_done * (self.cfg.gamma * self.cfg.lambda);
-            adv.push(gae.shallow_clone());
-            next_value = r.values.get(i);
-        }
-        adv.reverse();
-        let adv = Tensor::stack(&adv, 0);
-        let returns = &adv + &r.values;
-        (adv, returns)
-    }
-
-    /// One PPO iteration: a rollout, then the update.
+    /// One PPO iteration on its own worlds: a rollout, then the update.
     pub fn iterate(&mut self, env: &mut dyn VecEnv) -> IterationStats {
+        let (seed, device) = (self.cfg.seed as u64, self.nets.device);
+        let acting = self.acting.get_or_insert_with(|| Acting::start(env, seed, device));
+        let r = collect(&self.nets, acting, env, self.cfg.horizon, self.cfg.gamma);
+        self.update(&[r])
+    }
+
+    /// The update on rollouts of the current policy (or, from workers, of a recent one:
+    /// the clipped ratio is taken against the log-probabilities of the policy that
+    /// acted, which the rollouts carry).
+    pub fn update(&mut self, rollouts: &[Rollout]) -> IterationStats {
         let mut stats = IterationStats { iteration: self.iteration, ..Default::default() };
+        tally(rollouts, &mut stats);
         let started = std::time::Instant::now();
-        let r = self.collect(env, &mut stats);
-        stats.rollout_s = started.elapsed().as_secs_f64();
-        let started = std::time::Instant::now();
-        let (adv, returns) = self.advantages(&r);
+        let (o, a) = (self.obs_dim, self.act_dim);
         let flat = |t: &Tensor, d: i64| if d == 0 { t.flatten(0, 1) } else { t.flatten(0, 1).view([-1, d]) };
-        let (o, a) = (env.obs_dim() as i64, env.act_dim() as i64);
-        let obs = flat(&r.obs, o);
-        let actions = flat(&r.actions, a);
-        let old_logp = flat(&r.logp, 0);
-        let returns = flat(&returns, 0);
-        let adv = flat(&adv, 0);
+        let (mut obs, mut actions, mut old_logp, mut returns, mut adv) = (vec![], vec![], vec![], vec![], vec![]);
+        for r in rollouts {
+            let (ad, ret) = r.advantages(self.cfg.gamma, self.cfg.lambda);
+            obs.push(flat(&r.obs, o));
+            actions.push(flat(&r.actions, a));
+            old_logp.push(flat(&r.logp, 0));
+            returns.push(flat(&ret, 0));
+            adv.push(flat(&ad, 0));
+        }
+        let (obs, actions, old_logp) = (Tensor::cat(&obs, 0), Tensor::cat(&actions, 0), Tensor::cat(&old_logp, 0));
+        let (returns, adv) = (Tensor::cat(&returns, 0), Tensor::cat(&adv, 0));
         let adv = (&adv - adv.mean(Kind::Float)) / (adv.std(true) + 1e-8);
         let total = obs.size()[0];
         let batch = (total / self.cfg.minibatches.max(1) as i64).max(1);
@@ -429,7 +320,7 @@ impl Ppo {
             for i in (1..order.len()).rev() {
                 order.swap(i, self.rng.random_range(0..=i));
             }
-            let perm = Tensor::from_slice(&order).to_device(self.device);
+            let perm = Tensor::from_slice(&order).to_device(self.nets.device);
             for start in (0..total).step_by(batch as usize) {
                 let idx = perm.narrow(0, start, batch.min(total - start));
                 let (ob, ac, olp, ret, ad) = (
@@ -439,14 +330,15 @@ impl Ppo {
                     returns.index_select(0, &idx),
                     adv.index_select(0, &idx),
                 );
-                let mean = self.actor.forward(&ob);
-                let lp = self.log_prob(&mean, &ac);
+                let nets = &self.nets;
+                let mean = nets.actor.forward(&ob);
+                let lp = nets.log_prob(&mean, &ac);
                 let ratio = (&lp - &olp).exp();
                 let surr = (&ratio * &ad).minimum(&(ratio.clamp(1.0 - self.cfg.clip, 1.0 + self.cfg.clip) * &ad));
-                let value = self.critic.forward(&ob).squeeze_dim(-1);
+                let value = nets.critic.forward(&ob).squeeze_dim(-1);
                 let value_loss = (&ret - value).square().mean(Kind::Float);
                 let entropy =
-                    (&self.log_std + 0.5 * (2.0 * std::f64::consts::PI * std::f64::consts::E).ln()).sum(Kind::Float);
+                    (&nets.log_std + 0.5 * (2.0 * std::f64::consts::PI * std::f64::consts::E).ln()).sum(Kind::Float);
                 let loss = -surr.mean(Kind::Float) + value_loss * self.cfg.value_coef - entropy * self.cfg.entropy;
                 // KL(old || new) estimate; adapt the step size before the update.
                 let kl = tch::no_grad(|| {
@@ -471,7 +363,7 @@ impl Ppo {
         stats.lr = self.lr;
         stats.kl = kl_last;
         stats.update_s = started.elapsed().as_secs_f64();
-        stats.action_std = self.log_std.exp().mean(Kind::Float).double_value(&[]);
+        stats.action_std = self.nets.log_std.exp().mean(Kind::Float).double_value(&[]);
         self.iteration += 1;
         stats
     }

@@ -22,4 +22,19 @@ pub trait VecEnv {
     fn reset(&mut self) -> Vec<f32>;
     /// Applies `[N, act_dim]` actions.
     fn step(&mut self, actions: &[f32]) -> StepOut;
+    /// The counts so far (default: none kept).
+    fn tally(&self) -> Tally {
+        Tally::default()
+    }
+}
+
+/// An environment's running counts (falls, episodes, squared velocity error and its
+/// steps) and its mean curriculum level: a rollout reports how they moved.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Tally {
+    pub falls: u64,
+    pub episodes: u64,
+    pub tracking_sq: f64,
+    pub tracking_n: u64,
+    pub terrain_level: f64,
 }

@@ -11,7 +11,7 @@
 //! (`rewards.rs`). An episode ends on a fall or after `episode_s`.
 
 use super::contexts::ContextBank;
-use super::env::{StepOut, VecEnv};
+use super::env::{StepOut, Tally, VecEnv};
 use super::go1_grid::{next_level, Cell, Grid, GridSpec};
 use super::rewards::{step_world, FeetAir, RewardScales};
 use crate::state::RngState;
@@ -458,6 +458,11 @@ impl VecEnv for Go1Env {
 
     fn act_dim(&self) -> usize {
         12
+    }
+
+    fn tally(&self) -> Tally {
+        let (falls, episodes, tracking_sq, tracking_n) = (self.falls, self.episodes, self.tracking_sq, self.tracking_n);
+        Tally { falls, episodes, tracking_sq, tracking_n, terrain_level: self.mean_level() }
     }
 
     fn reset(&mut self) -> Vec<f32> {

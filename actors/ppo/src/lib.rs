@@ -10,12 +10,17 @@ pub mod contexts;
 pub mod env;
 pub mod go1_env;
 mod go1_grid;
+pub mod nets;
 pub mod policy_eval;
 pub mod rewards;
+pub mod rollout;
 pub mod state;
+pub mod worker;
 
 pub use algo::{IterationStats, PolicySettings, Ppo, PpoConfig, PpoError, PpoState};
 pub use contexts::ContextBank;
-pub use env::{StepOut, VecEnv};
+pub use env::{StepOut, Tally, VecEnv};
 pub use go1_env::{EnvState, Go1Env, Go1EnvConfig};
 pub use policy_eval::{paper_conditions, walk_conditions, Condition, ConditionResult, Controller, TrainedPolicy, Trot};
+pub use rollout::Rollout;
+pub use worker::RolloutWorker;

@@ -5,8 +5,9 @@
 //! without a termination term, the lifespan (share of the episode lived) and the
 //! distance walked by the successful trials.
 
-use crate::algo::{mlp, PolicySettings};
+use crate::algo::PolicySettings;
 use crate::go1_env::{observation, BASE_OBS};
+use crate::nets::mlp;
 use crate::rewards::{step_world, FeetAir, RewardScales};
 use dmcm_go1::world::{home_pose, CONTROL_DT};
 use dmcm_go1::{Command, CommandSchedule, NaiveTrot, Policy, PropertySet, Terrain, TerrainSet, TrotParams, World};

@@ -7,6 +7,7 @@ pub mod contexts;
 pub mod control;
 pub mod factors;
 pub mod metrics;
+pub mod rollout;
 pub mod task;
 
 pub use array::{F32Array, F32View};
@@ -15,6 +16,7 @@ pub use contexts::{ContextVectors, TaskContexts};
 pub use control::{ActorResult, Control, SnapshotStats};
 pub use factors::FactorLabels;
 pub use metrics::Metrics;
+pub use rollout::{PolicyWeights, PpoRollout, RolloutCounters};
 pub use task::{CommandSpan, RolloutStats, Task, TaskView};
 
 use serde::{de::DeserializeOwned, Serialize};

@@ -56,6 +56,10 @@ pub enum Flow {
     /// Nothing to do until a message arrives on an input; once every input has ended,
     /// `inputs_ended` is called and `produce` runs again (`Waiting` then means done).
     Waiting,
+    /// Done, without waiting for the inputs to end: the actor finishes now and what still
+    /// arrives is not read. For an actor in a cycle, whose upstream ends only after it
+    /// (a rollout worker told by its learner that the training is over).
+    Finish,
 }
 
 /// One data message handed to an actor.

@@ -455,6 +455,10 @@ async fn incarnation<A: Actor>(
                     continue;
                 }
                 Ok(Ok(Flow::Done)) => carried.producing = false,
+                Ok(Ok(Flow::Finish)) => {
+                    carried.producing = false;
+                    break;
+                }
                 // Told that nothing more will come and still waiting: it is done.
                 Ok(Ok(Flow::Waiting)) if carried.inputs_ended => carried.producing = false,
                 Ok(Ok(Flow::Waiting)) => {}

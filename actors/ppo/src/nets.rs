@@ -1,0 +1,115 @@
+//! The actor-critic networks, shared by the learner (which trains them) and the rollout
+//! workers (which act with a copy received from it).
+
+use crate::algo::PpoError;
+use std::sync::Mutex;
+use tch::nn::{self, Module};
+use tch::{Device, Kind, Tensor};
+
+/// PyTorch's default `nn.Linear` initialisation (weights and biases uniform in
+/// +-1/sqrt(fan_in)), which rsl_rl's networks use. tch's default (Kaiming for ReLU, with
+/// no bias spread) is sqrt(6) times wider per layer: through four layers the untrained
+/// policy's actions came out large enough to throw the robot over in under a second.
+fn linear(p: nn::Path, input: i64, output: i64) -> nn::Linear {
+    let bound = 1.0 / (input as f64).sqrt();
+    let init = nn::Init::Uniform { lo: -bound, up: bound };
+    nn::linear(p, input, output, nn::LinearConfig { ws_init: init, bs_init: Some(init), bias: true })
+}
+
+pub(crate) fn mlp(p: nn::Path, input: i64, hidden: &[i64], output: i64) -> nn::Sequential {
+    let mut seq = nn::seq();
+    let mut d = input;
+    for (i, &h) in hidden.iter().enumerate() {
+        seq = seq.add(linear(&p / format!("l{i}"), d, h)).add_fn(|x| x.elu());
+        d = h;
+    }
+    seq.add(linear(&p / "out", d, output))
+}
+
+/// libtorch's generator seeds the initial weights: one set of networks at a time.
+static INIT: Mutex<()> = Mutex::new(());
+
+/// Actor and critic keep their own variables, so that each one's gradient is clipped on
+/// its own (a large value loss must not shrink the policy's step).
+pub struct Nets {
+    pub(crate) actor_vs: nn::VarStore,
+    pub(crate) critic_vs: nn::VarStore,
+    pub(crate) actor: nn::Sequential,
+    pub(crate) critic: nn::Sequential,
+    pub(crate) log_std: Tensor,
+    pub(crate) device: Device,
+}
+
+impl Nets {
+    /// Fresh networks, their initial weights drawn from `seed`.
+    pub fn new(device: Device, hidden: &[i64], obs: i64, act: i64, init_std: f64, seed: i64) -> Nets {
+        let guard = INIT.lock().unwrap_or_else(|e| e.into_inner());
+        tch::manual_seed(seed);
+        let (actor_vs, critic_vs) = (nn::VarStore::new(device), nn::VarStore::new(device));
+        let actor = mlp(actor_vs.root() / "actor", obs, hidden, act);
+        let critic = mlp(critic_vs.root() / "critic", obs, hidden, 1);
+        let log_std = actor_vs.root().var("log_std", &[act], nn::Init::Const(init_std.ln()));
+        drop(guard);
+        Nets { actor_vs, critic_vs, actor, critic, log_std, device }
+    }
+
+    /// Every weight of actor and critic, by name (`actor.l0.weight`, …, `log_std`), on
+    /// the CPU.
+    pub fn variables(&self) -> Vec<(String, Tensor)> {
+        let mut out: Vec<(String, Tensor)> = self
+            .actor_vs
+            .variables()
+            .into_iter()
+            .chain(self.critic_vs.variables())
+            .map(|(n, t)| (n, t.to_device(Device::Cpu)))
+            .collect();
+        out.sort_by(|a, b| a.0.cmp(&b.0));
+        out
+    }
+
+    /// The names `variables` gives, in its order.
+    pub fn names(&self) -> Vec<String> {
+        self.variables().into_iter().map(|(n, _)| n).collect()
+    }
+
+    /// Copies weights in by name; every variable must be given, with its shape.
+    pub fn load(&mut self, named: &[(String, Tensor)]) -> Result<(), PpoError> {
+        let bad = PpoError::Weights;
+        let mut vars = self.actor_vs.variables();
+        vars.extend(self.critic_vs.variables());
+        if vars.len() != named.len() {
+            return Err(bad(format!("{} weights given for {} variables", named.len(), vars.len())));
+        }
+        let device = self.device;
+        tch::no_grad(|| {
+            for (name, t) in named {
+                let v = vars.get_mut(name).ok_or_else(|| bad(format!("no variable {name}")))?;
+                if v.size() != t.size() {
+                    return Err(bad(format!("{name}: shape {:?} given, {:?} here", t.size(), v.size())));
+                }
+                v.copy_(&t.to_device(device));
+            }
+            Ok(())
+        })
+    }
+
+    pub(crate) fn log_prob(&self, mean: &Tensor, actions: &Tensor) -> Tensor {
+        let std = self.log_std.exp();
+        let z = (actions - mean) / &std;
+        (z.square() * -0.5 - &self.log_std - 0.5 * (2.0 * std::f64::consts::PI).ln()).sum_dim_intlist(
+            -1,
+            false,
+            Kind::Float,
+        )
+    }
+
+    /// The critic's value of `[N, obs]` observations, `[N]`, on the CPU.
+    pub fn value(&self, obs: &Tensor) -> Tensor {
+        tch::no_grad(|| self.critic.forward(&obs.to_device(self.device)).squeeze_dim(-1).to_device(Device::Cpu))
+    }
+
+    /// The policy's mean action for `[N, obs]` observations (deployment), on the CPU.
+    pub fn act(&self, obs: &Tensor) -> Tensor {
+        tch::no_grad(|| self.actor.forward(&obs.to_device(self.device)).to_device(Device::Cpu))
+    }
+}

@@ -1,0 +1,264 @@
+//! Acting: `horizon` steps of every world with the policy's noisy actions, kept as the
+//! tensors the update reads, and their form on the bus (`PpoRollout`), so that the same
+//! rollout can come from the learner's own worlds or from a rollout worker elsewhere.
+
+use crate::algo::PpoError;
+use crate::env::VecEnv;
+use crate::nets::Nets;
+use crate::state::{NamedTensor, RngState};
+use dmcm_schema::{F32Array, PpoRollout, RolloutCounters};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use tch::nn::Module;
+use tch::{Device, Tensor};
+
+/// What acting in one set of worlds carries from one rollout to the next: the current
+/// observation, each world's episode so far (return, length), and the action noise.
+pub struct Acting {
+    pub(crate) obs: Tensor,
+    pub(crate) running: Vec<(f64, u64)>,
+    pub(crate) rng: ChaCha8Rng,
+}
+
+/// `Acting` as saved in a training state.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ActingState {
+    pub obs: NamedTensor,
+    pub running: Vec<(f64, u64)>,
+    pub rng: RngState,
+}
+
+impl Acting {
+    /// Starts acting on freshly reset worlds. The noise has its own stream of `seed`, so
+    /// that a worker with the learner's seed acts exactly as the learner's own worlds.
+    pub fn start(env: &mut dyn VecEnv, seed: u64, device: Device) -> Acting {
+        use rand::SeedableRng;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        rng.set_stream(1);
+        let obs = Tensor::from_slice(&env.reset()).view([env.envs() as i64, env.obs_dim() as i64]).to_device(device);
+        Acting { obs, running: vec![(0.0, 0); env.envs()], rng }
+    }
+
+    pub fn save(&self) -> ActingState {
+        ActingState {
+            obs: NamedTensor::of("obs", &self.obs),
+            running: self.running.clone(),
+            rng: RngState::of(&self.rng),
+        }
+    }
+
+    pub fn restore(&mut self, s: &ActingState, device: Device) -> Result<(), PpoError> {
+        let obs = s.obs.tensor(device).map_err(PpoError::State)?;
+        if obs.size() != self.obs.size() || s.running.len() != self.running.len() {
+            return Err(PpoError::State(format!("a state of {:?} observations for {:?}", obs.size(), self.obs.size())));
+        }
+        self.obs = obs;
+        self.running.clone_from(&s.running);
+        self.rng = s.rng.rng();
+        Ok(())
+    }
+}
+
+/// `n` standard normal draws (Box-Muller).
+fn normals(rng: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
+    (0..n)
+        .map(|_| {
+            let (u, v): (f64, f64) = (rng.random_range(f64::EPSILON..1.0), rng.random_range(0.0..1.0));
+            ((-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()) as f32
+        })
+        .collect()
+}
+
+/// One rollout's tensors, `[T, N, ..]`, and what the worlds did meanwhile.
+pub struct Rollout {
+    pub(crate) obs: Tensor,
+    pub(crate) actions: Tensor,
+    pub(crate) logp: Tensor,
+    pub(crate) values: Tensor,
+    pub(crate) rewards: Tensor,
+    pub(crate) dones: Tensor,
+    pub(crate) last_value: Tensor,
+    pub counters: RolloutCounters,
+}
+
+/// `horizon` steps of every world of `env`.
+pub fn collect(nets: &Nets, acting: &mut Acting, env: &mut dyn VecEnv, horizon: usize, gamma: f64) -> Rollout {
+    let started = std::time::Instant::now();
+    let device = nets.device;
+    let before = env.tally();
+    let (n, a) = (env.envs() as i64, env.act_dim() as i64);
+    let (mut obs, mut actions, mut logp, mut values, mut rewards, mut dones) =
+        (vec![], vec![], vec![], vec![], vec![], vec![]);
+    let mut c = RolloutCounters::default();
+    tch::no_grad(|| {
+        for _ in 0..horizon {
+            let mean = nets.actor.forward(&acting.obs);
+            let noise = Tensor::from_slice(&normals(&mut acting.rng, (n * a) as usize)).view([n, a]).to_device(device);
+            let action = &mean + noise * nets.log_std.exp();
+            let lp = nets.log_prob(&mean, &action);
+            let v = nets.critic.forward(&acting.obs).squeeze_dim(-1);
+            let flat = Vec::<f32>::try_from(action.flatten(0, -1).to_device(Device::Cpu)).unwrap_or_default();
+            let stepped = std::time::Instant::now();
+            let out = env.step(&flat);
+            c.env_s += stepped.elapsed().as_secs_f64();
+            for (i, (&r, &d)) in out.reward.iter().zip(&out.done).enumerate() {
+                c.reward_sum += r as f64;
+                acting.running[i].0 += r as f64;
+                acting.running[i].1 += 1;
+                if d {
+                    c.episode_returns.push(acting.running[i].0);
+                    c.episode_lengths.push(acting.running[i].1 as f64);
+                    acting.running[i] = (0.0, 0);
+                }
+            }
+            // A timeout is no terminal state: its return goes on past the cut, which the
+            // value of the state the step started from stands in for (rsl_rl's
+            // bootstrap), since the next observation is already the new episode's.
+            let mut learn = out.reward.clone();
+            if out.timeout.contains(&true) {
+                // Values come off the device only on the steps that need them.
+                let v_now = Vec::<f32>::try_from(v.to_device(Device::Cpu)).unwrap_or_default();
+                for (i, _) in out.timeout.iter().enumerate().filter(|(_, &t)| t) {
+                    learn[i] += (gamma as f32) * v_now.get(i).copied().unwrap_or(0.0);
+                }
+            }
+            obs.push(acting.obs.shallow_clone());
+            actions.push(action);
+            logp.push(lp);
+            values.push(v);
+            rewards.push(Tensor::from_slice(&learn).to_device(device));
+            let done: Vec<f32> = out.done.iter().map(|&d| d as u8 as f32).collect();
+            dones.push(Tensor::from_slice(&done).to_device(device));
+            acting.obs = Tensor::from_slice(&out.obs).view([n, env.obs_dim() as i64]).to_device(device);
+        }
+    });
+    let after = env.tally();
+    c.falls = after.falls - before.falls;
+    c.episodes = after.episodes - before.episodes;
+    c.tracking_sq = after.tracking_sq - before.tracking_sq;
+    c.tracking_n = after.tracking_n - before.tracking_n;
+    c.terrain_level = after.terrain_level;
+    let last_value = tch::no_grad(|| nets.critic.forward(&acting.obs).squeeze_dim(-1));
+    c.rollout_s = started.elapsed().as_secs_f64();
+    Rollout {
+        obs: Tensor::stack(&obs, 0),
+        actions: Tensor::stack(&actions, 0),
+        logp: Tensor::stack(&logp, 0),
+        values: Tensor::stack(&values, 0),
+        rewards: Tensor::stack(&rewards, 0),
+        dones: Tensor::stack(&dones, 0),
+        last_value,
+        counters: c,
+    }
+}
+
+fn array(t: &Tensor) -> Result<F32Array, PpoError> {
+    let cpu = t.to_device(Device::Cpu).contiguous();
+    let shape = cpu.size().iter().map(|&d| d as u32).collect();
+    let values = Vec::<f32>::try_from(cpu.flatten(0, -1))?;
+    F32Array::new(shape, &values).map_err(|e| PpoError::State(e.to_string()))
+}
+
+impl Rollout {
+    /// Steps (T) and worlds (N).
+    pub fn shape(&self) -> (i64, i64) {
+        let s = self.rewards.size();
+        (s[0], s[1])
+    }
+
+    pub fn to_message(&self, worker: u32, policy_version: u64) -> Result<PpoRollout, PpoError> {
+        Ok(PpoRollout {
+            worker,
+            policy_version,
+            obs: array(&self.obs)?,
+            actions: array(&self.actions)?,
+            logp: array(&self.logp)?,
+            values: array(&self.values)?,
+            rewards: array(&self.rewards)?,
+            dones: array(&self.dones)?,
+            last_value: array(&self.last_value)?,
+            counters: self.counters.clone(),
+        })
+    }
+
+    /// A received rollout, checked against the learner's observation and action widths
+    /// and its own step and world counts.
+    pub fn from_message(m: &PpoRollout, obs_dim: usize, act_dim: usize, device: Device) -> Result<Rollout, PpoError> {
+        let rewards = m.rewards.shape();
+        let [t, n] = rewards[..] else {
+            return Err(PpoError::Rollout(format!("rewards of shape {rewards:?}, not [steps, worlds]")));
+        };
+        let want = |name: &str, a: &F32Array, shape: &[u32]| -> Result<Tensor, PpoError> {
+            if a.shape() != shape {
+                return Err(PpoError::Rollout(format!("{name} of shape {:?}, expected {shape:?}", a.shape())));
+            }
+            let dims: Vec<i64> = shape.iter().map(|&d| d as i64).collect();
+            Ok(Tensor::from_slice(&a.to_vec()).view(dims.as_slice()).to_device(device))
+        };
+        let (o, a) = (obs_dim as u32, act_dim as u32);
+        Ok(Rollout {
+            obs: want("obs", &m.obs, &[t, n, o])?,
+            actions: want("actions", &m.actions, &[t, n, a])?,
+            logp: want("logp", &m.logp, &[t, n])?,
+            values: want("values", &m.values, &[t, n])?,
+            rewards: want("rewards", &m.rewards, &[t, n])?,
+            dones: want("dones", &m.dones, &[t, n])?,
+            last_value: want("last_value", &m.last_value, &[n])?,
+            counters: m.counters.clone(),
+        })
+    }
+
+    /// Generalised advantage estimates and returns, `[T, N]` each.
+    pub(crate) fn advantages(&self, gamma: f64, lambda: f64) -> (Tensor, Tensor) {
+        let t = self.rewards.size()[0];
+        let mut adv = Vec::with_capacity(t as usize);
+        let mut next_value = self.last_value.shallow_clone();
+        let mut gae = next_value.zeros_like();
+        for i in (0..t).rev() {
+            let not_done = 1.0 - self.dones.get(i);
+            let delta = self.rewards.get(i) + &next_value * &not_done * gamma - self.values.get(i);
+            gae = delta + gae * &not_done * (gamma * lambda);
+            adv.push(gae.shallow_clone());
+            next_value = self.values.get(i);
+        }
+        adv.reverse();
+        let adv = Tensor::stack(&adv, 0);
+        let returns = &adv + &self.values;
+        (adv, returns)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rollout() -> Rollout {
+        let (t, n) = (3, 2);
+        let seq = |len: i64| Tensor::arange(len, (tch::Kind::Float, Device::Cpu));
+        Rollout {
+            obs: seq(t * n * 5).view([t, n, 5]),
+            actions: seq(t * n * 4).view([t, n, 4]),
+            logp: seq(t * n).view([t, n]),
+            values: seq(t * n).view([t, n]) * 2.0,
+            rewards: seq(t * n).view([t, n]) * -1.0,
+            dones: Tensor::zeros([t, n], (tch::Kind::Float, Device::Cpu)),
+            last_value: seq(n),
+            counters: RolloutCounters { reward_sum: 1.5, episode_returns: vec![2.0], ..Default::default() },
+        }
+    }
+
+    #[test]
+    fn a_rollout_comes_back_from_its_message_and_a_wrong_width_is_named() {
+        let r = rollout();
+        let m = r.to_message(1, 7).unwrap();
+        assert_eq!((m.worker, m.policy_version, m.obs.shape()), (1, 7, &[3u32, 2, 5][..]));
+        let back = Rollout::from_message(&m, 5, 4, Device::Cpu).unwrap();
+        for (a, b) in [(&r.obs, &back.obs), (&r.values, &back.values), (&r.last_value, &back.last_value)] {
+            assert!(a.equal(b));
+        }
+        assert_eq!(back.counters, r.counters);
+        let e = Rollout::from_message(&m, 6, 4, Device::Cpu).err().unwrap().to_string();
+        assert!(e.contains("obs of shape [3, 2, 5], expected [3, 2, 6]"), "{e}");
+    }
+}

@@ -1,0 +1,173 @@
+//! Distributed PPO: rollout workers act with the learner's published weights and send
+//! rollouts back. A synchronous worker repeats the learner's own training exactly; two
+//! workers in other processes over zenoh give the curve of the same topology in one
+//! process; a rollout beyond the staleness bound is dropped and counted.
+
+mod support;
+use dmcm_common::schema::ModelCheckpoint;
+use std::path::Path;
+use std::time::Duration;
+use support::*;
+
+const ENV: &str = r#"
+terrain_set = "rl"
+terrains = [0, 8]
+property_sets = 2
+envs = 4
+episode_s = 0.4
+"#;
+
+const PPO: &str = r#"
+hidden = [16]
+horizon = 8
+seed = 3
+"#;
+
+/// A learner with worlds of its own.
+fn own_worlds(dir: &Path) -> String {
+    format!(
+        r#"
+run = "own"
+[[actor]]
+name = "learner"
+[actor.ppo_learner]
+iterations = 6
+contexts = "none"
+metrics_every = 2
+policy_path = "{dir}/final.ckpt"
+curve_path = "{dir}/curve.csv"
+[actor.ppo_learner.env]
+{ENV}
+[actor.ppo_learner.ppo]
+{PPO}
+"#,
+        dir = dir.display()
+    )
+}
+
+/// A learner fed by `workers` rollout workers (seed 3: worker 0 draws the learner's).
+fn with_workers(dir: &Path, run: &str, workers: u32, per_update: usize, sync: bool, iterations: u64) -> String {
+    let inputs: Vec<String> = (0..workers).map(|w| format!("\"w{w}.rollout\"")).collect();
+    let mut t = format!(
+        r#"
+run = "{run}"
+start_timeout_s = 60
+[[actor]]
+name = "learner"
+inputs = [{inputs}]
+[actor.ppo_learner]
+iterations = {iterations}
+contexts = "none"
+metrics_every = 2
+policy_path = "{dir}/final.ckpt"
+curve_path = "{dir}/curve.csv"
+[actor.ppo_learner.workers]
+per_update = {per_update}
+max_staleness = 0
+[actor.ppo_learner.env]
+{ENV}
+[actor.ppo_learner.ppo]
+{PPO}
+"#,
+        inputs = inputs.join(", "),
+        dir = dir.display()
+    );
+    for w in 0..workers {
+        t += &format!(
+            r#"
+[[actor]]
+name = "w{w}"
+inputs = ["learner.weights"]
+[actor.ppo_rollout_worker]
+worker = {w}
+seed = 3
+sync = {sync}
+[actor.ppo_rollout_worker.env]
+{ENV}
+"#
+        );
+    }
+    t
+}
+
+async fn run(text: &str) -> dmcm::RunReport {
+    let t = dmcm::Topology::parse(Path::new("workers.toml"), text).unwrap();
+    let bus = std::sync::Arc::new(dmcm_common::bus::InProcessBus::new());
+    dmcm::run_in_process(&t, bus).await.unwrap()
+}
+
+/// The curve without its wall times.
+fn curve(dir: &Path) -> Vec<(u64, u64, f64, Option<f64>, u64, u64, f64, f64)> {
+    dmcm_actors::ppo_curve::read(&dir.join("curve.csv"))
+        .unwrap()
+        .into_iter()
+        .map(|r| {
+            (r.iteration, r.env_steps, r.mean_reward, r.episode_return, r.episodes, r.falls, r.velocity_rmse, r.kl)
+        })
+        .collect()
+}
+
+fn weights(dir: &Path) -> Vec<u8> {
+    let ck = ModelCheckpoint::read(&dir.join("final.ckpt")).unwrap();
+    assert_eq!(ck.step, 6);
+    ck.safetensors
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_synchronous_worker_repeats_the_learners_own_training() {
+    let (own, remote) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    run(&own_worlds(own.path())).await;
+    let report = run(&with_workers(remote.path(), "one-worker", 1, 1, true, 6)).await;
+    assert_eq!(curve(remote.path()), curve(own.path()), "a worker's rollouts trained another policy");
+    assert!(weights(remote.path()) == weights(own.path()), "the final weights differ");
+    let learner = &report.actors["learner"].summary;
+    assert_eq!((learner["rollouts_used"].as_u64(), learner["rollouts_stale_dropped"].as_u64()), (Some(6), Some(0)));
+    assert_eq!(report.actors["w0"].summary["rollouts"], 6);
+    assert!(curve(own.path()).iter().map(|r| r.4).sum::<u64>() > 4, "episodes ended within the test");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_rollout_beyond_the_staleness_bound_is_dropped_and_counted() {
+    // Two workers, one rollout per update, only rollouts of the current policy: after
+    // each update the other worker's rollout of the version before is stale.
+    let dir = tempfile::tempdir().unwrap();
+    let report = run(&with_workers(dir.path(), "stale", 2, 1, true, 6)).await;
+    let l = &report.actors["learner"].summary;
+    let count = |k: &str| l[k].as_u64().unwrap_or_else(|| panic!("no {k} in {l}"));
+    assert_eq!(count("rollouts_used"), 6);
+    assert!(count("rollouts_stale_dropped") >= 3, "{l}");
+    let sent: u64 = ["w0", "w1"].iter().map(|w| report.actors[*w].summary["rollouts"].as_u64().unwrap()).sum();
+    let accounted = ["rollouts_used", "rollouts_stale_dropped", "rollouts_late", "rollouts_pending"].map(count);
+    assert_eq!(accounted.iter().sum::<u64>(), sent, "every rollout sent is used, dropped, late or pending: {l}");
+}
+
+#[test]
+fn two_worker_processes_over_zenoh_give_the_curve_of_one_process() {
+    let (local, routed) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let t = write(local.path(), "local.toml", &with_workers(local.path(), "w-local", 2, 2, true, 6));
+    let report =
+        json(&Proc::spawn(dmcm().args(["run", t.to_str().unwrap(), "--json"])).finish(Duration::from_secs(120)));
+    assert_eq!(report["actors"]["learner"]["summary"]["rollouts_used"], 12);
+
+    let port = free_port();
+    let router_ep = format!("tcp/127.0.0.1:{port}");
+    let _router = Proc::spawn(dmcm().args(["router", "--listen", &router_ep]));
+    wait_for_port(port, Duration::from_secs(20));
+    let t = write(routed.path(), "routed.toml", &with_workers(routed.path(), "w-routed", 2, 2, true, 6));
+    let start = |name: &str| {
+        Proc::spawn(dmcm().args(["actor", name, "--topology", t.to_str().unwrap(), "--json"]).args([
+            "--mode",
+            "client",
+            "--connect",
+            &router_ep,
+        ]))
+    };
+    let (learner, w0, w1) = (start("learner"), start("w0"), start("w1"));
+    let learner = json(&learner.finish(Duration::from_secs(180)));
+    for (name, w) in [("w0", w0), ("w1", w1)] {
+        assert_eq!(json(&w.finish(Duration::from_secs(30)))["actors"][name]["summary"]["rollouts"], 6, "{name}");
+    }
+    assert_eq!(learner["actors"]["learner"]["summary"]["rollouts_used"], 12);
+    assert_eq!(curve(routed.path()), curve(local.path()), "the processes over zenoh trained another policy");
+    assert!(weights(routed.path()) == weights(local.path()), "the final weights differ");
+}
