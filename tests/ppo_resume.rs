@@ -28,6 +28,9 @@ fn weights(ppo: &Ppo) -> Vec<(String, Vec<f32>)> {
 
 #[test]
 fn a_resumed_training_repeats_the_iterations_of_an_uninterrupted_one() {
+    // One libtorch thread: with the default (every core), the resumed iterations differed
+    // from the uninterrupted ones in the ninth digit while this file's other tests ran.
+    tch::set_num_threads(1);
     let mut env = Go1Env::new(env_cfg(), Default::default()).unwrap();
     let mut ppo = Ppo::new(ppo_cfg(), &mut env).unwrap();
     let straight: Vec<IterationStats> = (0..5).map(|_| untimed(ppo.iterate(&mut env))).collect();

@@ -93,18 +93,17 @@ sync = {sync}
 async fn run(text: &str) -> dmcm::RunReport {
     let t = dmcm::Topology::parse(Path::new("workers.toml"), text).unwrap();
     let bus = std::sync::Arc::new(dmcm_common::bus::InProcessBus::new());
-    dmcm::run_in_process(&t, bus).await.unwrap()
+    // A learner and workers that wait on each other's end would hang: bounded.
+    tokio::time::timeout(Duration::from_secs(300), dmcm::run_in_process(&t, bus))
+        .await
+        .expect("the learner and its workers did not finish")
+        .unwrap()
 }
 
 /// The curve without its wall times.
-fn curve(dir: &Path) -> Vec<(u64, u64, f64, Option<f64>, u64, u64, f64, f64)> {
-    dmcm_actors::ppo_curve::read(&dir.join("curve.csv"))
-        .unwrap()
-        .into_iter()
-        .map(|r| {
-            (r.iteration, r.env_steps, r.mean_reward, r.episode_return, r.episodes, r.falls, r.velocity_rmse, r.kl)
-        })
-        .collect()
+fn curve(dir: &Path) -> Vec<dmcm_actors::ppo_curve::CurveRow> {
+    let rows = dmcm_actors::ppo_curve::read(&dir.join("curve.csv")).unwrap();
+    rows.into_iter().map(|r| dmcm_actors::ppo_curve::CurveRow { wall_s: 0.0, ..r }).collect()
 }
 
 fn weights(dir: &Path) -> Vec<u8> {
@@ -123,7 +122,7 @@ async fn a_synchronous_worker_repeats_the_learners_own_training() {
     let learner = &report.actors["learner"].summary;
     assert_eq!((learner["rollouts_used"].as_u64(), learner["rollouts_stale_dropped"].as_u64()), (Some(6), Some(0)));
     assert_eq!(report.actors["w0"].summary["rollouts"], 6);
-    assert!(curve(own.path()).iter().map(|r| r.4).sum::<u64>() > 4, "episodes ended within the test");
+    assert!(curve(own.path()).iter().map(|r| r.episodes).sum::<u64>() > 4, "episodes ended within the test");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
