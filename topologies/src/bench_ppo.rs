@@ -4,12 +4,14 @@
 //!
 //! The worlds are the walking topology's: the default robot on flat ground and 4 cm
 //! waves (`data/topologies/go1-walk.toml`). The bare simulation steps them towards the
-//! home pose (the robots stand), the training loop with the policy's actions; the loop's
+//! home pose (the robots stand: `ratio`), and again with the very actions the training
+//! loop's policy sent, from the worlds' state where the loop began (`ratio_same_actions`,
+//! like for like: the same contacts, save that a fallen world is not reset); the loop's
 //! time is also split into the env's steps, the update and the rest (inference,
 //! tensors), so that what the ratio loses can be told apart from what walking costs the
 //! simulator over standing.
 
-use dmcm_actors::ppo::{Go1Env, Go1EnvConfig, Ppo, PpoConfig, VecEnv};
+use dmcm_actors::ppo::{Go1Env, Go1EnvConfig, Ppo, PpoConfig, StepOut, Tally, VecEnv};
 use dmcm_common::actor::ActorError;
 use serde::Serialize;
 use std::time::Instant;
@@ -19,8 +21,10 @@ pub struct PpoThreadsRun {
     pub threads: usize,
     /// Env steps per second of the training loop (rollout and update).
     pub train_steps_per_s: f64,
-    /// Control steps per second of the bare simulation of the same worlds.
+    /// Control steps per second of the bare simulation of the same worlds, standing.
     pub sim_steps_per_s: f64,
+    /// The same, replaying the training loop's actions from its starting state.
+    pub replay_steps_per_s: f64,
     /// Steps per second of the env alone (simulation, observation, reward, episode
     /// ends) with home-pose actions and no policy: what the env adds to the simulation.
     pub env_steps_per_s: f64,
@@ -28,8 +32,38 @@ pub struct PpoThreadsRun {
     /// reward) and in the update; the rest is the rollout's inference and bookkeeping.
     pub env_share: f64,
     pub update_share: f64,
-    /// train / sim (goal >= 0.6).
+    /// train / sim, the bare simulation standing (goal >= 0.6).
     pub ratio: f64,
+    /// train / replay: the bare simulation of the same actions.
+    pub ratio_same_actions: f64,
+}
+
+/// The env, keeping every step's actions for the replay.
+struct Recording<'a> {
+    env: &'a mut Go1Env,
+    actions: Vec<Vec<f32>>,
+}
+
+impl VecEnv for Recording<'_> {
+    fn envs(&self) -> usize {
+        self.env.envs()
+    }
+    fn obs_dim(&self) -> usize {
+        self.env.obs_dim()
+    }
+    fn act_dim(&self) -> usize {
+        self.env.act_dim()
+    }
+    fn reset(&mut self) -> Vec<f32> {
+        self.env.reset()
+    }
+    fn step(&mut self, actions: &[f32]) -> StepOut {
+        self.actions.push(actions.to_vec());
+        self.env.step(actions)
+    }
+    fn tally(&self) -> Tally {
+        self.env.tally()
+    }
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -62,14 +96,23 @@ pub fn bench_ppo(envs: usize, iterations: u64, threads: &[usize]) -> Result<PpoB
         let mut env = Go1Env::new(env_config(envs, t)?, Default::default()).map_err(failed)?;
         let mut ppo = Ppo::new(ppo_cfg.clone(), &mut env).map_err(failed)?;
         ppo.iterate(&mut env); // warm-up: allocations, compiled cells
+        let began = env.save_state();
+        let mut recording = Recording { env: &mut env, actions: Vec::new() };
         let start = Instant::now();
         let (mut update_s, mut in_env_s) = (0.0, 0.0);
         for _ in 0..iterations.max(1) {
-            let s = ppo.iterate(&mut env);
+            let s = ppo.iterate(&mut recording);
             update_s += s.update_s;
             in_env_s += s.env_s;
         }
         let train_s = start.elapsed().as_secs_f64();
+        let actions = recording.actions;
+        let mut replay = Go1Env::new(env_config(envs, t)?, Default::default()).map_err(failed)?;
+        replay.simulate(1); // compiled cells, as the loop's warm-up had them
+        replay.restore_state(&began).map_err(failed)?;
+        let start = Instant::now();
+        replay.simulate_actions(&actions);
+        let replay_s = start.elapsed().as_secs_f64();
         let steps = (iterations.max(1) * ppo_cfg.horizon as u64 * env.envs() as u64) as f64;
         let mut bare = Go1Env::new(env_config(envs, t)?, Default::default()).map_err(failed)?;
         bare.simulate(ppo_cfg.horizon as u64);
@@ -84,14 +127,17 @@ pub fn bench_ppo(envs: usize, iterations: u64, threads: &[usize]) -> Result<PpoB
         }
         let env_s = start.elapsed().as_secs_f64();
         let (train, sim) = (steps / train_s, (sim_steps * envs as u64) as f64 / sim_s);
+        let replayed = (actions.len() * envs) as f64 / replay_s;
         runs.push(PpoThreadsRun {
             threads: t,
             train_steps_per_s: train,
             sim_steps_per_s: sim,
+            replay_steps_per_s: replayed,
             env_steps_per_s: (sim_steps * envs as u64) as f64 / env_s,
             env_share: in_env_s / train_s,
             update_share: update_s / train_s,
             ratio: train / sim,
+            ratio_same_actions: train / replayed,
         });
     }
     let ratio = runs.last().map(|r| r.ratio).unwrap_or(f64::NAN);

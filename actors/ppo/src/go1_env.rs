@@ -438,6 +438,32 @@ impl Go1Env {
         });
     }
 
+    /// The bare simulation of given actions, for `dmcm bench ppo`: per control step the
+    /// `[N, 12]` actions of a recorded rollout, turned into joint targets as `step` turns
+    /// them, on the same threads, with no observation, reward or episode bookkeeping (a
+    /// world that fell stays down: no reset).
+    pub fn simulate_actions(&mut self, steps: &[Vec<f32>]) {
+        let n = self.slots.len();
+        let per = n.div_ceil(self.cfg.threads.clamp(1, n));
+        let (home, scale) = (home_pose(), self.cfg.action_scale);
+        std::thread::scope(|scope| {
+            for (chunk, slots) in self.slots.chunks_mut(per).enumerate() {
+                scope.spawn(move || {
+                    for actions in steps {
+                        for (i, s) in slots.iter_mut().enumerate() {
+                            let a = &actions[(chunk * per + i) * 12..][..12];
+                            let mut q = [0.0; 12];
+                            for j in 0..12 {
+                                q[j] = home[j] + scale * (a[j] as f64).clamp(-10.0, 10.0);
+                            }
+                            s.world.step(&q);
+                        }
+                    }
+                });
+            }
+        });
+    }
+
     pub fn context_width(&self) -> usize {
         self.bank.width()
     }

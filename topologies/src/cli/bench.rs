@@ -181,9 +181,10 @@ pub async fn bench(what: BenchCommand) -> Result<()> {
                 );
                 for r in &b.runs {
                     out += &format!(
-                        "  {} thread(s): training {:.0} env steps/s ({:.0} % env steps, {:.0} % update, {:.0} % inference and the rest), env alone {:.0}, bare simulation {:.0} steps/s, ratio {:.2}\n",
+                        "  {} thread(s): training {:.0} env steps/s ({:.0} % env steps, {:.0} % update, {:.0} % inference and the rest), env alone {:.0}, bare simulation {:.0} steps/s standing (ratio {:.2}), {:.0} replaying the loop's actions (ratio {:.2})\n",
                         r.threads, r.train_steps_per_s, 100.0 * r.env_share, 100.0 * r.update_share,
-                        100.0 * (1.0 - r.env_share - r.update_share), r.env_steps_per_s, r.sim_steps_per_s, r.ratio
+                        100.0 * (1.0 - r.env_share - r.update_share), r.env_steps_per_s, r.sim_steps_per_s, r.ratio,
+                        r.replay_steps_per_s, r.ratio_same_actions
                     );
                 }
                 out + &format!(
