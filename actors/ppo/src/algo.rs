@@ -238,25 +238,14 @@ impl Ppo {
     pub fn restore_state(&mut self, s: &PpoState) -> Result<(), PpoError> {
         let bad = PpoError::State;
         let device = self.nets.device;
-        let load = |vs: &mut nn::VarStore, saved: &[NamedTensor]| -> Result<(), PpoError> {
-            let mut vars = vs.variables();
-            if vars.len() != saved.len() {
-                return Err(bad(format!("{} saved variables for {}", saved.len(), vars.len())));
-            }
-            tch::no_grad(|| {
-                for n in saved {
-                    let v = vars.get_mut(&n.name).ok_or_else(|| bad(format!("no variable {}", n.name)))?;
-                    let t = n.tensor(device).map_err(bad)?;
-                    if v.size() != t.size() {
-                        return Err(bad(format!("{}: shape {:?} saved, {:?} here", n.name, t.size(), v.size())));
-                    }
-                    v.copy_(&t);
-                }
-                Ok(())
-            })
-        };
-        load(&mut self.nets.actor_vs, &s.actor)?;
-        load(&mut self.nets.critic_vs, &s.critic)?;
+        let named = s
+            .actor
+            .iter()
+            .chain(&s.critic)
+            .map(|n| n.tensor(device).map(|t| (n.name.clone(), t)))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(bad)?;
+        self.nets.load(&named).map_err(bad)?;
         let tensors = |ts: &[NamedTensor]| ts.iter().map(|t| t.tensor(device)).collect::<Result<Vec<_>, _>>();
         for (opt, (m, v, t)) in [(&mut self.actor_opt, &s.actor_moments), (&mut self.critic_opt, &s.critic_moments)] {
             opt.restore(&tensors(m).map_err(bad)?, &tensors(v).map_err(bad)?, *t).map_err(bad)?;

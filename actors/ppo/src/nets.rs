@@ -1,7 +1,6 @@
 //! The actor-critic networks, shared by the learner (which trains them) and the rollout
 //! workers (which act with a copy received from it).
 
-use crate::algo::PpoError;
 use std::sync::Mutex;
 use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
@@ -72,20 +71,20 @@ impl Nets {
         self.variables().into_iter().map(|(n, _)| n).collect()
     }
 
-    /// Copies weights in by name; every variable must be given, with its shape.
-    pub fn load(&mut self, named: &[(String, Tensor)]) -> Result<(), PpoError> {
-        let bad = PpoError::Weights;
+    /// Copies weights in by name; every variable must be given, with its shape (the
+    /// error names what differs; callers say where the weights came from).
+    pub fn load(&mut self, named: &[(String, Tensor)]) -> Result<(), String> {
         let mut vars = self.actor_vs.variables();
         vars.extend(self.critic_vs.variables());
         if vars.len() != named.len() {
-            return Err(bad(format!("{} weights given for {} variables", named.len(), vars.len())));
+            return Err(format!("{} weights given for {} variables", named.len(), vars.len()));
         }
         let device = self.device;
         tch::no_grad(|| {
             for (name, t) in named {
-                let v = vars.get_mut(name).ok_or_else(|| bad(format!("no variable {name}")))?;
+                let v = vars.get_mut(name).ok_or_else(|| format!("no variable {name}"))?;
                 if v.size() != t.size() {
-                    return Err(bad(format!("{name}: shape {:?} given, {:?} here", t.size(), v.size())));
+                    return Err(format!("{name}: shape {:?} given, {:?} here", t.size(), v.size()));
                 }
                 v.copy_(&t.to_device(device));
             }

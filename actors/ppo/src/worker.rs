@@ -47,23 +47,18 @@ impl<E: VecEnv> RolloutWorker<E> {
         if self.policy.as_ref().is_some_and(|(s, _, _)| s.ppo.hidden != settings.ppo.hidden) {
             return Err(bad("the policy's layer widths changed between versions".into()));
         }
-        let policy = match self.policy.take() {
-            Some(p) => p,
-            None => {
-                let (o, a) = (settings.obs_dim as i64, self.env.act_dim() as i64);
-                let p = &settings.ppo;
-                let nets = Nets::new(Device::Cpu, &p.hidden, o, a, p.init_std, p.seed);
-                let acting = Acting::start(&mut self.env, self.seed, Device::Cpu);
-                (settings.clone(), nets, acting)
-            }
-        };
-        let (_, mut nets, acting) = policy;
+        if self.policy.is_none() {
+            let (o, a) = (settings.obs_dim as i64, self.env.act_dim() as i64);
+            let p = &settings.ppo;
+            let nets = Nets::new(Device::Cpu, &p.hidden, o, a, p.init_std, p.seed);
+            let acting = Acting::start(&mut self.env, self.seed, Device::Cpu);
+            self.policy = Some((settings.clone(), nets, acting));
+        }
+        let (current, nets, _) = self.policy.as_mut().ok_or_else(|| bad("no networks".into()))?;
         let names = nets.names();
         let tensors = dmcm_meta::params::from_safetensors(&ck.safetensors, &names).map_err(|e| bad(e.to_string()))?;
-        let named: Vec<_> = names.into_iter().zip(tensors).collect();
-        let loaded = nets.load(&named);
-        self.policy = Some((settings, nets, acting));
-        loaded?;
+        nets.load(&names.into_iter().zip(tensors).collect::<Vec<_>>()).map_err(bad)?;
+        *current = settings;
         self.version = Some(version);
         Ok(())
     }
