@@ -6,7 +6,9 @@ use dmcm::{run_in_process, Topology};
 use dmcm_actors::meta::cross::cross_context_matrix;
 use dmcm_actors::meta::extract::{between_group_share, extract_contexts, Extraction, Rounds, TaskExtraction};
 use dmcm_actors::meta::sampler::cell_of;
-use dmcm_actors::meta::{evaluate_pool, Learner, MetaConfig, PoolError, TaskPool, TaskSampler, TaskStore, ValueId};
+use dmcm_actors::meta::{
+    compare_self_adapted, evaluate_pool, Learner, MetaConfig, PoolError, TaskPool, TaskSampler, TaskStore, ValueId,
+};
 use dmcm_common::actor::FaultPlan;
 use dmcm_common::bus::{read_tasks, InProcessBus, Recorded, Recorder, SharedBus};
 use dmcm_common::bus::{Bus, Qos};
@@ -146,6 +148,42 @@ fn dmcm_config() -> MetaConfig {
         "#,
     )
     .unwrap()
+}
+
+#[test]
+fn two_models_are_compared_on_the_same_targets_whatever_their_method() {
+    let pool = TaskPool::new(grid(3, 3, 4), 20, None).unwrap();
+    let names = pool.factor_names();
+    let mut trained = Learner::new(dmcm_config(), &names, pool.dims(), 1).unwrap();
+    let untrained = Learner::new(dmcm_config(), &names, pool.dims(), 1).unwrap();
+    let mut cavia_cfg = dmcm_config();
+    cavia_cfg.method = dmcm_actors::meta::Method::Cavia;
+    cavia_cfg.recombination = false;
+    cavia_cfg.warmup = 0;
+    cavia_cfg.contexts.truncate(1);
+    cavia_cfg.contexts[0].factors = vec!["terrain".into(), "robot".into()];
+    let cavia = Learner::new(cavia_cfg, &names, pool.dims(), 1).unwrap();
+    let mut samplers: Vec<Box<dyn TaskSampler>> = vec![Box::new(pool.clone())];
+    for _ in 0..40 {
+        trained.meta_step(&mut samplers).unwrap();
+    }
+    // A model against itself: the same losses, a difference of exactly zero.
+    let same = compare_self_adapted((&trained, &pool), (&trained, &pool), 40, 3).unwrap();
+    assert_eq!(same.a.mean, same.b.mean);
+    assert_eq!((same.a_minus_b.mean, same.a_minus_b.ci95), (0.0, 0.0));
+    // Training shows through the paired interval, whose mean is the difference of means.
+    let c = compare_self_adapted((&trained, &pool), (&untrained, &pool), 30, 3).unwrap();
+    assert!((c.a_minus_b.mean - (c.a.mean - c.b.mean)).abs() < 1e-9, "{c:?}");
+    assert!(c.a_minus_b.mean + c.a_minus_b.ci95 < 0.0, "trained below untrained: {c:?}");
+    // The targets do not depend on the other model: CAVIA reads the same beside DMCM as beside itself.
+    let beside_dmcm = compare_self_adapted((&trained, &pool), (&cavia, &pool), 40, 3).unwrap();
+    let beside_itself = compare_self_adapted((&cavia, &pool), (&cavia, &pool), 40, 3).unwrap();
+    assert_eq!(beside_dmcm.b.mean, beside_itself.a.mean);
+    assert_eq!(beside_dmcm.a.mean, same.a.mean);
+    // Pools of different recordings are refused.
+    let other = TaskPool::new(grid(2, 3, 4), 20, None).unwrap();
+    let e = compare_self_adapted((&trained, &pool), (&cavia, &other), 40, 3).unwrap_err().to_string();
+    assert!(e.contains("same tasks"), "{e}");
 }
 
 #[test]

@@ -8,7 +8,7 @@ use dmcm_actors::go1::{Command, Policy, World};
 use dmcm_actors::meta::params::to_safetensors;
 use dmcm_actors::ppo::policy_eval::{evaluate, PolicyEvalError};
 use dmcm_actors::ppo::{paper_conditions, Condition, Controller, Go1Env, Go1EnvConfig, PolicySettings, Ppo, PpoConfig};
-use dmcm_actors::ppo::{ContextBank, TrainedPolicy, Trot};
+use dmcm_actors::ppo::{AdaptedContextPolicy, ContextAdapter, ContextBank, ContextData, TrainedPolicy, Trot};
 use dmcm_common::schema::ModelCheckpoint;
 
 /// Holds the home pose: stands where it starts.
@@ -128,6 +128,7 @@ fn an_unknown_condition_is_named_with_the_ones_there_are() {
         threads: 1,
         seed: 0,
         only: &only,
+        contexts: None,
         keep: 0,
     };
     let e = dmcm::go1_policy_eval::run(&plan).unwrap_err().to_string();
@@ -181,6 +182,7 @@ async fn the_ppo_learner_keeps_its_best_policy_and_policy_eval_reads_it() {
         threads: 1,
         seed: 0,
         only: &only,
+        contexts: None,
         keep: 0,
     };
     let e = dmcm::go1_policy_eval::run(&plan).unwrap();
@@ -238,4 +240,95 @@ fn the_walking_check_asks_the_default_robot_to_walk_ahead_on_flat_ground_and_4_c
             assert!((0.5..=1.0).contains(&cmd.vx) && cmd.vy == 0.0 && cmd.yaw_rate == 0.0, "{cmd:?}");
         }
     }
+}
+
+/// An untrained DMCM dynamics model of the Go1's shapes: terrain and robot contexts of 2.
+fn dynamics_model() -> ModelCheckpoint {
+    let cfg: dmcm_actors::meta::MetaConfig = toml::from_str(
+        r#"
+        method = "dmcm"
+        hidden = [16]
+        inner_steps = 2
+        inner_lr = 0.1
+        meta_lr = 0.001
+        tasks_per_step = 4
+        warmup = 2
+        eval_rounds = 2
+        recombination = true
+        seed = 3
+        contexts = [
+          { name = "terrain", dim = 2, layer = 0, factors = ["terrain"] },
+          { name = "robot", dim = 2, layer = 0, factors = ["robot"] },
+        ]
+        "#,
+    )
+    .unwrap();
+    let names = vec!["terrain".to_string(), "robot".to_string()];
+    let learner = dmcm_actors::meta::Learner::new(cfg, &names, (45, 33), 1).unwrap();
+    learner.checkpoint(&names).unwrap()
+}
+
+fn context_policy(width: usize) -> ModelCheckpoint {
+    let cfg: Go1EnvConfig = toml::from_str("terrains = [0]\nproperty_sets = 1\nenvs = 1").unwrap();
+    let obs = dmcm_actors::ppo::go1_env::BASE_OBS + width;
+    let ppo = Ppo::learner(PpoConfig { hidden: vec![16], seed: 2, ..PpoConfig::default() }, obs, 12).unwrap();
+    saved_policy(&cfg, &ppo, obs)
+}
+
+fn flat_world(payload_kg: f64) -> World {
+    let terrain = dmcm_actors::go1::Terrain::generate(dmcm_actors::go1::TerrainSet::Rl, 0, 0).unwrap();
+    let props = dmcm_actors::go1::RobotProperties { payload_kg, ..Default::default() };
+    World::new(terrain, props).unwrap()
+}
+
+#[test]
+fn a_context_policy_reads_the_contexts_its_own_world_gives() {
+    let data = ContextData { steps: 300, points: 100, ..Default::default() };
+    let adapter = ContextAdapter::from_checkpoint(&dynamics_model(), data).unwrap();
+    assert_eq!(adapter.width(), 4);
+    let light = adapter.contexts(&flat_world(0.0), 5).unwrap();
+    assert_eq!(light.len(), 4);
+    // The same world and seed give the same contexts; another robot's data others.
+    assert_eq!(light, adapter.contexts(&flat_world(0.0), 5).unwrap());
+    assert_ne!(light, adapter.contexts(&flat_world(6.0), 5).unwrap());
+    assert!(light.iter().any(|v| *v != 0.0), "adaptation moved the contexts from zero: {light:?}");
+
+    // The policy reads them: prepare sets exactly what the adapter gives for the world.
+    let policy = TrainedPolicy::from_checkpoint_with_contexts(&context_policy(4)).unwrap();
+    let mut ctl = AdaptedContextPolicy::new(policy, adapter).unwrap();
+    ctl.prepare(&flat_world(0.0), 5).unwrap();
+    assert_eq!(ctl.contexts(), light.as_slice());
+
+    // Widths that do not match are refused, naming both.
+    let wide = TrainedPolicy::from_checkpoint_with_contexts(&context_policy(40)).unwrap();
+    let e = AdaptedContextPolicy::new(wide, ContextAdapter::from_checkpoint(&dynamics_model(), data).unwrap())
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("40") && e.contains("adapts 4"), "{e}");
+    // So is a task too short for its points.
+    let short = ContextData { steps: 150, points: 100, ..Default::default() };
+    let e = ContextAdapter::from_checkpoint(&dynamics_model(), short).err().unwrap().to_string();
+    assert!(e.contains("150") && e.contains("100"), "{e}");
+}
+
+#[test]
+fn a_context_policy_is_evaluated_with_its_contexts_and_refused_without() {
+    let (policy, dynamics) = (context_policy(4), dynamics_model());
+    let data = ContextData { steps: 300, points: 100, ..Default::default() };
+    let make = move || -> Result<Box<dyn Controller>, PolicyEvalError> {
+        let p = TrainedPolicy::from_checkpoint_with_contexts(&policy)?;
+        Ok(Box::new(AdaptedContextPolicy::new(p, ContextAdapter::from_checkpoint(&dynamics, data)?)?))
+    };
+    let c = condition("payload_0kg");
+    let one = evaluate(&c, &make, 3, 1.0, 1, 4, 0).unwrap();
+    assert_eq!(one.trials, 3);
+    assert_eq!(one, evaluate(&c, &make, 3, 1.0, 2, 4, 0).unwrap(), "threads must not change the trials");
+    // Without a context source the trial does not run on made-up contexts.
+    let bare = context_policy(4);
+    let without = move || -> Result<Box<dyn Controller>, PolicyEvalError> {
+        Ok(Box::new(TrainedPolicy::from_checkpoint_with_contexts(&bare)?))
+    };
+    let e = evaluate(&c, &without, 1, 1.0, 1, 4, 0).err().unwrap().to_string();
+    assert!(e.contains("4 context values") && e.contains("--dynamics"), "{e}");
 }

@@ -2,9 +2,10 @@
 //! trot) through the paper's evaluation conditions, printed beside the paper's numbers.
 
 use anyhow::{bail, Context, Result};
-use dmcm_actors::ppo::policy_eval::{evaluate, MakeController};
+use dmcm_actors::ppo::policy_eval::{evaluate, MakeController, PolicyEvalError};
 use dmcm_actors::ppo::policy_eval::{WALK_RMSE, WALK_SUCCESS_SHARE};
 use dmcm_actors::ppo::{paper_conditions, walk_conditions, ConditionResult, Controller, TrainedPolicy, Trot};
+use dmcm_actors::ppo::{AdaptedContextPolicy, ContextAdapter, ContextData};
 use dmcm_common::schema::ModelCheckpoint;
 use serde::Serialize;
 use std::path::Path;
@@ -57,14 +58,38 @@ pub struct PolicyEval {
     pub conditions: Vec<ConditionResult>,
 }
 
-fn controller_factory(policy: &str) -> Result<Box<MakeController>> {
+/// Where a context policy's contexts come from: a dynamics model that adapts them on
+/// each trial's own world (`eval_contexts.rs`).
+#[derive(Clone, Copy, Debug)]
+pub struct Contexts<'a> {
+    pub dynamics: &'a Path,
+    pub data: ContextData,
+}
+
+fn controller_factory(policy: &str, contexts: Option<Contexts>) -> Result<Box<MakeController>> {
     if policy == "trot" {
+        if contexts.is_some() {
+            bail!("--dynamics is for a policy that reads contexts; the trot reads none");
+        }
         return Ok(Box::new(|| Ok(Box::new(Trot::new()) as Box<dyn Controller>)));
     }
     let ck = ModelCheckpoint::read(Path::new(policy)).with_context(|| format!("--policy {policy}"))?;
-    // Fail here, once, on a checkpoint that cannot be a policy, not in every thread.
-    TrainedPolicy::from_checkpoint(&ck).with_context(|| format!("--policy {policy}"))?;
-    Ok(Box::new(move || Ok(Box::new(TrainedPolicy::from_checkpoint(&ck)?) as Box<dyn Controller>)))
+    let Some(c) = contexts else {
+        // Fail here, once, on a checkpoint that cannot be a policy, not in every thread.
+        TrainedPolicy::from_checkpoint(&ck).with_context(|| format!("--policy {policy}"))?;
+        return Ok(Box::new(move || Ok(Box::new(TrainedPolicy::from_checkpoint(&ck)?) as Box<dyn Controller>)));
+    };
+    let dyn_ck = ModelCheckpoint::read(c.dynamics).with_context(|| format!("--dynamics {}", c.dynamics.display()))?;
+    let data = c.data;
+    let make = move || -> Result<Box<dyn Controller>, PolicyEvalError> {
+        let p = TrainedPolicy::from_checkpoint_with_contexts(&ck)?;
+        if p.context_width() == 0 {
+            return Err(PolicyEvalError::Contexts("the policy reads no contexts; leave out --dynamics".into()));
+        }
+        Ok(Box::new(AdaptedContextPolicy::new(p, ContextAdapter::from_checkpoint(&dyn_ck, data)?)?))
+    };
+    make().with_context(|| format!("--policy {policy} with --dynamics {}", c.dynamics.display()))?;
+    Ok(Box::new(make))
 }
 
 /// Which conditions run when none is named: the paper's, or the walking check.
@@ -87,10 +112,12 @@ pub struct Plan<'a> {
     pub seed: u64,
     pub only: &'a [String],
     pub keep: usize,
+    /// For a policy that reads contexts.
+    pub contexts: Option<Contexts<'a>>,
 }
 
 pub fn run(plan: &Plan) -> Result<PolicyEval> {
-    let Plan { suite, policy, trials, episode_s, threads, seed, only, keep } = *plan;
+    let Plan { suite, policy, trials, episode_s, threads, seed, only, keep, contexts } = *plan;
     let suite_conditions = match suite {
         Suite::Paper => paper_conditions(),
         Suite::Walk => walk_conditions(),
@@ -106,7 +133,7 @@ pub fn run(plan: &Plan) -> Result<PolicyEval> {
             bail!("no condition `{name}`; the conditions are {}", names.join(", "));
         }
     }
-    let make = controller_factory(policy)?;
+    let make = controller_factory(policy, contexts)?;
     tch::set_num_threads(1);
     let mut conditions = Vec::new();
     for c in all.iter().filter(|c| only.is_empty() || only.contains(&c.name)) {

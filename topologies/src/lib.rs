@@ -10,6 +10,7 @@ pub mod bench_stream;
 pub mod doctor;
 pub mod file;
 pub mod go1_cli;
+pub mod go1_compare;
 pub mod go1_curves;
 pub mod go1_eval;
 pub mod go1_matrix;

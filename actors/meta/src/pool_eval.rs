@@ -112,6 +112,58 @@ pub fn evaluate_pool(learner: &Learner, pool: &mut TaskPool, tasks: usize, seed:
     })
 }
 
+/// Two models read on the same targets and test points: each self-adapted, and the
+/// paired difference `a - b` target by target (what an unpaired comparison of the two
+/// means leaves inside the spread of the targets).
+#[derive(Clone, Debug, Serialize)]
+pub struct PairedComparison {
+    pub a: Summary,
+    pub b: Summary,
+    /// Per target `a - b`: negative where model `a` predicts better.
+    pub a_minus_b: Summary,
+}
+
+/// Cells and (adaptation, test) points of `n` targets: drawn from the pool and `seed`
+/// alone, so every model (whatever its method or number of contexts) meets the same ones.
+fn draw_splits(pool: &TaskPool, n: usize, seed: u64) -> Vec<(TaskData, TaskData)> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let sizes = pool.sizes();
+    let empty = || TaskData { x: vec![], y: vec![], n: 0 };
+    (0..n)
+        .map(|_| {
+            let cell: Cell = sizes.iter().map(|&s| ValueId(rng.random_range(0..s) as u32)).collect();
+            pool.split(&cell, &mut rng).unwrap_or_else(|| (empty(), empty()))
+        })
+        .collect()
+}
+
+/// Per target: the self-adapted loss of `learner` on `splits`.
+fn self_adapted_losses(learner: &Learner, splits: &[(TaskData, TaskData)]) -> Result<Vec<f64>, MetaError> {
+    let mut out = Vec::with_capacity(splits.len());
+    for chunk in splits.chunks(CHUNK) {
+        let train = pack_all(learner, &chunk.iter().map(|(a, _)| a).collect::<Vec<_>>())?;
+        let test = pack_all(learner, &chunk.iter().map(|(_, b)| b).collect::<Vec<_>>())?;
+        out.extend(learner.evaluate(&train, &test)?.remove(0));
+    }
+    Ok(out)
+}
+
+/// Models `a` and `b`, each on its own pool of the same recording (its own
+/// normalisation), self-adapted on the same `tasks` targets drawn with `seed`.
+pub fn compare_self_adapted(
+    a: (&Learner, &TaskPool),
+    b: (&Learner, &TaskPool),
+    tasks: usize,
+    seed: u64,
+) -> Result<PairedComparison, MetaError> {
+    if a.1.task_ids() != b.1.task_ids() || a.1.points() != b.1.points() {
+        return Err(MetaError::Tasks("the two models must be read on the same tasks and points".into()));
+    }
+    let la = self_adapted_losses(a.0, &draw_splits(a.1, tasks, seed))?;
+    let lb = self_adapted_losses(b.0, &draw_splits(b.1, tasks, seed))?;
+    Ok(PairedComparison { a: summarize(&la), b: summarize(&lb), a_minus_b: summarize(&paired_difference(&la, &lb)) })
+}
+
 /// Per target: `a[i] - b[i]`.
 fn paired_difference(a: &[f64], b: &[f64]) -> Vec<f64> {
     a.iter().zip(b).map(|(x, y)| x - y).collect()

@@ -25,6 +25,12 @@ pub trait Controller: Policy {
     /// Joint-target offset per unit of action, so that the action-rate reward term reads
     /// every controller's targets in the same units.
     fn action_scale(&self) -> f64;
+
+    /// Called once per trial on the trial's world before its episode (e.g. to adapt
+    /// contexts on that world's data), with a seed of the trial's own.
+    fn prepare(&mut self, _world: &World, _seed: u64) -> Result<(), PolicyEvalError> {
+        Ok(())
+    }
 }
 
 /// The naive trot (the data-collection policy): the paper's baseline row.
@@ -65,14 +71,29 @@ pub enum PolicyEvalError {
     #[error("policy checkpoint: {0}")]
     Checkpoint(String),
     #[error(
-        "the policy reads {0} context values, and policy-eval has no context source yet: only policies \
-         without contexts (vanilla) and the trot can be evaluated"
+        "the policy reads {0} context values, and nothing gives them here: policy-eval adapts them with a \
+         dynamics model (--dynamics CKPT); collectors take policies without contexts only"
     )]
     NeedsContexts(usize),
+    #[error("contexts: {0}")]
+    Contexts(String),
     #[error("evaluation world: {0}")]
     World(String),
     #[error("{0}")]
     Bad(String),
+}
+
+/// A Go1 PPO checkpoint's settings, checked.
+fn settings(ck: &ModelCheckpoint) -> Result<PolicySettings, PolicyEvalError> {
+    let bad = |e: String| PolicyEvalError::Checkpoint(e);
+    if ck.model != "ppo/go1" {
+        return Err(bad(format!("model `{}` is not a Go1 PPO policy (ppo/go1)", ck.model)));
+    }
+    let s: PolicySettings = ck.settings().map_err(|e| bad(format!("settings: {e}")))?;
+    if s.obs_dim < BASE_OBS {
+        return Err(bad(format!("an observation of {} values, fewer than the base {BASE_OBS}", s.obs_dim)));
+    }
+    Ok(s)
 }
 
 /// A PPO policy from the PPO learner's checkpoint, acting on its mean action.
@@ -82,18 +103,26 @@ pub struct TrainedPolicy {
     scale: f64,
     last_action: [f64; 12],
     obs: Vec<f32>,
+    /// What the observation ends with: `context_width` values once set.
+    contexts: Vec<f32>,
+    context_width: usize,
 }
 
 impl TrainedPolicy {
+    /// A policy without contexts (vanilla); one that reads contexts is refused, naming
+    /// how many.
     pub fn from_checkpoint(ck: &ModelCheckpoint) -> Result<TrainedPolicy, PolicyEvalError> {
+        let s = settings(ck)?;
+        if s.obs_dim > BASE_OBS {
+            return Err(PolicyEvalError::NeedsContexts(s.obs_dim - BASE_OBS));
+        }
+        TrainedPolicy::from_checkpoint_with_contexts(ck)
+    }
+
+    /// Any Go1 PPO policy; one that reads contexts acts only once `set_contexts` gave them.
+    pub fn from_checkpoint_with_contexts(ck: &ModelCheckpoint) -> Result<TrainedPolicy, PolicyEvalError> {
         let bad = |e: String| PolicyEvalError::Checkpoint(e);
-        if ck.model != "ppo/go1" {
-            return Err(bad(format!("model `{}` is not a Go1 PPO policy (ppo/go1)", ck.model)));
-        }
-        let s: PolicySettings = ck.settings().map_err(|e| bad(format!("settings: {e}")))?;
-        if s.obs_dim != BASE_OBS {
-            return Err(PolicyEvalError::NeedsContexts(s.obs_dim.saturating_sub(BASE_OBS)));
-        }
+        let s = settings(ck)?;
         let mut vs = nn::VarStore::new(Device::Cpu);
         let actor = mlp(vs.root() / "actor", s.obs_dim as i64, &s.ppo.hidden, 12);
         let names: Vec<String> = vs.variables().into_keys().collect();
@@ -110,7 +139,37 @@ impl TrainedPolicy {
             Ok(())
         })?;
         vs.freeze();
-        Ok(TrainedPolicy { _vs: vs, actor, scale: s.env.action_scale, last_action: [0.0; 12], obs: Vec::new() })
+        Ok(TrainedPolicy {
+            _vs: vs,
+            actor,
+            scale: s.env.action_scale,
+            last_action: [0.0; 12],
+            obs: Vec::new(),
+            contexts: Vec::new(),
+            context_width: s.obs_dim - BASE_OBS,
+        })
+    }
+
+    /// How many context values the observation ends with (0: vanilla).
+    pub fn context_width(&self) -> usize {
+        self.context_width
+    }
+
+    pub fn contexts(&self) -> &[f32] {
+        &self.contexts
+    }
+
+    /// The contexts the policy reads from now on.
+    pub fn set_contexts(&mut self, contexts: Vec<f32>) -> Result<(), PolicyEvalError> {
+        if contexts.len() != self.context_width {
+            return Err(PolicyEvalError::Contexts(format!(
+                "{} values given, the policy reads {}",
+                contexts.len(),
+                self.context_width
+            )));
+        }
+        self.contexts = contexts;
+        Ok(())
     }
 
     /// The action of the last step (clipped), which the next observation carries.
@@ -127,7 +186,7 @@ impl Policy for TrainedPolicy {
     }
     fn act(&mut self, world: &World, command: &Command) -> [f64; 12] {
         self.obs.clear();
-        observation(world, command, &self.last_action, &[], &mut self.obs);
+        observation(world, command, &self.last_action, &self.contexts, &mut self.obs);
         let mean = tch::no_grad(|| self.actor.forward(&Tensor::from_slice(&self.obs).view([1, -1])));
         let a = Vec::<f32>::try_from(mean.flatten(0, -1)).unwrap_or_else(|_| vec![0.0; 12]);
         let home = home_pose();
@@ -144,6 +203,12 @@ impl Policy for TrainedPolicy {
 impl Controller for TrainedPolicy {
     fn action_scale(&self) -> f64 {
         self.scale
+    }
+    fn prepare(&mut self, _world: &World, _seed: u64) -> Result<(), PolicyEvalError> {
+        if self.contexts.len() != self.context_width {
+            return Err(PolicyEvalError::NeedsContexts(self.context_width));
+        }
+        Ok(())
     }
 }
 
@@ -272,6 +337,8 @@ fn run_trial(
         props.payload_kg = kg;
     }
     let mut world = World::new(terrain, props).map_err(|e| PolicyEvalError::World(e.to_string()))?;
+    // Its own stream: what a controller draws does not move the trial's commands.
+    ctl.prepare(&world, s ^ 0xC0_47E7)?;
     world.reset().map_err(|e| PolicyEvalError::World(e.to_string()))?;
     let plan = cond.commands.plan(steps, s);
     ctl.reset();

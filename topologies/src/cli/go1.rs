@@ -1,4 +1,4 @@
-//! `dmcm go1 eval|matrix|policy-eval|curves|ppo-curves` and `dmcm terrain list|preview`.
+//! `dmcm go1 eval|compare|matrix|policy-eval|curves|ppo-curves` and `dmcm terrain list|preview`.
 
 use super::output::print;
 use anyhow::Result;
@@ -24,6 +24,24 @@ pub enum Go1Command {
         /// Context sets extracted per task.
         #[arg(long, default_value_t = 3)]
         sets: usize,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Two checkpoints (e.g. DMCM and CAVIA on the same data) self-adapted on the same
+    /// targets and test points of a dataset: both losses and the paired difference.
+    Compare {
+        #[arg(long)]
+        a: PathBuf,
+        #[arg(long)]
+        b: PathBuf,
+        #[arg(long)]
+        dataset: PathBuf,
+        /// Points per adaptation (and as many to test on).
+        #[arg(long, default_value_t = 100)]
+        points: usize,
+        /// Target tasks drawn (with repetition) from the dataset's grid.
+        #[arg(long, default_value_t = 100)]
+        tasks: usize,
         #[arg(long)]
         json: bool,
     },
@@ -80,6 +98,16 @@ pub enum Go1Command {
         trajectories: Option<PathBuf>,
         #[arg(long, default_value_t = 3)]
         watch: usize,
+        /// A policy that reads contexts: the dynamics model (a meta-learner checkpoint)
+        /// that adapts them before each trial, on the trot's task in the trial's world.
+        #[arg(long)]
+        dynamics: Option<PathBuf>,
+        /// Seconds of that task (the paper's tasks: 40 s, 2000 samples).
+        #[arg(long, default_value_t = 40.0)]
+        context_s: f64,
+        /// Points adapted on (the paper: 700).
+        #[arg(long, default_value_t = 700)]
+        context_points: usize,
         #[arg(long)]
         json: bool,
     },
@@ -143,6 +171,11 @@ pub async fn go1(what: Go1Command) -> Result<()> {
                     .await??;
             print(json, &e, || dmcm::go1_eval::text(&e))
         }
+        Go1Command::Compare { a, b, dataset, points, tasks, json } => {
+            let c = tokio::task::spawn_blocking(move || dmcm::go1_compare::compare(&a, &b, &dataset, points, tasks))
+                .await??;
+            print(json, &c, || dmcm::go1_compare::text(&c))
+        }
         Go1Command::PolicyEval {
             policy,
             suite,
@@ -154,10 +187,22 @@ pub async fn go1(what: Go1Command) -> Result<()> {
             csv,
             trajectories,
             watch,
+            dynamics,
+            context_s,
+            context_points,
             json,
         } => {
             let keep = if trajectories.is_some() { watch } else { 0 };
+            if context_s.is_nan() || context_s <= 0.0 {
+                anyhow::bail!("--context-s must be positive, not {context_s}");
+            }
+            let data = dmcm_actors::ppo::ContextData {
+                steps: (context_s / dmcm_actors::go1::world::CONTROL_DT).round() as u64,
+                points: context_points,
+                ..Default::default()
+            };
             let e = tokio::task::spawn_blocking(move || {
+                let contexts = dynamics.as_deref().map(|dynamics| dmcm::go1_policy_eval::Contexts { dynamics, data });
                 let plan = dmcm::go1_policy_eval::Plan {
                     suite,
                     policy: &policy,
@@ -167,6 +212,7 @@ pub async fn go1(what: Go1Command) -> Result<()> {
                     seed,
                     only: &conditions,
                     keep,
+                    contexts,
                 };
                 dmcm::go1_policy_eval::run(&plan)
             })

@@ -1,0 +1,147 @@
+//! Contexts for a policy under evaluation, adapted as the paper does for its context
+//! data: the collection policy (the naive trot) walks the trial's own world (its terrain
+//! draw and robot) for a task's length under random commands, and the dynamics model
+//! adapts its contexts on the task's own samples (S_adapt sequential rounds on 700
+//! points, `Extraction::OwnSamples`). The policy then reads them for the whole episode.
+//! Nothing about the trial is looked up in a bank: an OOD robot gets the contexts its own
+//! data gives, which is what a context policy is meant to generalise through.
+
+use crate::policy_eval::{Controller, PolicyEvalError, TrainedPolicy};
+use dmcm_go1::terrain::layout;
+use dmcm_go1::{labels, Command, CommandSchedule, NaiveTrot, Policy, Spawn, Spawner, TrotParams, World};
+use dmcm_meta::extract::{extract_contexts, Extraction, Rounds, OWN_SAMPLE_ROUNDS};
+use dmcm_meta::{Learner, TaskPool, TaskSampler, TaskStore};
+use dmcm_schema::{F32Array, ModelCheckpoint, Task};
+
+/// How the context data is gathered and adapted on.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ContextData {
+    /// Control steps of the trot on the trial's world (the paper's tasks: 2000, 40 s).
+    pub steps: u64,
+    /// Points adapted on (the paper: 700).
+    pub points: usize,
+    /// The commands the trot walks (the collection grid's).
+    pub commands: CommandSchedule,
+}
+
+impl Default for ContextData {
+    fn default() -> Self {
+        ContextData { steps: 2000, points: 700, commands: CommandSchedule::paper(4.0) }
+    }
+}
+
+/// A dynamics model (a meta-learner checkpoint) that adapts a world's contexts.
+pub struct ContextAdapter {
+    learner: Learner,
+    trained_on: Vec<String>,
+    data: ContextData,
+}
+
+impl ContextAdapter {
+    pub fn from_checkpoint(ck: &ModelCheckpoint, data: ContextData) -> Result<ContextAdapter, PolicyEvalError> {
+        let bad = |e: String| PolicyEvalError::Contexts(e);
+        let (learner, trained_on) = Learner::from_checkpoint(ck).map_err(|e| bad(format!("{}: {e}", ck.model)))?;
+        if learner.spec.contexts.is_empty() {
+            return Err(bad(format!("{} has no contexts to adapt", ck.model)));
+        }
+        if data.steps < 2 * data.points as u64 {
+            return Err(bad(format!(
+                "{} context steps cannot give {} adaptation points and as many to check them on",
+                data.steps, data.points
+            )));
+        }
+        Ok(ContextAdapter { learner, trained_on, data })
+    }
+
+    /// The contexts' total width (what the policy's observation must end with).
+    pub fn width(&self) -> usize {
+        self.learner.spec.contexts.iter().map(|c| c.dim).sum()
+    }
+
+    /// The trot's task on a copy of `world` (same terrain draw and robot), seeded by
+    /// `seed`, and the contexts adapted on it, concatenated in the model's order.
+    pub fn contexts(&self, world: &World, seed: u64) -> Result<Vec<f32>, PolicyEvalError> {
+        let world_err = |e: &dyn std::fmt::Display| PolicyEvalError::World(e.to_string());
+        let mut copy = World::new(world.terrain.clone(), world.props).map_err(|e| world_err(&e))?;
+        let lay = layout().map_err(|e| world_err(&e))?;
+        let mut spawner = Spawner::new(Spawn::OnTerrain, lay, world.terrain.spec.kind, seed);
+        let plan = self.data.commands.plan(self.data.steps, seed);
+        let mut trot = NaiveTrot::new(TrotParams::default());
+        let (samples, _) = dmcm_go1::rollout::rollout(&mut copy, &mut trot, &plan, &mut spawner, self.data.steps, true)
+            .map_err(|e| world_err(&e))?;
+        let n = samples.len();
+        if n < 2 * self.data.points {
+            return Err(PolicyEvalError::Contexts(format!(
+                "the trot left {n} samples in {} steps (it fell too often), fewer than 2 x {} points",
+                self.data.steps, self.data.points
+            )));
+        }
+        let shape = |cols: usize| vec![n as u32, cols as u32];
+        let array = |v: &[f32], cols| F32Array::new(shape(cols), v).map_err(|e| world_err(&e));
+        let task = Task {
+            task_id: "policy-eval/context-data".into(),
+            factors: labels(&world.terrain, "trial", &world.props),
+            inputs: array(&samples.inputs, dmcm_go1::rollout::INPUT_DIM)?,
+            targets: array(&samples.targets, dmcm_go1::world::STATE_DIM)?,
+            rollout: None,
+            commands: Vec::new(),
+        };
+        let bad = |e: &dyn std::fmt::Display| PolicyEvalError::Contexts(e.to_string());
+        let mut store = TaskStore::new(self.data.points);
+        store.add_task(&task).map_err(|e| bad(&e))?;
+        // One task, no grid: own-sample extraction needs no other task.
+        let store = std::sync::Arc::new(std::sync::RwLock::new(store));
+        let pool =
+            TaskPool::over_tasks(store, self.data.points, self.learner.normalizer.clone()).map_err(|e| bad(&e))?;
+        self.learner.check_fits(&self.trained_on, &pool.factor_names(), pool.dims()).map_err(|e| bad(&e))?;
+        let k = self.learner.spec.contexts.len();
+        let at = Rounds { rounds: self.learner.cfg.eval_rounds.max(OWN_SAMPLE_ROUNDS), reset: true, chain: k };
+        let mut out =
+            extract_contexts(&self.learner, &pool, 1, Extraction::OwnSamples, at, seed).map_err(|e| bad(&e))?;
+        let t = out.pop().ok_or_else(|| bad(&"no context was extracted"))?;
+        Ok(t.contexts.iter().flat_map(|sets| sets[0].iter().copied()).collect())
+    }
+}
+
+/// A context policy with its contexts adapted on each trial's own world before the trial.
+pub struct AdaptedContextPolicy {
+    policy: TrainedPolicy,
+    adapter: ContextAdapter,
+}
+
+impl AdaptedContextPolicy {
+    pub fn new(policy: TrainedPolicy, adapter: ContextAdapter) -> Result<AdaptedContextPolicy, PolicyEvalError> {
+        if policy.context_width() != adapter.width() {
+            return Err(PolicyEvalError::Contexts(format!(
+                "the policy reads {} context values, the dynamics model adapts {}",
+                policy.context_width(),
+                adapter.width()
+            )));
+        }
+        Ok(AdaptedContextPolicy { policy, adapter })
+    }
+
+    /// The contexts the policy reads now.
+    pub fn contexts(&self) -> &[f32] {
+        self.policy.contexts()
+    }
+}
+
+impl Policy for AdaptedContextPolicy {
+    fn reset(&mut self) {
+        self.policy.reset();
+    }
+    fn act(&mut self, world: &World, command: &Command) -> [f64; 12] {
+        self.policy.act(world, command)
+    }
+}
+
+impl Controller for AdaptedContextPolicy {
+    fn action_scale(&self) -> f64 {
+        self.policy.action_scale()
+    }
+    fn prepare(&mut self, world: &World, seed: u64) -> Result<(), PolicyEvalError> {
+        let c = self.adapter.contexts(world, seed)?;
+        self.policy.set_contexts(c)
+    }
+}
