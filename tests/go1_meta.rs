@@ -180,6 +180,10 @@ fn two_models_are_compared_on_the_same_targets_whatever_their_method() {
     let beside_itself = compare_self_adapted((&cavia, &pool), (&cavia, &pool), 40, 3).unwrap();
     assert_eq!(beside_dmcm.b.mean, beside_itself.a.mean);
     assert_eq!(beside_dmcm.a.mean, same.a.mean);
+    // The pool readings (and so the learning curves) meet the same targets too.
+    let mut p = pool.clone();
+    assert_eq!(evaluate_pool(&cavia, &mut p, 40, 3).unwrap().self_adapted.mean, beside_itself.a.mean);
+    assert_eq!(evaluate_pool(&trained, &mut p, 40, 3).unwrap().self_adapted.mean, same.a.mean);
     // Pools of different recordings are refused.
     let other = TaskPool::new(grid(2, 3, 4), 20, None).unwrap();
     let e = compare_self_adapted((&trained, &pool), (&cavia, &other), 40, 3).unwrap_err().to_string();

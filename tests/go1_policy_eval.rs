@@ -284,7 +284,7 @@ fn flat_world(payload_kg: f64) -> World {
 #[test]
 fn a_context_policy_reads_the_contexts_its_own_world_gives() {
     let data = ContextData { steps: 300, points: 100, ..Default::default() };
-    let adapter = ContextAdapter::from_checkpoint(&dynamics_model(), data).unwrap();
+    let mut adapter = ContextAdapter::from_checkpoint(&dynamics_model(), data).unwrap();
     assert_eq!(adapter.width(), 4);
     let light = adapter.contexts(&flat_world(0.0), 5).unwrap();
     assert_eq!(light.len(), 4);

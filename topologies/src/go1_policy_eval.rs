@@ -2,10 +2,11 @@
 //! trot) through the paper's evaluation conditions, printed beside the paper's numbers.
 
 use anyhow::{bail, Context, Result};
+use dmcm_actors::go1::CommandSchedule;
 use dmcm_actors::ppo::policy_eval::{evaluate, MakeController, PolicyEvalError};
 use dmcm_actors::ppo::policy_eval::{WALK_RMSE, WALK_SUCCESS_SHARE};
 use dmcm_actors::ppo::{paper_conditions, walk_conditions, ConditionResult, Controller, TrainedPolicy, Trot};
-use dmcm_actors::ppo::{AdaptedContextPolicy, ContextAdapter, ContextData};
+use dmcm_actors::ppo::{AdaptedContextPolicy, ContextAdapter, ContextData, PolicySettings};
 use dmcm_common::schema::ModelCheckpoint;
 use serde::Serialize;
 use std::path::Path;
@@ -63,6 +64,10 @@ pub struct PolicyEval {
 #[derive(Clone, Copy, Debug)]
 pub struct Contexts<'a> {
     pub dynamics: &'a Path,
+    /// The policy that walks for the context data (the one that collected the dynamics
+    /// model's data), under its own training command range; `None`: the trot, under the
+    /// commands of `data`.
+    pub walker: Option<&'a Path>,
     pub data: ContextData,
 }
 
@@ -80,13 +85,29 @@ fn controller_factory(policy: &str, contexts: Option<Contexts>) -> Result<Box<Ma
         return Ok(Box::new(move || Ok(Box::new(TrainedPolicy::from_checkpoint(&ck)?) as Box<dyn Controller>)));
     };
     let dyn_ck = ModelCheckpoint::read(c.dynamics).with_context(|| format!("--dynamics {}", c.dynamics.display()))?;
-    let data = c.data;
+    let mut data = c.data;
+    let walker = match c.walker {
+        None => None,
+        Some(path) => {
+            let w = ModelCheckpoint::read(path).with_context(|| format!("--context-policy {}", path.display()))?;
+            let s: PolicySettings =
+                w.settings().with_context(|| format!("--context-policy {}: settings", path.display()))?;
+            let (vx, vy, yaw) = (s.env.vx, s.env.vy, s.env.yaw_rate);
+            data.commands =
+                CommandSchedule { vx: [vx.0, vx.1], vy: [vy.0, vy.1], yaw_rate: [yaw.0, yaw.1], ..data.commands };
+            Some(w)
+        }
+    };
     let make = move || -> Result<Box<dyn Controller>, PolicyEvalError> {
         let p = TrainedPolicy::from_checkpoint_with_contexts(&ck)?;
         if p.context_width() == 0 {
             return Err(PolicyEvalError::Contexts("the policy reads no contexts; leave out --dynamics".into()));
         }
-        Ok(Box::new(AdaptedContextPolicy::new(p, ContextAdapter::from_checkpoint(&dyn_ck, data)?)?))
+        let adapter = match &walker {
+            None => ContextAdapter::from_checkpoint(&dyn_ck, data)?,
+            Some(w) => ContextAdapter::with_walker(&dyn_ck, data, Box::new(TrainedPolicy::from_checkpoint(w)?))?,
+        };
+        Ok(Box::new(AdaptedContextPolicy::new(p, adapter)?))
     };
     make().with_context(|| format!("--policy {policy} with --dynamics {}", c.dynamics.display()))?;
     Ok(Box::new(make))

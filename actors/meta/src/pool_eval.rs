@@ -54,7 +54,11 @@ fn wrong_cell(cell: &[ValueId], change: &[usize], sizes: &[usize], rng: &mut Cha
 }
 
 fn draw_targets(learner: &Learner, pool: &mut TaskPool, n: usize, seed: u64) -> Vec<Target> {
+    // Targets and their points from one stream, the other tasks' points from another:
+    // models with other numbers of contexts (DMCM, CAVIA) meet the same targets.
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut side = ChaCha8Rng::seed_from_u64(seed);
+    side.set_stream(1);
     let sizes = pool.sizes();
     let groups = learner.cfg.group_factors(&pool.factor_names());
     (0..n)
@@ -67,9 +71,9 @@ fn draw_targets(learner: &Learner, pool: &mut TaskPool, n: usize, seed: u64) -> 
             let mut shared = Vec::new();
             let mut random = Vec::new();
             for g in &groups {
-                shared.push(pool.test_points(&other_cell(&cell, g, &sizes, &mut rng), &mut rng));
+                shared.push(pool.test_points(&other_cell(&cell, g, &sizes, &mut side), &mut side));
                 // Keep the other factors, change this context's: a context from the wrong value.
-                random.push(pool.test_points(&wrong_cell(&cell, g, &sizes, &mut rng), &mut rng));
+                random.push(pool.test_points(&wrong_cell(&cell, g, &sizes, &mut side), &mut side));
             }
             let some = |d: Option<TaskData>| d.unwrap_or(TaskData { x: vec![], y: vec![], n: 0 });
             Target {

@@ -1,6 +1,7 @@
 //! Contexts for a policy under evaluation, adapted as the paper does for its context
-//! data: the collection policy (the naive trot) walks the trial's own world (its terrain
-//! draw and robot) for a task's length under random commands, and the dynamics model
+//! data: the collection policy (the naive trot, or the trained policy that collected the
+//! dynamics model's data) walks the trial's own world (its terrain draw and robot) for a
+//! task's length under random commands, and the dynamics model
 //! adapts its contexts on the task's own samples (S_adapt sequential rounds on 700
 //! points, `Extraction::OwnSamples`). The policy then reads them for the whole episode.
 //! Nothing about the trial is looked up in a bank: an OOD robot gets the contexts its own
@@ -16,11 +17,11 @@ use dmcm_schema::{F32Array, ModelCheckpoint, Task};
 /// How the context data is gathered and adapted on.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ContextData {
-    /// Control steps of the trot on the trial's world (the paper's tasks: 2000, 40 s).
+    /// Control steps of the walk on the trial's world (the paper's tasks: 2000, 40 s).
     pub steps: u64,
     /// Points adapted on (the paper: 700).
     pub points: usize,
-    /// The commands the trot walks (the collection grid's).
+    /// The commands walked (the collection grid's).
     pub commands: CommandSchedule,
 }
 
@@ -30,15 +31,28 @@ impl Default for ContextData {
     }
 }
 
-/// A dynamics model (a meta-learner checkpoint) that adapts a world's contexts.
+/// A dynamics model (a meta-learner checkpoint) that adapts a world's contexts, and the
+/// policy that walks for its data.
 pub struct ContextAdapter {
     learner: Learner,
     trained_on: Vec<String>,
     data: ContextData,
+    walker: Box<dyn Policy>,
 }
 
 impl ContextAdapter {
+    /// With the naive trot walking for the context data.
     pub fn from_checkpoint(ck: &ModelCheckpoint, data: ContextData) -> Result<ContextAdapter, PolicyEvalError> {
+        ContextAdapter::with_walker(ck, data, Box::new(NaiveTrot::new(TrotParams::default())))
+    }
+
+    /// With `walker` (e.g. the trained policy that collected the model's data, under its
+    /// own command range in `data.commands`) walking for the context data.
+    pub fn with_walker(
+        ck: &ModelCheckpoint,
+        data: ContextData,
+        walker: Box<dyn Policy>,
+    ) -> Result<ContextAdapter, PolicyEvalError> {
         let bad = |e: String| PolicyEvalError::Contexts(e);
         let (learner, trained_on) = Learner::from_checkpoint(ck).map_err(|e| bad(format!("{}: {e}", ck.model)))?;
         if learner.spec.contexts.is_empty() {
@@ -50,7 +64,7 @@ impl ContextAdapter {
                 data.steps, data.points
             )));
         }
-        Ok(ContextAdapter { learner, trained_on, data })
+        Ok(ContextAdapter { learner, trained_on, data, walker })
     }
 
     /// The contexts' total width (what the policy's observation must end with).
@@ -58,21 +72,21 @@ impl ContextAdapter {
         self.learner.spec.contexts.iter().map(|c| c.dim).sum()
     }
 
-    /// The trot's task on a copy of `world` (same terrain draw and robot), seeded by
+    /// The walker's task on a copy of `world` (same terrain draw and robot), seeded by
     /// `seed`, and the contexts adapted on it, concatenated in the model's order.
-    pub fn contexts(&self, world: &World, seed: u64) -> Result<Vec<f32>, PolicyEvalError> {
+    pub fn contexts(&mut self, world: &World, seed: u64) -> Result<Vec<f32>, PolicyEvalError> {
         let world_err = |e: &dyn std::fmt::Display| PolicyEvalError::World(e.to_string());
         let mut copy = World::new(world.terrain.clone(), world.props).map_err(|e| world_err(&e))?;
         let lay = layout().map_err(|e| world_err(&e))?;
         let mut spawner = Spawner::new(Spawn::OnTerrain, lay, world.terrain.spec.kind, seed);
         let plan = self.data.commands.plan(self.data.steps, seed);
-        let mut trot = NaiveTrot::new(TrotParams::default());
-        let (samples, _) = dmcm_go1::rollout::rollout(&mut copy, &mut trot, &plan, &mut spawner, self.data.steps, true)
-            .map_err(|e| world_err(&e))?;
+        let (samples, _) =
+            dmcm_go1::rollout::rollout(&mut copy, self.walker.as_mut(), &plan, &mut spawner, self.data.steps, true)
+                .map_err(|e| world_err(&e))?;
         let n = samples.len();
         if n < 2 * self.data.points {
             return Err(PolicyEvalError::Contexts(format!(
-                "the trot left {n} samples in {} steps (it fell too often), fewer than 2 x {} points",
+                "the context walk left {n} samples in {} steps (it fell too often), fewer than 2 x {} points",
                 self.data.steps, self.data.points
             )));
         }

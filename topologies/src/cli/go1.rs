@@ -102,6 +102,11 @@ pub enum Go1Command {
         /// that adapts them before each trial, on the trot's task in the trial's world.
         #[arg(long)]
         dynamics: Option<PathBuf>,
+        /// The policy that walks for the context data (a PPO checkpoint without contexts,
+        /// e.g. the one that collected the dynamics model's data), under its own training
+        /// command range; the trot under the paper's ranges if left out.
+        #[arg(long)]
+        context_policy: Option<PathBuf>,
         /// Seconds of that task (the paper's tasks: 40 s, 2000 samples).
         #[arg(long, default_value_t = 40.0)]
         context_s: f64,
@@ -188,6 +193,7 @@ pub async fn go1(what: Go1Command) -> Result<()> {
             trajectories,
             watch,
             dynamics,
+            context_policy,
             context_s,
             context_points,
             json,
@@ -202,7 +208,12 @@ pub async fn go1(what: Go1Command) -> Result<()> {
                 ..Default::default()
             };
             let e = tokio::task::spawn_blocking(move || {
-                let contexts = dynamics.as_deref().map(|dynamics| dmcm::go1_policy_eval::Contexts { dynamics, data });
+                let walker = context_policy.as_deref();
+                if walker.is_some() && dynamics.is_none() {
+                    anyhow::bail!("--context-policy walks for a dynamics model's contexts: give --dynamics too");
+                }
+                let contexts =
+                    dynamics.as_deref().map(|dynamics| dmcm::go1_policy_eval::Contexts { dynamics, walker, data });
                 let plan = dmcm::go1_policy_eval::Plan {
                     suite,
                     policy: &policy,
