@@ -2,9 +2,9 @@
 //! read on the same targets and test points of one dataset, self-adapted, with the paired
 //! difference target by target.
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use dmcm_actors::meta::pool_eval::POOL_EVAL_SEED;
-use dmcm_actors::meta::{compare_self_adapted, Learner, PairedComparison, TaskPool, TaskSampler};
+use dmcm_actors::meta::{compare_self_adapted, Learner, PairedComparison, TaskPool};
 use dmcm_common::bus::read_tasks;
 use dmcm_common::schema::Task;
 use serde::Serialize;
@@ -20,13 +20,7 @@ pub struct Go1Compare {
 }
 
 fn load(checkpoint: &Path, tasks: Vec<Task>, points: usize, dataset: &Path) -> Result<(Learner, TaskPool, String)> {
-    let ck = dmcm_common::schema::ModelCheckpoint::read(checkpoint)?;
-    let (learner, trained_on) = Learner::from_checkpoint(&ck).with_context(|| format!("{}", checkpoint.display()))?;
-    let pool =
-        TaskPool::new(tasks, points, learner.normalizer.clone()).with_context(|| format!("{}", dataset.display()))?;
-    learner
-        .check_fits(&trained_on, &pool.factor_names(), pool.dims())
-        .with_context(|| format!("{} on {}", checkpoint.display(), dataset.display()))?;
+    let (ck, learner, pool) = crate::go1_eval::model_on(checkpoint, tasks, points, dataset)?;
     let name = format!("{} ({} at step {})", checkpoint.display(), ck.model, ck.step);
     Ok((learner, pool, name))
 }

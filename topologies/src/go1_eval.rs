@@ -7,6 +7,7 @@ use dmcm_actors::meta::extract::{between_group_share, extract_contexts, Extracti
 use dmcm_actors::meta::pool_eval::POOL_EVAL_SEED;
 use dmcm_actors::meta::{evaluate_pool, Learner, Method, PoolEval, TaskPool, TaskSampler};
 use dmcm_common::bus::read_tasks;
+use dmcm_common::schema::{ModelCheckpoint, Task};
 use serde::Serialize;
 use std::path::Path;
 
@@ -26,16 +27,28 @@ pub struct Go1Eval {
     pub between_group_share_chain: Vec<Vec<f64>>,
 }
 
-pub fn eval(checkpoint: &Path, dataset: &Path, points: usize, tasks: usize, sets: usize) -> Result<Go1Eval> {
-    let ck = dmcm_common::schema::ModelCheckpoint::read(checkpoint)?;
-    let (learner, trained_on) = Learner::from_checkpoint(&ck)?;
-    let collected = read_tasks(dataset)?;
-    let n = collected.len();
-    let mut pool = TaskPool::new(collected.into_iter().map(|(_, t)| t).collect(), points, learner.normalizer.clone())
-        .with_context(|| format!("{}", dataset.display()))?;
+/// A checkpoint's model and a pool of `dataset`'s tasks under the model's normalisation,
+/// checked to fit each other.
+pub fn model_on(
+    checkpoint: &Path,
+    tasks: Vec<Task>,
+    points: usize,
+    dataset: &Path,
+) -> Result<(ModelCheckpoint, Learner, TaskPool)> {
+    let ck = ModelCheckpoint::read(checkpoint)?;
+    let (learner, trained_on) = Learner::from_checkpoint(&ck).with_context(|| format!("{}", checkpoint.display()))?;
+    let pool =
+        TaskPool::new(tasks, points, learner.normalizer.clone()).with_context(|| format!("{}", dataset.display()))?;
     learner
         .check_fits(&trained_on, &pool.factor_names(), pool.dims())
-        .with_context(|| format!("{}", dataset.display()))?;
+        .with_context(|| format!("{} on {}", checkpoint.display(), dataset.display()))?;
+    Ok((ck, learner, pool))
+}
+
+pub fn eval(checkpoint: &Path, dataset: &Path, points: usize, tasks: usize, sets: usize) -> Result<Go1Eval> {
+    let collected: Vec<Task> = read_tasks(dataset)?.into_iter().map(|(_, t)| t).collect();
+    let n = collected.len();
+    let (ck, learner, mut pool) = model_on(checkpoint, collected, points, dataset)?;
     let readings = evaluate_pool(&learner, &mut pool, tasks, POOL_EVAL_SEED)?;
     let k = learner.cfg.contexts.len();
     // The paper's S_adapt rounds on the task's own points, each context reset at its turn.

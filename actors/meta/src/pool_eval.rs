@@ -54,34 +54,26 @@ fn wrong_cell(cell: &[ValueId], change: &[usize], sizes: &[usize], rng: &mut Cha
 }
 
 fn draw_targets(learner: &Learner, pool: &mut TaskPool, n: usize, seed: u64) -> Vec<Target> {
-    // Targets and their points from one stream, the other tasks' points from another:
-    // models with other numbers of contexts (DMCM, CAVIA) meet the same targets.
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    // The targets and their points are `draw_splits`'s, the other tasks' points come from
+    // a stream of their own: models with other numbers of contexts (DMCM, CAVIA) meet the
+    // same targets.
     let mut side = ChaCha8Rng::seed_from_u64(seed);
     side.set_stream(1);
     let sizes = pool.sizes();
     let groups = learner.cfg.group_factors(&pool.factor_names());
-    (0..n)
-        .map(|_| {
-            let cell: Cell = sizes.iter().map(|&s| ValueId(rng.random_range(0..s) as u32)).collect();
-            let (train, test) = match pool.split(&cell, &mut rng) {
-                Some((a, b)) => (Some(a), Some(b)),
-                None => (None, None),
-            };
+    draw_splits(pool, n, seed)
+        .into_iter()
+        .map(|(cell, train, test)| {
             let mut shared = Vec::new();
             let mut random = Vec::new();
             for g in &groups {
-                shared.push(pool.test_points(&other_cell(&cell, g, &sizes, &mut side), &mut side));
+                shared
+                    .push(pool.test_points(&other_cell(&cell, g, &sizes, &mut side), &mut side).unwrap_or_else(empty));
                 // Keep the other factors, change this context's: a context from the wrong value.
-                random.push(pool.test_points(&wrong_cell(&cell, g, &sizes, &mut side), &mut side));
+                random
+                    .push(pool.test_points(&wrong_cell(&cell, g, &sizes, &mut side), &mut side).unwrap_or_else(empty));
             }
-            let some = |d: Option<TaskData>| d.unwrap_or(TaskData { x: vec![], y: vec![], n: 0 });
-            Target {
-                train: some(train),
-                test: some(test),
-                shared: shared.into_iter().map(some).collect(),
-                random: random.into_iter().map(some).collect(),
-            }
+            Target { train, test, shared, random }
         })
         .collect()
 }
@@ -127,26 +119,31 @@ pub struct PairedComparison {
     pub a_minus_b: Summary,
 }
 
+/// No points (a cell the pool lacks).
+fn empty() -> TaskData {
+    TaskData { x: vec![], y: vec![], n: 0 }
+}
+
 /// Cells and (adaptation, test) points of `n` targets: drawn from the pool and `seed`
 /// alone, so every model (whatever its method or number of contexts) meets the same ones.
-fn draw_splits(pool: &TaskPool, n: usize, seed: u64) -> Vec<(TaskData, TaskData)> {
+fn draw_splits(pool: &TaskPool, n: usize, seed: u64) -> Vec<(Cell, TaskData, TaskData)> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let sizes = pool.sizes();
-    let empty = || TaskData { x: vec![], y: vec![], n: 0 };
     (0..n)
         .map(|_| {
             let cell: Cell = sizes.iter().map(|&s| ValueId(rng.random_range(0..s) as u32)).collect();
-            pool.split(&cell, &mut rng).unwrap_or_else(|| (empty(), empty()))
+            let (train, test) = pool.split(&cell, &mut rng).unwrap_or_else(|| (empty(), empty()));
+            (cell, train, test)
         })
         .collect()
 }
 
 /// Per target: the self-adapted loss of `learner` on `splits`.
-fn self_adapted_losses(learner: &Learner, splits: &[(TaskData, TaskData)]) -> Result<Vec<f64>, MetaError> {
+fn self_adapted_losses(learner: &Learner, splits: &[(Cell, TaskData, TaskData)]) -> Result<Vec<f64>, MetaError> {
     let mut out = Vec::with_capacity(splits.len());
     for chunk in splits.chunks(CHUNK) {
-        let train = pack_all(learner, &chunk.iter().map(|(a, _)| a).collect::<Vec<_>>())?;
-        let test = pack_all(learner, &chunk.iter().map(|(_, b)| b).collect::<Vec<_>>())?;
+        let train = pack_all(learner, &chunk.iter().map(|(_, a, _)| a).collect::<Vec<_>>())?;
+        let test = pack_all(learner, &chunk.iter().map(|(_, _, b)| b).collect::<Vec<_>>())?;
         out.extend(learner.evaluate(&train, &test)?.remove(0));
     }
     Ok(out)
