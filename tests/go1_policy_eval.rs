@@ -133,7 +133,7 @@ fn an_unknown_condition_is_named_with_the_ones_there_are() {
     };
     let e = dmcm::go1_policy_eval::run(&plan).unwrap_err().to_string();
     assert!(e.contains("`stairs`") && e.contains("stairs_0.27") && e.contains("payload_9kg"), "{e}");
-    assert!(e.contains("walk_flat") && e.contains("walk_waves_0.04"), "{e}");
+    assert!(e.contains("walk_flat") && e.contains("walk_waves_0.04") && e.contains("rl_walk_flat"), "{e}");
 }
 
 const VANILLA: &str = r#"
@@ -189,6 +189,47 @@ async fn the_ppo_learner_keeps_its_best_policy_and_policy_eval_reads_it() {
     assert_eq!((e.conditions.len(), e.conditions[0].trials), (1, 2));
 }
 
+async fn run_vanilla(text: &str) -> Result<serde_json::Value, String> {
+    let t = dmcm::Topology::parse(std::path::Path::new("vanilla.toml"), text).map_err(|e| e.to_string())?;
+    let report = dmcm::run_in_process(&t, std::sync::Arc::new(dmcm_common::bus::InProcessBus::new()))
+        .await
+        .map_err(|e| format!("{e:#}"))?;
+    Ok(report.actors["policy"].summary.clone())
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_learner_started_from_a_policy_acts_as_it_and_other_shapes_are_refused_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let at = |name: &str| dir.path().join(name).to_str().unwrap().to_string();
+    let with = |final_: &str, init: Option<&str>, hidden: &str| {
+        let t = VANILLA.replace("FINAL", &at(final_)).replace("BEST", &at(&format!("best-{final_}")));
+        let t = t.replace("hidden = [16]", &format!("hidden = {hidden}"));
+        match init {
+            Some(p) => t.replace("\npolicy_path = ", &format!("\ninit_policy = \"{p}\"\npolicy_path = ")),
+            None => t,
+        }
+    };
+    run_vanilla(&with("trained.ckpt", None, "[16]")).await.unwrap();
+    let first_reward = |p: &serde_json::Value| p["first"]["mean_reward"].as_f64().unwrap();
+    let fresh = run_vanilla(&with("fresh.ckpt", None, "[16]")).await.unwrap();
+    let started = run_vanilla(&with("started.ckpt", Some(&at("trained.ckpt")), "[16]")).await.unwrap();
+    // The same seed: only the starting weights differ, so the first rollouts do too.
+    assert_ne!(first_reward(&fresh), first_reward(&started), "{fresh} / {started}");
+    let e = run_vanilla(&with("other.ckpt", Some(&at("trained.ckpt")), "[8]")).await.unwrap_err();
+    assert!(e.contains("init_policy") && e.contains("trained.ckpt") && e.contains("shape"), "{e}");
+    let e = run_vanilla(&with("none.ckpt", Some(&at("missing.ckpt")), "[16]")).await.unwrap_err();
+    assert!(e.contains("init_policy") && e.contains("missing.ckpt"), "{e}");
+}
+
+#[test]
+fn a_payload_lowers_the_standing_robots_mean_body_height() {
+    // The same robots (trial by trial) with 0 and 9 kg on their back: the PD joints give.
+    let light = evaluate(&condition("payload_0kg"), &stand, 4, 2.0, 2, 0, 0).unwrap();
+    let heavy = evaluate(&condition("payload_9kg"), &stand, 4, 2.0, 2, 0, 0).unwrap();
+    assert!(heavy.mean_body_height < light.mean_body_height - 0.002, "{light:?} / {heavy:?}");
+    assert!(light.mean_body_height > 0.15 && light.mean_body_height < 0.45, "{light:?}");
+}
+
 #[test]
 fn kept_trials_go_to_an_mcap_that_foxglove_reads() {
     let c = condition("stairs_0.27");
@@ -239,6 +280,14 @@ fn the_walking_check_asks_the_default_robot_to_walk_ahead_on_flat_ground_and_4_c
             let cmd = plan.at(k);
             assert!((0.5..=1.0).contains(&cmd.vx) && cmd.vy == 0.0 && cmd.yaw_rate == 0.0, "{cmd:?}");
         }
+    }
+    // The RL-range check: the same ground and commands, a robot of the RL range per trial.
+    let rl = dmcm_actors::ppo::rl_walk_conditions();
+    assert_eq!(rl.len(), walk.len());
+    for (r, w) in rl.iter().zip(&walk) {
+        assert_eq!(r.name, format!("rl_{}", w.name));
+        assert_eq!((r.terrain_set, r.terrain, r.commands, r.payload_kg), (w.terrain_set, w.terrain, w.commands, None));
+        assert_eq!(r.robots, PropertySet::Rl);
     }
 }
 
@@ -310,6 +359,34 @@ fn a_context_policy_reads_the_contexts_its_own_world_gives() {
     let short = ContextData { steps: 150, points: 100, ..Default::default() };
     let e = ContextAdapter::from_checkpoint(&dynamics_model(), short).err().unwrap().to_string();
     assert!(e.contains("150") && e.contains("100"), "{e}");
+}
+
+#[test]
+fn wrong_contexts_move_only_the_contexts_of_the_factor_they_name() {
+    use dmcm_actors::go1::{PropertySet, TerrainSet};
+    use dmcm_actors::ppo::ContextOrigin;
+    let data = ContextData { steps: 300, points: 100, ..Default::default() };
+    let mut adapter = ContextAdapter::from_checkpoint(&dynamics_model(), data).unwrap();
+    // The model's order: terrain (2 values), then robot (2).
+    let (own, heavy) = (adapter.contexts(&flat_world(0.0), 5).unwrap(), adapter.contexts(&flat_world(6.0), 5).unwrap());
+    let payload = ContextOrigin { payload_kg: Some(6.0), ..Default::default() };
+    let moved = adapter.contexts_from(&flat_world(0.0), &payload, 5).unwrap();
+    assert_eq!((&moved[..2], &moved[2..]), (&own[..2], &heavy[2..]), "terrain own, robot the heavy robot's");
+    assert_ne!(moved, own);
+    // Nothing moved: the trial's own contexts.
+    assert_eq!(adapter.contexts_from(&flat_world(0.0), &ContextOrigin::default(), 5).unwrap(), own);
+    // The terrain from the waves: the robot's context stays the trial's own.
+    let waves = ContextOrigin { terrain: Some((TerrainSet::Rl, 6)), ..Default::default() };
+    let moved = adapter.contexts_from(&flat_world(0.0), &waves, 5).unwrap();
+    assert_eq!(&moved[2..], &own[2..]);
+    assert_ne!(&moved[..2], &own[..2]);
+    // Both moved: the other world's contexts whole, a robot drawn per trial seed.
+    let both = ContextOrigin { robot: Some(PropertySet::Rl), ..waves };
+    let (a, b) = (
+        adapter.contexts_from(&flat_world(0.0), &both, 5).unwrap(),
+        adapter.contexts_from(&flat_world(0.0), &both, 6).unwrap(),
+    );
+    assert!(a[..2] != own[..2] && a[2..] != own[2..] && a != b, "{a:?} {b:?} {own:?}");
 }
 
 #[test]

@@ -93,6 +93,12 @@ pub struct PpoLearnerConfig {
     /// repeats the iterations it would have run); the curve keeps its earlier rows.
     #[serde(default)]
     pub resume: bool,
+    /// Start from this trained policy (a `.ckpt` a PPO learner wrote) instead of fresh
+    /// weights: its actor, critic and action noise, with zero weights on any context
+    /// inputs it did not read, so training begins from exactly its behaviour (a robot
+    /// range widened after a walk was learned on one robot). Ignored when resuming.
+    #[serde(default)]
+    pub init_policy: Option<PathBuf>,
     /// Where the training curve goes: a CSV row per metrics window (`ppo_curve.rs`).
     #[serde(default)]
     pub curve_path: Option<PathBuf>,
@@ -147,6 +153,10 @@ fn build(cfg: &PpoLearnerConfig, bank: ContextBank) -> Result<Training, ActorErr
         let mut env = Go1Env::new(cfg.env.clone(), bank).map_err(|e| ActorError::Config(e.to_string()))?;
         (Ppo::new(cfg.ppo.clone(), &mut env).map_err(config)?, Some(env))
     };
+    let mut ppo = ppo;
+    if let Some(path) = &cfg.init_policy {
+        start_from(&mut ppo, path)?;
+    }
     let obs_dim = BASE_OBS + env.as_ref().map_or(0, Go1Env::context_width);
     Ok(Training {
         ppo,
@@ -158,6 +168,19 @@ fn build(cfg: &PpoLearnerConfig, bank: ContextBank) -> Result<Training, ActorErr
         window: Window::default(),
         totals: Totals::default(),
     })
+}
+
+/// `init_policy`'s weights into a fresh learner.
+fn start_from(ppo: &mut Ppo, path: &std::path::Path) -> Result<(), ActorError> {
+    let bad = |why: String| ActorError::Config(format!("init_policy {}: {why}", path.display()));
+    let ck = ModelCheckpoint::read(path).map_err(|e| bad(e.to_string()))?;
+    if ck.model != "ppo/go1" {
+        return Err(bad(format!("model `{}` is not a Go1 PPO policy (ppo/go1)", ck.model)));
+    }
+    let names: Vec<String> = ppo.variables().into_iter().map(|(n, _)| n).collect();
+    let tensors = crate::meta::params::from_safetensors(&ck.safetensors, &names).map_err(|e| bad(e.to_string()))?;
+    let named: Vec<(String, tch::Tensor)> = names.into_iter().zip(tensors).collect();
+    ppo.start_from(&named).map_err(|e| bad(e.to_string()))
 }
 
 /// Whether a metrics window ends after `iteration` updates.

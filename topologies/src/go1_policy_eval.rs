@@ -5,8 +5,10 @@ use anyhow::{bail, Context, Result};
 use dmcm_actors::go1::CommandSchedule;
 use dmcm_actors::ppo::policy_eval::{evaluate, MakeController, PolicyEvalError};
 use dmcm_actors::ppo::policy_eval::{WALK_RMSE, WALK_SUCCESS_SHARE};
-use dmcm_actors::ppo::{paper_conditions, walk_conditions, ConditionResult, Controller, TrainedPolicy, Trot};
-use dmcm_actors::ppo::{AdaptedContextPolicy, ContextAdapter, ContextData, PolicySettings};
+use dmcm_actors::ppo::{
+    paper_conditions, rl_walk_conditions, walk_conditions, Condition, ConditionResult, Controller, TrainedPolicy, Trot,
+};
+use dmcm_actors::ppo::{AdaptedContextPolicy, ContextAdapter, ContextData, ContextOrigin, PolicySettings};
 use dmcm_common::schema::ModelCheckpoint;
 use serde::Serialize;
 use std::path::Path;
@@ -56,6 +58,9 @@ pub struct PolicyEval {
     pub trials: usize,
     pub episode_s: f64,
     pub seed: u64,
+    /// Where the contexts came from when not the trial's own world (the wrong-context
+    /// checks), as `ContextOrigin` prints.
+    pub context_origin: Option<String>,
     pub conditions: Vec<ConditionResult>,
 }
 
@@ -69,6 +74,8 @@ pub struct Contexts<'a> {
     /// commands of `data`.
     pub walker: Option<&'a Path>,
     pub data: ContextData,
+    /// Contexts from another world than the trial's (the wrong-context checks).
+    pub origin: ContextOrigin,
 }
 
 fn controller_factory(policy: &str, contexts: Option<Contexts>) -> Result<Box<MakeController>> {
@@ -85,7 +92,7 @@ fn controller_factory(policy: &str, contexts: Option<Contexts>) -> Result<Box<Ma
         return Ok(Box::new(move || Ok(Box::new(TrainedPolicy::from_checkpoint(&ck)?) as Box<dyn Controller>)));
     };
     let dyn_ck = ModelCheckpoint::read(c.dynamics).with_context(|| format!("--dynamics {}", c.dynamics.display()))?;
-    let mut data = c.data;
+    let (mut data, origin) = (c.data, c.origin);
     let walker = match c.walker {
         None => None,
         Some(path) => {
@@ -107,21 +114,33 @@ fn controller_factory(policy: &str, contexts: Option<Contexts>) -> Result<Box<Ma
             None => ContextAdapter::from_checkpoint(&dyn_ck, data)?,
             Some(w) => ContextAdapter::with_walker(&dyn_ck, data, Box::new(TrainedPolicy::from_checkpoint(w)?))?,
         };
-        Ok(Box::new(AdaptedContextPolicy::new(p, adapter)?))
+        Ok(Box::new(AdaptedContextPolicy::new(p, adapter)?.with_origin(origin)))
     };
     make().with_context(|| format!("--policy {policy} with --dynamics {}", c.dynamics.display()))?;
     Ok(Box::new(make))
 }
 
-/// Which conditions run when none is named: the paper's, or the walking check.
+/// Which conditions run when none is named: the paper's, the walking check, or the
+/// walking check with RL-range robots.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Suite {
     Paper,
     Walk,
+    RlWalk,
+}
+
+/// Every condition of every suite (what `--condition` names may pick from).
+fn every_condition() -> Vec<Condition> {
+    paper_conditions().into_iter().chain(walk_conditions()).chain(rl_walk_conditions()).collect()
+}
+
+/// Whether the walking check's goal applies to this condition.
+fn is_walking_check(name: &str) -> bool {
+    walk_conditions().iter().chain(&rl_walk_conditions()).any(|w| w.name == name)
 }
 
 /// What to run: the policy (`trot` or a checkpoint path), trials per condition, episode
-/// length, threads, seed, the conditions (the suite's when empty; any of either suite by
+/// length, threads, seed, the conditions (the suite's when empty; any of any suite by
 /// name), and how many trials of each to keep the trunk's path of (for
 /// `go1_trajectories`).
 pub struct Plan<'a> {
@@ -142,12 +161,9 @@ pub fn run(plan: &Plan) -> Result<PolicyEval> {
     let suite_conditions = match suite {
         Suite::Paper => paper_conditions(),
         Suite::Walk => walk_conditions(),
+        Suite::RlWalk => rl_walk_conditions(),
     };
-    let all: Vec<_> = if only.is_empty() {
-        suite_conditions
-    } else {
-        paper_conditions().into_iter().chain(walk_conditions()).collect()
-    };
+    let all: Vec<_> = if only.is_empty() { suite_conditions } else { every_condition() };
     for name in only {
         if !all.iter().any(|c| &c.name == name) {
             let names: Vec<&str> = all.iter().map(|c| c.name.as_str()).collect();
@@ -160,7 +176,9 @@ pub fn run(plan: &Plan) -> Result<PolicyEval> {
     for c in all.iter().filter(|c| only.is_empty() || only.contains(&c.name)) {
         conditions.push(evaluate(c, make.as_ref(), trials, episode_s, threads, seed, keep)?);
     }
-    Ok(PolicyEval { policy: policy.into(), trials, episode_s, seed, conditions })
+    let context_origin =
+        contexts.map(|c| c.origin).filter(|o| *o != ContextOrigin::default()).map(|o| format!("{o:?}"));
+    Ok(PolicyEval { policy: policy.into(), trials, episode_s, seed, context_origin, conditions })
 }
 
 fn opt(v: Option<f64>, digits: usize) -> String {
@@ -172,23 +190,27 @@ pub fn text(e: &PolicyEval) -> String {
         "policy {} ({} trials per condition, {} s episodes, seed {}); the paper's rows scaled to {} trials:\n",
         e.policy, e.trials, e.episode_s, e.seed, e.trials
     );
+    if let Some(o) = &e.context_origin {
+        out += &format!("contexts on purpose from another world: {o}\n");
+    }
     let head = format!(
-        "  {:<20} {:>9} {:>9} {:>9} {:>9} {:>10} {:>9}\n",
-        "", "success", "vel RMSE", "reward", "lifespan", "dist succ", "ground +"
+        "  {:<20} {:>9} {:>9} {:>9} {:>9} {:>10} {:>9} {:>8}\n",
+        "", "success", "vel RMSE", "reward", "lifespan", "dist succ", "ground +", "height"
     );
     for c in &e.conditions {
         out += &format!("{}\n{head}", c.name);
         out += &format!(
-            "  {:<20} {:>9} {:>9} {:>9} {:>9} {:>10} {:>9}\n",
+            "  {:<20} {:>9} {:>9} {:>9} {:>9} {:>10} {:>9} {:>8}\n",
             "ours",
             c.successes,
             format!("{:.4}", c.velocity_rmse),
             format!("{:.3}", c.reward),
             format!("{:.4}", c.lifespan),
             opt(c.distance_success, 3),
-            format!("{:.3}", c.ground_gain_m)
+            format!("{:.3}", c.ground_gain_m),
+            format!("{:.4}", c.mean_body_height)
         );
-        if walk_conditions().iter().any(|w| w.name == c.name) {
+        if is_walking_check(&c.name) {
             let share = c.successes as f64 / c.trials.max(1) as f64;
             let met = share >= WALK_SUCCESS_SHARE && c.velocity_rmse <= WALK_RMSE;
             out += &format!(
@@ -218,12 +240,12 @@ pub fn text(e: &PolicyEval) -> String {
 pub fn write_csv(e: &PolicyEval, path: &Path) -> Result<()> {
     use std::fmt::Write;
     let mut s = String::from(
-        "policy,condition,trials,successes,velocity_rmse,reward,lifespan,distance_success,ground_gain_m\n",
+        "policy,condition,trials,successes,velocity_rmse,reward,lifespan,distance_success,ground_gain_m,mean_body_height\n",
     );
     for c in &e.conditions {
         writeln!(
             s,
-            "{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{}",
             e.policy,
             c.name,
             c.trials,
@@ -232,7 +254,8 @@ pub fn write_csv(e: &PolicyEval, path: &Path) -> Result<()> {
             c.reward,
             c.lifespan,
             c.distance_success.map_or(String::new(), |d| d.to_string()),
-            c.ground_gain_m
+            c.ground_gain_m,
+            c.mean_body_height
         )?;
     }
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {

@@ -262,6 +262,12 @@ impl Ppo {
         Ok(())
     }
 
+    /// Starts from a trained policy's weights (`Nets::load_widened`: the observation may
+    /// have gained contexts at its end); optimiser, iteration and generator stay fresh.
+    pub fn start_from(&mut self, named: &[(String, Tensor)]) -> Result<(), PpoError> {
+        self.nets.load_widened(named).map_err(PpoError::State)
+    }
+
     /// The critic's value of `[N, obs]` observations, `[N]`, on the CPU.
     pub fn value(&self, obs: &Tensor) -> Tensor {
         self.nets.value(obs)

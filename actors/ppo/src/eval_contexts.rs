@@ -8,8 +8,10 @@
 //! data gives, which is what a context policy is meant to generalise through.
 
 use crate::policy_eval::{Controller, PolicyEvalError, TrainedPolicy};
-use dmcm_go1::terrain::layout;
-use dmcm_go1::{labels, Command, CommandSchedule, NaiveTrot, Policy, Spawn, Spawner, TrotParams, World};
+use dmcm_go1::terrain::{layout, TerrainSet};
+use dmcm_go1::{
+    labels, Command, CommandSchedule, NaiveTrot, Policy, PropertySet, Spawn, Spawner, Terrain, TrotParams, World,
+};
 use dmcm_meta::extract::{extract_contexts, Extraction, Rounds, OWN_SAMPLE_ROUNDS};
 use dmcm_meta::{Learner, TaskPool, TaskSampler, TaskStore};
 use dmcm_schema::{F32Array, ModelCheckpoint, Task};
@@ -28,6 +30,48 @@ pub struct ContextData {
 impl Default for ContextData {
     fn default() -> Self {
         ContextData { steps: 2000, points: 700, commands: CommandSchedule::paper(4.0) }
+    }
+}
+
+/// Where contexts come from when not the trial's own world: the checks that hand a
+/// policy the contexts of another robot or ground (the paper's wrong-context table and
+/// its body height against the mass context). A context adapts on the other world when
+/// one of its factors is moved, so single-CAVIA's one context (terrain and robot) moves
+/// with either.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ContextOrigin {
+    /// The robot contexts: the trial's robot carrying this payload (kg) instead.
+    pub payload_kg: Option<f64>,
+    /// The robot contexts: a robot of this range (one drawn per trial) instead.
+    pub robot: Option<PropertySet>,
+    /// The terrain contexts: this terrain (its draw per trial) instead.
+    pub terrain: Option<(TerrainSet, u32)>,
+}
+
+impl ContextOrigin {
+    fn moves(&self, factor: &str) -> bool {
+        match factor {
+            "robot" => self.payload_kg.is_some() || self.robot.is_some(),
+            "terrain" => self.terrain.is_some(),
+            _ => false,
+        }
+    }
+
+    /// The world the moved contexts adapt on, for the trial of `world` and `seed`.
+    fn world(&self, world: &World, seed: u64) -> Result<World, PolicyEvalError> {
+        let bad = |e: &dyn std::fmt::Display| PolicyEvalError::World(e.to_string());
+        let terrain = match self.terrain {
+            Some((set, id)) => Terrain::generate(set, id, seed).map_err(|e| bad(&e))?,
+            None => world.terrain.clone(),
+        };
+        let mut props = match self.robot {
+            Some(set) => set.sample((seed >> 32) as u32, seed).1,
+            None => world.props,
+        };
+        if let Some(kg) = self.payload_kg {
+            props.payload_kg = kg;
+        }
+        World::new(terrain, props).map_err(|e| bad(&e))
     }
 }
 
@@ -117,10 +161,38 @@ impl ContextAdapter {
     }
 }
 
-/// A context policy with its contexts adapted on each trial's own world before the trial.
+impl ContextAdapter {
+    /// The contexts for the trial of `world`: each one adapted on the trial's own world,
+    /// or on `origin`'s where that moves one of its factors.
+    pub fn contexts_from(
+        &mut self,
+        world: &World,
+        origin: &ContextOrigin,
+        seed: u64,
+    ) -> Result<Vec<f32>, PolicyEvalError> {
+        let groups: Vec<(usize, bool)> =
+            self.learner.cfg.contexts.iter().map(|c| (c.dim, c.factors.iter().any(|f| origin.moves(f)))).collect();
+        if !groups.iter().any(|&(_, moved)| moved) {
+            return self.contexts(world, seed);
+        }
+        let other = self.contexts(&origin.world(world, seed)?, seed)?;
+        let own = if groups.iter().all(|&(_, moved)| moved) { other.clone() } else { self.contexts(world, seed)? };
+        let mut out = Vec::with_capacity(own.len());
+        let mut at = 0;
+        for (dim, moved) in groups {
+            out.extend_from_slice(&if moved { &other } else { &own }[at..at + dim]);
+            at += dim;
+        }
+        Ok(out)
+    }
+}
+
+/// A context policy with its contexts adapted on each trial's own world before the trial
+/// (or on another, `with_origin`).
 pub struct AdaptedContextPolicy {
     policy: TrainedPolicy,
     adapter: ContextAdapter,
+    origin: ContextOrigin,
 }
 
 impl AdaptedContextPolicy {
@@ -132,7 +204,12 @@ impl AdaptedContextPolicy {
                 adapter.width()
             )));
         }
-        Ok(AdaptedContextPolicy { policy, adapter })
+        Ok(AdaptedContextPolicy { policy, adapter, origin: ContextOrigin::default() })
+    }
+
+    /// Contexts from `origin` instead of the trial's own world.
+    pub fn with_origin(self, origin: ContextOrigin) -> AdaptedContextPolicy {
+        AdaptedContextPolicy { origin, ..self }
     }
 
     /// The contexts the policy reads now.
@@ -155,7 +232,7 @@ impl Controller for AdaptedContextPolicy {
         self.policy.action_scale()
     }
     fn prepare(&mut self, world: &World, seed: u64) -> Result<(), PolicyEvalError> {
-        let c = self.adapter.contexts(world, seed)?;
+        let c = self.adapter.contexts_from(world, &self.origin, seed)?;
         self.policy.set_contexts(c)
     }
 }

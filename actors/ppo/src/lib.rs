@@ -21,8 +21,10 @@ pub mod worker;
 pub use algo::{IterationStats, PolicySettings, Ppo, PpoConfig, PpoError, PpoState};
 pub use contexts::ContextBank;
 pub use env::{StepOut, Tally, VecEnv};
-pub use eval_contexts::{AdaptedContextPolicy, ContextAdapter, ContextData};
+pub use eval_contexts::{AdaptedContextPolicy, ContextAdapter, ContextData, ContextOrigin};
 pub use go1_env::{EnvState, Go1Env, Go1EnvConfig};
-pub use policy_eval::{paper_conditions, walk_conditions, Condition, ConditionResult, Controller, TrainedPolicy, Trot};
+pub use policy_eval::{
+    paper_conditions, rl_walk_conditions, walk_conditions, Condition, ConditionResult, Controller, TrainedPolicy, Trot,
+};
 pub use rollout::Rollout;
 pub use worker::RolloutWorker;

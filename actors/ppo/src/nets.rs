@@ -92,6 +92,35 @@ impl Nets {
         })
     }
 
+    /// Copies a trained policy's weights in by name, for a network whose observation may
+    /// be wider than the given one's (contexts appended at its end): a first layer's extra
+    /// input columns start at zero, so the networks act and value exactly as the given
+    /// ones until training moves them. Any other difference of shape is refused.
+    pub fn load_widened(&mut self, named: &[(String, Tensor)]) -> Result<(), String> {
+        let mut vars = self.actor_vs.variables();
+        vars.extend(self.critic_vs.variables());
+        if vars.len() != named.len() {
+            return Err(format!("{} weights given for {} variables", named.len(), vars.len()));
+        }
+        let device = self.device;
+        tch::no_grad(|| {
+            for (name, t) in named {
+                let v = vars.get_mut(name).ok_or_else(|| format!("no variable {name}"))?;
+                let (given, here) = (t.size(), v.size());
+                if given == here {
+                    v.copy_(&t.to_device(device));
+                } else if name.ends_with(".l0.weight") && given.len() == 2 && given[0] == here[0] && given[1] < here[1]
+                {
+                    let _ = v.zero_();
+                    v.narrow(1, 0, given[1]).copy_(&t.to_device(device));
+                } else {
+                    return Err(format!("{name}: shape {given:?} given, {here:?} here"));
+                }
+            }
+            Ok(())
+        })
+    }
+
     pub(crate) fn log_prob(&self, mean: &Tensor, actions: &Tensor) -> Tensor {
         let std = self.log_std.exp();
         let z = (actions - mean) / &std;
@@ -110,5 +139,37 @@ impl Nets {
     /// The policy's mean action for `[N, obs]` observations (deployment), on the CPU.
     pub fn act(&self, obs: &Tensor) -> Tensor {
         tch::no_grad(|| self.actor.forward(&obs.to_device(self.device)).to_device(Device::Cpu))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_widened_network_acts_and_values_as_the_policy_it_started_from_whatever_the_contexts() {
+        let narrow = Nets::new(Device::Cpu, &[16, 8], 5, 3, 0.5, 1);
+        let mut wide = Nets::new(Device::Cpu, &[16, 8], 7, 3, 1.0, 2);
+        wide.load_widened(&narrow.variables()).unwrap();
+        let base = Tensor::randn([4, 5], (Kind::Float, Device::Cpu));
+        let contexts = Tensor::randn([4, 2], (Kind::Float, Device::Cpu)) * 3.0;
+        let with = Tensor::cat(&[&base, &contexts], 1);
+        assert!(narrow.act(&base).allclose(&wide.act(&with), 1e-6, 1e-6, false));
+        assert!(narrow.value(&base).allclose(&wide.value(&with), 1e-6, 1e-6, false));
+        assert!(narrow.log_std.allclose(&wide.log_std, 0.0, 0.0, false));
+        // Before the copy the two differ, so the check above can fail.
+        let fresh = Nets::new(Device::Cpu, &[16, 8], 7, 3, 1.0, 2);
+        assert!(!narrow.act(&base).allclose(&fresh.act(&with), 1e-3, 1e-3, false));
+    }
+
+    #[test]
+    fn other_hidden_widths_or_a_narrower_observation_are_refused_by_name() {
+        let mut wide = Nets::new(Device::Cpu, &[16, 8], 7, 3, 1.0, 2);
+        let other = Nets::new(Device::Cpu, &[16, 4], 5, 3, 1.0, 1);
+        let e = wide.load_widened(&other.variables()).unwrap_err();
+        assert!(e.contains("shape") && (e.contains(".l1.") || e.contains(".out.weight")), "{e}");
+        let mut narrow = Nets::new(Device::Cpu, &[16, 8], 5, 3, 1.0, 1);
+        let e = narrow.load_widened(&wide.variables()).unwrap_err();
+        assert!(e.contains("l0.weight") && e.contains("[16, 7]"), "{e}");
     }
 }

@@ -264,6 +264,15 @@ pub fn walk_conditions() -> Vec<Condition> {
     vec![c("walk_flat", 0), c("walk_waves_0.04", 6)]
 }
 
+/// The walking check with robots of the paper's RL range (one drawn per trial), for the
+/// policies trained on that range: the same ground and commands as `walk_conditions`.
+pub fn rl_walk_conditions() -> Vec<Condition> {
+    walk_conditions()
+        .into_iter()
+        .map(|c| Condition { name: format!("rl_{}", c.name), robots: PropertySet::Rl, ..c })
+        .collect()
+}
+
 /// What the walking check asks of a policy: this share of trials without a fall and
 /// this velocity RMSE or less.
 pub const WALK_SUCCESS_SHARE: f64 = 0.95;
@@ -286,6 +295,9 @@ pub struct ConditionResult {
     /// Mean over trials of the ground height under the trunk at the end (or the fall)
     /// over that at the start (m): whether a stair was climbed, not only survived.
     pub ground_gain_m: f64,
+    /// The trunk's mean height over the ground (m), over every control step before a
+    /// fall, all trials (the paper's body-height-against-mass-context table).
+    pub mean_body_height: f64,
     /// The trunk's path in the first trials (for viewing; not serialised).
     #[serde(skip)]
     pub trajectories: Vec<Trajectory>,
@@ -310,6 +322,8 @@ struct Trial {
     reward: f64,
     distance: f64,
     ground_gain: f64,
+    /// Summed trunk height over the ground at each counted step.
+    height: f64,
 }
 
 fn trial_seed(seed: u64, i: usize) -> u64 {
@@ -364,6 +378,7 @@ fn run_trial(
         reward: 0.0,
         distance: 0.0,
         ground_gain: 0.0,
+        height: 0.0,
     };
     let mut last = [0.0; 12];
     let mut feet = FeetAir::default();
@@ -390,6 +405,7 @@ fn run_trial(
         t.lived = k + 1;
         t.reward += r.without_termination;
         t.sq_err += r.velocity_sq_err;
+        t.height += world.clearance();
         t.steps += 1;
     }
     t.ground_gain = ground(&world) - start_ground;
@@ -448,6 +464,7 @@ pub fn evaluate(
         lifespan: all.iter().map(|t| t.lived as f64 / steps as f64).sum::<f64>() / n,
         distance_success: (!won.is_empty()).then(|| won.iter().map(|t| t.distance).sum::<f64>() / won.len() as f64),
         ground_gain_m: all.iter().map(|t| t.ground_gain).sum::<f64>() / n,
+        mean_body_height: all.iter().map(|t| t.height).sum::<f64>() / cnt.max(1) as f64,
         trajectories,
     })
 }

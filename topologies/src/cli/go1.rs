@@ -83,11 +83,12 @@ pub enum Go1Command {
         threads: usize,
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        /// The conditions run when none is named: `paper` (its tables) or `walk` (the
-        /// default robot walking ahead at 0.5-1.0 m/s on flat ground and 4 cm waves).
+        /// The conditions run when none is named: `paper` (its tables), `walk` (the
+        /// default robot walking ahead at 0.5-1.0 m/s on flat ground and 4 cm waves) or
+        /// `rl-walk` (the same with a robot of the paper's RL range per trial).
         #[arg(long, value_enum, default_value = "paper")]
         suite: dmcm::go1_policy_eval::Suite,
-        /// Conditions to run by name, of either suite (repeatable).
+        /// Conditions to run by name, of any suite (repeatable).
         #[arg(long = "condition")]
         conditions: Vec<String>,
         #[arg(long)]
@@ -113,6 +114,19 @@ pub enum Go1Command {
         /// Points adapted on (the paper: 700).
         #[arg(long, default_value_t = 700)]
         context_points: usize,
+        /// Wrong contexts on purpose: the robot contexts adapted on the trial's robot
+        /// carrying this payload (kg) instead (the paper's body height against the mass
+        /// context).
+        #[arg(long)]
+        robot_context_payload: Option<f64>,
+        /// Wrong contexts on purpose: the robot contexts adapted on a robot of the paper's
+        /// RL range drawn per trial (the paper's "randomly selected robot-specific contexts").
+        #[arg(long)]
+        robot_context_random: bool,
+        /// Wrong contexts on purpose: the terrain contexts adapted on this terrain
+        /// instead, as `SET:ID` (e.g. `rl:6`, the 4 cm waves; `eval:0`, the high stair).
+        #[arg(long, value_parser = parse_terrain)]
+        terrain_context_from: Option<(dmcm_actors::go1::TerrainSet, u32)>,
         #[arg(long)]
         json: bool,
     },
@@ -196,6 +210,9 @@ pub async fn go1(what: Go1Command) -> Result<()> {
             context_policy,
             context_s,
             context_points,
+            robot_context_payload,
+            robot_context_random,
+            terrain_context_from,
             json,
         } => {
             let keep = if trajectories.is_some() { watch } else { 0 };
@@ -212,8 +229,17 @@ pub async fn go1(what: Go1Command) -> Result<()> {
                 if walker.is_some() && dynamics.is_none() {
                     anyhow::bail!("--context-policy walks for a dynamics model's contexts: give --dynamics too");
                 }
-                let contexts =
-                    dynamics.as_deref().map(|dynamics| dmcm::go1_policy_eval::Contexts { dynamics, walker, data });
+                let origin = dmcm_actors::ppo::ContextOrigin {
+                    payload_kg: robot_context_payload,
+                    robot: robot_context_random.then_some(dmcm_actors::go1::PropertySet::Rl),
+                    terrain: terrain_context_from,
+                };
+                if origin != Default::default() && dynamics.is_none() {
+                    anyhow::bail!("--robot-context-* and --terrain-context-from move a context policy's contexts: give --dynamics too");
+                }
+                let contexts = dynamics
+                    .as_deref()
+                    .map(|dynamics| dmcm::go1_policy_eval::Contexts { dynamics, walker, data, origin });
                 let plan = dmcm::go1_policy_eval::Plan {
                     suite,
                     policy: &policy,
@@ -294,4 +320,17 @@ pub fn terrain(what: TerrainCommand) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// `SET:ID`: a terrain of a named set (`dynamics`, `rl` or `eval`).
+fn parse_terrain(s: &str) -> Result<(dmcm_actors::go1::TerrainSet, u32), String> {
+    use dmcm_actors::go1::TerrainSet;
+    let (set, id) = s.split_once(':').ok_or_else(|| format!("`{s}`: give SET:ID, e.g. rl:6"))?;
+    let set = [TerrainSet::Dynamics, TerrainSet::Rl, TerrainSet::Eval]
+        .into_iter()
+        .find(|t| t.name() == set)
+        .ok_or_else(|| format!("`{set}`: no terrain set of that name (dynamics, rl, eval)"))?;
+    let id = id.parse().map_err(|e| format!("`{id}`: not a terrain id ({e})"))?;
+    dmcm_actors::go1::Terrain::generate(set, id, 0).map_err(|e| format!("`{s}`: {e}"))?;
+    Ok((set, id))
 }
