@@ -227,7 +227,12 @@ fn constant_policy(bias: f32) -> dmcm_common::schema::ModelCheckpoint {
         })
         .collect();
     let named: Vec<(String, &tch::Tensor)> = vars.iter().map(|(n, v)| (n.clone(), v)).collect();
-    let settings = PolicySettings { ppo: ppo.cfg.clone(), env: env_cfg, obs_dim: dmcm_actors::ppo::go1_env::BASE_OBS };
+    let settings = PolicySettings {
+        ppo: ppo.cfg.clone(),
+        env: env_cfg,
+        obs_dim: dmcm_actors::ppo::go1_env::BASE_OBS,
+        contexts: Vec::new(),
+    };
     let weights = dmcm_actors::meta::params::to_safetensors(&named).unwrap();
     dmcm_common::schema::ModelCheckpoint::with_settings("ppo/go1".into(), 1, &settings, weights).unwrap()
 }

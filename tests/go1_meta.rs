@@ -439,6 +439,9 @@ async fn go1_rollouts_meta_train_dmcm_from_a_recording_and_resume_from_its_check
     assert_eq!(p["env_steps"], 2 * 5 * 4);
     let ck = ModelCheckpoint::read(&policy).unwrap();
     assert_eq!((ck.model.as_str(), ck.step), ("ppo/go1", 2));
+    // It records which contexts it reads, in order, for the check at evaluation.
+    let settings: dmcm_actors::ppo::PolicySettings = ck.settings().unwrap();
+    assert_eq!(settings.contexts, [("terrain".to_string(), 4), ("robot".to_string(), 4)]);
     let summary = &report.actors["learner"].summary;
     assert_eq!(summary["steps"], 4, "{summary}");
     for key in ["eval_mse", "eval_recombined_mse", "eval_random_context_mse"] {

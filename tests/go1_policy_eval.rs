@@ -68,9 +68,13 @@ fn trials_repeat_from_their_seed() {
 }
 
 fn saved_policy(env: &Go1EnvConfig, ppo: &Ppo, obs_dim: usize) -> ModelCheckpoint {
+    saved_policy_with(env, ppo, obs_dim, Vec::new())
+}
+
+fn saved_policy_with(env: &Go1EnvConfig, ppo: &Ppo, obs_dim: usize, contexts: Vec<(String, usize)>) -> ModelCheckpoint {
     let vars = ppo.variables();
     let named: Vec<(String, &tch::Tensor)> = vars.iter().map(|(n, v)| (n.clone(), v)).collect();
-    let settings = PolicySettings { ppo: ppo.cfg.clone(), env: env.clone(), obs_dim };
+    let settings = PolicySettings { ppo: ppo.cfg.clone(), env: env.clone(), obs_dim, contexts };
     ModelCheckpoint::with_settings("ppo/go1".into(), 3, &settings, to_safetensors(&named).unwrap()).unwrap()
 }
 
@@ -318,10 +322,14 @@ fn dynamics_model() -> ModelCheckpoint {
 }
 
 fn context_policy(width: usize) -> ModelCheckpoint {
+    context_policy_of(width, Vec::new())
+}
+
+fn context_policy_of(width: usize, layout: Vec<(String, usize)>) -> ModelCheckpoint {
     let cfg: Go1EnvConfig = toml::from_str("terrains = [0]\nproperty_sets = 1\nenvs = 1").unwrap();
     let obs = dmcm_actors::ppo::go1_env::BASE_OBS + width;
     let ppo = Ppo::learner(PpoConfig { hidden: vec![16], seed: 2, ..PpoConfig::default() }, obs, 12).unwrap();
-    saved_policy(&cfg, &ppo, obs)
+    saved_policy_with(&cfg, &ppo, obs, layout)
 }
 
 fn flat_world(payload_kg: f64) -> World {
@@ -355,6 +363,19 @@ fn a_context_policy_reads_the_contexts_its_own_world_gives() {
         .unwrap()
         .to_string();
     assert!(e.contains("40") && e.contains("adapts 4"), "{e}");
+    // So are contexts of the same width under other names or in another order, where the
+    // policy recorded what it was trained on.
+    let named = |l: &[(&str, usize)]| l.iter().map(|(n, d)| (n.to_string(), *d)).collect::<Vec<_>>();
+    let adapter = || ContextAdapter::from_checkpoint(&dynamics_model(), data).unwrap();
+    let same =
+        TrainedPolicy::from_checkpoint_with_contexts(&context_policy_of(4, named(&[("terrain", 2), ("robot", 2)])));
+    AdaptedContextPolicy::new(same.unwrap(), adapter()).unwrap();
+    let swapped = context_policy_of(4, named(&[("robot", 2), ("terrain", 2)]));
+    let e = AdaptedContextPolicy::new(TrainedPolicy::from_checkpoint_with_contexts(&swapped).unwrap(), adapter())
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains(r#"("robot", 2), ("terrain", 2)"#) && e.contains(r#"("terrain", 2), ("robot", 2)"#), "{e}");
     // So is a task too short for its points.
     let short = ContextData { steps: 150, points: 100, ..Default::default() };
     let e = ContextAdapter::from_checkpoint(&dynamics_model(), short).err().unwrap().to_string();

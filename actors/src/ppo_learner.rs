@@ -158,10 +158,12 @@ fn build(cfg: &PpoLearnerConfig, bank: ContextBank) -> Result<Training, ActorErr
         start_from(&mut ppo, path)?;
     }
     let obs_dim = BASE_OBS + env.as_ref().map_or(0, Go1Env::context_width);
+    let contexts = env.as_ref().map_or_else(Vec::new, Go1Env::context_layout);
     Ok(Training {
         ppo,
         env,
         obs_dim,
+        contexts,
         first: None,
         last: None,
         best: None,

@@ -50,6 +50,8 @@ pub(crate) struct Training {
     /// The learner's own worlds; none when rollout workers step them.
     pub env: Option<Go1Env>,
     pub obs_dim: usize,
+    /// The contexts' names and widths (for the checkpoint's settings).
+    pub contexts: Vec<(String, usize)>,
     pub first: Option<IterationStats>,
     pub last: Option<IterationStats>,
     pub best: Option<Best>,
@@ -159,7 +161,12 @@ impl Training {
         vars: &[(String, tch::Tensor)],
     ) -> Result<ModelCheckpoint, ActorError> {
         let named: Vec<(String, &tch::Tensor)> = vars.iter().map(|(n, v)| (n.clone(), v)).collect();
-        let settings = PolicySettings { ppo: cfg.ppo.clone(), env: cfg.env.clone(), obs_dim: self.obs_dim };
+        let settings = PolicySettings {
+            ppo: cfg.ppo.clone(),
+            env: cfg.env.clone(),
+            obs_dim: self.obs_dim,
+            contexts: self.contexts.clone(),
+        };
         let weights = to_safetensors(&named).map_err(|e| ActorError::Failed(e.to_string()))?;
         ModelCheckpoint::with_settings("ppo/go1".into(), step, &settings, weights)
             .map_err(|e| ActorError::Failed(e.to_string()))

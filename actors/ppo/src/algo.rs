@@ -126,6 +126,10 @@ pub struct PolicySettings {
     pub ppo: PpoConfig,
     pub env: crate::go1_env::Go1EnvConfig,
     pub obs_dim: usize,
+    /// The contexts the observation ends with, in order: name and width (none for a
+    /// vanilla policy, and in checkpoints written before the names were kept).
+    #[serde(default)]
+    pub contexts: Vec<(String, usize)>,
 }
 
 /// PPO: the networks it trains, their optimisers, the adaptive learning rate, and (when

@@ -133,6 +133,11 @@ impl ContextBank {
         self.groups.iter().map(|g| g.dim).sum()
     }
 
+    /// Each group's name and width, in the order a drawn observation ends with them.
+    pub fn layout(&self) -> Vec<(String, usize)> {
+        self.groups.iter().map(|g| (g.name.clone(), g.dim)).collect()
+    }
+
     pub fn names(&self) -> Vec<String> {
         self.groups.iter().map(|g| g.name.clone()).collect()
     }

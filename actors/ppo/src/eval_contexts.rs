@@ -116,6 +116,11 @@ impl ContextAdapter {
         self.learner.spec.contexts.iter().map(|c| c.dim).sum()
     }
 
+    /// The contexts' names and widths, in the order `contexts` concatenates them.
+    pub fn layout(&self) -> Vec<(String, usize)> {
+        self.learner.cfg.contexts.iter().map(|c| (c.name.clone(), c.dim)).collect()
+    }
+
     /// The walker's task on a copy of `world` (same terrain draw and robot), seeded by
     /// `seed`, and the contexts adapted on it, concatenated in the model's order.
     pub fn contexts(&mut self, world: &World, seed: u64) -> Result<Vec<f32>, PolicyEvalError> {
@@ -202,6 +207,12 @@ impl AdaptedContextPolicy {
                 "the policy reads {} context values, the dynamics model adapts {}",
                 policy.context_width(),
                 adapter.width()
+            )));
+        }
+        let (trained, adapts) = (policy.context_layout(), adapter.layout());
+        if !trained.is_empty() && trained != adapts.as_slice() {
+            return Err(PolicyEvalError::Contexts(format!(
+                "the policy was trained on contexts {trained:?}, the dynamics model adapts {adapts:?}"
             )));
         }
         Ok(AdaptedContextPolicy { policy, adapter, origin: ContextOrigin::default() })

@@ -468,6 +468,11 @@ impl Go1Env {
         self.bank.width()
     }
 
+    /// The contexts' names and widths, in the observation's order.
+    pub fn context_layout(&self) -> Vec<(String, usize)> {
+        self.bank.layout()
+    }
+
     pub fn envs_count(&self) -> usize {
         self.slots.len()
     }

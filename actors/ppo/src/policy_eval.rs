@@ -106,6 +106,8 @@ pub struct TrainedPolicy {
     /// What the observation ends with: `context_width` values once set.
     contexts: Vec<f32>,
     context_width: usize,
+    /// The contexts' names and widths it was trained with (empty if not recorded).
+    context_layout: Vec<(String, usize)>,
 }
 
 impl TrainedPolicy {
@@ -147,6 +149,7 @@ impl TrainedPolicy {
             obs: Vec::new(),
             contexts: Vec::new(),
             context_width: s.obs_dim - BASE_OBS,
+            context_layout: s.contexts.clone(),
         })
     }
 
@@ -157,6 +160,12 @@ impl TrainedPolicy {
 
     pub fn contexts(&self) -> &[f32] {
         &self.contexts
+    }
+
+    /// The contexts' names and widths it was trained with (empty in checkpoints written
+    /// before they were recorded: then only the width can be checked).
+    pub fn context_layout(&self) -> &[(String, usize)] {
+        &self.context_layout
     }
 
     /// The contexts the policy reads from now on.
