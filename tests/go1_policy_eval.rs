@@ -165,9 +165,7 @@ async fn the_ppo_learner_keeps_its_best_policy_and_policy_eval_reads_it() {
     let dir = tempfile::tempdir().unwrap();
     let (final_path, best_path) = (dir.path().join("final.ckpt"), dir.path().join("best.ckpt"));
     let text = VANILLA.replace("FINAL", final_path.to_str().unwrap()).replace("BEST", best_path.to_str().unwrap());
-    let t = dmcm::Topology::parse(std::path::Path::new("vanilla.toml"), &text).unwrap();
-    let report = dmcm::run_in_process(&t, std::sync::Arc::new(dmcm_common::bus::InProcessBus::new())).await.unwrap();
-    let p = &report.actors["policy"].summary;
+    let p = &run_vanilla(&text).await.unwrap();
     let best = p["best_episode_return"].as_f64().unwrap();
     for end in ["first", "last"] {
         if let Some(r) = p[end]["episode_return"].as_f64() {

@@ -176,9 +176,7 @@ fn build(cfg: &PpoLearnerConfig, bank: ContextBank) -> Result<Training, ActorErr
 fn start_from(ppo: &mut Ppo, path: &std::path::Path) -> Result<(), ActorError> {
     let bad = |why: String| ActorError::Config(format!("init_policy {}: {why}", path.display()));
     let ck = ModelCheckpoint::read(path).map_err(|e| bad(e.to_string()))?;
-    if ck.model != "ppo/go1" {
-        return Err(bad(format!("model `{}` is not a Go1 PPO policy (ppo/go1)", ck.model)));
-    }
+    crate::ppo::policy_eval::policy_settings(&ck).map_err(|e| bad(e.to_string()))?;
     let names: Vec<String> = ppo.variables().into_iter().map(|(n, _)| n).collect();
     let tensors = crate::meta::params::from_safetensors(&ck.safetensors, &names).map_err(|e| bad(e.to_string()))?;
     let named: Vec<(String, tch::Tensor)> = names.into_iter().zip(tensors).collect();

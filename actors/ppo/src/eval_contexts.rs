@@ -164,9 +164,7 @@ impl ContextAdapter {
         let t = out.pop().ok_or_else(|| bad(&"no context was extracted"))?;
         Ok(t.contexts.iter().flat_map(|sets| sets[0].iter().copied()).collect())
     }
-}
 
-impl ContextAdapter {
     /// The contexts for the trial of `world`: each one adapted on the trial's own world,
     /// or on `origin`'s where that moves one of its factors.
     pub fn contexts_from(

@@ -74,22 +74,7 @@ impl Nets {
     /// Copies weights in by name; every variable must be given, with its shape (the
     /// error names what differs; callers say where the weights came from).
     pub fn load(&mut self, named: &[(String, Tensor)]) -> Result<(), String> {
-        let mut vars = self.actor_vs.variables();
-        vars.extend(self.critic_vs.variables());
-        if vars.len() != named.len() {
-            return Err(format!("{} weights given for {} variables", named.len(), vars.len()));
-        }
-        let device = self.device;
-        tch::no_grad(|| {
-            for (name, t) in named {
-                let v = vars.get_mut(name).ok_or_else(|| format!("no variable {name}"))?;
-                if v.size() != t.size() {
-                    return Err(format!("{name}: shape {:?} given, {:?} here", t.size(), v.size()));
-                }
-                v.copy_(&t.to_device(device));
-            }
-            Ok(())
-        })
+        self.copy_in(named, false)
     }
 
     /// Copies a trained policy's weights in by name, for a network whose observation may
@@ -97,6 +82,11 @@ impl Nets {
     /// input columns start at zero, so the networks act and value exactly as the given
     /// ones until training moves them. Any other difference of shape is refused.
     pub fn load_widened(&mut self, named: &[(String, Tensor)]) -> Result<(), String> {
+        self.copy_in(named, true)
+    }
+
+    /// `load` and, with `widen`, `load_widened`.
+    fn copy_in(&mut self, named: &[(String, Tensor)], widen: bool) -> Result<(), String> {
         let mut vars = self.actor_vs.variables();
         vars.extend(self.critic_vs.variables());
         if vars.len() != named.len() {
@@ -107,10 +97,14 @@ impl Nets {
             for (name, t) in named {
                 let v = vars.get_mut(name).ok_or_else(|| format!("no variable {name}"))?;
                 let (given, here) = (t.size(), v.size());
+                let wider_input = widen
+                    && name.ends_with(".l0.weight")
+                    && given.len() == 2
+                    && given[0] == here[0]
+                    && given[1] < here[1];
                 if given == here {
                     v.copy_(&t.to_device(device));
-                } else if name.ends_with(".l0.weight") && given.len() == 2 && given[0] == here[0] && given[1] < here[1]
-                {
+                } else if wider_input {
                     let _ = v.zero_();
                     v.narrow(1, 0, given[1]).copy_(&t.to_device(device));
                 } else {

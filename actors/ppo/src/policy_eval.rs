@@ -84,7 +84,8 @@ pub enum PolicyEvalError {
 }
 
 /// A Go1 PPO checkpoint's settings, checked.
-fn settings(ck: &ModelCheckpoint) -> Result<PolicySettings, PolicyEvalError> {
+/// A Go1 PPO policy checkpoint's settings; another model's checkpoint is refused.
+pub fn policy_settings(ck: &ModelCheckpoint) -> Result<PolicySettings, PolicyEvalError> {
     let bad = |e: String| PolicyEvalError::Checkpoint(e);
     if ck.model != "ppo/go1" {
         return Err(bad(format!("model `{}` is not a Go1 PPO policy (ppo/go1)", ck.model)));
@@ -114,7 +115,7 @@ impl TrainedPolicy {
     /// A policy without contexts (vanilla); one that reads contexts is refused, naming
     /// how many.
     pub fn from_checkpoint(ck: &ModelCheckpoint) -> Result<TrainedPolicy, PolicyEvalError> {
-        let s = settings(ck)?;
+        let s = policy_settings(ck)?;
         if s.obs_dim > BASE_OBS {
             return Err(PolicyEvalError::NeedsContexts(s.obs_dim - BASE_OBS));
         }
@@ -124,7 +125,7 @@ impl TrainedPolicy {
     /// Any Go1 PPO policy; one that reads contexts acts only once `set_contexts` gave them.
     pub fn from_checkpoint_with_contexts(ck: &ModelCheckpoint) -> Result<TrainedPolicy, PolicyEvalError> {
         let bad = |e: String| PolicyEvalError::Checkpoint(e);
-        let s = settings(ck)?;
+        let s = policy_settings(ck)?;
         let mut vs = nn::VarStore::new(Device::Cpu);
         let actor = mlp(vs.root() / "actor", s.obs_dim as i64, &s.ppo.hidden, 12);
         let names: Vec<String> = vs.variables().into_keys().collect();
