@@ -78,3 +78,55 @@ fn same_results_in_process_through_a_router_and_peer_to_peer() {
     let p2p = as_processes(dir.path(), "eq-p2p", [listen, connect.clone(), connect]);
     assert_eq!(actor_outcome(&p2p, "stats"), expected, "peer to peer");
 }
+
+const SINE_ROLES: &str = r#"
+[[role]]
+name = "sources"
+publish_as = ["sine_source", "load_source"]
+cert_common_names = ["source"]
+[[role]]
+name = "reducers"
+publish_as = ["task_stats"]
+users = ["stats"]
+"#;
+
+#[test]
+fn same_results_through_a_router_with_tls_passwords_and_roles() {
+    let dir = tempfile::tempdir().unwrap();
+    let expected = actor_outcome(&in_process(dir.path(), "eq-local-tls"), "stats");
+    let certs = dir.path().join("certs");
+    Proc::spawn(dmcm().args(["certs", "--out", certs.to_str().unwrap(), "--client", "source", "--client", "stats"]))
+        .finish(Duration::from_secs(30));
+    let c = |f: &str| certs.join(f).display().to_string();
+    // With a users file on the router every client logs in; the roles then name the sources
+    // by their certificate and the reducer by its user name.
+    let users = write(dir.path(), "users.txt", "stats:s-secret\nsource:x-secret\n");
+    write(dir.path(), "stats.pw", "s-secret\n");
+    write(dir.path(), "source.pw", "x-secret\n");
+    let roles = write(dir.path(), "roles.toml", SINE_ROLES);
+    let port = free_port();
+    let router_ep = format!("tls/127.0.0.1:{port}");
+    let _router = Proc::spawn(dmcm().args(["router", "--listen", &router_ep, "--tls-ca", &c("ca.pem")]).args([
+        "--tls-cert",
+        &c("router.pem"),
+        "--tls-key",
+        &c("router-key.pem"),
+        "--mtls",
+        "--users",
+        users.to_str().unwrap(),
+        "--roles",
+        roles.to_str().unwrap(),
+    ]));
+    wait_for_port(port, Duration::from_secs(20));
+    let client_ep = format!("tls/localhost:{port}");
+    let pw = |name: &str| dir.path().join(format!("{name}.pw")).display().to_string();
+    let client = |name: &str| {
+        args(&["--mode", "client", "--connect", &client_ep, "--tls-ca", &c("ca.pem")])
+            .into_iter()
+            .chain(args(&["--tls-cert", &c(&format!("{name}.pem")), "--tls-key", &c(&format!("{name}-key.pem"))]))
+            .chain(args(&["--user", name, "--password-file", &pw(name)]))
+            .collect::<Vec<_>>()
+    };
+    let report = as_processes(dir.path(), "eq-tls", [client("stats"), client("source"), client("source")]);
+    assert_eq!(actor_outcome(&report, "stats"), expected, "through the secured router");
+}

@@ -1,12 +1,14 @@
 //! `dmcm bench bus`: task-message throughput through the in-process bus and through
 //! zenoh over TCP loopback between two processes, side by side with a raw zenoh
-//! put/receive of the same bytes (the transport's limit), and the codec's cost per task.
+//! put/receive of the same bytes (the transport's limit), the same path over TLS, and the
+//! codec's cost per task.
 
 use dmcm_actors::load_source::{synthetic_task, LoadSourceConfig};
-use dmcm_common::bus::{Bus, BusError, InProcessBus, Mode, Qos, ZenohArgs, ZenohBus};
+use dmcm_common::bus::{Bus, BusError, InProcessBus, Mode, Qos, Security, Tls, ZenohArgs, ZenohBus};
 use dmcm_common::codec;
 use dmcm_common::schema::Task;
 use serde::Serialize;
+use std::path::Path;
 use std::time::{Duration, Instant};
 use zenoh::handlers::FifoChannel;
 use zenoh::qos::CongestionControl;
@@ -28,6 +30,8 @@ pub enum BenchError {
     Actor(#[from] dmcm_common::actor::ActorError),
     #[error(transparent)]
     Codec(#[from] codec::CodecError),
+    #[error(transparent)]
+    Certs(#[from] crate::certs::CertError),
 }
 
 fn zerr(e: zenoh::Error) -> BenchError {
@@ -61,6 +65,10 @@ pub struct BusBench {
     pub zenoh_raw: Throughput,
     /// `zenoh.mb_per_s / zenoh_raw.mb_per_s`
     pub zenoh_vs_raw: f64,
+    /// Our path over TLS (`tls/` endpoints, certificates made by `dmcm certs`).
+    pub zenoh_tls: Throughput,
+    /// `zenoh_tls.mb_per_s / zenoh.mb_per_s`
+    pub tls_vs_tcp: f64,
     pub reps: usize,
 }
 
@@ -100,18 +108,22 @@ pub async fn bench_bus(messages: u64, reps: usize, progress: &indicatif::Progres
     progress.set_message("in-process bus");
     let in_process = in_process(&pool, messages).await?;
 
-    let (mut ours, mut raw) = (Vec::new(), Vec::new());
+    let certs = tempfile::tempdir().map_err(|e| BenchError::Sink(e.to_string()))?;
+    crate::certs::make(certs.path(), &["localhost".into()], &[], 1)?;
+    let (mut ours, mut raw, mut tls) = (Vec::new(), Vec::new(), Vec::new());
     for rep in 0..reps {
         progress.set_message(format!("zenoh rep {}/{reps}: raw", rep + 1));
-        raw.push(over_zenoh(&pool, messages, false).await?);
+        raw.push(over_zenoh(&pool, messages, false, None).await?);
         progress.set_message(format!("zenoh rep {}/{reps}: ours", rep + 1));
-        ours.push(over_zenoh(&pool, messages, true).await?);
+        ours.push(over_zenoh(&pool, messages, true, None).await?);
+        progress.set_message(format!("zenoh rep {}/{reps}: ours over TLS", rep + 1));
+        tls.push(over_zenoh(&pool, messages, true, Some(certs.path())).await?);
     }
     let pick = |runs: &Vec<Throughput>| {
         let m = median(runs.iter().map(|t| t.mb_per_s).collect());
         runs.iter().find(|t| t.mb_per_s == m).cloned().unwrap_or_else(|| runs[0].clone())
     };
-    let (zenoh, zenoh_raw) = (pick(&ours), pick(&raw));
+    let (zenoh, zenoh_raw, zenoh_tls) = (pick(&ours), pick(&raw), pick(&tls));
     Ok(BusBench {
         task_shape: "2000x45 inputs + 2000x33 targets f32".into(),
         task_bytes,
@@ -119,6 +131,8 @@ pub async fn bench_bus(messages: u64, reps: usize, progress: &indicatif::Progres
         decode_us_median: median(dec),
         in_process,
         zenoh_vs_raw: zenoh.mb_per_s / zenoh_raw.mb_per_s,
+        tls_vs_tcp: zenoh_tls.mb_per_s / zenoh.mb_per_s,
+        zenoh_tls,
         zenoh,
         zenoh_raw,
         reps,
@@ -153,19 +167,41 @@ fn free_port() -> Result<u16, BenchError> {
     l.local_addr().map(|a| a.port()).map_err(|e| BenchError::Sink(e.to_string()))
 }
 
-/// One run: a child `dmcm bench bus-sink` process receives, this one sends.
-async fn over_zenoh(pool: &[Task], messages: u64, ours: bool) -> Result<Throughput, BenchError> {
+/// TLS settings of one side of the TLS run: the sink listens with the router certificate.
+fn tls(certs: Option<&Path>, listens: bool) -> Security {
+    let tls = certs.map(|d| Tls {
+        ca: d.join("ca.pem"),
+        cert: listens.then(|| d.join("router.pem")),
+        key: listens.then(|| d.join("router-key.pem")),
+        mutual: false,
+    });
+    Security { tls, ..Security::default() }
+}
+
+/// One run: a child `dmcm bench bus-sink` process receives, this one sends; over TLS when
+/// `certs` holds the files `dmcm certs` makes.
+async fn over_zenoh(pool: &[Task], messages: u64, ours: bool, certs: Option<&Path>) -> Result<Throughput, BenchError> {
     let port = free_port()?;
-    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let scheme = if certs.is_some() { "tls" } else { "tcp" };
+    let (listen, endpoint) = (format!("{scheme}/127.0.0.1:{port}"), format!("{scheme}/localhost:{port}"));
     let exe = std::env::current_exe().map_err(|e| BenchError::Sink(e.to_string()))?;
+    let certs_arg: Vec<String> = certs.map(|d| vec!["--tls-dir".into(), d.display().to_string()]).unwrap_or_default();
     let child = tokio::process::Command::new(exe)
-        .args(["bench", "bus-sink", "--listen", &endpoint, "--messages", &messages.to_string()])
+        .args(["bench", "bus-sink", "--listen", &listen, "--messages", &messages.to_string()])
         .args(if ours { vec![] } else { vec!["--raw"] })
+        .args(certs_arg)
         .stdout(std::process::Stdio::piped())
         .kill_on_drop(true)
         .spawn()
         .map_err(|e| BenchError::Sink(format!("spawning the sink: {e}")))?;
-    let args = ZenohArgs { mode: Some(Mode::Peer), connect: vec![endpoint], ..ZenohArgs::default() };
+    let args = ZenohArgs {
+        mode: Some(Mode::Peer),
+        connect: vec![endpoint],
+        // A peer listens on every interface unless told otherwise.
+        listen: vec!["tcp/127.0.0.1:0".into()],
+        security: tls(certs, false),
+        ..ZenohArgs::default()
+    };
     let bus = ZenohBus::open(&args).await?;
     let deadline = Instant::now() + Duration::from_secs(30);
     while bus.alive(ALIVE).await?.is_empty() {
@@ -198,8 +234,18 @@ async fn over_zenoh(pool: &[Task], messages: u64, ours: bool) -> Result<Throughp
 
 /// The receiving half, run as its own process: counts `messages` messages and prints
 /// `{messages, bytes, seconds}` timed from the first message to the last.
-pub async fn bus_sink(listen: &str, messages: u64, raw: bool) -> Result<serde_json::Value, BenchError> {
-    let args = ZenohArgs { mode: Some(Mode::Peer), listen: vec![listen.to_string()], ..ZenohArgs::default() };
+pub async fn bus_sink(
+    listen: &str,
+    messages: u64,
+    raw: bool,
+    certs: Option<&Path>,
+) -> Result<serde_json::Value, BenchError> {
+    let args = ZenohArgs {
+        mode: Some(Mode::Peer),
+        listen: vec![listen.to_string()],
+        security: tls(certs, true),
+        ..ZenohArgs::default()
+    };
     let bus = ZenohBus::open(&args).await?;
     let (mut bytes, mut first) = (0u64, None);
     if raw {

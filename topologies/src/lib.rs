@@ -7,6 +7,7 @@ pub mod bench_meta;
 pub mod bench_ppo;
 pub mod bench_store;
 pub mod bench_stream;
+pub mod certs;
 pub mod doctor;
 pub mod file;
 pub mod go1_cli;

@@ -112,6 +112,12 @@ actor_kinds! {
 }
 
 /// The help text's list of actor kinds (from the table above).
+/// The actor kinds a roles file names that no actor has (a typo would grant nothing).
+pub fn unknown_kinds(roles: &dmcm_common::bus::Roles) -> Vec<String> {
+    let known = |k: &str| ActorKind::ABOUT.iter().any(|(n, _)| *n == k);
+    roles.roles.iter().flat_map(|r| &r.publish_as).filter(|k| !known(k)).cloned().collect()
+}
+
 pub fn kinds_help() -> String {
     let width = ActorKind::ABOUT.iter().map(|(n, _)| n.len()).max().unwrap_or(0);
     let lines: Vec<String> = ActorKind::ABOUT.iter().map(|(n, a)| format!("  {n:<width$}  {a}")).collect();

@@ -9,6 +9,7 @@ mod dataset;
 mod in_process;
 mod record;
 mod replay;
+mod security;
 mod zenoh_bus;
 mod zenoh_config;
 
@@ -16,6 +17,7 @@ pub use dataset::{count_factors, each_task, read_tasks, stream_tasks, DatasetErr
 pub use in_process::InProcessBus;
 pub use record::{inspect, ChannelStats, McapError, Recorded, Recorder, RecorderStats, Tap};
 pub use replay::{replay, Pace, ReplayStats};
+pub use security::{exposed_endpoints, Login, Role, Roles, Security, Tls, OPERATOR_KIND};
 pub use zenoh_bus::ZenohBus;
 pub use zenoh_config::{Mode, ZenohArgs};
 

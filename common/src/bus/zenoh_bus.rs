@@ -27,7 +27,18 @@ pub struct ZenohBus {
 impl ZenohBus {
     pub async fn open(args: &ZenohArgs) -> Result<Self, BusError> {
         let config = args.to_config()?;
-        let session = zenoh::open(config).await.map_err(zerr)?;
+        let session = zenoh::open(config).await.map_err(|e| {
+            let text = e.to_string();
+            if text.contains("Unable to connect") {
+                // zenoh reports a refused login or certificate as a connect timeout.
+                BusError::Zenoh(format!(
+                    "{text} (nothing answered, or the other side refused this process: check the \
+                     address, --tls-ca, the client certificate and the user / password)"
+                ))
+            } else {
+                BusError::Zenoh(text)
+            }
+        })?;
         let alive = Arc::new(Mutex::new(BTreeSet::new()));
         let set = alive.clone();
         let sub = session

@@ -1,6 +1,8 @@
 //! The one `ZenohArgs -> zenoh::Config` conversion every binary shares: mode, connect,
-//! listen, multicast scouting (off unless asked for), from a json5 file and/or flags.
+//! listen, multicast scouting (off unless asked for), TLS, authentication and access
+//! control, from a json5 file and/or flags.
 
+use super::security::{exposed_endpoints, Security};
 use super::BusError;
 use std::path::PathBuf;
 
@@ -37,6 +39,10 @@ pub struct ZenohArgs {
     pub listen: Vec<String>,
     /// Multicast scouting: off unless asked for.
     pub multicast: bool,
+    /// How long to keep trying `connect` endpoints at start ([`CONNECT_TIMEOUT_MS`] if unset).
+    pub connect_timeout_ms: Option<u64>,
+    /// TLS, user / password and access-control rules; all off by default.
+    pub security: Security,
 }
 
 fn json_list(items: &[String]) -> String {
@@ -58,7 +64,7 @@ impl ZenohArgs {
             config.insert_json5("connect/endpoints", &json_list(&self.connect)).map_err(|e| err("connect", e))?;
             // Actors may start before their router: keep trying for a while, then fail loudly.
             config
-                .insert_json5("connect/timeout_ms", &CONNECT_TIMEOUT_MS.to_string())
+                .insert_json5("connect/timeout_ms", &self.connect_timeout_ms.unwrap_or(CONNECT_TIMEOUT_MS).to_string())
                 .map_err(|e| err("connect", e))?;
         }
         if !self.listen.is_empty() {
@@ -68,6 +74,56 @@ impl ZenohArgs {
             let on = if self.multicast { "true" } else { "false" };
             config.insert_json5("scouting/multicast/enabled", on).map_err(|e| err("multicast", e))?;
         }
+        let listens_tls = endpoints(&config, "listen/endpoints").iter().any(|e| e.starts_with("tls/"));
+        for (path, value) in self.security.insertions(listens_tls)? {
+            config.insert_json5(path, &value).map_err(|e| err(path, e))?;
+        }
+        check_tls_endpoints(&config)?;
+        warn_if_exposed(&config);
         Ok(config)
+    }
+}
+
+/// The endpoints under `path` this config's mode uses, whether given as a list or per mode.
+fn endpoints(config: &zenoh::Config, path: &str) -> Vec<String> {
+    let Ok(json) = config.get_json(path) else { return Vec::new() };
+    let value: serde_json::Value = serde_json::from_str(&json).unwrap_or_default();
+    let mode = config.get_json("mode").ok().and_then(|m| serde_json::from_str::<String>(&m).ok());
+    let list = match &value {
+        serde_json::Value::Object(per_mode) => per_mode.get(mode.as_deref().unwrap_or("peer")),
+        v => Some(v),
+    };
+    list.and_then(|l| l.as_array()).into_iter().flatten().filter_map(|e| e.as_str().map(String::from)).collect()
+}
+
+fn is_set(config: &zenoh::Config, path: &str) -> bool {
+    config.get_json(path).map(|v| v != "null" && v != "false").unwrap_or(false)
+}
+
+/// A `tls/` endpoint without a certificate authority would fail deep inside zenoh.
+fn check_tls_endpoints(config: &zenoh::Config) -> Result<(), BusError> {
+    let mut all = endpoints(config, "listen/endpoints");
+    all.extend(endpoints(config, "connect/endpoints"));
+    if let Some(e) = all.iter().find(|e| e.starts_with("tls/")) {
+        if !is_set(config, "transport/link/tls/root_ca_certificate") {
+            return Err(BusError::Config(format!(
+                "`{e}` is a TLS endpoint: give the certificate authority (--tls-ca)"
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// Anyone who reaches an unauthenticated listener can publish tasks or a Stop into a run.
+fn warn_if_exposed(config: &zenoh::Config) {
+    let exposed = exposed_endpoints(&endpoints(config, "listen/endpoints"));
+    let authenticated =
+        is_set(config, "transport/auth/usrpwd/dictionary_file") || is_set(config, "transport/link/tls/enable_mtls");
+    if !exposed.is_empty() && !authenticated {
+        tracing::warn!(
+            ?exposed,
+            "listening beyond loopback WITHOUT authentication: anyone who reaches these endpoints can publish \
+             tasks or a Stop into a run; add --users FILE (user / password) or --mtls, and --roles FILE"
+        );
     }
 }

@@ -87,6 +87,9 @@ pub enum BenchCommand {
         messages: u64,
         #[arg(long)]
         raw: bool,
+        /// Listen over TLS with the certificates `dmcm certs` wrote into this folder.
+        #[arg(long)]
+        tls_dir: Option<std::path::PathBuf>,
     },
 }
 
@@ -100,13 +103,14 @@ pub async fn bench(what: BenchCommand) -> Result<()> {
                 format!(
                     "task: {} ({} bytes encoded)\nencode {:.1} us, decode {:.1} us (medians)\n\
                      {:<28} {:>10} {:>12}\n{:<28} {:>10.0} {:>12.0}\n{:<28} {:>10.0} {:>12.0}\n{:<28} {:>10.0} {:>12.0}\n\
-                     ours / raw zenoh: {:.1} %",
+                     {:<28} {:>10.0} {:>12.0}\nours / raw zenoh: {:.1} %; TLS / TCP: {:.1} %",
                     b.task_shape, b.task_bytes, b.encode_us_median, b.decode_us_median,
                     "path", "MB/s", "messages/s",
                     "in-process bus", b.in_process.mb_per_s, b.in_process.messages_per_s,
                     "zenoh tcp loopback (ours)", b.zenoh.mb_per_s, b.zenoh.messages_per_s,
                     "zenoh tcp loopback (raw)", b.zenoh_raw.mb_per_s, b.zenoh_raw.messages_per_s,
-                    100.0 * b.zenoh_vs_raw
+                    "zenoh tls loopback (ours)", b.zenoh_tls.mb_per_s, b.zenoh_tls.messages_per_s,
+                    100.0 * b.zenoh_vs_raw, 100.0 * b.tls_vs_tcp
                 )
             })
         }
@@ -211,8 +215,8 @@ pub async fn bench(what: BenchCommand) -> Result<()> {
                 )
             })
         }
-        BenchCommand::BusSink { listen, messages, raw } => {
-            let v = bench::bus_sink(&listen, messages, raw).await?;
+        BenchCommand::BusSink { listen, messages, raw, tls_dir } => {
+            let v = bench::bus_sink(&listen, messages, raw, tls_dir.as_deref()).await?;
             println!("{v}");
             Ok(())
         }

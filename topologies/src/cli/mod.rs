@@ -28,6 +28,8 @@ pub enum Command {
     Actor(run::ActorArgs),
     /// Run a zenoh router for a cluster.
     Router(cluster::RouterArgs),
+    /// Make a certificate authority and router / client certificates for TLS and mutual TLS.
+    Certs(cluster::CertsArgs),
     /// Record everything published on zenoh under a key expression to MCAP.
     Record(record::RecordArgs),
     /// Publish an MCAP recording back over zenoh, on its recorded keys.
@@ -82,6 +84,7 @@ impl Command {
             Command::Actor(a) => run::actor(a).await,
             Command::Collect(a) => run::collect(a).await,
             Command::Router(a) => cluster::router(a).await,
+            Command::Certs(a) => cluster::certs(a),
             Command::Who(a) => cluster::who(a).await,
             Command::Stop(a) => cluster::stop(a).await,
             Command::Record(a) => record::record(a).await,

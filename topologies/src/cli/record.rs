@@ -49,7 +49,7 @@ pub struct InspectArgs {
 }
 
 pub async fn record(a: RecordArgs) -> Result<()> {
-    let bus = ZenohBus::open(&a.zenoh.args()).await?;
+    let bus = ZenohBus::open(&a.zenoh.args()?).await?;
     let recorder = Recorder::create(&a.out)?;
     let tap = recorder.tap();
     let mut sub = bus.subscribe(&a.key, Qos::Reliable { depth: 256 }).await?;
@@ -81,7 +81,7 @@ pub async fn record(a: RecordArgs) -> Result<()> {
 }
 
 pub async fn replay(a: ReplayArgs) -> Result<()> {
-    let bus = ZenohBus::open(&a.zenoh.args()).await?;
+    let bus = ZenohBus::open(&a.zenoh.args()?).await?;
     let pace = if a.fast { Pace::AsFastAsPossible } else { Pace::Recorded { speed: a.speed } };
     let pb = spinner(&format!("replaying {}", a.file.display()));
     let stats = bus::replay(&a.file, &bus as &dyn Bus, pace).await?;

@@ -51,7 +51,7 @@ pub async fn run(a: RunArgs) -> Result<()> {
 pub async fn actor(a: ActorArgs) -> Result<()> {
     let topology = Topology::load(&a.topology)?;
     let spec = topology.actor(&a.name)?.clone();
-    let bus = ZenohBus::open(&a.zenoh.args()).await?;
+    let bus = ZenohBus::open(&a.zenoh.args()?).await?;
     runner::stop_on_ctrl_c(Arc::new(bus.clone()), topology.run.clone());
     let report = run_actor(&topology, &spec, &bus).await;
     bus.close().await?;

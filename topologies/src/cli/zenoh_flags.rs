@@ -1,7 +1,7 @@
 //! How to join zenoh: one conversion for every command (file, then flags).
 
 use clap::Args;
-use dmcm_common::bus::{Mode, ZenohArgs};
+use dmcm_common::bus::{Login, Mode, Roles, Security, Tls, ZenohArgs};
 use std::path::PathBuf;
 
 #[derive(Args, Clone, Debug, Default)]
@@ -21,6 +21,34 @@ pub struct ZenohFlags {
     /// Turn multicast scouting on (off by default).
     #[arg(long)]
     multicast: bool,
+    /// Seconds to keep trying the --connect endpoints at start (default 30).
+    #[arg(long, value_name = "SECONDS")]
+    connect_timeout_s: Option<u64>,
+    /// TLS: the certificate authority that signed the other side's certificate
+    /// (needed for tls/ endpoints; make one with `dmcm certs`).
+    #[arg(long, value_name = "CA.pem")]
+    tls_ca: Option<PathBuf>,
+    /// TLS: this process's certificate (a router's, or a client's under --mtls).
+    #[arg(long, value_name = "CERT.pem", requires = "tls_ca")]
+    tls_cert: Option<PathBuf>,
+    /// TLS: the private key of --tls-cert.
+    #[arg(long, value_name = "KEY.pem", requires = "tls_cert")]
+    tls_key: Option<PathBuf>,
+    /// Mutual TLS: a listener refuses clients without a certificate signed by --tls-ca.
+    #[arg(long, requires = "tls_ca")]
+    mtls: bool,
+    /// User name for zenoh's user / password authentication (with --password-file).
+    #[arg(long, value_name = "NAME", requires = "password_file")]
+    user: Option<String>,
+    /// A file whose first line is the password of --user (kept off the command line).
+    #[arg(long, value_name = "FILE", requires = "user")]
+    password_file: Option<PathBuf>,
+    /// A listener's `user:password` file: only those users may connect.
+    #[arg(long, value_name = "FILE")]
+    users: Option<PathBuf>,
+    /// Access-control roles (TOML, e.g. data/zenoh/roles.toml): who may put on which keys.
+    #[arg(long, value_name = "FILE")]
+    roles: Option<PathBuf>,
 }
 
 fn parse_mode(s: &str) -> Result<Mode, String> {
@@ -33,13 +61,26 @@ fn parse_mode(s: &str) -> Result<Mode, String> {
 }
 
 impl ZenohFlags {
-    pub fn args(&self) -> ZenohArgs {
-        ZenohArgs {
+    pub fn args(&self) -> anyhow::Result<ZenohArgs> {
+        let tls = self.tls_ca.as_ref().map(|ca| Tls {
+            ca: ca.clone(),
+            cert: self.tls_cert.clone(),
+            key: self.tls_key.clone(),
+            mutual: self.mtls,
+        });
+        let login = match (&self.user, &self.password_file) {
+            (Some(user), Some(file)) => Some(Login::from_file(user, file)?),
+            _ => None,
+        };
+        let roles = self.roles.as_deref().map(Roles::from_file).transpose()?;
+        Ok(ZenohArgs {
             config: self.config.clone(),
             mode: self.mode,
             connect: self.connect.clone(),
             listen: self.listen.clone(),
             multicast: self.multicast,
-        }
+            connect_timeout_ms: self.connect_timeout_s.map(|s| s * 1000),
+            security: Security { tls, login, users: self.users.clone(), roles },
+        })
     }
 }

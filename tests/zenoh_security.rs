@@ -1,0 +1,178 @@
+//! A secured router on loopback (mutual TLS, user / password, the shipped access-control
+//! roles): the right identity joins; a wrong password, an untrusted certificate or no
+//! certificate is refused; a role puts only on the keys of its actor kinds.
+
+mod support;
+use dmcm_common::bus::{Bus, Login, Mode, Qos, Security, Tls, ZenohArgs, ZenohBus};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+use support::*;
+
+const USERS: &str = "collector:c-secret\nlearner:l-secret\noperator:o-secret\nviewer:v-secret\n";
+
+struct SecureRouter {
+    dir: tempfile::TempDir,
+    endpoint: String,
+    _router: Proc,
+}
+
+fn certs(out: &Path, clients: &[&str]) {
+    let mut cmd = dmcm();
+    cmd.args(["certs", "--out", out.to_str().unwrap()]);
+    for c in clients {
+        cmd.args(["--client", c]);
+    }
+    Proc::spawn(&mut cmd).finish(Duration::from_secs(30));
+}
+
+fn secure_router() -> SecureRouter {
+    let dir = tempfile::tempdir().unwrap();
+    certs(&dir.path().join("certs"), &["collector0", "viewer", "operator"]);
+    // A second authority nobody trusts, with a client certificate of the same name.
+    certs(&dir.path().join("other"), &["collector0"]);
+    let users = write(dir.path(), "users.txt", USERS);
+    let port = free_port();
+    let c = |f: &str| dir.path().join("certs").join(f).display().to_string();
+    let roles = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/zenoh/roles.toml");
+    let router = Proc::spawn(dmcm().args([
+        "router",
+        "--listen",
+        &format!("tls/127.0.0.1:{port}"),
+        "--tls-ca",
+        &c("ca.pem"),
+        "--tls-cert",
+        &c("router.pem"),
+        "--tls-key",
+        &c("router-key.pem"),
+        "--mtls",
+        "--users",
+        users.to_str().unwrap(),
+        "--roles",
+        roles.to_str().unwrap(),
+    ]));
+    wait_for_port(port, Duration::from_secs(20));
+    SecureRouter { dir, endpoint: format!("tls/localhost:{port}"), _router: router }
+}
+
+impl SecureRouter {
+    fn file(&self, authority: &str, name: &str) -> PathBuf {
+        self.dir.path().join(authority).join(name)
+    }
+
+    /// A client whose certificate `cert` (or none) comes from `authority`, which it also trusts.
+    fn client(&self, authority: &str, cert: Option<&str>, user: &str, password: &str) -> ZenohArgs {
+        ZenohArgs {
+            mode: Some(Mode::Client),
+            connect: vec![self.endpoint.clone()],
+            connect_timeout_ms: Some(2_000),
+            security: Security {
+                tls: Some(Tls {
+                    ca: self.file(authority, "ca.pem"),
+                    cert: cert.map(|c| self.file(authority, &format!("{c}.pem"))),
+                    key: cert.map(|c| self.file(authority, &format!("{c}-key.pem"))),
+                    mutual: false,
+                }),
+                login: Some(Login { user: user.into(), password: password.into() }),
+                ..Security::default()
+            },
+            ..ZenohArgs::default()
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_wrong_password_or_an_untrusted_certificate_is_refused() {
+    let r = secure_router();
+    let ok = ZenohBus::open(&r.client("certs", Some("collector0"), "collector", "c-secret")).await;
+    ok.expect("the right certificate and password join").close().await.unwrap();
+
+    let refused = [
+        ("a wrong password", r.client("certs", Some("collector0"), "collector", "wrong")),
+        ("an unknown user", r.client("certs", Some("collector0"), "intruder", "c-secret")),
+        ("no client certificate under mutual TLS", r.client("certs", None, "collector", "c-secret")),
+        // Trusts the other authority, so the router's certificate is untrusted, and its own is
+        // signed by an authority the router does not trust.
+        ("an untrusted certificate", r.client("other", Some("collector0"), "collector", "c-secret")),
+    ];
+    for (what, args) in refused {
+        let result = ZenohBus::open(&args).await;
+        assert!(result.is_err(), "{what} was let in");
+    }
+    // The router still serves the right identity after refusing the others.
+    ZenohBus::open(&r.client("certs", Some("viewer"), "viewer", "v-secret")).await.unwrap().close().await.unwrap();
+}
+
+async fn put(bus: &ZenohBus, key: &str) {
+    bus.publisher(key, Qos::TASKS).await.unwrap().put(key.as_bytes().to_vec()).await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_role_puts_only_on_the_keys_of_its_actor_kinds() {
+    let r = secure_router();
+    let viewer = ZenohBus::open(&r.client("certs", Some("viewer"), "viewer", "v-secret")).await.unwrap();
+    let collector = ZenohBus::open(&r.client("certs", Some("collector0"), "collector", "c-secret")).await.unwrap();
+    let operator = ZenohBus::open(&r.client("certs", Some("operator"), "operator", "o-secret")).await.unwrap();
+    // A session of its own: zenoh delivers a session's puts to its own subscribers directly.
+    let watcher = ZenohBus::open(&r.client("certs", Some("viewer"), "viewer", "v-secret")).await.unwrap();
+    let mut seen = watcher.subscribe("dmcm/**", Qos::Reliable { depth: 64 }).await.unwrap();
+    tokio::time::sleep(Duration::from_millis(500)).await;
+
+    // Refused first; each session's allowed put comes after its refused ones on the same
+    // link, so once the allowed ones have arrived a refused one would have too.
+    put(&collector, "dmcm/r/model/meta_learner/learner/weights/v1").await;
+    put(&collector, "dmcm/r/control/cli/c/stop/v1").await;
+    put(&viewer, "dmcm/r/data/collector/c0/task/v1").await;
+    put(&operator, "dmcm/r/data/collector/c0/task/v1").await;
+    put(&collector, "dmcm/r/data/collector/c0/task/v1").await;
+    put(&collector, "dmcm/r/metrics/collector/c0/metrics/v1").await;
+    put(&operator, "dmcm/r/control/cli/op/stop/v1").await;
+    put(&viewer, "dmcm/r/data/zz/after/task/v1").await;
+
+    let mut got = Vec::new();
+    while let Ok(Some(m)) = tokio::time::timeout(Duration::from_secs(3), seen.recv()).await {
+        got.push(m.key);
+        if got.len() == 3 {
+            // Give a wrongly let-through message time to show.
+            while let Ok(Some(m)) = tokio::time::timeout(Duration::from_millis(700), seen.recv()).await {
+                got.push(m.key);
+            }
+            break;
+        }
+    }
+    got.sort();
+    assert_eq!(
+        got,
+        vec![
+            "dmcm/r/control/cli/op/stop/v1",
+            "dmcm/r/data/collector/c0/task/v1",
+            "dmcm/r/metrics/collector/c0/metrics/v1",
+        ],
+        "only a collector's own keys and the operator's stop pass"
+    );
+    for bus in [watcher, viewer, collector, operator] {
+        bus.close().await.unwrap();
+    }
+}
+
+#[test]
+fn a_tls_endpoint_without_a_certificate_authority_is_refused_by_name() {
+    let out = dmcm()
+        .args(["who", "--run", "x", "--mode", "client", "--connect", "tls/127.0.0.1:1", "--connect-timeout-s", "1"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("`tls/127.0.0.1:1` is a TLS endpoint: give the certificate authority (--tls-ca)"), "{err}");
+}
+
+#[test]
+fn the_shipped_secure_configs_and_roles_parse() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/zenoh");
+    for f in ["router-secure.json5", "client-secure.json5", "router.json5", "peer.json5"] {
+        zenoh::Config::from_file(root.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
+    }
+    let roles = dmcm_common::bus::Roles::from_file(&root.join("roles.toml")).unwrap();
+    let kinds: Vec<&str> = roles.roles.iter().flat_map(|r| r.publish_as.iter().map(String::as_str)).collect();
+    assert_eq!(dmcm::registry::unknown_kinds(&roles), Vec::<String>::new(), "every kind is an actor kind");
+    assert!(kinds.contains(&"collector") && kinds.contains(&"meta_learner"));
+}
