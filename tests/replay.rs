@@ -70,7 +70,8 @@ async fn replay_reproduces_the_recorded_bytes() {
     // differently on every run, so that order is not part of the contract).
     assert_eq!(by_key(&replayed), by_key(&live));
 
-    let channels = dmcm_common::bus::inspect(&path).unwrap();
-    let task = channels.iter().find(|c| c.topic == "dmcm/rec/data/sine_source/source/task/v1").unwrap();
+    let inspection = dmcm_common::bus::inspect(&path).unwrap();
+    assert_eq!(inspection.truncated, None);
+    let task = inspection.channels.iter().find(|c| c.topic == "dmcm/rec/data/sine_source/source/task/v1").unwrap();
     assert_eq!((task.schema.as_str(), task.messages), ("dmcm.Task@1", 200));
 }

@@ -10,6 +10,7 @@ pub mod bench_stream;
 pub mod certs;
 pub mod doctor;
 pub mod file;
+pub mod fuzz;
 pub mod go1_cli;
 pub mod go1_compare;
 pub mod go1_curves;

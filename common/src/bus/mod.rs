@@ -15,7 +15,7 @@ mod zenoh_config;
 
 pub use dataset::{count_factors, each_task, read_tasks, stream_tasks, DatasetError, FactorCounts};
 pub use in_process::InProcessBus;
-pub use record::{inspect, ChannelStats, McapError, Recorded, Recorder, RecorderStats, Tap};
+pub use record::{inspect, ChannelStats, Inspection, McapError, Recorded, Recorder, RecorderStats, Tap};
 pub use replay::{replay, Pace, ReplayStats};
 pub use security::{exposed_endpoints, Login, Role, Roles, Security, Tls, OPERATOR_KIND};
 pub use zenoh_bus::ZenohBus;

@@ -38,11 +38,11 @@ type Item = Option<Record>;
 pub struct Tap(SyncSender<Item>);
 
 impl Tap {
-    /// Records one message; waits while the writer is behind.
-    pub fn record(&self, key: &str, payload: &[u8]) {
+    /// Records one message; waits while the writer is behind. `false` once the writer has
+    /// stopped (a write failed, e.g. a full disk): [`Recorder::finish`] says why.
+    pub fn record(&self, key: &str, payload: &[u8]) -> bool {
         let rec = Record { key: key.to_string(), log_time: crate::clock::now_ns(), payload: payload.to_vec() };
-        // A gone writer has already reported its error through `finish`.
-        let _ = self.0.send(Some(rec));
+        self.0.send(Some(rec)).is_ok()
     }
 }
 
@@ -85,6 +85,9 @@ impl Recorder {
         let writer = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Lz4))
             .profile("dmcm")
+            // Each chunk is built in memory and written whole, so a recording cut short (a
+            // full disk, a kill) loses at most the chunk in progress: the ones before read.
+            .disable_seeking(true)
             .create(BufWriter::new(file))
             .map_err(|source| McapError::Mcap { path: path.to_path_buf(), source })?;
         let (tx, rx) = sync_channel(64);
@@ -179,7 +182,8 @@ struct RecordedSink {
 impl Sink for RecordedSink {
     fn put(&self, payload: Vec<u8>) -> BoxFuture<'_, Result<(), BusError>> {
         Box::pin(async move {
-            self.tap.record(self.inner.key(), &payload);
+            // A stopped writer does not stop the run: `Recorder::finish` reports its error.
+            let _ = self.tap.record(self.inner.key(), &payload);
             self.inner.put(payload).await
         })
     }
@@ -217,13 +221,31 @@ pub struct ChannelStats {
     pub last_ns: u64,
 }
 
-/// Reads every message of a file and sums it up per channel, in topic order.
-pub fn inspect(path: &Path) -> Result<Vec<ChannelStats>, McapError> {
+/// What `dmcm inspect` reads from a file.
+#[derive(Clone, Debug, PartialEq, Eq, serde::Serialize)]
+pub struct Inspection {
+    /// Per channel, in topic order.
+    pub channels: Vec<ChannelStats>,
+    /// Set when the file stops inside a record (a recording cut short by a full disk or a
+    /// kill): everything before that point is counted, and this says where reading stopped.
+    pub truncated: Option<String>,
+}
+
+/// Reads every message of a file and sums it up per channel, in topic order. A file cut
+/// short is read up to the cut.
+pub fn inspect(path: &Path) -> Result<Inspection, McapError> {
     let bytes = map_recording(path)?;
     let merr = |source| McapError::Mcap { path: path.to_path_buf(), source };
     let mut by_topic: BTreeMap<String, ChannelStats> = BTreeMap::new();
-    for msg in mcap::MessageStream::new(&bytes).map_err(merr)? {
-        let msg = msg.map_err(merr)?;
+    let mut truncated = None;
+    for (index, msg) in mcap::MessageStream::new(&bytes).map_err(merr)?.enumerate() {
+        let msg = match msg {
+            Ok(msg) => msg,
+            Err(e) => {
+                truncated = Some(format!("after {index} messages: {e}"));
+                break;
+            }
+        };
         let schema = msg.channel.schema.as_ref().map(|s| s.name.clone()).unwrap_or_default();
         let entry = by_topic.entry(msg.channel.topic.clone()).or_insert_with(|| ChannelStats {
             topic: msg.channel.topic.clone(),
@@ -238,5 +260,5 @@ pub fn inspect(path: &Path) -> Result<Vec<ChannelStats>, McapError> {
         entry.first_ns = entry.first_ns.min(msg.log_time);
         entry.last_ns = entry.last_ns.max(msg.log_time);
     }
-    Ok(by_topic.into_values().collect())
+    Ok(Inspection { channels: by_topic.into_values().collect(), truncated })
 }

@@ -27,6 +27,26 @@ pub enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Mutation fuzzing of the message codec and the topology parser for a fixed budget:
+    /// inputs tried, accepted, refused and panics found (panicking inputs are kept).
+    Fuzz {
+        /// Seconds per target.
+        #[arg(long, default_value_t = 60.0)]
+        seconds: f64,
+        /// At most this many inputs per target.
+        #[arg(long, default_value_t = u64::MAX)]
+        max_inputs: u64,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// The topology files to start from.
+        #[arg(long, default_value = "data/topologies")]
+        topologies: std::path::PathBuf,
+        /// Where panicking inputs are written.
+        #[arg(long, default_value = "out/fuzz-panics")]
+        keep: std::path::PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
     /// A stream of sine tasks through the stateful `task_stats` reducer, at several
     /// lengths: wall time and time per task (flat when snapshots cost O(stream)).
     Stream {
@@ -214,6 +234,34 @@ pub async fn bench(what: BenchCommand) -> Result<()> {
                     b.store_bytes, b.samples, b.bytes_per_sample_ratio, b.draw_ms_per_meta_batch
                 )
             })
+        }
+        BenchCommand::Fuzz { seconds, max_inputs, seed, topologies, keep, json } => {
+            let pb = spinner("bench fuzz");
+            let tallies =
+                tokio::task::spawn_blocking(move || dmcm::fuzz::fuzz(seconds, max_inputs, seed, &topologies, &keep))
+                    .await??;
+            pb.finish_and_clear();
+            let panics: u64 = tallies.iter().map(|t| t.panics).sum();
+            print(
+                json,
+                &serde_json::json!({ "seconds_per_target": seconds, "seed": seed, "targets": tallies, "panics": panics }),
+                || {
+                    let mut lines = vec![format!(
+                        "{:<10} {:>10} {:>10} {:>10} {:>7} {:>10}",
+                        "target", "inputs", "accepted", "refused", "panics", "inputs/s"
+                    )];
+                    for t in &tallies {
+                        lines.push(format!(
+                            "{:<10} {:>10} {:>10} {:>10} {:>7} {:>10.0}",
+                            t.target, t.inputs, t.accepted, t.refused, t.panics, t.inputs_per_s
+                        ));
+                        for k in &t.kept {
+                            lines.push(format!("  panicking input kept: {}", k.display()));
+                        }
+                    }
+                    lines.join("\n")
+                },
+            )
         }
         BenchCommand::BusSink { listen, messages, raw, tls_dir } => {
             let v = bench::bus_sink(&listen, messages, raw, tls_dir.as_deref()).await?;

@@ -64,7 +64,12 @@ pub async fn record(a: RecordArgs) -> Result<()> {
         tokio::select! {
             _ = tokio::signal::ctrl_c() => break,
             msg = tokio::time::timeout(left, sub.recv()) => match msg {
-                Ok(Some(msg)) => { tap.record(&msg.key, &msg.payload); n += 1; pb.set_message(format!("{n} messages")); }
+                Ok(Some(msg)) => {
+                    // The writer stopped (a write failed): `finish` below says why.
+                    if !tap.record(&msg.key, &msg.payload) { break; }
+                    n += 1;
+                    pb.set_message(format!("{n} messages"));
+                }
                 Ok(None) => break,
                 Err(_) if deadline.is_some() => break,
                 Err(_) => {}
@@ -73,7 +78,14 @@ pub async fn record(a: RecordArgs) -> Result<()> {
     }
     pb.finish_and_clear();
     drop(tap);
-    let stats = recorder.finish()?;
+    let stats = recorder.finish().with_context(|| {
+        format!(
+            "recording to {} stopped (a full disk or a file that cannot grow?); the messages written \
+             before stay readable: dmcm inspect {}",
+            a.out.display(),
+            a.out.display()
+        )
+    })?;
     bus.close().await?;
     print(a.json, &stats, || {
         format!("{}: {} messages, {} bytes, {} channels", a.out.display(), stats.messages, stats.bytes, stats.channels)
@@ -92,20 +104,26 @@ pub async fn replay(a: ReplayArgs) -> Result<()> {
 
 pub fn inspect(a: InspectArgs) -> Result<()> {
     let file = &a.file;
-    let channels = bus::inspect(file).with_context(|| format!("inspecting {}", file.display()))?;
+    let inspection = bus::inspect(file).with_context(|| format!("inspecting {}", file.display()))?;
+    let channels = &inspection.channels;
     // One task at a time: a recording may be larger than memory.
     let (mut tasks, mut per_factor) = (0usize, bus::FactorCounts::new());
-    bus::each_task(file, |_, t| {
+    let read = bus::each_task(file, |_, t| {
         bus::count_factors(&mut per_factor, &t);
         tasks += 1;
         true
-    })
-    .with_context(|| format!("reading tasks of {}", file.display()))?;
-    let value =
-        serde_json::json!({ "file": file, "channels": channels, "tasks": tasks, "tasks_per_factor": per_factor });
+    });
+    // A file cut short has its tasks counted up to the cut (inspection.truncated says where).
+    if inspection.truncated.is_none() {
+        read.with_context(|| format!("reading tasks of {}", file.display()))?;
+    }
+    let value = serde_json::json!({
+        "file": file, "channels": channels, "tasks": tasks, "tasks_per_factor": per_factor,
+        "truncated": inspection.truncated,
+    });
     print(a.json, &value, || {
         let mut s = format!("{:<56} {:<22} {:>9} {:>14} {:>10}\n", "channel", "schema", "messages", "bytes", "seconds");
-        for c in &channels {
+        for c in channels {
             let secs = (c.last_ns.saturating_sub(c.first_ns)) as f64 / 1e9;
             s += &format!("{:<56} {:<22} {:>9} {:>14} {:>10.3}\n", c.topic, c.schema, c.messages, c.bytes, secs);
         }
@@ -122,6 +140,9 @@ pub fn inspect(a: InspectArgs) -> Result<()> {
                     s += &format!("  {v:<40} {n}\n");
                 }
             }
+        }
+        if let Some(cut) = &inspection.truncated {
+            s += &format!("the file is cut short ({cut}): the counts above are of what comes before\n");
         }
         s
     })
