@@ -153,7 +153,14 @@ struct Carried {
 enum Ended {
     Finished(serde_json::Value),
     Failed(String),
+    /// Messages of a reliable input never arrived (a link or router dropped them):
+    /// restarting cannot bring them back, so the run fails at once.
+    Lost(String),
 }
+
+/// After every upstream has announced its end, how long to wait for what it announced
+/// before calling the rest lost.
+const TAIL_WAIT: Duration = Duration::from_secs(10);
 
 /// Runs one actor under supervision until it finishes or exhausts its restarts; returns
 /// its result (also published on its control `result` stream).
@@ -232,6 +239,16 @@ pub async fn run_supervised<A: Actor>(
                 restarts += 1;
                 warn!(actor = %wiring.id, %why, restart = restarts, ?backoff, "actor failed; restarting from its config");
                 tokio::time::sleep(backoff).await;
+            }
+            Ended::Lost(why) => {
+                error!(actor = %wiring.id, %why, "messages lost in transport");
+                announce_end(&eos_pub, &out, &wiring.id).await?;
+                return Err(ActorError::Failed(format!(
+                    "{} `{}`: {why}; zenoh does not resend across a reconnect (a restarted router \
+                     or a broken link): rerun",
+                    A::KIND,
+                    wiring.id
+                )));
             }
             Ended::Failed(why) => {
                 error!(actor = %wiring.id, %why, restarts, "actor failed for good");
@@ -385,6 +402,28 @@ fn inputs_done(wiring: &Wiring, carried: &Carried) -> bool {
     })
 }
 
+/// Once every upstream has announced its end: the first reliable input whose announced
+/// last message has not arrived, said as an error.
+fn tail_lost(wiring: &Wiring, carried: &Carried) -> Option<String> {
+    let announced = wiring.inputs.iter().all(|input| carried.eos.contains_key(&input.from_id));
+    if !announced {
+        return None;
+    }
+    wiring.inputs.iter().enumerate().find_map(|(i, input)| {
+        let seq = *carried.eos.get(&input.from_id)?.get(&input.stream.stream)?;
+        let have = carried.trackers[i].last(&input.from_id);
+        (input.stream.qos != Qos::Latest && have < Some(seq)).then(|| {
+            let have = have.map(|h| h.to_string()).unwrap_or_else(|| "none".into());
+            format!(
+                "`{}` announced its last message on `{}` as seq {seq}, but only up to {have} arrived in {} s",
+                input.from_id,
+                input.stream.stream,
+                TAIL_WAIT.as_secs()
+            )
+        })
+    })
+}
+
 /// Runs one incarnation until it finishes or fails.
 async fn incarnation<A: Actor>(
     actor: &mut A,
@@ -420,6 +459,7 @@ async fn incarnation<A: Actor>(
     if carried.inputs_ended {
         actor.inputs_ended();
     }
+    let mut last_data = Instant::now();
     loop {
         // Control before data: drain everything pending.
         while let Ok(msg) = ctl.try_recv() {
@@ -482,12 +522,20 @@ async fn incarnation<A: Actor>(
             },
             msg = data.recv() => match msg {
                 Some(msg) => {
+                    last_data = Instant::now();
                     if let Some(ended) = deliver(actor, wiring, out, carried, msg, Replay::No).await {
                         return ended;
                     }
                 }
                 None => break,
             },
+            _ = tokio::time::sleep(Duration::from_secs(1)) => {
+                if let Some(short) = tail_lost(wiring, carried) {
+                    if last_data.elapsed() > TAIL_WAIT {
+                        return Ended::Lost(short);
+                    }
+                }
+            }
         }
     }
     match AssertUnwindSafe(actor.finish(out)).catch_unwind().await {
@@ -533,7 +581,11 @@ async fn deliver<A: Actor>(
         match carried.trackers[tagged.input].observe(&env.sender, env.seq) {
             Arrival::Duplicate => return None,
             Arrival::AfterGap { missing } if !latest => {
-                warn!(actor = %wiring.id, sender = %env.sender, missing, "gap in sequence")
+                let stream = &wiring.inputs[tagged.input].stream.stream;
+                return Some(Ended::Lost(format!(
+                    "{missing} messages of `{}` on `{stream}` were lost before seq {} arrived",
+                    env.sender, env.seq
+                )));
             }
             _ => {}
         }

@@ -2,7 +2,7 @@
 
 use super::output::{print, spinner};
 use super::zenoh_flags::ZenohFlags;
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use clap::Args;
 use dmcm_common::bus::{self, Bus, Pace, Qos, Recorder, ZenohBus};
 use std::path::PathBuf;
@@ -20,6 +20,14 @@ pub struct RecordArgs {
     /// Stop after this many seconds.
     #[arg(long)]
     seconds: Option<f64>,
+    /// This recorder's name in `dmcm who` (its liveliness token, declared once subscribed,
+    /// under the run its --key names).
+    #[arg(long, default_value = "record")]
+    name: String,
+    /// Keep messages a restarted publisher sends again (by default a message whose
+    /// sequence number its sender already used on that key is dropped and counted).
+    #[arg(long)]
+    keep_duplicates: bool,
     #[command(flatten)]
     zenoh: ZenohFlags,
     #[arg(long)]
@@ -49,10 +57,19 @@ pub struct InspectArgs {
 }
 
 pub async fn record(a: RecordArgs) -> Result<()> {
+    if a.out.exists() {
+        bail!("{} exists: a recording is never overwritten (choose another --out)", a.out.display());
+    }
     let bus = ZenohBus::open(&a.zenoh.args()?).await?;
     let recorder = Recorder::create(&a.out)?;
     let tap = recorder.tap();
     let mut sub = bus.subscribe(&a.key, Qos::Reliable { depth: 256 }).await?;
+    // Up once subscribed: whoever waits for this token misses nothing after it.
+    let _alive = match run_of(&a.key) {
+        Some(run) => Some(bus.declare_alive(&dmcm_common::topics::alive_key(run, "recorder", &a.name)).await?),
+        None => None,
+    };
+    let mut dedup = Dedup::default();
     let deadline = a.seconds.map(|s| Instant::now() + Duration::from_secs_f64(s));
     let pb = spinner(&format!("recording {} to {}", a.key, a.out.display()));
     let mut n = 0u64;
@@ -65,6 +82,7 @@ pub async fn record(a: RecordArgs) -> Result<()> {
             _ = tokio::signal::ctrl_c() => break,
             msg = tokio::time::timeout(left, sub.recv()) => match msg {
                 Ok(Some(msg)) => {
+                    if !a.keep_duplicates && dedup.seen_before(&msg.key, &msg.payload) { continue; }
                     // The writer stopped (a write failed): `finish` below says why.
                     if !tap.record(&msg.key, &msg.payload) { break; }
                     n += 1;
@@ -87,9 +105,52 @@ pub async fn record(a: RecordArgs) -> Result<()> {
         )
     })?;
     bus.close().await?;
-    print(a.json, &stats, || {
-        format!("{}: {} messages, {} bytes, {} channels", a.out.display(), stats.messages, stats.bytes, stats.channels)
+    let value = serde_json::json!({
+        "messages": stats.messages, "bytes": stats.bytes, "channels": stats.channels,
+        "duplicates_dropped": dedup.dropped,
+    });
+    print(a.json, &value, || {
+        format!(
+            "{}: {} messages, {} bytes, {} channels; {} duplicates dropped",
+            a.out.display(),
+            stats.messages,
+            stats.bytes,
+            stats.channels,
+            dedup.dropped
+        )
     })
+}
+
+/// The run a key expression names literally (`dmcm/RUN/...`), if any.
+fn run_of(key: &str) -> Option<&str> {
+    let run = key.strip_prefix("dmcm/")?.split('/').next()?;
+    (!run.is_empty() && !run.contains('*') && !run.contains('$')).then_some(run)
+}
+
+/// Drops what a restarted publisher sends again: per key and sender, a sequence number at
+/// or below the highest one recorded (zenoh delivers one publisher's messages in order).
+#[derive(Default)]
+struct Dedup {
+    last: std::collections::HashMap<(String, String), u64>,
+    dropped: u64,
+}
+
+impl Dedup {
+    fn seen_before(&mut self, key: &str, payload: &[u8]) -> bool {
+        // Undecodable payloads are recorded as they are: a recording is evidence.
+        let Ok(env) = dmcm_common::codec::open(payload) else { return false };
+        let id = (key.to_string(), env.sender);
+        match self.last.get(&id) {
+            Some(&last) if last >= env.seq => {
+                self.dropped += 1;
+                true
+            }
+            _ => {
+                self.last.insert(id, env.seq);
+                false
+            }
+        }
+    }
 }
 
 pub async fn replay(a: ReplayArgs) -> Result<()> {
