@@ -75,3 +75,51 @@ async fn replay_reproduces_the_recorded_bytes() {
     let task = inspection.channels.iter().find(|c| c.topic == "dmcm/rec/data/sine_source/source/task/v1").unwrap();
     assert_eq!((task.schema.as_str(), task.messages), ("dmcm.Task@1", 200));
 }
+
+/// A recording's metrics, control and result messages also read as JSON, against the
+/// JSON Schema their channel names, and say the same as the msgpack originals.
+#[tokio::test]
+async fn a_recordings_metrics_and_control_read_as_json_with_their_schema() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("rec.mcap");
+    let topology = Topology::parse(std::path::Path::new("rec.toml"), TOPOLOGY).unwrap();
+    let recorder = Recorder::create(&path).unwrap();
+    let bus: SharedBus = Arc::new(Recorded::new(Arc::new(InProcessBus::new()), recorder.tap()));
+    run_in_process(&topology, bus).await.unwrap();
+    let stats = recorder.finish().unwrap();
+
+    let bytes = std::fs::read(&path).unwrap();
+    let (mut originals, mut copies) = (BTreeMap::new(), BTreeMap::new());
+    for msg in mcap::MessageStream::new(&bytes).unwrap() {
+        let msg = msg.unwrap();
+        let topic = msg.channel.topic.clone();
+        match msg.channel.message_encoding.as_str() {
+            "msgpack" => {
+                let env = dmcm_common::codec::open(&msg.data).unwrap();
+                if env.schema == "dmcm.Metrics" {
+                    let m: dmcm_common::schema::Metrics = env.decode().unwrap();
+                    originals.entry(topic).or_insert_with(Vec::new).push((m.step, m.values));
+                }
+            }
+            "json" => {
+                let schema = msg.channel.schema.as_ref().unwrap();
+                assert_eq!(schema.encoding, "jsonschema");
+                let schema: serde_json::Value = serde_json::from_slice(&schema.data).unwrap();
+                let value: serde_json::Value = serde_json::from_slice(&msg.data).unwrap();
+                // Every property the schema names is there.
+                for key in schema["properties"].as_object().unwrap().keys() {
+                    assert!(value.get(key).is_some(), "{topic}: no `{key}` in {value}");
+                }
+                if schema["title"] == "dmcm.Metrics" {
+                    let values: BTreeMap<String, f64> = serde_json::from_value(value["values"].clone()).unwrap();
+                    let original = topic.strip_suffix("/json").unwrap().to_string();
+                    copies.entry(original).or_insert_with(Vec::new).push((value["step"].as_u64().unwrap(), values));
+                }
+            }
+            other => panic!("{topic}: unexpected encoding {other}"),
+        }
+    }
+    assert!(!originals.is_empty(), "the run published metrics");
+    assert_eq!(copies, originals, "the JSON copies say what the msgpack originals say");
+    assert!(stats.json_copies as usize > originals.values().map(Vec::len).sum::<usize>(), "control and results too");
+}

@@ -63,7 +63,7 @@ async fn a_restarted_router_loses_messages_and_the_receiver_fails_saying_so() {
         "the error says what was lost: {stderr}"
     );
     assert!(stderr.contains("zenoh does not resend across a reconnect"), "{stderr}");
-    eprintln!("{}", stderr.lines().filter(|l| l.contains("lost")).last().unwrap_or(""));
+    eprintln!("{}", stderr.lines().rfind(|l| l.contains("lost")).unwrap_or(""));
     drop(load);
     watch.close().await.ok();
 }

@@ -24,6 +24,10 @@ fn task_of(path: &Path, index: usize, msg: &mcap::Message<'_>) -> Result<Option<
         topic: msg.channel.topic.clone(),
         source: Box::new(source),
     };
+    // A recording's JSON copies of metrics and control messages hold no task.
+    if msg.channel.message_encoding != super::MSGPACK {
+        return Ok(None);
+    }
     let env = codec::open(&msg.data).map_err(decode_err)?;
     if !env.is::<Task>() {
         return Ok(None);

@@ -7,6 +7,7 @@
 
 mod dataset;
 mod in_process;
+mod json_mirror;
 mod record;
 mod replay;
 mod security;
@@ -15,6 +16,7 @@ mod zenoh_config;
 
 pub use dataset::{count_factors, each_task, read_tasks, stream_tasks, DatasetError, FactorCounts};
 pub use in_process::InProcessBus;
+pub use json_mirror::{json_copy, JsonCopy, JSON_SUFFIX, MSGPACK};
 pub use record::{inspect, ChannelStats, Inspection, McapError, Recorded, Recorder, RecorderStats, Tap};
 pub use replay::{replay, Pace, ReplayStats};
 pub use security::{exposed_endpoints, Login, Role, Roles, Security, Tls, OPERATOR_KIND};

@@ -2,7 +2,9 @@
 //! backpressure rather than dropping), one channel per key, `message_encoding`
 //! "msgpack", the schema named `name@version` from each envelope.
 
-use super::{AliveToken, Bus, BusError, Publisher, Qos, SharedBus, Sink, Subscription};
+use super::{
+    json_copy, AliveToken, Bus, BusError, Publisher, Qos, SharedBus, Sink, Subscription, JSON_SUFFIX, MSGPACK,
+};
 use crate::codec;
 use futures::future::BoxFuture;
 use std::collections::{BTreeMap, HashMap};
@@ -49,9 +51,13 @@ impl Tap {
 /// What a finished recording holds.
 #[derive(Clone, Debug, Default, PartialEq, Eq, serde::Serialize)]
 pub struct RecorderStats {
+    /// Messages recorded as they travelled (msgpack), and their bytes.
     pub messages: u64,
     pub bytes: u64,
+    /// Channels of those messages.
     pub channels: usize,
+    /// JSON copies of metrics, control and result messages (on `KEY/json` channels).
+    pub json_copies: u64,
 }
 
 /// A recording mapped into memory, for reading: larger than memory streams through the
@@ -123,14 +129,17 @@ fn write_all(
     let merr = |source| McapError::Mcap { path: path.to_path_buf(), source };
     let mut schemas: HashMap<String, u16> = HashMap::new();
     let mut channels: HashMap<String, u16> = HashMap::new();
+    let mut json_channels: HashMap<String, u16> = HashMap::new();
     let mut stats = RecorderStats::default();
     while let Ok(Some(rec)) = rx.recv() {
         // Undecodable payloads are recorded too, under schema "unknown": a recording
         // is evidence, including of bad input.
-        let (schema, seq) = match codec::open(&rec.payload) {
-            Ok(env) => (format!("{}@{}", env.schema, env.version), env.seq),
-            Err(_) => ("unknown@0".to_string(), 0),
+        let envelope = codec::open(&rec.payload).ok();
+        let (schema, seq) = match &envelope {
+            Some(env) => (format!("{}@{}", env.schema, env.version), env.seq),
+            None => ("unknown@0".to_string(), 0),
         };
+        let copy = envelope.as_ref().and_then(json_copy);
         let channel = match channels.get(&rec.key) {
             Some(&id) => id,
             None => {
@@ -142,7 +151,7 @@ fn write_all(
                         id
                     }
                 };
-                let id = writer.add_channel(schema_id, &rec.key, "msgpack", &BTreeMap::new()).map_err(merr)?;
+                let id = writer.add_channel(schema_id, &rec.key, MSGPACK, &BTreeMap::new()).map_err(merr)?;
                 channels.insert(rec.key.clone(), id);
                 id
             }
@@ -156,6 +165,23 @@ fn write_all(
         writer.write_to_known_channel(&header, &rec.payload).map_err(merr)?;
         stats.messages += 1;
         stats.bytes += rec.payload.len() as u64;
+        if let Some(copy) = copy {
+            let topic = format!("{}{JSON_SUFFIX}", rec.key);
+            let channel = match json_channels.get(&topic) {
+                Some(&id) => id,
+                None => {
+                    let schema_id =
+                        writer.add_schema(copy.schema_name, "jsonschema", copy.schema.as_bytes()).map_err(merr)?;
+                    let id = writer.add_channel(schema_id, &topic, "json", &BTreeMap::new()).map_err(merr)?;
+                    json_channels.insert(topic, id);
+                    id
+                }
+            };
+            writer
+                .write_to_known_channel(&mcap::records::MessageHeader { channel_id: channel, ..header }, &copy.data)
+                .map_err(merr)?;
+            stats.json_copies += 1;
+        }
     }
     writer.finish().map_err(merr)?;
     stats.channels = channels.len();

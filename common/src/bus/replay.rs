@@ -31,6 +31,10 @@ pub async fn replay(path: &Path, bus: &dyn Bus, pace: Pace) -> Result<ReplayStat
     let mut first_log: Option<u64> = None;
     for msg in mcap::MessageStream::new(&bytes).map_err(merr)? {
         let msg = msg.map_err(merr)?;
+        // Only what travelled is published again, not the recording's JSON copies.
+        if msg.channel.message_encoding != super::MSGPACK {
+            continue;
+        }
         if let Pace::Recorded { speed } = pace {
             let t0 = *first_log.get_or_insert(msg.log_time);
             let due = Duration::from_nanos(((msg.log_time.saturating_sub(t0)) as f64 / speed.max(1e-9)) as u64);

@@ -8,6 +8,7 @@ mod go1;
 mod output;
 mod record;
 mod run;
+mod watch;
 mod zenoh_flags;
 
 use anyhow::Result;
@@ -40,6 +41,8 @@ pub enum Command {
     Who(cluster::WhoArgs),
     /// Ask every actor of a run to finish cleanly.
     Stop(cluster::StopArgs),
+    /// A live table of a run: who is up, messages per stream and per second, last metrics.
+    Watch(watch::WatchArgs),
     /// Check that libtorch and libmujoco are found and work on this machine.
     Doctor(doctor::DoctorArgs),
     /// The paper's sine-regression experiments (tables beside the paper's, CSV, PNG).
@@ -87,6 +90,7 @@ impl Command {
             Command::Certs(a) => cluster::certs(a),
             Command::Who(a) => cluster::who(a).await,
             Command::Stop(a) => cluster::stop(a).await,
+            Command::Watch(a) => watch::watch(a).await,
             Command::Record(a) => record::record(a).await,
             Command::Replay(a) => record::replay(a).await,
             Command::Inspect(a) => record::inspect(a),

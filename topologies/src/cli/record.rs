@@ -107,7 +107,7 @@ pub async fn record(a: RecordArgs) -> Result<()> {
     bus.close().await?;
     let value = serde_json::json!({
         "messages": stats.messages, "bytes": stats.bytes, "channels": stats.channels,
-        "duplicates_dropped": dedup.dropped,
+        "json_copies": stats.json_copies, "duplicates_dropped": dedup.dropped,
     });
     print(a.json, &value, || {
         format!(
