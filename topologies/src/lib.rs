@@ -3,6 +3,7 @@
 //! bus or one actor at a time over zenoh. The `dmcm` binary is its command line.
 
 pub mod bench;
+pub mod bench_cluster;
 pub mod bench_meta;
 pub mod bench_ppo;
 pub mod bench_store;

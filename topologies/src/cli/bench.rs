@@ -27,6 +27,18 @@ pub enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// 1, 2 and 4 collector processes feeding one consumer and one recorder over a router:
+    /// tasks/s, router MB/s, CPU per process, the 4-to-1 scaling ratio and the ingest limit.
+    Cluster {
+        /// Tasks in all, for each collector count.
+        #[arg(long, default_value_t = 48)]
+        tasks: u32,
+        /// Control steps per task (the paper's 2000: 40 s).
+        #[arg(long, default_value_t = 2000)]
+        control_steps: u32,
+        #[arg(long)]
+        json: bool,
+    },
     /// Mutation fuzzing of the message codec and the topology parser for a fixed budget:
     /// inputs tried, accepted, refused and panics found (panicking inputs are kept).
     Fuzz {
@@ -233,6 +245,47 @@ pub async fn bench(what: BenchCommand) -> Result<()> {
                     b.ingest_vs_decode_ratio, b.ingest_vs_decode_dropped_ratio,
                     b.store_bytes, b.samples, b.bytes_per_sample_ratio, b.draw_ms_per_meta_batch
                 )
+            })
+        }
+        BenchCommand::Cluster { tasks, control_steps, json } => {
+            let pb = spinner("bench cluster");
+            let b = tokio::task::spawn_blocking(move || dmcm::bench_cluster::bench_cluster(tasks, control_steps, &pb))
+                .await??;
+            print(json, &b, || {
+                let mut lines = vec![format!(
+                    "{:<10} {:>9} {:>6} {:>8} {:>8} {:>10} {:>22} {:>9} {:>9} {:>8}",
+                    "producer",
+                    "processes",
+                    "tasks",
+                    "seconds",
+                    "tasks/s",
+                    "router MB/s",
+                    "CPU s per producer",
+                    "consumer",
+                    "recorder",
+                    "router"
+                )];
+                for r in &b.runs {
+                    let cpu: Vec<String> = r.cpu_s_producers.iter().map(|c| format!("{c:.1}")).collect();
+                    lines.push(format!(
+                        "{:<10} {:>9} {:>6} {:>8.1} {:>8.2} {:>10.1} {:>22} {:>9.1} {:>9.1} {:>8.1}",
+                        r.producer,
+                        r.producers,
+                        r.tasks,
+                        r.seconds,
+                        r.tasks_per_s,
+                        r.router_in_mb_per_s,
+                        cpu.join(" "),
+                        r.cpu_s_consumer,
+                        r.cpu_s_recorder,
+                        r.cpu_s_router
+                    ));
+                }
+                lines.push(format!(
+                    "scaling_ratio (4 / 1 collector processes): {:.2} on {} cores; ingest limit {:.0} tasks/s",
+                    b.scaling_ratio, b.cores, b.ingest_limit_tasks_per_s
+                ));
+                lines.join("\n")
             })
         }
         BenchCommand::Fuzz { seconds, max_inputs, seed, topologies, keep, json } => {

@@ -73,13 +73,17 @@ pub async fn record(a: RecordArgs) -> Result<()> {
     let deadline = a.seconds.map(|s| Instant::now() + Duration::from_secs_f64(s));
     let pb = spinner(&format!("recording {} to {}", a.key, a.out.display()));
     let mut n = 0u64;
+    // One listener for the whole loop: a Ctrl-C (SIGINT) that arrives while a message is
+    // being handled is kept for the next turn instead of being missed.
+    let ctrl_c = tokio::signal::ctrl_c();
+    tokio::pin!(ctrl_c);
     loop {
         if a.max_messages.is_some_and(|m| n >= m) {
             break;
         }
         let left = deadline.map(|d| d.saturating_duration_since(Instant::now())).unwrap_or(Duration::from_secs(3600));
         tokio::select! {
-            _ = tokio::signal::ctrl_c() => break,
+            _ = &mut ctrl_c => break,
             msg = tokio::time::timeout(left, sub.recv()) => match msg {
                 Ok(Some(msg)) => {
                     if !a.keep_duplicates && dedup.seen_before(&msg.key, &msg.payload) { continue; }

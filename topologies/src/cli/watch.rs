@@ -152,10 +152,14 @@ pub async fn watch(a: WatchArgs) -> Result<()> {
     let mut next_table = started + Duration::from_secs_f64(a.every);
     let mut view = RunView { run: a.run.clone(), ..RunView::default() };
     let prefix = format!("dmcm/{}/alive/", a.run);
+    // One listener for the whole loop: a Ctrl-C (SIGINT) that arrives while a message is
+    // being handled is kept for the next turn instead of being missed.
+    let ctrl_c = tokio::signal::ctrl_c();
+    tokio::pin!(ctrl_c);
     loop {
         let until = deadline.map_or(next_table, |d| d.min(next_table));
         tokio::select! {
-            _ = tokio::signal::ctrl_c() => break,
+            _ = &mut ctrl_c => break,
             msg = rx.recv() => match msg {
                 Some(msg) => view.observe(&msg.key, &msg.payload),
                 None => break,
