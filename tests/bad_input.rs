@@ -142,3 +142,31 @@ fn topology_with_unknown_field_fails_naming_it() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("typo.toml") && err.contains("line 8") && err.contains("unknown field `sampels`"), "{err}");
 }
+
+/// A sender announces its end at seq 9 but only seq 0..4 ever arrive (the rest lost on a
+/// broken link): the receiver fails saying so, after its tail wait, instead of hanging.
+#[tokio::test]
+async fn a_tail_that_never_arrives_after_its_end_of_stream_fails_the_receiver() {
+    let topology = Topology::parse(std::path::Path::new("bad.toml"), TOPOLOGY).unwrap();
+    let bus = InProcessBus::new();
+    let stats = topology.actor("stats").unwrap().clone();
+    let b = bus.clone();
+    let run = tokio::spawn(async move { stats.kind.run(stats.wiring.clone(), &b).await });
+    let _alive = bus.declare_alive(&topics::alive_key("bad", "load_source", "src")).await.unwrap();
+    while bus.alive(&topics::alive_key("bad", "task_stats", "stats")).await.unwrap().is_empty() {
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    let publisher = bus.publisher("dmcm/bad/data/load_source/src/task/v1", Qos::TASKS).await.unwrap();
+    let cfg =
+        dmcm_actors::load_source::LoadSourceConfig { tasks: 10, samples: 4, input_dim: 45, target_dim: 33, seed: 0 };
+    for seq in 0..5u64 {
+        let task = dmcm_actors::load_source::synthetic_task(&cfg, seq).unwrap();
+        publisher.put(codec::encode(&task, "src", seq, 0).unwrap()).await.unwrap();
+    }
+    let eos = bus.publisher("dmcm/bad/control/load_source/src/eos/v1", Qos::CONTROL).await.unwrap();
+    let last_seq = [("task".to_string(), 9u64)].into_iter().collect();
+    eos.put(codec::encode(&Control::EndOfStream { last_seq }, "src", 0, 0).unwrap()).await.unwrap();
+
+    let err = tokio::time::timeout(Duration::from_secs(60), run).await.unwrap().unwrap().unwrap_err().to_string();
+    assert!(err.contains("`src` announced its last message on `task` as seq 9, but only up to 4 arrived"), "{err}");
+}
