@@ -170,3 +170,18 @@ async fn a_tail_that_never_arrives_after_its_end_of_stream_fails_the_receiver() 
     let err = tokio::time::timeout(Duration::from_secs(60), run).await.unwrap().unwrap().unwrap_err().to_string();
     assert!(err.contains("`src` announced its last message on `task` as seq 9, but only up to 4 arrived"), "{err}");
 }
+
+#[test]
+fn a_state_folder_on_an_actor_with_an_input_that_is_not_retained_is_refused_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = TOPOLOGY.replace(
+        "[actor.task_stats]",
+        &format!("[actor.restart]\nstate_dir = \"{}\"\n[actor.task_stats]", dir.path().join("s").display()),
+    );
+    let path = write(dir.path(), "durable.toml", &text);
+    let out = dmcm().args(["run", path.to_str().unwrap()]).output().unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("state_dir needs every data input retained; `src.task` is not"), "{err}");
+    assert!(err.contains("stats"), "the actor is named: {err}");
+}

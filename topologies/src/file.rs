@@ -151,6 +151,21 @@ impl Topology {
                     ));
                 }
             }
+            let supervision = entry.restart.clone().unwrap_or_default();
+            // A state folder keeps only retained inputs: refuse it here, before anything starts.
+            if supervision.state_dir.is_some() {
+                if let Some(input) =
+                    inputs.iter().find(|i| !i.retained && i.stream.qos != dmcm_common::bus::Qos::Latest)
+                {
+                    return Err(invalid(
+                        entry,
+                        format!(
+                            "state_dir needs every data input retained; `{}.{}` is not",
+                            input.from_id, input.stream.stream
+                        ),
+                    ));
+                }
+            }
             let me = entry.name.get_ref();
             let downstream = file
                 .actors
@@ -168,7 +183,7 @@ impl Topology {
                     inputs,
                     downstream,
                     peers: peers.clone(),
-                    supervision: entry.restart.clone().unwrap_or_default(),
+                    supervision,
                     start_timeout: Duration::from_secs_f64(file.start_timeout_s.max(0.0)),
                     faults: FaultPlan::default(),
                 },

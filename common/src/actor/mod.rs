@@ -3,6 +3,7 @@
 //! blocking work on dedicated threads.
 
 mod blocking;
+mod durable;
 mod outputs;
 mod ports;
 mod retained;

@@ -79,6 +79,15 @@ impl Outputs {
         self.muted.store(muted, Ordering::SeqCst);
     }
 
+    /// Continues each stream after the last sequence number an earlier process used.
+    pub(crate) fn resume_seqs(&self, last: &BTreeMap<String, u64>) {
+        for (name, &seq) in last {
+            if let Some(stream) = self.streams.get(name) {
+                stream.next_seq.store(seq + 1, Ordering::SeqCst);
+            }
+        }
+    }
+
     /// The last sequence number used on each stream that sent anything.
     pub fn last_seqs(&self) -> BTreeMap<String, u64> {
         self.streams

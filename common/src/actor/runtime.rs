@@ -11,6 +11,7 @@
 //! least `snapshot_every` messages). A stream of n messages then costs O(n) in snapshots
 //! however the state grows, and a restart replays at most about one snapshot's worth.
 
+use super::durable::{Durable, DurableSnapshot};
 use super::outputs::Outputs;
 use super::retained::RetainedLog;
 use super::sequence::{Arrival, SeqTracker};
@@ -64,6 +65,10 @@ pub struct Supervision {
     /// are journaled and replayed after a restart.
     #[serde(default = "default_snapshot_every")]
     pub snapshot_every: u64,
+    /// Keep the state a restart needs (snapshot, retained inputs, ends of stream) in this
+    /// folder, so that a process killed outright and started again resumes from it.
+    #[serde(default)]
+    pub state_dir: Option<std::path::PathBuf>,
 }
 
 fn default_max_restarts() -> u32 {
@@ -82,6 +87,7 @@ impl Default for Supervision {
             max_restarts: default_max_restarts(),
             backoff_ms: default_backoff_ms(),
             snapshot_every: default_snapshot_every(),
+            state_dir: None,
         }
     }
 }
@@ -147,6 +153,8 @@ struct Carried {
     produced: u64,
     incarnation: u32,
     stats: SnapshotStats,
+    /// Where the state is kept on disk (`state_dir`), if anywhere.
+    durable: Option<Durable>,
 }
 
 /// How one incarnation ended.
@@ -189,10 +197,6 @@ pub async fn run_supervised<A: Actor>(
     drop(data_tx);
     let (ctl_tx, mut ctl_rx) = mpsc::channel::<Tagged>(1024);
     forward(bus.subscribe(&Pattern::run(&wiring.run).plane(Plane::Control).key_expr(), Qos::CONTROL).await?, 0, ctl_tx);
-    let _alive = bus.declare_alive(&topics::alive_key(&wiring.run, A::KIND, &wiring.id)).await?;
-    wait_for_peers(bus, &wiring).await?;
-    info!(actor = %wiring.id, kind = A::KIND, "started");
-
     let mut carried = Carried {
         trackers: wiring.inputs.iter().map(|_| SeqTracker::default()).collect(),
         received: 0,
@@ -212,7 +216,18 @@ pub async fn run_supervised<A: Actor>(
         produced: 0,
         incarnation: 0,
         stats: SnapshotStats::default(),
+        durable: None,
     };
+    let resumed = match &wiring.supervision.state_dir {
+        Some(dir) => resume_from_disk(dir, &wiring, &out, &mut carried)?,
+        None => false,
+    };
+    let _alive = bus.declare_alive(&topics::alive_key(&wiring.run, A::KIND, &wiring.id)).await?;
+    // A resumed actor whose inputs had all ended before it was killed needs nobody.
+    if !(resumed && inputs_done(&wiring, &carried)) {
+        wait_for_peers(bus, &wiring).await?;
+    }
+    info!(actor = %wiring.id, kind = A::KIND, resumed, "started");
     let mut restarts = 0u32;
     let summary = loop {
         let ctx = Ctx {
@@ -305,12 +320,50 @@ fn restore<A: Actor>(actor: &mut A, carried: &mut Carried) -> Result<(), ActorEr
     Ok(())
 }
 
+/// Opens the state folder: what an earlier process of this actor left there becomes this
+/// one's restart state (snapshot, retained inputs, sequence numbers, ends of stream).
+/// Returns whether there was any.
+fn resume_from_disk(
+    dir: &std::path::Path,
+    wiring: &Wiring,
+    out: &Outputs,
+    carried: &mut Carried,
+) -> Result<bool, ActorError> {
+    if let Some(input) = wiring.inputs.iter().find(|i| !i.retained && i.stream.qos != Qos::Latest) {
+        return Err(ActorError::Config(format!(
+            "`{}`: state_dir needs every data input retained; `{}.{}` is not",
+            wiring.id, input.from_id, input.stream.stream
+        )));
+    }
+    let durable = Durable::new(dir)?;
+    let (log, found) = durable.open()?;
+    carried.retained = log;
+    carried.durable = Some(durable);
+    let Some(resumed) = found else { return Ok(false) };
+    let entries =
+        carried.retained.replay().map_err(|e| ActorError::Failed(format!("reading the retained log: {e}")))?;
+    for e in &entries {
+        if let Ok(env) = codec::open(&e.msg.payload) {
+            carried.trackers[e.input].observe(&env.sender, env.seq);
+        }
+        carried.received += 1;
+    }
+    carried.snapshot = resumed.snapshot.actor;
+    carried.eos = resumed.eos;
+    out.resume_seqs(&resumed.snapshot.out_seqs);
+    info!(actor = %wiring.id, dir = %dir.display(), retained = entries.len(), snapshot = carried.snapshot.is_some(), "resuming from its state folder");
+    Ok(true)
+}
+
 /// Takes a snapshot if the actor keeps one; the journal then starts afresh. Returns
 /// whether the actor snapshots at all.
-fn take_snapshot<A: Actor>(actor: &mut A, carried: &mut Carried) -> Result<bool, ActorError> {
+fn take_snapshot<A: Actor>(actor: &mut A, out: &Outputs, carried: &mut Carried) -> Result<bool, ActorError> {
     let started = Instant::now();
     let Some(state) = actor.snapshot() else { return Ok(false) };
     let bytes = rmp_serde::to_vec_named(&state).map_err(|e| ActorError::Failed(format!("encoding snapshot: {e}")))?;
+    if let Some(durable) = &carried.durable {
+        durable.save_snapshot(&DurableSnapshot { actor: Some(bytes.clone()), out_seqs: out.last_seqs() })?;
+    }
     let (size, ms) = (bytes.len() as u64, started.elapsed().as_secs_f64() * 1e3);
     carried.snapshot = Some(bytes);
     carried.journal.clear();
@@ -383,6 +436,11 @@ fn on_control(msg: &Received, wiring: &Wiring, carried: &mut Carried) {
         }
         Ok(Control::EndOfStream { last_seq }) => {
             carried.eos.insert(env.sender.clone(), last_seq);
+            if let Some(durable) = &carried.durable {
+                if let Err(e) = durable.save_eos(&carried.eos) {
+                    warn!(actor = %wiring.id, error = %e, "could not keep the end of stream on disk");
+                }
+            }
         }
         Err(e) => {
             carried.rejected += 1;
@@ -488,7 +546,7 @@ async fn incarnation<A: Actor>(
             match produced.catch_unwind().await {
                 Ok(Ok(Flow::More)) => {
                     if actor.snapshot_due() {
-                        if let Err(e) = take_snapshot(actor, carried) {
+                        if let Err(e) = take_snapshot(actor, out, carried) {
                             return Ended::Failed(e.to_string());
                         }
                     }
@@ -605,7 +663,7 @@ async fn deliver<A: Actor>(
     .catch_unwind()
     .await;
     match outcome {
-        Ok(Ok(())) => match keep(actor, wiring, carried, tagged, replay) {
+        Ok(Ok(())) => match keep(actor, wiring, out, carried, tagged, replay) {
             Ok(()) => None,
             Err(e) => Some(Ended::Failed(e.to_string())),
         },
@@ -630,6 +688,7 @@ async fn deliver<A: Actor>(
 fn keep<A: Actor>(
     actor: &mut A,
     wiring: &Wiring,
+    out: &Outputs,
     carried: &mut Carried,
     tagged: Tagged,
     replay: Replay,
@@ -647,7 +706,7 @@ fn keep<A: Actor>(
     let due = carried.journal.len() as u64 + 1 >= wiring.supervision.snapshot_every
         && carried.journal_bytes + size >= carried.snapshot.as_ref().map_or(0, Vec::len);
     if carried.snapshots.is_none() || (due && carried.snapshots == Some(true)) {
-        let snapshots = take_snapshot(actor, carried)?;
+        let snapshots = take_snapshot(actor, out, carried)?;
         carried.snapshots = Some(snapshots);
         if snapshots {
             return Ok(());
