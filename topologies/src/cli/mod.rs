@@ -8,6 +8,7 @@ mod go1;
 mod output;
 mod record;
 mod run;
+mod view;
 mod watch;
 mod zenoh_flags;
 
@@ -43,6 +44,8 @@ pub enum Command {
     Stop(cluster::StopArgs),
     /// A live table of a run: who is up, messages per stream and per second, last metrics.
     Watch(watch::WatchArgs),
+    /// A live Foxglove WebSocket bridge: a run's metrics and control as JSON channels.
+    View(view::ViewArgs),
     /// Check that libtorch and libmujoco are found and work on this machine.
     Doctor(doctor::DoctorArgs),
     /// The paper's sine-regression experiments (tables beside the paper's, CSV, PNG).
@@ -91,6 +94,7 @@ impl Command {
             Command::Who(a) => cluster::who(a).await,
             Command::Stop(a) => cluster::stop(a).await,
             Command::Watch(a) => watch::watch(a).await,
+            Command::View(a) => view::view(a).await,
             Command::Record(a) => record::record(a).await,
             Command::Replay(a) => record::replay(a).await,
             Command::Inspect(a) => record::inspect(a),
