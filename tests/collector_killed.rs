@@ -86,7 +86,9 @@ async fn a_collector_killed_mid_grid_and_restarted_is_recorded_once_per_task() {
     first.0.as_mut().unwrap().kill().unwrap(); // SIGKILL, mid-grid
     first.0.as_mut().unwrap().wait().unwrap();
     drop(first);
+    let restarted = Instant::now();
     collector().finish(Duration::from_secs(120));
+    let recovered_s = restarted.elapsed().as_secs_f64();
     // Everything the second collector sent has reached the watcher, so the recorder too.
     tokio::time::sleep(Duration::from_millis(500)).await;
     sigint(&recorder);
@@ -101,5 +103,8 @@ async fn a_collector_killed_mid_grid_and_restarted_is_recorded_once_per_task() {
     assert_eq!(live_sums, clean_sums, "every task once, identical to the clean collection");
     let dropped = summary["duplicates_dropped"].as_u64().unwrap();
     assert!(dropped >= 3, "the restart sent the first tasks again and they were dropped: {summary}");
-    eprintln!("killed after 3+ tasks; recording: {} tasks, {dropped} duplicates dropped", live_ids.len());
+    eprintln!(
+        "killed after 3+ tasks; recording: {} tasks, {dropped} duplicates dropped; the restarted collector finished the grid in {recovered_s:.1} s",
+        live_ids.len()
+    );
 }

@@ -89,7 +89,9 @@ fn a_learner_killed_mid_training_resumes_from_its_state_folder_with_the_same_los
     drop(learner);
     collector.finish(Duration::from_secs(60)); // it finishes and leaves: nothing is sent again
 
+    let restarted = Instant::now();
     let resumed = json(&actor("learner").finish(Duration::from_secs(300)));
+    let recovered_s = restarted.elapsed().as_secs_f64();
     let resumed = &resumed["actors"]["learner"];
     let (c, r) = (&clean["summary"], &resumed["summary"]);
     // This process trained only the steps after the checkpoint it resumed from.
@@ -100,5 +102,9 @@ fn a_learner_killed_mid_training_resumes_from_its_state_folder_with_the_same_los
     for key in ["steps", "last_loss", "eval_mse", "eval_recombined_mse"] {
         assert_eq!(r[key], c[key], "{key}: resumed {r} vs uninterrupted {c}");
     }
-    eprintln!("resumed at step {} of 2000; last loss {} in both", 2000 - trained, r["last_loss"]);
+    eprintln!(
+        "resumed at step {} of 2000; last loss {} in both; the restarted process finished in {recovered_s:.1} s",
+        2000 - trained,
+        r["last_loss"]
+    );
 }
