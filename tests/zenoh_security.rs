@@ -1,6 +1,6 @@
 //! A secured router on loopback (mutual TLS, user / password, the shipped access-control
 //! roles): the right identity joins; a wrong password, an untrusted certificate or no
-//! certificate is refused; a role puts only on the keys of its actor kinds.
+//! certificate is refused; a role puts only on the keys of its actor kinds or instance.
 
 mod support;
 use dmcm_common::bus::{Bus, Login, Mode, Qos, Security, Tls, ZenohArgs, ZenohBus};
@@ -107,7 +107,7 @@ async fn put(bus: &ZenohBus, key: &str) {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_role_puts_only_on_the_keys_of_its_actor_kinds() {
+async fn a_role_puts_only_on_the_keys_of_its_actor_kinds_or_instance() {
     let r = secure_router();
     let viewer = ZenohBus::open(&r.client("certs", Some("viewer"), "viewer", "v-secret")).await.unwrap();
     let collector = ZenohBus::open(&r.client("certs", Some("collector0"), "collector", "c-secret")).await.unwrap();
@@ -121,10 +121,11 @@ async fn a_role_puts_only_on_the_keys_of_its_actor_kinds() {
     // link, so once the allowed ones have arrived a refused one would have too.
     put(&collector, "dmcm/r/model/meta_learner/learner/weights/v1").await;
     put(&collector, "dmcm/r/control/cli/c/stop/v1").await;
-    put(&viewer, "dmcm/r/data/collector/c0/task/v1").await;
-    put(&operator, "dmcm/r/data/collector/c0/task/v1").await;
-    put(&collector, "dmcm/r/data/collector/c0/task/v1").await;
-    put(&collector, "dmcm/r/metrics/collector/c0/metrics/v1").await;
+    put(&collector, "dmcm/r/data/collector/collector1/task/v1").await; // another instance
+    put(&viewer, "dmcm/r/data/collector/collector0/task/v1").await;
+    put(&operator, "dmcm/r/data/collector/collector0/task/v1").await;
+    put(&collector, "dmcm/r/data/collector/collector0/task/v1").await;
+    put(&collector, "dmcm/r/metrics/collector/collector0/metrics/v1").await;
     put(&operator, "dmcm/r/control/cli/op/stop/v1").await;
     put(&viewer, "dmcm/r/data/zz/after/task/v1").await;
 
@@ -144,10 +145,10 @@ async fn a_role_puts_only_on_the_keys_of_its_actor_kinds() {
         got,
         vec![
             "dmcm/r/control/cli/op/stop/v1",
-            "dmcm/r/data/collector/c0/task/v1",
-            "dmcm/r/metrics/collector/c0/metrics/v1",
+            "dmcm/r/data/collector/collector0/task/v1",
+            "dmcm/r/metrics/collector/collector0/metrics/v1",
         ],
-        "only a collector's own keys and the operator's stop pass"
+        "only the collector instance's own keys and the operator's stop pass"
     );
     for bus in [watcher, viewer, collector, operator] {
         bus.close().await.unwrap();
@@ -174,5 +175,5 @@ fn the_shipped_secure_configs_and_roles_parse() {
     let roles = dmcm_common::bus::Roles::from_file(&root.join("roles.toml")).unwrap();
     let kinds: Vec<&str> = roles.roles.iter().flat_map(|r| r.publish_as.iter().map(String::as_str)).collect();
     assert_eq!(dmcm::registry::unknown_kinds(&roles), Vec::<String>::new(), "every kind is an actor kind");
-    assert!(kinds.contains(&"collector") && kinds.contains(&"meta_learner"));
+    assert!(kinds.contains(&"collector/collector0") && kinds.contains(&"meta_learner"), "{kinds:?}");
 }

@@ -115,7 +115,8 @@ actor_kinds! {
 /// The actor kinds a roles file names that no actor has (a typo would grant nothing).
 pub fn unknown_kinds(roles: &dmcm_common::bus::Roles) -> Vec<String> {
     let known = |k: &str| ActorKind::ABOUT.iter().any(|(n, _)| *n == k);
-    roles.roles.iter().flat_map(|r| &r.publish_as).filter(|k| !known(k)).cloned().collect()
+    let kind = |entry: &String| dmcm_common::bus::split_publisher(entry).0.to_string();
+    roles.roles.iter().flat_map(|r| &r.publish_as).map(kind).filter(|k| !known(k)).collect()
 }
 
 pub fn kinds_help() -> String {

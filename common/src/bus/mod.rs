@@ -19,7 +19,7 @@ pub use in_process::InProcessBus;
 pub use json_mirror::{json_copy, JsonCopy, JSON_SUFFIX, MSGPACK};
 pub use record::{inspect, ChannelStats, Inspection, McapError, Recorded, Recorder, RecorderStats, Tap};
 pub use replay::{replay, Pace, ReplayStats};
-pub use security::{exposed_endpoints, Login, Role, Roles, Security, Tls, OPERATOR_KIND};
+pub use security::{exposed_endpoints, split_publisher, Login, Role, Roles, Security, Tls, OPERATOR_KIND};
 pub use zenoh_bus::ZenohBus;
 pub use zenoh_config::{Mode, ZenohArgs};
 

@@ -159,7 +159,8 @@ pub struct Roles {
 #[serde(deny_unknown_fields)]
 pub struct Role {
     pub name: String,
-    /// Actor kinds (e.g. `collector`) whose keys this role may put on, on every plane.
+    /// Actor kinds (e.g. `collector`), or single instances as `kind/id` (e.g.
+    /// `collector/collector0`), whose keys this role may put on, on every plane.
     #[serde(default)]
     pub publish_as: Vec<String>,
     /// May put control messages as the command-line tools (`dmcm stop`).
@@ -194,8 +195,12 @@ impl Roles {
                 return Err(format!("role `{}` is named twice", role.name));
             }
             check_name("role name", &role.name).map_err(|_| bad("name", &role.name))?;
-            for kind in &role.publish_as {
-                check_name("actor kind", kind).map_err(|_| bad("actor kind", kind))?;
+            for entry in &role.publish_as {
+                let (kind, id) = split_publisher(entry);
+                check_name("actor kind", kind).map_err(|_| bad("actor kind", entry))?;
+                if let Some(id) = id {
+                    check_name("actor id", id).map_err(|_| bad("actor id", entry))?;
+                }
                 if kind == OPERATOR_KIND {
                     return Err(format!(
                         "role `{}`: `{OPERATOR_KIND}` is the operator's kind; use `operator = true`",
@@ -244,7 +249,13 @@ impl Roles {
             let mut role_rules = vec!["watch".to_string(), "receive".to_string()];
             if !kinds.is_empty() {
                 let id = format!("publish-{}", role.name);
-                let keys: Vec<String> = kinds.iter().map(|k| format!("dmcm/*/*/{k}/**")).collect();
+                let keys: Vec<String> = kinds
+                    .iter()
+                    .map(|k| match split_publisher(k) {
+                        (kind, Some(id)) => format!("dmcm/*/*/{kind}/{id}/**"),
+                        (kind, None) => format!("dmcm/*/*/{kind}/**"),
+                    })
+                    .collect();
                 rules.push(json!({
                     "id": id,
                     "messages": ["put", "delete", "liveliness_token"],
@@ -274,6 +285,14 @@ impl Roles {
             "subjects": subjects,
             "policies": policies,
         })
+    }
+}
+
+/// A `publish_as` entry: an actor kind, or `kind/id` for one instance.
+pub fn split_publisher(entry: &str) -> (&str, Option<&str>) {
+    match entry.split_once('/') {
+        Some((kind, id)) => (kind, Some(id)),
+        None => (entry, None),
     }
 }
 
@@ -308,6 +327,11 @@ mod tests {
         users = ["operator"]
 
         [[role]]
+        name = "learner"
+        publish_as = ["meta_learner/learner"]
+        cert_common_names = ["learner"]
+
+        [[role]]
         name = "watchers"
         users = ["viewer"]
     "#;
@@ -320,6 +344,10 @@ mod tests {
         assert_eq!(rule("publish-collectors").unwrap()["key_exprs"], serde_json::json!(["dmcm/*/*/collector/**"]));
         assert_eq!(rule("publish-operators").unwrap()["key_exprs"], serde_json::json!(["dmcm/*/*/cli/**"]));
         assert!(rule("publish-watchers").is_none(), "a watcher publishes nothing");
+        assert_eq!(
+            rule("publish-learner").unwrap()["key_exprs"],
+            serde_json::json!(["dmcm/*/*/meta_learner/learner/**"])
+        );
         let policy = |id: &str| acl["policies"].as_array().unwrap().iter().find(|p| p["id"] == id).cloned().unwrap();
         assert_eq!(policy("collectors")["subjects"], serde_json::json!(["collectors-users", "collectors-certs"]));
         assert_eq!(policy("watchers")["rules"], serde_json::json!(["watch", "receive"]));
@@ -336,6 +364,8 @@ mod tests {
         assert!(Roles::from_toml(nobody, "t").unwrap_err().to_string().contains("names no users"));
         let cli = "[[role]]\nname = \"a\"\npublish_as = [\"cli\"]\nusers = [\"u\"]\n";
         assert!(Roles::from_toml(cli, "t").unwrap_err().to_string().contains("operator = true"));
+        let deep = "[[role]]\nname = \"a\"\npublish_as = [\"collector/c0/x\"]\nusers = [\"u\"]\n";
+        assert!(Roles::from_toml(deep, "t").unwrap_err().to_string().contains("invalid actor id `collector/c0/x`"));
         let wild = "[[role]]\nname = \"a\"\npublish_as = [\"*\"]\nusers = [\"u\"]\n";
         assert!(Roles::from_toml(wild, "t").unwrap_err().to_string().contains("invalid actor kind `*`"));
         let typo = "[[role]]\nname = \"a\"\nuser = [\"u\"]\n";
