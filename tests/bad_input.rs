@@ -3,9 +3,10 @@
 
 mod support;
 use dmcm::Topology;
-use dmcm_common::bus::{Bus, InProcessBus, Qos};
+use dmcm_common::actor::ActorError;
+use dmcm_common::bus::{AliveToken, Bus, InProcessBus, Qos};
 use dmcm_common::codec::{self, Header};
-use dmcm_common::schema::{Control, F32Array, Message, Task};
+use dmcm_common::schema::{ActorResult, Control, F32Array, Message, Task};
 use dmcm_common::topics;
 use std::time::Duration;
 use support::*;
@@ -39,21 +40,28 @@ struct ForgedTask {
     targets: Forged,
 }
 
-#[tokio::test]
-async fn corrupt_wrong_version_and_lying_arrays_are_rejected_and_counted() {
+/// Starts the topology's `stats` on `bus` with the test playing `src` (its token up), and
+/// returns once stats is subscribed (it declares its token only then: nothing is missed).
+async fn start_stats_for_src(
+    bus: &InProcessBus,
+) -> (tokio::task::JoinHandle<Result<ActorResult, ActorError>>, AliveToken) {
     let topology = Topology::parse(std::path::Path::new("bad.toml"), TOPOLOGY).unwrap();
-    let bus = InProcessBus::new();
     let stats = topology.actor("stats").unwrap().clone();
     let b = bus.clone();
     let run = tokio::spawn(async move { stats.kind.run(stats.wiring.clone(), &b).await });
-
-    // The test plays `src`: up, then nine good tasks around one corrupt payload and one
-    // envelope of a future Task version, then its end of stream.
-    let _alive = bus.declare_alive(&topics::alive_key("bad", "load_source", "src")).await.unwrap();
-    // Stats declares its token only once subscribed: from then on nothing is missed.
+    let alive = bus.declare_alive(&topics::alive_key("bad", "load_source", "src")).await.unwrap();
     while bus.alive(&topics::alive_key("bad", "task_stats", "stats")).await.unwrap().is_empty() {
         tokio::time::sleep(Duration::from_millis(10)).await;
     }
+    (run, alive)
+}
+
+#[tokio::test]
+async fn corrupt_wrong_version_and_lying_arrays_are_rejected_and_counted() {
+    // The test plays `src`: up, then nine good tasks around one corrupt payload and one
+    // envelope of a future Task version, then its end of stream.
+    let bus = InProcessBus::new();
+    let (run, _alive) = start_stats_for_src(&bus).await;
     let key = "dmcm/bad/data/load_source/src/task/v1";
     let publisher = bus.publisher(key, Qos::TASKS).await.unwrap();
     let cfg =
@@ -147,15 +155,8 @@ fn topology_with_unknown_field_fails_naming_it() {
 /// broken link): the receiver fails saying so, after its tail wait, instead of hanging.
 #[tokio::test]
 async fn a_tail_that_never_arrives_after_its_end_of_stream_fails_the_receiver() {
-    let topology = Topology::parse(std::path::Path::new("bad.toml"), TOPOLOGY).unwrap();
     let bus = InProcessBus::new();
-    let stats = topology.actor("stats").unwrap().clone();
-    let b = bus.clone();
-    let run = tokio::spawn(async move { stats.kind.run(stats.wiring.clone(), &b).await });
-    let _alive = bus.declare_alive(&topics::alive_key("bad", "load_source", "src")).await.unwrap();
-    while bus.alive(&topics::alive_key("bad", "task_stats", "stats")).await.unwrap().is_empty() {
-        tokio::time::sleep(Duration::from_millis(10)).await;
-    }
+    let (run, _alive) = start_stats_for_src(&bus).await;
     let publisher = bus.publisher("dmcm/bad/data/load_source/src/task/v1", Qos::TASKS).await.unwrap();
     let cfg =
         dmcm_actors::load_source::LoadSourceConfig { tasks: 10, samples: 4, input_dim: 45, target_dim: 33, seed: 0 };

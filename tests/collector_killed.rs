@@ -4,7 +4,7 @@
 //! the recorder drops what it has already (counted), as every actor's input does.
 
 mod support;
-use dmcm_common::bus::{Bus, Mode, Qos, ZenohArgs, ZenohBus};
+use dmcm_common::bus::{Bus, Qos};
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 use support::*;
@@ -62,18 +62,8 @@ async fn a_collector_killed_mid_grid_and_restarted_is_recorded_once_per_task() {
     let recorder = Proc::spawn(
         dmcm().args(["record", "--out", live.to_str().unwrap(), "--key", "dmcm/killed/**", "--json"]).args(client),
     );
-    let watch = ZenohBus::open(&ZenohArgs {
-        mode: Some(Mode::Client),
-        connect: vec![endpoint.clone()],
-        ..ZenohArgs::default()
-    })
-    .await
-    .unwrap();
-    let deadline = Instant::now() + Duration::from_secs(30);
-    while watch.alive("dmcm/killed/alive/recorder/record").await.unwrap().is_empty() {
-        assert!(Instant::now() < deadline, "the recorder did not come up");
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
+    let watch = zenoh_client(&endpoint).await;
+    wait_alive(&watch, "dmcm/killed/alive/recorder/record").await;
     let mut tasks =
         watch.subscribe("dmcm/killed/data/collector/c0/task/v1", Qos::Reliable { depth: 64 }).await.unwrap();
     tokio::time::sleep(Duration::from_millis(300)).await;

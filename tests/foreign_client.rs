@@ -4,11 +4,11 @@
 //! And the fuzzer behind `dmcm bench fuzz` finds no panic in a fixed budget.
 
 mod support;
-use dmcm_common::bus::{Bus, Mode, Qos, ZenohArgs, ZenohBus};
+use dmcm_common::bus::{Bus, Qos};
 use dmcm_common::codec::{self, Header};
 use dmcm_common::schema::{Message, Task};
 use rand::{Rng, SeedableRng};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 use support::*;
 
 const TOPOLOGY: &str = r#"
@@ -67,19 +67,8 @@ async fn a_foreign_clients_bad_payloads_are_rejected_and_counted_across_processe
     let stats =
         Proc::spawn(dmcm().args(["actor", "stats", "--topology", topology.to_str().unwrap(), "--json"]).args(client));
 
-    let foreign = ZenohBus::open(&ZenohArgs {
-        mode: Some(Mode::Client),
-        connect: vec![endpoint.clone()],
-        ..ZenohArgs::default()
-    })
-    .await
-    .unwrap();
-    // Stats declares its token once subscribed: from then on it sees every put.
-    let deadline = Instant::now() + Duration::from_secs(30);
-    while foreign.alive("dmcm/foreign/alive/task_stats/stats").await.unwrap().is_empty() {
-        assert!(Instant::now() < deadline, "stats did not come up");
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
+    let foreign = zenoh_client(&endpoint).await;
+    wait_alive(&foreign, "dmcm/foreign/alive/task_stats/stats").await;
     let publisher = foreign.publisher("dmcm/foreign/data/load_source/src/task/v1", Qos::TASKS).await.unwrap();
     let bad = bad_payloads();
     for (_, payload) in &bad {

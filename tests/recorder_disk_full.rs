@@ -6,7 +6,7 @@
 //! without needing a small filesystem.
 
 mod support;
-use dmcm_common::bus::{Bus, Mode, Qos, ZenohArgs, ZenohBus};
+use dmcm_common::bus::{Bus, Qos};
 use dmcm_common::codec;
 use std::os::unix::process::CommandExt;
 use std::time::{Duration, Instant};
@@ -39,9 +39,7 @@ async fn a_full_disk_stops_the_recorder_with_a_clear_error_and_keeps_its_file_re
     }
     let mut recorder = Proc::spawn(&mut cmd);
 
-    let bus = ZenohBus::open(&ZenohArgs { mode: Some(Mode::Client), connect: vec![endpoint], ..ZenohArgs::default() })
-        .await
-        .unwrap();
+    let bus = zenoh_client(&endpoint).await;
     let publisher = bus.publisher("dmcm/disk/data/load_source/src/task/v1", Qos::TASKS).await.unwrap();
     let cfg =
         dmcm_actors::load_source::LoadSourceConfig { tasks: 1, samples: 250, input_dim: 45, target_dim: 33, seed: 0 };

@@ -5,7 +5,7 @@
 //! instead of finishing quietly with less data.
 
 mod support;
-use dmcm_common::bus::{Bus, Mode, Qos, ZenohArgs, ZenohBus};
+use dmcm_common::bus::{Bus, Qos};
 use std::time::Duration;
 use support::*;
 
@@ -36,13 +36,7 @@ async fn a_restarted_router_loses_messages_and_the_receiver_fails_saying_so() {
     let actor = |name: &str| {
         Proc::spawn(dmcm().args(["actor", name, "--topology", topology.to_str().unwrap(), "--json"]).args(client))
     };
-    let watch = ZenohBus::open(&ZenohArgs {
-        mode: Some(Mode::Client),
-        connect: vec![endpoint.clone()],
-        ..ZenohArgs::default()
-    })
-    .await
-    .unwrap();
+    let watch = zenoh_client(&endpoint).await;
     let mut seen =
         watch.subscribe("dmcm/rr/data/load_source/load/task/v1", Qos::Reliable { depth: 1024 }).await.unwrap();
     let mut stats = actor("stats");

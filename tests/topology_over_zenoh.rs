@@ -95,8 +95,7 @@ fn same_results_through_a_router_with_tls_passwords_and_roles() {
     let dir = tempfile::tempdir().unwrap();
     let expected = actor_outcome(&in_process(dir.path(), "eq-local-tls"), "stats");
     let certs = dir.path().join("certs");
-    Proc::spawn(dmcm().args(["certs", "--out", certs.to_str().unwrap(), "--client", "source", "--client", "stats"]))
-        .finish(Duration::from_secs(30));
+    support::certs(&certs, &["source", "stats"]);
     let c = |f: &str| certs.join(f).display().to_string();
     // With a users file on the router every client logs in; the roles then name the sources
     // by their certificate and the reducer by its user name.
@@ -105,19 +104,7 @@ fn same_results_through_a_router_with_tls_passwords_and_roles() {
     write(dir.path(), "source.pw", "x-secret\n");
     let roles = write(dir.path(), "roles.toml", SINE_ROLES);
     let port = free_port();
-    let router_ep = format!("tls/127.0.0.1:{port}");
-    let _router = Proc::spawn(dmcm().args(["router", "--listen", &router_ep, "--tls-ca", &c("ca.pem")]).args([
-        "--tls-cert",
-        &c("router.pem"),
-        "--tls-key",
-        &c("router-key.pem"),
-        "--mtls",
-        "--users",
-        users.to_str().unwrap(),
-        "--roles",
-        roles.to_str().unwrap(),
-    ]));
-    wait_for_port(port, Duration::from_secs(20));
+    let _router = secure_router(&certs, port, &users, &roles);
     let client_ep = format!("tls/localhost:{port}");
     let pw = |name: &str| dir.path().join(format!("{name}.pw")).display().to_string();
     let client = |name: &str| {

@@ -3,11 +3,11 @@
 //! metrics, and, once subscribed, the metrics as they are published, decodable as JSON.
 
 mod support;
-use dmcm_common::bus::{Bus, Mode, Qos, ZenohArgs, ZenohBus};
+use dmcm_common::bus::{Bus, Qos};
 use dmcm_common::codec;
 use dmcm_common::schema::Metrics;
 use futures::{SinkExt, StreamExt};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 use support::*;
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 use tokio_tungstenite::tungstenite::Message;
@@ -41,14 +41,8 @@ async fn a_foxglove_client_sees_a_runs_metrics_live_as_json() {
         "--connect",
         &endpoint,
     ]));
-    let bus = ZenohBus::open(&ZenohArgs { mode: Some(Mode::Client), connect: vec![endpoint], ..ZenohArgs::default() })
-        .await
-        .unwrap();
-    let deadline = Instant::now() + Duration::from_secs(30);
-    while bus.alive("dmcm/v/alive/view/view").await.unwrap().is_empty() {
-        assert!(Instant::now() < deadline, "view did not come up");
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
+    let bus = zenoh_client(&endpoint).await;
+    wait_alive(&bus, "dmcm/v/alive/view/view").await;
     wait_for_port(ws_port, Duration::from_secs(20));
 
     let mut request = format!("ws://127.0.0.1:{ws_port}").into_client_request().unwrap();

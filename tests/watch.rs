@@ -2,10 +2,10 @@
 //! metrics, from what a client publishes.
 
 mod support;
-use dmcm_common::bus::{Bus, Mode, Qos, ZenohArgs, ZenohBus};
+use dmcm_common::bus::{Bus, Qos};
 use dmcm_common::codec;
 use dmcm_common::schema::Metrics;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 use support::*;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -26,14 +26,8 @@ async fn watch_shows_who_is_up_the_streams_and_the_last_metrics() {
         "--connect",
         &endpoint,
     ]));
-    let bus = ZenohBus::open(&ZenohArgs { mode: Some(Mode::Client), connect: vec![endpoint], ..ZenohArgs::default() })
-        .await
-        .unwrap();
-    let deadline = Instant::now() + Duration::from_secs(30);
-    while bus.alive("dmcm/w/alive/watch/watch").await.unwrap().is_empty() {
-        assert!(Instant::now() < deadline, "watch did not come up");
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
+    let bus = zenoh_client(&endpoint).await;
+    wait_alive(&bus, "dmcm/w/alive/watch/watch").await;
     let _token = bus.declare_alive("dmcm/w/alive/task_stats/stats").await.unwrap();
     let tasks = bus.publisher("dmcm/w/data/load_source/src/task/v1", Qos::TASKS).await.unwrap();
     let cfg =

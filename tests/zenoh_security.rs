@@ -16,15 +16,6 @@ struct SecureRouter {
     _router: Proc,
 }
 
-fn certs(out: &Path, clients: &[&str]) {
-    let mut cmd = dmcm();
-    cmd.args(["certs", "--out", out.to_str().unwrap()]);
-    for c in clients {
-        cmd.args(["--client", c]);
-    }
-    Proc::spawn(&mut cmd).finish(Duration::from_secs(30));
-}
-
 fn secure_router() -> SecureRouter {
     let dir = tempfile::tempdir().unwrap();
     certs(&dir.path().join("certs"), &["collector0", "viewer", "operator"]);
@@ -32,25 +23,8 @@ fn secure_router() -> SecureRouter {
     certs(&dir.path().join("other"), &["collector0"]);
     let users = write(dir.path(), "users.txt", USERS);
     let port = free_port();
-    let c = |f: &str| dir.path().join("certs").join(f).display().to_string();
     let roles = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/zenoh/roles.toml");
-    let router = Proc::spawn(dmcm().args([
-        "router",
-        "--listen",
-        &format!("tls/127.0.0.1:{port}"),
-        "--tls-ca",
-        &c("ca.pem"),
-        "--tls-cert",
-        &c("router.pem"),
-        "--tls-key",
-        &c("router-key.pem"),
-        "--mtls",
-        "--users",
-        users.to_str().unwrap(),
-        "--roles",
-        roles.to_str().unwrap(),
-    ]));
-    wait_for_port(port, Duration::from_secs(20));
+    let router = support::secure_router(&dir.path().join("certs"), port, &users, &roles);
     SecureRouter { dir, endpoint: format!("tls/localhost:{port}"), _router: router }
 }
 

@@ -42,9 +42,14 @@ pub struct TopicError {
     pub value: String,
 }
 
+/// Whether `value` may stand in a key: letters, digits, `_`, `-` and `.`, not empty. The
+/// names that end up in keys (runs, actors, roles, certificate names) all follow it.
+pub fn is_valid_name(value: &str) -> bool {
+    !value.is_empty() && value.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.'))
+}
+
 fn check(what: &'static str, value: &str) -> Result<(), TopicError> {
-    let ok = !value.is_empty() && value.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.'));
-    if ok {
+    if is_valid_name(value) {
         Ok(())
     } else {
         Err(TopicError { what, value: value.to_string() })

@@ -82,3 +82,56 @@ pub fn actor_outcome(report: &serde_json::Value, actor: &str) -> serde_json::Val
         "gaps": a["gaps"], "duplicates": a["duplicates"],
     })
 }
+
+/// A zenoh client session of the test itself, connected to `endpoint` (a router).
+pub async fn zenoh_client(endpoint: &str) -> dmcm_common::bus::ZenohBus {
+    use dmcm_common::bus::{Mode, ZenohArgs, ZenohBus};
+    let args = ZenohArgs { mode: Some(Mode::Client), connect: vec![endpoint.to_string()], ..ZenohArgs::default() };
+    ZenohBus::open(&args).await.unwrap()
+}
+
+/// Waits (bounded) until the liveliness token `key` is up: a process declares its token
+/// once subscribed, so from then on it sees every put.
+pub async fn wait_alive(bus: &dmcm_common::bus::ZenohBus, key: &str) {
+    use dmcm_common::bus::Bus;
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while bus.alive(key).await.unwrap().is_empty() {
+        assert!(Instant::now() < deadline, "{key} did not come up in 30 s");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
+/// `dmcm certs --out OUT --client C...`: an authority, a router and client certificates.
+pub fn certs(out: &Path, clients: &[&str]) {
+    let mut cmd = dmcm();
+    cmd.args(["certs", "--out", out.to_str().unwrap()]);
+    for c in clients {
+        cmd.args(["--client", c]);
+    }
+    Proc::spawn(&mut cmd).finish(Duration::from_secs(30));
+}
+
+/// A `dmcm router` on `tls/127.0.0.1:port` with mutual TLS from the certificates in
+/// `certs` (as `certs` above makes them), the users file and the roles file; it waits
+/// until the router accepts connections.
+pub fn secure_router(certs: &Path, port: u16, users: &Path, roles: &Path) -> Proc {
+    let c = |f: &str| certs.join(f).display().to_string();
+    let router = Proc::spawn(dmcm().args([
+        "router",
+        "--listen",
+        &format!("tls/127.0.0.1:{port}"),
+        "--tls-ca",
+        &c("ca.pem"),
+        "--tls-cert",
+        &c("router.pem"),
+        "--tls-key",
+        &c("router-key.pem"),
+        "--mtls",
+        "--users",
+        users.to_str().unwrap(),
+        "--roles",
+        roles.to_str().unwrap(),
+    ]));
+    wait_for_port(port, Duration::from_secs(20));
+    router
+}

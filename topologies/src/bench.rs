@@ -162,7 +162,7 @@ async fn in_process(pool: &[Task], messages: u64) -> Result<Throughput, BenchErr
     Ok(Throughput::new(messages, bytes, started.elapsed().as_secs_f64()))
 }
 
-fn free_port() -> Result<u16, BenchError> {
+pub(crate) fn free_port() -> Result<u16, BenchError> {
     let l = std::net::TcpListener::bind("127.0.0.1:0").map_err(|e| BenchError::Sink(e.to_string()))?;
     l.local_addr().map(|a| a.port()).map_err(|e| BenchError::Sink(e.to_string()))
 }

@@ -133,7 +133,7 @@ fn one_run(
     let run = format!("bench-cluster-{}{producers}", if synthetic { "load" } else { "collect" });
     let file = dir.join(format!("{run}.toml"));
     std::fs::write(&file, topology(&run, producers, tasks_each, synthetic, control_steps)).map_err(sink_err)?;
-    let port = std::net::TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).map_err(sink_err)?.port();
+    let port = crate::bench::free_port()?;
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
     let client = s(&["--mode", "client", "--connect", &endpoint]);

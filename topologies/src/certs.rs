@@ -32,8 +32,7 @@ pub struct CertFiles {
 }
 
 fn check(name: &str) -> Result<(), CertError> {
-    let ok = !name.is_empty() && name.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.'));
-    if ok {
+    if dmcm_common::topics::is_valid_name(name) {
         Ok(())
     } else {
         Err(CertError::BadName(name.to_string()))

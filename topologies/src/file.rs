@@ -151,21 +151,6 @@ impl Topology {
                     ));
                 }
             }
-            let supervision = entry.restart.clone().unwrap_or_default();
-            // A state folder keeps only retained inputs: refuse it here, before anything starts.
-            if supervision.state_dir.is_some() {
-                if let Some(input) =
-                    inputs.iter().find(|i| !i.retained && i.stream.qos != dmcm_common::bus::Qos::Latest)
-                {
-                    return Err(invalid(
-                        entry,
-                        format!(
-                            "state_dir needs every data input retained; `{}.{}` is not",
-                            input.from_id, input.stream.stream
-                        ),
-                    ));
-                }
-            }
             let me = entry.name.get_ref();
             let downstream = file
                 .actors
@@ -173,7 +158,7 @@ impl Topology {
                 .filter(|e| e.inputs.iter().any(|i| i.split_once('.').map(|(a, _)| a) == Some(me.as_str())))
                 .map(|e| e.name.get_ref().clone())
                 .collect();
-            actors.push(ActorSpec {
+            let spec = ActorSpec {
                 name: me.clone(),
                 kind: kind.clone(),
                 host: entry.host.clone(),
@@ -183,11 +168,16 @@ impl Topology {
                     inputs,
                     downstream,
                     peers: peers.clone(),
-                    supervision,
+                    supervision: entry.restart.clone().unwrap_or_default(),
                     start_timeout: Duration::from_secs_f64(file.start_timeout_s.max(0.0)),
                     faults: FaultPlan::default(),
                 },
-            });
+            };
+            // Refused here, before anything starts, rather than when the actor starts.
+            if let Some(problem) = spec.wiring.state_dir_problem() {
+                return Err(invalid(entry, problem));
+            }
+            actors.push(spec);
         }
         Ok(Self { path: path.into(), run: file.run, actors })
     }

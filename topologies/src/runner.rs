@@ -99,7 +99,8 @@ pub async fn run_actor(topology: &Topology, spec: &ActorSpec, bus: &dyn Bus) -> 
 
 /// Publishes a stop for the whole run (Ctrl-C, or `dmcm stop`).
 pub async fn publish_stop(bus: &dyn Bus, run: &str, who: &str, reason: &str) -> Result<(), ActorError> {
-    let key = Topic::new(run, Plane::Control, "cli", who, "stop", Control::VERSION)
+    // The operator's kind: the only one access-control roles let put a Stop.
+    let key = Topic::new(run, Plane::Control, dmcm_common::bus::OPERATOR_KIND, who, "stop", Control::VERSION)
         .map_err(|e| ActorError::Config(e.to_string()))?
         .key();
     let publisher = bus.publisher(&key, Qos::CONTROL).await?;

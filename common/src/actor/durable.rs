@@ -11,7 +11,7 @@
 //! Only actors whose data inputs are all retained can be durable: a message on another
 //! input after the last snapshot would be lost with the process.
 
-use super::retained::RetainedLog;
+use super::retained::{Entry, RetainedLog};
 use super::ActorError;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -42,37 +42,34 @@ fn io(what: &str, path: &Path, e: std::io::Error) -> ActorError {
     ActorError::Failed(format!("{what} {}: {e}", path.display()))
 }
 
+/// A state file decoded, or the default when an earlier process never wrote it.
+fn read_or_default<T: Default>(path: &Path, decode: impl Fn(&[u8]) -> Result<T, String>) -> Result<T, ActorError> {
+    match std::fs::read(path) {
+        Ok(bytes) => decode(&bytes).map_err(|e| ActorError::Failed(format!("reading {}: {e}", path.display()))),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(T::default()),
+        Err(e) => Err(io("reading", path, e)),
+    }
+}
+
 impl Durable {
     pub fn new(dir: &Path) -> Result<Self, ActorError> {
         std::fs::create_dir_all(dir).map_err(|e| io("creating the state folder", dir, e))?;
         Ok(Self { dir: dir.to_path_buf() })
     }
 
-    pub fn log_path(&self) -> PathBuf {
-        self.dir.join("retained.log")
-    }
-
-    /// Opens the retained log (creating it) and reads what an earlier process left.
-    pub fn open(&self) -> Result<(RetainedLog, Option<Resumed>), ActorError> {
-        let log = RetainedLog::open(&self.log_path()).map_err(|e| io("opening", &self.log_path(), e))?;
+    /// Opens the retained log (creating it; each entry an earlier process left is shown to
+    /// `each`) and reads the rest of what it left.
+    pub fn open(&self, each: impl FnMut(&Entry)) -> Result<(RetainedLog, Option<Resumed>), ActorError> {
+        let log_path = self.dir.join("retained.log");
+        let log = RetainedLog::open(&log_path, each).map_err(|e| io("opening", &log_path, e))?;
         let snap_path = self.dir.join("snapshot.msgpack");
         let eos_path = self.dir.join("eos.json");
         let found = log.entries > 0 || snap_path.exists() || eos_path.exists();
         if !found {
             return Ok((log, None));
         }
-        let snapshot = match std::fs::read(&snap_path) {
-            Ok(bytes) => rmp_serde::from_slice(&bytes)
-                .map_err(|e| ActorError::Failed(format!("reading {}: {e}", snap_path.display())))?,
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => DurableSnapshot::default(),
-            Err(e) => return Err(io("reading", &snap_path, e)),
-        };
-        let eos = match std::fs::read(&eos_path) {
-            Ok(bytes) => serde_json::from_slice(&bytes)
-                .map_err(|e| ActorError::Failed(format!("reading {}: {e}", eos_path.display())))?,
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => EosMap::new(),
-            Err(e) => return Err(io("reading", &eos_path, e)),
-        };
+        let snapshot = read_or_default(&snap_path, |b| rmp_serde::from_slice(b).map_err(|e| e.to_string()))?;
+        let eos = read_or_default(&eos_path, |b| serde_json::from_slice(b).map_err(|e| e.to_string()))?;
         Ok((log, Some(Resumed { snapshot, eos })))
     }
 

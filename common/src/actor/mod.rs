@@ -14,7 +14,7 @@ pub use blocking::{run_blocking, Worker};
 pub use outputs::Outputs;
 pub use ports::{Input, InputPort, Output, OutputSpec, Schema};
 pub use runtime::{run_supervised, FaultPlan, InputSpec, Supervision, Wiring};
-pub use sequence::SeqTracker;
+pub use sequence::{Arrival, SeqTracker};
 
 use crate::bus::BusError;
 use crate::codec::{CodecError, Envelope};

@@ -27,8 +27,9 @@ impl RetainedLog {
     }
 
     /// A log in a named file that outlives the process: the entries an earlier process
-    /// wrote are kept (a torn last one, from a kill mid-write, is cut off).
-    pub fn open(path: &std::path::Path) -> std::io::Result<Self> {
+    /// wrote are kept (a torn last one, from a kill mid-write, is cut off), each shown to
+    /// `each` on the way.
+    pub fn open(path: &std::path::Path, mut each: impl FnMut(&Entry)) -> std::io::Result<Self> {
         let mut file = std::fs::OpenOptions::new().read(true).write(true).create(true).truncate(false).open(path)?;
         let len = file.metadata()?.len();
         let (mut entries, mut bytes, mut whole) = (0u64, 0u64, 0u64);
@@ -38,6 +39,7 @@ impl RetainedLog {
             while whole < len {
                 match read_entry(&mut reader) {
                     Ok(entry) => {
+                        each(&entry);
                         whole += 4 + 4 + entry.msg.key.len() as u64 + 8 + entry.msg.payload.len() as u64;
                         entries += 1;
                         bytes += entry.msg.payload.len() as u64;
@@ -113,7 +115,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("retained.log");
         let msg = |i: u8| Received { key: format!("k/{i}"), payload: vec![i; 50] };
-        let mut log = RetainedLog::open(&path).unwrap();
+        let mut log = RetainedLog::open(&path, |_| {}).unwrap();
         log.append(0, &msg(1)).unwrap();
         log.append(1, &msg(2)).unwrap();
         drop(log);
@@ -122,8 +124,10 @@ mod tests {
         let mut f = std::fs::OpenOptions::new().append(true).open(&path).unwrap();
         f.write_all(&[0, 0, 0, 0, 3, 0, 0, 0, b'k']).unwrap();
         drop(f);
-        let mut log = RetainedLog::open(&path).unwrap();
+        let mut seen = Vec::new();
+        let mut log = RetainedLog::open(&path, |e| seen.push(e.msg.key.clone())).unwrap();
         assert_eq!((log.entries, std::fs::metadata(&path).unwrap().len()), (2, whole));
+        assert_eq!(seen, ["k/1", "k/2"], "the whole entries are shown on opening");
         log.append(0, &msg(3)).unwrap();
         let keys: Vec<String> = log.replay().unwrap().into_iter().map(|e| e.msg.key).collect();
         assert_eq!(keys, ["k/1", "k/2", "k/3"]);

@@ -109,6 +109,16 @@ pub struct Wiring {
     pub faults: FaultPlan,
 }
 
+impl Wiring {
+    /// Why this actor cannot keep a state folder, if it has one and cannot: only retained
+    /// inputs are kept there, so a message on another reliable input would be lost.
+    pub fn state_dir_problem(&self) -> Option<String> {
+        self.supervision.state_dir.as_ref()?;
+        let input = self.inputs.iter().find(|i| !i.retained && i.stream.qos != Qos::Latest)?;
+        Some(format!("state_dir needs every data input retained; `{}.{}` is not", input.from_id, input.stream.stream))
+    }
+}
+
 /// A data message tagged with the input it came through.
 struct Tagged {
     input: usize,
@@ -329,29 +339,28 @@ fn resume_from_disk(
     out: &Outputs,
     carried: &mut Carried,
 ) -> Result<bool, ActorError> {
-    if let Some(input) = wiring.inputs.iter().find(|i| !i.retained && i.stream.qos != Qos::Latest) {
-        return Err(ActorError::Config(format!(
-            "`{}`: state_dir needs every data input retained; `{}.{}` is not",
-            wiring.id, input.from_id, input.stream.stream
-        )));
+    if let Some(problem) = wiring.state_dir_problem() {
+        return Err(ActorError::Config(format!("`{}`: {problem}", wiring.id)));
     }
     let durable = Durable::new(dir)?;
-    let (log, found) = durable.open()?;
+    // The sequence numbers and counts of what was received come back in the same pass
+    // that checks the log; the entries themselves are replayed into the actor later.
+    let (trackers, received) = (&mut carried.trackers, &mut carried.received);
+    let (log, found) = durable.open(|e| {
+        if let Ok(env) = codec::open(&e.msg.payload) {
+            if let Some(tracker) = trackers.get_mut(e.input) {
+                tracker.observe(&env.sender, env.seq);
+            }
+        }
+        *received += 1;
+    })?;
     carried.retained = log;
     carried.durable = Some(durable);
     let Some(resumed) = found else { return Ok(false) };
-    let entries =
-        carried.retained.replay().map_err(|e| ActorError::Failed(format!("reading the retained log: {e}")))?;
-    for e in &entries {
-        if let Ok(env) = codec::open(&e.msg.payload) {
-            carried.trackers[e.input].observe(&env.sender, env.seq);
-        }
-        carried.received += 1;
-    }
     carried.snapshot = resumed.snapshot.actor;
     carried.eos = resumed.eos;
     out.resume_seqs(&resumed.snapshot.out_seqs);
-    info!(actor = %wiring.id, dir = %dir.display(), retained = entries.len(), snapshot = carried.snapshot.is_some(), "resuming from its state folder");
+    info!(actor = %wiring.id, dir = %dir.display(), retained = carried.retained.entries, snapshot = carried.snapshot.is_some(), "resuming from its state folder");
     Ok(true)
 }
 
@@ -449,36 +458,40 @@ fn on_control(msg: &Received, wiring: &Wiring, carried: &mut Carried) {
     }
 }
 
-/// True once every upstream announced its end and everything it announced has arrived.
-fn inputs_done(wiring: &Wiring, carried: &Carried) -> bool {
-    wiring.inputs.iter().enumerate().all(|(i, input)| match carried.eos.get(&input.from_id) {
-        None => false,
-        Some(last) => match last.get(&input.stream.stream) {
-            None => true,
-            Some(&seq) => input.stream.qos == Qos::Latest || carried.trackers[i].last(&input.from_id) >= Some(seq),
-        },
-    })
+/// Whether every upstream has announced its end.
+fn all_announced(wiring: &Wiring, carried: &Carried) -> bool {
+    wiring.inputs.iter().all(|input| carried.eos.contains_key(&input.from_id))
 }
 
-/// Once every upstream has announced its end: the first reliable input whose announced
-/// last message has not arrived, said as an error.
+/// An input's shortfall, if its upstream announced a last message on a reliable stream
+/// that has not arrived: that seq, and the last one that has.
+fn shortfall(input: &InputSpec, tracker: &SeqTracker, carried: &Carried) -> Option<(u64, Option<u64>)> {
+    let seq = *carried.eos.get(&input.from_id)?.get(&input.stream.stream)?;
+    let have = tracker.last(&input.from_id);
+    (input.stream.qos != Qos::Latest && have < Some(seq)).then_some((seq, have))
+}
+
+/// True once every upstream announced its end and everything it announced has arrived.
+fn inputs_done(wiring: &Wiring, carried: &Carried) -> bool {
+    all_announced(wiring, carried)
+        && wiring.inputs.iter().zip(&carried.trackers).all(|(input, t)| shortfall(input, t, carried).is_none())
+}
+
+/// Once every upstream has announced its end: the first input whose announced last
+/// message has not arrived, said as an error.
 fn tail_lost(wiring: &Wiring, carried: &Carried) -> Option<String> {
-    let announced = wiring.inputs.iter().all(|input| carried.eos.contains_key(&input.from_id));
-    if !announced {
+    if !all_announced(wiring, carried) {
         return None;
     }
-    wiring.inputs.iter().enumerate().find_map(|(i, input)| {
-        let seq = *carried.eos.get(&input.from_id)?.get(&input.stream.stream)?;
-        let have = carried.trackers[i].last(&input.from_id);
-        (input.stream.qos != Qos::Latest && have < Some(seq)).then(|| {
-            let have = have.map(|h| h.to_string()).unwrap_or_else(|| "none".into());
-            format!(
-                "`{}` announced its last message on `{}` as seq {seq}, but only up to {have} arrived in {} s",
-                input.from_id,
-                input.stream.stream,
-                TAIL_WAIT.as_secs()
-            )
-        })
+    wiring.inputs.iter().zip(&carried.trackers).find_map(|(input, t)| {
+        let (seq, have) = shortfall(input, t, carried)?;
+        let have = have.map(|h| h.to_string()).unwrap_or_else(|| "none".into());
+        Some(format!(
+            "`{}` announced its last message on `{}` as seq {seq}, but only up to {have} arrived in {} s",
+            input.from_id,
+            input.stream.stream,
+            TAIL_WAIT.as_secs()
+        ))
     })
 }
 
@@ -518,6 +531,9 @@ async fn incarnation<A: Actor>(
         actor.inputs_ended();
     }
     let mut last_data = Instant::now();
+    // One timer for the loop, not one per message: it checks for a lost tail once a second.
+    let mut tail_check = tokio::time::interval(Duration::from_secs(1));
+    tail_check.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     loop {
         // Control before data: drain everything pending.
         while let Ok(msg) = ctl.try_recv() {
@@ -587,7 +603,7 @@ async fn incarnation<A: Actor>(
                 }
                 None => break,
             },
-            _ = tokio::time::sleep(Duration::from_secs(1)) => {
+            _ = tail_check.tick() => {
                 if let Some(short) = tail_lost(wiring, carried) {
                     if last_data.elapsed() > TAIL_WAIT {
                         return Ended::Lost(short);

@@ -121,6 +121,32 @@ impl Recorder {
     }
 }
 
+/// The id of `topic`'s channel in `channels`, adding the channel on first use, and its
+/// schema (`name`, `encoding`, `data`) once per schema name for all channels.
+fn channel_id(
+    writer: &mut mcap::Writer<BufWriter<File>>,
+    schemas: &mut HashMap<String, u16>,
+    channels: &mut HashMap<String, u16>,
+    topic: &str,
+    message_encoding: &str,
+    (name, encoding, data): (&str, &str, &[u8]),
+) -> Result<u16, mcap::McapError> {
+    if let Some(&id) = channels.get(topic) {
+        return Ok(id);
+    }
+    let schema_id = match schemas.get(name) {
+        Some(&id) => id,
+        None => {
+            let id = writer.add_schema(name, encoding, data)?;
+            schemas.insert(name.to_string(), id);
+            id
+        }
+    };
+    let id = writer.add_channel(schema_id, topic, message_encoding, &BTreeMap::new())?;
+    channels.insert(topic.to_string(), id);
+    Ok(id)
+}
+
 fn write_all(
     path: &Path,
     mut writer: mcap::Writer<BufWriter<File>>,
@@ -140,22 +166,8 @@ fn write_all(
             None => ("unknown@0".to_string(), 0),
         };
         let copy = envelope.as_ref().and_then(json_copy);
-        let channel = match channels.get(&rec.key) {
-            Some(&id) => id,
-            None => {
-                let schema_id = match schemas.get(&schema) {
-                    Some(&id) => id,
-                    None => {
-                        let id = writer.add_schema(&schema, "", &[]).map_err(merr)?;
-                        schemas.insert(schema.clone(), id);
-                        id
-                    }
-                };
-                let id = writer.add_channel(schema_id, &rec.key, MSGPACK, &BTreeMap::new()).map_err(merr)?;
-                channels.insert(rec.key.clone(), id);
-                id
-            }
-        };
+        let channel = channel_id(&mut writer, &mut schemas, &mut channels, &rec.key, MSGPACK, (&schema, "", &[]))
+            .map_err(merr)?;
         let header = mcap::records::MessageHeader {
             channel_id: channel,
             sequence: seq as u32,
@@ -167,16 +179,9 @@ fn write_all(
         stats.bytes += rec.payload.len() as u64;
         if let Some(copy) = copy {
             let topic = format!("{}{JSON_SUFFIX}", rec.key);
-            let channel = match json_channels.get(&topic) {
-                Some(&id) => id,
-                None => {
-                    let schema_id =
-                        writer.add_schema(copy.schema_name, "jsonschema", copy.schema.as_bytes()).map_err(merr)?;
-                    let id = writer.add_channel(schema_id, &topic, "json", &BTreeMap::new()).map_err(merr)?;
-                    json_channels.insert(topic, id);
-                    id
-                }
-            };
+            let schema = (copy.schema_name, "jsonschema", copy.schema.as_bytes());
+            let channel =
+                channel_id(&mut writer, &mut schemas, &mut json_channels, &topic, "json", schema).map_err(merr)?;
             writer
                 .write_to_known_channel(&mcap::records::MessageHeader { channel_id: channel, ..header }, &copy.data)
                 .map_err(merr)?;

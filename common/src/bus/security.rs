@@ -7,6 +7,7 @@
 //! section, built from the same key layout as [`crate::topics`].
 
 use super::BusError;
+use crate::topics::is_valid_name;
 use serde::Deserialize;
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -65,11 +66,6 @@ pub struct Security {
 }
 
 impl Security {
-    /// Whether a listener checks who connects (user names or client certificates).
-    pub fn authenticates(&self) -> bool {
-        self.users.is_some() || self.tls.as_ref().is_some_and(|t| t.mutual)
-    }
-
     /// The json5 insertions (path, value) that configure this on a zenoh config;
     /// `listens` says whether the process listens on a `tls/` endpoint.
     pub(crate) fn insertions(&self, listens: bool) -> Result<Vec<(&'static str, String)>, BusError> {
@@ -137,8 +133,7 @@ fn check_users_file(path: &Path) -> Result<(), BusError> {
 }
 
 fn check_name(what: &str, name: &str) -> Result<(), BusError> {
-    let ok = !name.is_empty() && name.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.'));
-    if ok {
+    if is_valid_name(name) {
         Ok(())
     } else {
         Err(BusError::Config(format!("invalid {what} `{name}`: use letters, digits, `_`, `-` and `.` only")))
@@ -190,16 +185,22 @@ impl Roles {
     fn check(&self) -> Result<(), String> {
         let mut names = BTreeSet::new();
         for role in &self.roles {
-            let bad = |what: &str, v: &str| format!("role `{}`: invalid {what} `{v}`", role.name);
+            let valid = |what: &str, name: &str, shown: &str| {
+                if is_valid_name(name) {
+                    Ok(())
+                } else {
+                    Err(format!("role `{}`: invalid {what} `{shown}`", role.name))
+                }
+            };
             if !names.insert(role.name.as_str()) {
                 return Err(format!("role `{}` is named twice", role.name));
             }
-            check_name("role name", &role.name).map_err(|_| bad("name", &role.name))?;
+            valid("name", &role.name, &role.name)?;
             for entry in &role.publish_as {
                 let (kind, id) = split_publisher(entry);
-                check_name("actor kind", kind).map_err(|_| bad("actor kind", entry))?;
+                valid("actor kind", kind, entry)?;
                 if let Some(id) = id {
-                    check_name("actor id", id).map_err(|_| bad("actor id", entry))?;
+                    valid("actor id", id, entry)?;
                 }
                 if kind == OPERATOR_KIND {
                     return Err(format!(
@@ -209,7 +210,7 @@ impl Roles {
                 }
             }
             for user in role.users.iter().chain(&role.cert_common_names) {
-                check_name("identity", user).map_err(|_| bad("user or common name", user))?;
+                valid("user or common name", user, user)?;
             }
             if role.users.is_empty() && role.cert_common_names.is_empty() {
                 return Err(format!("role `{}` names no users and no cert_common_names", role.name));

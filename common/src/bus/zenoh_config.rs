@@ -74,12 +74,15 @@ impl ZenohArgs {
             let on = if self.multicast { "true" } else { "false" };
             config.insert_json5("scouting/multicast/enabled", on).map_err(|e| err("multicast", e))?;
         }
-        let listens_tls = endpoints(&config, "listen/endpoints").iter().any(|e| e.starts_with("tls/"));
+        // The endpoints this mode uses, from the flags or the file; security does not change them.
+        let listen = endpoints(&config, "listen/endpoints");
+        let connect = endpoints(&config, "connect/endpoints");
+        let listens_tls = listen.iter().any(|e| e.starts_with("tls/"));
         for (path, value) in self.security.insertions(listens_tls)? {
             config.insert_json5(path, &value).map_err(|e| err(path, e))?;
         }
-        check_tls_endpoints(&config)?;
-        warn_if_exposed(&config);
+        check_tls_endpoints(&config, listen.iter().chain(&connect))?;
+        warn_if_exposed(&config, &listen);
         Ok(config)
     }
 }
@@ -101,10 +104,8 @@ fn is_set(config: &zenoh::Config, path: &str) -> bool {
 }
 
 /// A `tls/` endpoint without a certificate authority would fail deep inside zenoh.
-fn check_tls_endpoints(config: &zenoh::Config) -> Result<(), BusError> {
-    let mut all = endpoints(config, "listen/endpoints");
-    all.extend(endpoints(config, "connect/endpoints"));
-    if let Some(e) = all.iter().find(|e| e.starts_with("tls/")) {
+fn check_tls_endpoints<'a>(config: &zenoh::Config, mut all: impl Iterator<Item = &'a String>) -> Result<(), BusError> {
+    if let Some(e) = all.find(|e| e.starts_with("tls/")) {
         if !is_set(config, "transport/link/tls/root_ca_certificate") {
             return Err(BusError::Config(format!(
                 "`{e}` is a TLS endpoint: give the certificate authority (--tls-ca)"
@@ -115,8 +116,8 @@ fn check_tls_endpoints(config: &zenoh::Config) -> Result<(), BusError> {
 }
 
 /// Anyone who reaches an unauthenticated listener can publish tasks or a Stop into a run.
-fn warn_if_exposed(config: &zenoh::Config) {
-    let exposed = exposed_endpoints(&endpoints(config, "listen/endpoints"));
+fn warn_if_exposed(config: &zenoh::Config, listen: &[String]) {
+    let exposed = exposed_endpoints(listen);
     let authenticated =
         is_set(config, "transport/auth/usrpwd/dictionary_file") || is_set(config, "transport/link/tls/enable_mtls");
     if !exposed.is_empty() && !authenticated {

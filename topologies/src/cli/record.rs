@@ -4,6 +4,7 @@ use super::output::{print, spinner};
 use super::zenoh_flags::ZenohFlags;
 use anyhow::{bail, Context, Result};
 use clap::Args;
+use dmcm_common::actor::{Arrival, SeqTracker};
 use dmcm_common::bus::{self, Bus, Pace, Qos, Recorder, ZenohBus};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -111,7 +112,7 @@ pub async fn record(a: RecordArgs) -> Result<()> {
     bus.close().await?;
     let value = serde_json::json!({
         "messages": stats.messages, "bytes": stats.bytes, "channels": stats.channels,
-        "json_copies": stats.json_copies, "duplicates_dropped": dedup.dropped,
+        "json_copies": stats.json_copies, "duplicates_dropped": dedup.dropped(),
     });
     print(a.json, &value, || {
         format!(
@@ -120,7 +121,7 @@ pub async fn record(a: RecordArgs) -> Result<()> {
             stats.messages,
             stats.bytes,
             stats.channels,
-            dedup.dropped
+            dedup.dropped()
         )
     })
 }
@@ -131,29 +132,24 @@ fn run_of(key: &str) -> Option<&str> {
     (!run.is_empty() && !run.contains('*') && !run.contains('$')).then_some(run)
 }
 
-/// Drops what a restarted publisher sends again: per key and sender, a sequence number at
-/// or below the highest one recorded (zenoh delivers one publisher's messages in order).
+/// Drops what a restarted publisher sends again, by the same per-sender sequence
+/// tracking every actor's input does (one tracker per key): a sequence number at or below
+/// the highest one recorded is a duplicate.
 #[derive(Default)]
 struct Dedup {
-    last: std::collections::HashMap<(String, String), u64>,
-    dropped: u64,
+    by_key: std::collections::HashMap<String, SeqTracker>,
 }
 
 impl Dedup {
     fn seen_before(&mut self, key: &str, payload: &[u8]) -> bool {
         // Undecodable payloads are recorded as they are: a recording is evidence.
         let Ok(env) = dmcm_common::codec::open(payload) else { return false };
-        let id = (key.to_string(), env.sender);
-        match self.last.get(&id) {
-            Some(&last) if last >= env.seq => {
-                self.dropped += 1;
-                true
-            }
-            _ => {
-                self.last.insert(id, env.seq);
-                false
-            }
-        }
+        let tracker = self.by_key.entry(key.to_string()).or_default();
+        tracker.observe(&env.sender, env.seq) == Arrival::Duplicate
+    }
+
+    fn dropped(&self) -> u64 {
+        self.by_key.values().map(|t| t.duplicates).sum()
     }
 }
 
