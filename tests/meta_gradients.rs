@@ -64,7 +64,7 @@ fn explicit_backward_equals_autograd() {
 }
 
 fn sampler(family: SineFamily) -> Vec<Box<dyn TaskSampler>> {
-    vec![Box::new(SineSampler::new(SineConfig { family, shots: 4, mislabel: 0.0 }, None))]
+    vec![Box::new(SineSampler::new(SineConfig::new(family, 4), None))]
 }
 
 /// Gradient of the meta-loss by autograd, and by central differences on a few entries

@@ -5,7 +5,8 @@
 use dmcm_actors::meta::eval::{eval_set, summarize, EVAL_SEED};
 use dmcm_actors::meta::sampler::reals;
 use dmcm_actors::meta::{
-    presets, Learner, MetaConfig, Method, Region, SineConfig, SineFamily, SineSampler, TaskSampler,
+    presets, FactorValue, Learner, MetaConfig, Method, MislabelReading, Region, SampledTask, SineConfig, SineFamily,
+    SineSampler, TaskData, TaskSampler,
 };
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -17,7 +18,7 @@ fn names(f: SineFamily) -> Vec<String> {
 fn samplers(family: SineFamily, shots: usize) -> Vec<Box<dyn TaskSampler>> {
     // Tiny tensors: libtorch's intra-op threads only contend here.
     tch::set_num_threads(1);
-    vec![Box::new(SineSampler::new(SineConfig { family, shots, mislabel: 0.0 }, None))]
+    vec![Box::new(SineSampler::new(SineConfig::new(family, shots), None))]
 }
 
 #[test]
@@ -28,7 +29,7 @@ fn chains_change_exactly_the_scheduled_factor() {
         (SineFamily::FourFactor, None),
     ] {
         let k = family.names().len();
-        let mut s = SineSampler::new(SineConfig { family, shots: 5, mislabel: 0.0 }, region.clone());
+        let mut s = SineSampler::new(SineConfig::new(family, 5), region.clone());
         let mut rng = ChaCha8Rng::seed_from_u64(9);
         let mut prev = s.first(&mut rng);
         for i in 1..200 {
@@ -52,15 +53,92 @@ fn chains_change_exactly_the_scheduled_factor() {
     }
 }
 
+fn mislabeled_sampler(reading: MislabelReading) -> SineSampler {
+    let cfg = SineConfig { mislabel: 1.0, mislabel_reading: reading, ..SineConfig::new(SineFamily::TwoFactor, 5) };
+    SineSampler::new(cfg, None)
+}
+
+/// Whether every point of `d` lies on the sine with factors `f`.
+fn on_sine(d: &TaskData, f: &[f64]) -> bool {
+    d.x.iter().zip(&d.y).all(|(&x, &y)| (SineFamily::TwoFactor.value(f, x as f64) - y as f64).abs() < 1e-4)
+}
+
 #[test]
-fn mislabeled_chain_tasks_change_another_factor() {
-    let mut s = SineSampler::new(SineConfig { family: SineFamily::TwoFactor, shots: 5, mislabel: 1.0 }, None);
+fn a_steering_wrong_label_changes_another_factor_in_a_chain() {
+    let mut s = mislabeled_sampler(MislabelReading::Steer);
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let prev = s.first(&mut rng);
+    assert_eq!(prev.mislabeled, Some(MislabelReading::Steer), "an independent task is flagged");
+    assert!(on_sine(&prev.test, &reals(&prev.factors).unwrap()), "and keeps its own data");
     let next = s.next(&prev, &[0], &mut rng);
-    assert!(next.mislabeled);
+    assert_eq!(next.mislabeled, Some(MislabelReading::Steer));
     assert_eq!(next.factors[0], prev.factors[0], "the labelled factor stayed");
     assert_ne!(next.factors[1], prev.factors[1], "another one changed");
+    let f = reals(&next.factors).unwrap();
+    assert!(on_sine(&next.train, &f) && on_sine(&next.test, &f), "the data are the task's own");
+}
+
+#[test]
+fn a_data_wrong_label_draws_the_meta_loss_points_from_a_neighbour() {
+    let mut s = mislabeled_sampler(MislabelReading::Data);
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    let prev = s.first(&mut rng);
+    let next = s.next(&prev, &[0], &mut rng);
+    for t in [&prev, &next] {
+        let f = reals(&t.factors).unwrap();
+        assert_eq!(t.mislabeled, Some(MislabelReading::Data));
+        assert!(on_sine(&t.train, &f), "adaptation points are the task's own");
+        assert!(!on_sine(&t.test, &f), "meta-loss points are another task's");
+    }
+    assert_ne!(next.factors[0], prev.factors[0], "the chain changes the labelled factor");
+    assert_eq!(next.factors[1], prev.factors[1]);
+}
+
+/// Passes a clean sampler's tasks through, flagged as mislabeled under `reading` with
+/// their data untouched: only the learner's reaction to the flag differs.
+struct Flagged(SineSampler, MislabelReading);
+
+impl TaskSampler for Flagged {
+    fn factor_names(&self) -> Vec<String> {
+        self.0.factor_names()
+    }
+    fn dims(&self) -> (usize, usize) {
+        self.0.dims()
+    }
+    fn first(&mut self, rng: &mut ChaCha8Rng) -> SampledTask {
+        SampledTask { mislabeled: Some(self.1), ..self.0.first(rng) }
+    }
+    fn next(&mut self, prev: &SampledTask, changed: &[usize], rng: &mut ChaCha8Rng) -> SampledTask {
+        SampledTask { mislabeled: Some(self.1), ..self.0.next(prev, changed, rng) }
+    }
+    fn test_data(&mut self, factors: &[FactorValue], rng: &mut ChaCha8Rng) -> Option<TaskData> {
+        self.0.test_data(factors, rng)
+    }
+}
+
+#[test]
+fn cavia_starts_a_steered_task_from_the_previous_tasks_context() {
+    tch::set_num_threads(1);
+    let loss = |flag: Option<MislabelReading>| -> f64 {
+        let cfg = presets::sine(Method::Cavia);
+        let mut l = Learner::new(cfg, &names(SineFamily::TwoFactor), (1, 1), 1).unwrap();
+        // Trained steps first: at the first weights adapted contexts are near zero.
+        let mut clean = samplers(SineFamily::TwoFactor, 10);
+        for _ in 0..300 {
+            l.meta_step(&mut clean).unwrap();
+        }
+        let inner = SineSampler::new(SineConfig::new(SineFamily::TwoFactor, 10), None);
+        let mut s: Vec<Box<dyn TaskSampler>> = match flag {
+            None => vec![Box::new(inner)],
+            Some(r) => vec![Box::new(Flagged(inner, r))],
+        };
+        l.meta_loss(&mut s).unwrap().0.double_value(&[0])
+    };
+    let clean = loss(None);
+    assert_eq!(loss(Some(MislabelReading::Data)), clean, "a data flag alone changes nothing in the learner");
+    let steered = loss(Some(MislabelReading::Steer));
+    eprintln!("CAVIA meta-loss: clean {clean}, steered {steered}");
+    assert!((steered - clean).abs() > 1e-2 * clean, "steered {steered} vs clean {clean}: the start did not move");
 }
 
 #[test]

@@ -12,7 +12,7 @@ use super::mlp::{
 };
 use super::params::{init_weights, Adam, TensorsError};
 use super::pool::Normalizer;
-use super::sampler::{SampledTask, TaskData, TaskSampler};
+use super::sampler::{MislabelReading, SampledTask, TaskData, TaskSampler};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::time::Instant;
@@ -316,7 +316,7 @@ impl Learner {
         self.timing.sampling_s += elapsed(&mut clock);
         let mse = match self.cfg.method {
             Method::Cavia => {
-                let ctx = zero_contexts(&self.spec, self.runs as i64, n as i64, (self.kind, self.device));
+                let ctx = self.cavia_start(&tasks, &train);
                 let ctx = self.adapt_contexts(&train.x, &train.y, ctx, &[Adapt::All], self.cfg.inner_steps);
                 task_mse(&forward(&self.weights, &test.x, &layer_contexts(&self.spec, &ctx)).out, &test.y)
             }
@@ -329,6 +329,31 @@ impl Learner {
         let basic = mse.mean_dim([1i64].as_slice(), false, None);
         self.timing.forward_s += elapsed(&mut clock);
         Ok((basic, None))
+    }
+
+    /// CAVIA's starting contexts: zero, except for a task whose wrong label steers it
+    /// (`MislabelReading::Steer`): it is taken for the previous task of its batch
+    /// continued, so it starts from that task's adapted context (detached, as a carried
+    /// value).
+    fn cavia_start(&self, tasks: &[Vec<SampledTask>], train: &PackedTasks) -> Vec<Tensor> {
+        let n = self.cfg.tasks_per_step as i64;
+        let zero = zero_contexts(&self.spec, self.runs as i64, n, (self.kind, self.device));
+        let steered: Vec<f32> = tasks
+            .iter()
+            .flatten()
+            .map(|t| if t.mislabeled == Some(MislabelReading::Steer) { 1.0 } else { 0.0 })
+            .collect();
+        if !steered.contains(&1.0) {
+            return zero;
+        }
+        let mask =
+            Tensor::from_slice(&steered).view([self.runs as i64, n, 1]).to_kind(self.kind).to_device(self.device);
+        let adapted = tch::no_grad(|| {
+            let z = zero.iter().map(|t| t.shallow_clone()).collect();
+            self.adapt_contexts(&train.x, &train.y, z, &[Adapt::All], self.cfg.inner_steps)
+        });
+        // Task i starts from task i - 1's adapted context (the first from the last's).
+        adapted.iter().map(|a| a.detach().roll([1i64].as_slice(), [1i64].as_slice()) * &mask).collect()
     }
 
     /// Source task of each saved context joined with task i's context in the

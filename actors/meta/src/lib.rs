@@ -29,7 +29,8 @@ pub use learner::{Adapted, Learner, MetaError, PackedTasks, StepLoss, Timing};
 pub use pool::{Normalizer, PoolError, SharedStore, TaskPool};
 pub use pool_eval::{compare_self_adapted, evaluate_pool, PairedComparison, PoolEval};
 pub use sampler::{
-    Cell, FactorValue, Region, SampledTask, SineConfig, SineFamily, SineSampler, TaskData, TaskSampler, ValueId,
+    Cell, FactorValue, MislabelReading, Region, SampledTask, SineConfig, SineFamily, SineSampler, TaskData,
+    TaskSampler, ValueId,
 };
 pub use source::{InputsSourceConfig, RegionConfig, SineSourceConfig, SourceConfig, Start};
 pub use store::TaskStore;

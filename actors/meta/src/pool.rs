@@ -305,7 +305,7 @@ impl TaskPool {
 
     fn task(&self, cell: Cell, rng: &mut ChaCha8Rng) -> SampledTask {
         let (train, test) = self.draw(&cell, rng);
-        SampledTask { factors: cell.into_iter().map(FactorValue::Id).collect(), train, test, mislabeled: false }
+        SampledTask { factors: cell.into_iter().map(FactorValue::Id).collect(), train, test, mislabeled: None }
     }
 }
 

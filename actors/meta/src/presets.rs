@@ -116,6 +116,21 @@ pub fn n_context(name: &str, ood: bool) -> Option<MetaConfig> {
     })
 }
 
+/// Context sizes of the context-size figure (Appendix "Number of Parameter Variation at
+/// Context Vector"): 1 to 6 parameters per context vector.
+pub const CONTEXT_SIZES: [usize; 6] = [1, 2, 3, 4, 5, 6];
+
+/// The context-size figure's model: two contexts, amplitude and phase entangled in one,
+/// y-shift in the other, each of `dim` parameters, in the N-context setting (full range,
+/// S_adapt 5). The paper does not say where they join the network: both at the input, as
+/// in its other two-context configurations.
+pub fn context_size(dim: usize) -> MetaConfig {
+    MetaConfig {
+        contexts: vec![ctx("amplitude+phase", dim, 0, &["A", "P"]), ctx("shift", dim, 0, &["Y"])],
+        ..n_context("2[A,Y][P]", false).expect("known configuration")
+    }
+}
+
 /// The N-context setting for a baseline (timing table): same network and rates.
 pub fn n_context_baseline(method: Method) -> MetaConfig {
     let mut c = n_context("1[A,P,Y]", false).expect("known configuration");

@@ -54,8 +54,25 @@ pub struct SampledTask {
     pub factors: Vec<FactorValue>,
     pub train: TaskData,
     pub test: TaskData,
-    /// Whether the sampler gave this task a wrong label on purpose (mislabeling runs).
-    pub mislabeled: bool,
+    /// Set when the sampler gave this task a wrong label on purpose (mislabeling runs),
+    /// with how the wrong label reaches it.
+    pub mislabeled: Option<MislabelReading>,
+}
+
+/// How a wrong task label reaches training. The paper's one sentence ("each task has a
+/// 10 % probability of being assigned an incorrect task label") allows both readings.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MislabelReading {
+    /// The label steers adaptation, the data stay right. In DMCM's chain another factor
+    /// changes than the label names, so the wrong context is reset and the changed
+    /// factor keeps its stale one; CAVIA takes the task for the previous one continued,
+    /// so its context starts from that task's adapted context instead of zero.
+    #[default]
+    Steer,
+    /// The label picks the data: the task's meta-loss points come from the task its
+    /// wrong label names (a neighbour: one factor redrawn), for either method.
+    Data,
 }
 
 pub trait TaskSampler: Send {
@@ -188,15 +205,22 @@ pub struct SineConfig {
     /// Probability that a task is labelled wrongly (see `SineSampler`).
     #[serde(default)]
     pub mislabel: f64,
+    /// How a wrong label reaches training.
+    #[serde(default)]
+    pub mislabel_reading: MislabelReading,
+}
+
+impl SineConfig {
+    /// Clean tasks (no mislabeling).
+    pub fn new(family: SineFamily, shots: usize) -> SineConfig {
+        SineConfig { family, shots, mislabel: 0.0, mislabel_reading: MislabelReading::Steer }
+    }
 }
 
 /// Generative sine tasks, optionally confined to a `Region` (OOD training).
 ///
-/// Mislabeling, as we read the paper's "each task has a probability of being assigned
-/// an incorrect task label": in a chain (`next`), a different factor changes than the
-/// one the label names, so DMCM adapts the wrong context; for an independent task
-/// (`first`), its meta-loss points come from a neighbouring task (one factor redrawn),
-/// so CAVIA's task grouping is wrong.
+/// Mislabeling: with probability `mislabel` a task gets a wrong label, read as
+/// `MislabelReading` says.
 pub struct SineSampler {
     pub cfg: SineConfig,
     pub region: Option<Region>,
@@ -255,7 +279,19 @@ impl SineSampler {
         let fam = self.cfg.family;
         let train = fam.random_points(&factors, self.cfg.shots, rng);
         let test = fam.random_points(&factors, self.cfg.shots, rng);
-        SampledTask { factors: factors.into_iter().map(FactorValue::Real).collect(), train, test, mislabeled: false }
+        SampledTask { factors: factors.into_iter().map(FactorValue::Real).collect(), train, test, mislabeled: None }
+    }
+
+    /// `task` with its meta-loss points drawn from a neighbour (one random factor
+    /// redrawn): the data its wrong label names. Unchanged if the region has no neighbour.
+    fn with_neighbour_test(&self, mut task: SampledTask, rng: &mut ChaCha8Rng) -> SampledTask {
+        let other = rng.random_range(0..self.cfg.family.names().len());
+        let own = reals(&task.factors).unwrap_or_default();
+        if let Some(f) = self.redraw(&own, &[other], rng) {
+            task.test = self.cfg.family.random_points(&f, self.cfg.shots, rng);
+            task.mislabeled = Some(MislabelReading::Data);
+        }
+        task
     }
 
     fn all_factors(&self) -> Vec<usize> {
@@ -276,30 +312,34 @@ impl TaskSampler for SineSampler {
         let all = self.all_factors();
         let zeros = vec![0.0; all.len()];
         let factors = self.redraw(&zeros, &all, rng).unwrap_or(zeros);
-        let mut task = self.task(factors, rng);
+        let task = self.task(factors, rng);
         if self.cfg.mislabel > 0.0 && rng.random_bool(self.cfg.mislabel.min(1.0)) {
-            let other = rng.random_range(0..all.len());
-            let own = reals(&task.factors).unwrap_or_default();
-            if let Some(f) = self.redraw(&own, &[other], rng) {
-                task.test = self.cfg.family.random_points(&f, self.cfg.shots, rng);
-                task.mislabeled = true;
-            }
+            return match self.cfg.mislabel_reading {
+                // The learner starts its context from the previous task's.
+                MislabelReading::Steer => SampledTask { mislabeled: Some(MislabelReading::Steer), ..task },
+                MislabelReading::Data => self.with_neighbour_test(task, rng),
+            };
         }
         task
     }
 
     fn next(&mut self, prev: &SampledTask, changed: &[usize], rng: &mut ChaCha8Rng) -> SampledTask {
         let mut changed = changed.to_vec();
-        let mut mislabeled = false;
         let n = self.cfg.family.names().len();
-        if self.cfg.mislabel > 0.0 && changed.len() < n && rng.random_bool(self.cfg.mislabel.min(1.0)) {
+        let mislabeled = self.cfg.mislabel > 0.0 && changed.len() < n && rng.random_bool(self.cfg.mislabel.min(1.0));
+        let steer = mislabeled && self.cfg.mislabel_reading == MislabelReading::Steer;
+        if steer {
             let others: Vec<usize> = (0..n).filter(|i| !changed.contains(i)).collect();
             changed = vec![others[rng.random_range(0..others.len())]];
-            mislabeled = true;
         }
         // A task of another sampler (no real values) starts a fresh chain.
         match reals(&prev.factors).and_then(|prev| self.redraw(&prev, &changed, rng)) {
-            Some(f) => SampledTask { mislabeled, ..self.task(f, rng) },
+            Some(f) if steer => SampledTask { mislabeled: Some(MislabelReading::Steer), ..self.task(f, rng) },
+            Some(f) if mislabeled => {
+                let task = self.task(f, rng);
+                self.with_neighbour_test(task, rng)
+            }
+            Some(f) => self.task(f, rng),
             None => {
                 self.restarts += 1;
                 self.first(rng)

@@ -54,6 +54,9 @@ pub struct SineSourceConfig {
     /// Probability of a wrong task label.
     #[serde(default)]
     pub mislabel: f64,
+    /// How a wrong label reaches training: `steer` (default) or `data` (`MislabelReading`).
+    #[serde(default)]
+    pub mislabel_reading: crate::sampler::MislabelReading,
     /// Train on part of the factor space only (OOD experiments).
     #[serde(default)]
     pub region: Option<RegionConfig>,
@@ -71,7 +74,12 @@ pub enum RegionConfig {
 
 impl SineSourceConfig {
     pub fn sine(&self) -> SineConfig {
-        SineConfig { family: self.family, shots: self.shots, mislabel: self.mislabel }
+        SineConfig {
+            family: self.family,
+            shots: self.shots,
+            mislabel: self.mislabel,
+            mislabel_reading: self.mislabel_reading,
+        }
     }
 }
 

@@ -9,14 +9,16 @@ use super::train::{train, train_observed, Curve, RunSpec};
 use super::Opts;
 use anyhow::{Context, Result};
 use dmcm_meta::eval::{eval_set, summarize, zero_shot_sources, EvalSet, EVAL_SEED};
-use dmcm_meta::{presets, Adapted, Learner, MetaConfig, Method, Region, SineConfig, SineFamily, SineSampler};
+use dmcm_meta::{
+    presets, Adapted, Learner, MetaConfig, Method, MislabelReading, Region, SineConfig, SineFamily, SineSampler,
+};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 const METHODS: [Method; 4] = [Method::Maml, Method::Anil, Method::Cavia, Method::Dmcm];
 
-fn sampler(family: SineFamily, shots: usize, region: Option<Region>, mislabel: f64) -> SineSampler {
-    SineSampler::new(SineConfig { family, shots, mislabel }, region)
+fn sampler(family: SineFamily, shots: usize, region: Option<Region>) -> SineSampler {
+    SineSampler::new(SineConfig::new(family, shots), region)
 }
 
 fn curve_series(c: &Curve, run: usize, label: &str) -> Series {
@@ -57,22 +59,20 @@ pub fn curves(o: &Opts) -> Result<Vec<Table>> {
         Table::new("Sine curves (every evaluation)", &["shots", "method", "range", "meta-step", "mse", "ci95"]);
     let mut summary = Table::new(
         &format!(
-            "Sine loss after {steps} meta-steps (two factors, {} tasks, mean ± 95 % CI; paper Fig. 3)",
-            o.eval_tasks()
+            "Sine loss after {steps} meta-steps (two factors, {} tasks, mean ± 95 % CI; paper Fig. 3{})",
+            o.eval_tasks(),
+            o.deviation()
         ),
         &["shots", "method", "full range", "40 % range", "paper, full range"],
     );
     let region = Region::exclude_cells(5, 15, &mut ChaCha8Rng::seed_from_u64(1));
-    for shots in [10, 5] {
+    for shots in o.shots(&[10, 5]) {
         let eval = eval_set(SineFamily::TwoFactor, shots, o.eval_tasks(), EVAL_SEED, None)?;
         let (mut full, mut part) = (vec![], vec![]);
         for m in METHODS.into_iter().filter(|&m| o.wants(m)) {
             let runs = vec![
-                RunSpec { label: "full".into(), sampler: sampler(SineFamily::TwoFactor, shots, None, 0.0) },
-                RunSpec {
-                    label: "40 %".into(),
-                    sampler: sampler(SineFamily::TwoFactor, shots, Some(region.clone()), 0.0),
-                },
+                RunSpec { label: "full".into(), sampler: sampler(SineFamily::TwoFactor, shots, None) },
+                RunSpec { label: "40 %".into(), sampler: sampler(SineFamily::TwoFactor, shots, Some(region.clone())) },
             ];
             let c = train(&o.preset(m), runs, steps, every, &eval, &format!("{} {shots}-shot", m.name()))?;
             for (r, label) in c.labels.iter().enumerate() {
@@ -115,10 +115,10 @@ pub fn ood(o: &Opts) -> Result<Vec<Table>> {
     let patterns = o.patterns(30, 3);
     let half = steps / 2;
     let mut t = Table::new(
-        &format!("Sine OOD ({patterns} exclusion patterns; mean ± std over patterns; paper Fig. 4)"),
+        &format!("Sine OOD ({patterns} exclusion patterns; mean ± std over patterns; paper Fig. 4{})", o.deviation()),
         &["shots", "excluded", "method", &format!("loss at {half}"), &format!("loss at {steps}")],
     );
-    for shots in if o.quick { vec![10] } else { vec![10, 5] } {
+    for shots in o.shots(if o.quick { &[10] } else { &[10, 5] }) {
         let eval = eval_set(SineFamily::TwoFactor, shots, o.eval_tasks(), EVAL_SEED, None)?;
         let mut at_half: Vec<Series> = vec![];
         let mut at_end: Vec<Series> = vec![];
@@ -133,7 +133,7 @@ pub fn ood(o: &Opts) -> Result<Vec<Table>> {
                         let region = Region::exclude_cells(5, excluded, &mut rng);
                         RunSpec {
                             label: format!("pattern {p}"),
-                            sampler: sampler(SineFamily::TwoFactor, shots, Some(region), 0.0),
+                            sampler: sampler(SineFamily::TwoFactor, shots, Some(region)),
                         }
                     })
                     .collect();
@@ -268,7 +268,7 @@ pub fn zero_shot(o: &Opts) -> Result<Vec<Table>> {
         let names: Vec<String> = family.names().iter().map(|s| s.to_string()).collect();
         let groups = cfg.group_factors(&names);
         let eval = eval_set(family, 10, tasks.min(200), EVAL_SEED, None)?;
-        let runs = vec![RunSpec { label: label.into(), sampler: sampler(family, 10, None, 0.0) }];
+        let runs = vec![RunSpec { label: label.into(), sampler: sampler(family, 10, None) }];
         let every = (steps / 10).max(1);
         let mut series: Vec<Series> = vec![];
         for r in READINGS {
@@ -458,30 +458,42 @@ fn three_context_recombination(loop_on: bool) -> MetaConfig {
     c
 }
 
-/// Clean / 10 % / 20 % mislabeled tasks, DMCM and CAVIA, 10-shot, 6000 meta-steps.
+/// Clean / 10 % / 20 % mislabeled tasks, DMCM and CAVIA, 10-shot, 6000 meta-steps, under
+/// both readings of a wrong label (`MislabelReading`): all five runs of a method side by
+/// side in one learner, on the same seeds.
 pub fn mislabeled(o: &Opts) -> Result<Vec<Table>> {
     let steps = o.steps(6000, 300);
     let eval = eval_set(SineFamily::TwoFactor, 10, o.eval_tasks(), EVAL_SEED, None)?;
     let mut t = Table::new(
         &format!("Mislabeled tasks ({steps} meta-steps, 10-shot, mean ± 95 % CI)"),
-        &["method", "clean", "10 %", "20 %", "increase at 20 %", "paper clean / 10 % / 20 %"],
+        &["method", "reading", "clean", "10 %", "20 %", "increase at 20 %", "paper clean / 10 % / 20 %"],
     );
+    let readings =
+        [(MislabelReading::Steer, "label steers adaptation"), (MislabelReading::Data, "label picks the data")];
     for m in [Method::Dmcm, Method::Cavia].into_iter().filter(|&m| o.wants(m)) {
-        let runs = [0.0, 0.1, 0.2]
-            .iter()
-            .map(|&p| RunSpec { label: format!("{p}"), sampler: sampler(SineFamily::TwoFactor, 10, None, p) })
-            .collect();
+        let mut runs = vec![RunSpec { label: "clean".into(), sampler: sampler(SineFamily::TwoFactor, 10, None) }];
+        for (reading, name) in readings {
+            for p in [0.1, 0.2] {
+                let cfg =
+                    SineConfig { mislabel: p, mislabel_reading: reading, ..SineConfig::new(SineFamily::TwoFactor, 10) };
+                runs.push(RunSpec { label: format!("{name} {p}"), sampler: SineSampler::new(cfg, None) });
+            }
+        }
         let c = train(&o.preset(m), runs, steps, steps, &eval, &format!("{} mislabeled", m.name()))?;
         let last: Vec<_> = c.evals.iter().map(|r| *r.last().expect("evaluated at the end")).collect();
         let paper = paper::MISLABELED.iter().find(|(n, _)| *n == m.name()).map(|(_, v)| *v).context("paper row")?;
-        t.row(vec![
-            m.name().into(),
-            pm(last[0].mean, last[0].ci95),
-            pm(last[1].mean, last[1].ci95),
-            pm(last[2].mean, last[2].ci95),
-            format!("{:.0} %", 100.0 * (last[2].mean / last[0].mean - 1.0)),
-            format!("{} / {} / {}", f4(paper[0]), f4(paper[1]), f4(paper[2])),
-        ]);
+        for (k, (_, name)) in readings.into_iter().enumerate() {
+            let (a, b) = (last[1 + 2 * k], last[2 + 2 * k]);
+            t.row(vec![
+                m.name().into(),
+                name.into(),
+                pm(last[0].mean, last[0].ci95),
+                pm(a.mean, a.ci95),
+                pm(b.mean, b.ci95),
+                format!("{:.0} %", 100.0 * (b.mean / last[0].mean - 1.0)),
+                format!("{} / {} / {}", f4(paper[0]), f4(paper[1]), f4(paper[2])),
+            ]);
+        }
     }
     Ok(vec![t])
 }
@@ -506,7 +518,7 @@ pub fn n_context(o: &Opts) -> Result<Vec<Table>> {
         let every = (steps / 10).max(1);
         let full = train(
             &full_cfg,
-            vec![RunSpec { label: "full".into(), sampler: sampler(family, 10, None, 0.0) }],
+            vec![RunSpec { label: "full".into(), sampler: sampler(family, 10, None) }],
             steps,
             every,
             &eval,
@@ -515,7 +527,7 @@ pub fn n_context(o: &Opts) -> Result<Vec<Table>> {
         let runs = (0..patterns)
             .map(|p| {
                 let region = Region::per_factor(factors, 4, 2, &mut ChaCha8Rng::seed_from_u64(500 + p as u64));
-                RunSpec { label: format!("pattern {p}"), sampler: sampler(family, 10, Some(region), 0.0) }
+                RunSpec { label: format!("pattern {p}"), sampler: sampler(family, 10, Some(region)) }
             })
             .collect();
         let ood = train(&ood_cfg, runs, steps, every, &eval, &format!("{name} OOD"))?;
@@ -551,7 +563,7 @@ pub fn n_context(o: &Opts) -> Result<Vec<Table>> {
     let eval = eval_set(family, 10, o.eval_tasks().min(200), EVAL_SEED, None)?;
     for (on, paper) in [(true, paper::RECOMBINATION_LOOP.0), (false, paper::RECOMBINATION_LOOP.1)] {
         let cfg = three_context_recombination(on);
-        let runs = vec![RunSpec { label: "3".into(), sampler: sampler(family, 10, None, 0.0) }];
+        let runs = vec![RunSpec { label: "3".into(), sampler: sampler(family, 10, None) }];
         let mut c =
             train(&cfg, runs, steps, steps, &eval, &format!("3[A][Y][P] loop {}", if on { "on" } else { "off" }))?;
         let groups = cfg.group_factors(&names);
@@ -571,6 +583,45 @@ pub fn n_context(o: &Opts) -> Result<Vec<Table>> {
     Ok(if o.loop_only { vec![r] } else { vec![t, r] })
 }
 
+/// The context-size figure: [A, P][Y] with 1 to 6 parameters per context, full range of
+/// the three-factor sine, evaluation curves with 95 % CIs.
+pub fn context_size(o: &Opts) -> Result<Vec<Table>> {
+    let steps = o.steps(4000, 200);
+    let every = (steps / 20).max(1);
+    let family = SineFamily::ThreeFactor;
+    let eval = eval_set(family, 10, o.eval_tasks(), EVAL_SEED, None)?;
+    let mut t = Table::new(
+        &format!("Context size ([A, P][Y], {steps} meta-steps, {} tasks, mean ± 95 % CI)", o.eval_tasks()),
+        &["parameters per context", "loss at half", "final loss", "best along training", "wall s"],
+    );
+    let mut points =
+        Table::new("Context size curves (every evaluation)", &["parameters per context", "meta-step", "mse", "ci95"]);
+    let mut series = vec![];
+    for dim in presets::CONTEXT_SIZES {
+        let runs = vec![RunSpec { label: format!("{dim}"), sampler: sampler(family, 10, None) }];
+        let c = train(&presets::context_size(dim), runs, steps, every, &eval, &format!("[A, P][Y] x {dim}"))?;
+        let e = &c.evals[0];
+        for (s, v) in c.steps.iter().zip(e) {
+            points.row(vec![dim.to_string(), s.to_string(), f4(v.mean), f4(v.ci95)]);
+        }
+        let at = |i: usize| e.get(i).map_or("-".into(), |v| pm(v.mean, v.ci95));
+        let best = e.iter().map(|v| v.mean).fold(f64::INFINITY, f64::min);
+        t.row(vec![dim.to_string(), at(e.len() / 2), at(e.len() - 1), f4(best), format!("{:.0}", c.seconds)]);
+        series.push(curve_series(&c, 0, &format!("{dim} per context")));
+    }
+    line_plot(
+        &o.out.join("context_size.png"),
+        &Plot {
+            title: "[A, P][Y]: parameters per context vector (95 % CI)",
+            x_label: "meta-steps",
+            y_label: "MSE",
+            log_y: true,
+        },
+        &series,
+    )?;
+    Ok(vec![t, points])
+}
+
 /// Gradients through carried contexts or not: the same DMCM runs in both modes, loss
 /// and wall time side by side (the paper leaves this open).
 pub fn carry(o: &Opts) -> Result<Vec<Table>> {
@@ -588,7 +639,7 @@ pub fn carry(o: &Opts) -> Result<Vec<Table>> {
         let eval = eval_set(family, 10, o.eval_tasks(), EVAL_SEED, None)?;
         for carry in [dmcm_meta::Carry::Detached, dmcm_meta::Carry::Differentiable] {
             let c = MetaConfig { carry, ..cfg.clone() };
-            let runs = vec![RunSpec { label: "run".into(), sampler: sampler(family, 10, None, 0.0) }];
+            let runs = vec![RunSpec { label: "run".into(), sampler: sampler(family, 10, None) }];
             let curve = train(&c, runs, steps, steps, &eval, &format!("{label} {carry:?}"))?;
             let e = curve.evals[0].last().copied().context("evaluated")?;
             let tm = &curve.learner.timing;

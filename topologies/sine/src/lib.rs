@@ -23,6 +23,9 @@ pub enum Experiment {
     Mislabeled(Opts),
     /// 1 to 4 contexts on the three-factor sine, full range and OOD; recombination loop on/off.
     NContext(Opts),
+    /// Two contexts [A, P][Y] with 1 to 6 parameters each on the three-factor sine:
+    /// training curves (the paper's context-size figure).
+    ContextSize(Opts),
     /// Zero-shot recombination of a trained model (`--checkpoint`, as `zero-shot` saves
     /// it) against the number of test-time rounds (`--rounds`).
     ZeroShotRounds(Opts),
@@ -62,6 +65,13 @@ pub struct Opts {
     /// these rows (`maml`, `dmcm(2)`, ...).
     #[arg(long, value_delimiter = ',')]
     pub methods: Vec<String>,
+    /// curves, ood: only these numbers of shots (10, 5).
+    #[arg(long, value_delimiter = ',')]
+    pub shots: Vec<usize>,
+    /// Every method trained uses this inner-loop learning rate instead of the paper's
+    /// (a deviation: the tables' titles name it).
+    #[arg(long)]
+    pub inner_lr: Option<f64>,
     /// ood: only these excluded fractions in percent (40, 60, 80).
     #[arg(long, value_delimiter = ',')]
     pub excluded: Vec<u32>,
@@ -98,9 +108,23 @@ impl Opts {
         self.methods.is_empty() || self.methods.iter().any(|n| n.eq_ignore_ascii_case(m.name()))
     }
 
-    /// The paper's preset for `m`, with `--eval-reset`, `--eval-order` and `--keep-best` applied.
+    /// Of `all` shot counts, those `--shots` names (empty: all).
+    pub fn shots(&self, all: &[usize]) -> Vec<usize> {
+        all.iter().copied().filter(|s| self.shots.is_empty() || self.shots.contains(s)).collect()
+    }
+
+    /// What a table title adds when a setting deviates from the paper's.
+    pub fn deviation(&self) -> String {
+        self.inner_lr.map_or(String::new(), |lr| format!("; inner lr {lr}, not the paper's"))
+    }
+
+    /// The paper's preset for `m`, with `--eval-reset`, `--eval-order`, `--keep-best`
+    /// and `--inner-lr` applied.
     pub fn preset(&self, m: dmcm_meta::Method) -> dmcm_meta::MetaConfig {
         let mut c = dmcm_meta::presets::sine(m);
+        if let Some(lr) = self.inner_lr {
+            c.inner_lr = lr;
+        }
         let dmcm = m == dmcm_meta::Method::Dmcm;
         c.eval_reset = self.eval_reset && dmcm;
         c.eval_keep_best = self.keep_best && m != dmcm_meta::Method::Maml && m != dmcm_meta::Method::Anil;
@@ -126,6 +150,7 @@ pub fn run(exp: &Experiment) -> anyhow::Result<Vec<report::Table>> {
         Experiment::ZeroShotRounds(o) => (o, experiments::zero_shot_rounds),
         Experiment::Mislabeled(o) => (o, experiments::mislabeled),
         Experiment::NContext(o) => (o, experiments::n_context),
+        Experiment::ContextSize(o) => (o, experiments::context_size),
         Experiment::Carry(o) => (o, experiments::carry),
         Experiment::Timing(o) => (o, timing::timing),
     };

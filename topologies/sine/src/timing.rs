@@ -75,8 +75,7 @@ pub fn timing(o: &Opts) -> Result<Vec<Table>> {
         }
         let fam = family(label);
         let names: Vec<String> = fam.names().iter().map(|s| s.to_string()).collect();
-        let mut samplers: Vec<Box<dyn TaskSampler>> =
-            vec![Box::new(SineSampler::new(SineConfig { family: fam, shots: 10, mislabel: 0.0 }, None))];
+        let mut samplers: Vec<Box<dyn TaskSampler>> = vec![Box::new(SineSampler::new(SineConfig::new(fam, 10), None))];
         let mut learner = Learner::new(cfg.clone(), &names, (1, 1), 1)?;
         let pb = super::train::progress(steps, &format!("{label} {variant}"));
         let start = Instant::now();
