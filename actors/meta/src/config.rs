@@ -80,6 +80,9 @@ pub struct MetaConfig {
     pub warmup: usize,
     #[serde(default)]
     pub recombination: bool,
+    /// The recombination loss's weight in the meta-loss (the paper adds the two, 1).
+    #[serde(default = "one")]
+    pub recombination_weight: f64,
     #[serde(default = "default_carry")]
     pub carry: Carry,
     /// DMCM: independent chains side by side per meta-update (1 = the paper).
@@ -174,6 +177,12 @@ impl MetaConfig {
         self.test_order()?;
         if !(self.inner_lr.is_finite() && self.meta_lr.is_finite() && self.meta_lr > 0.0) {
             return Err("learning rates must be finite and the meta lr positive".into());
+        }
+        if !(self.recombination_weight.is_finite() && self.recombination_weight >= 0.0) {
+            return Err(format!(
+                "recombination_weight must be finite and not negative, got {}",
+                self.recombination_weight
+            ));
         }
         self.spec(1, 1).check()
     }

@@ -560,7 +560,7 @@ impl Learner {
             }
         }
         let total = match recomb {
-            Some(r) => basic + r,
+            Some(r) => basic + r * self.cfg.recombination_weight,
             None => basic,
         };
         total.sum(None).backward();

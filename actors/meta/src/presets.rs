@@ -20,6 +20,7 @@ fn base(method: Method, inner_lr: f64) -> MetaConfig {
         tasks_per_step: 25,
         warmup: 0,
         recombination: false,
+        recombination_weight: 1.0,
         carry: Carry::Detached,
         chains: 1,
         eval_rounds: 1,

@@ -248,7 +248,7 @@ pub fn zero_shot(o: &Opts) -> Result<Vec<Table>> {
     let tasks = o.eval_tasks();
     let chains = o.chains.unwrap_or(1);
     let mut t = Table::new(
-        &format!("Zero-shot recombination ({steps} meta-steps, three contexts {}; {chains} chain(s) per meta-step; {tasks} tasks, mean ± 95 % CI)", (steps / 2).max(1)),
+        &format!("Zero-shot recombination ({steps} meta-steps, three contexts {}; {chains} chain(s) per meta-step; {tasks} tasks, mean ± 95 % CI{})", (steps / 2).max(1), o.deviation()),
         &["contexts", "case", "ours, rounds continue", "ours, reset each round", "ours, reset, best round", "ours, same, 10 rounds", "paper"],
     );
     let mut curve = Table::new(
@@ -258,8 +258,8 @@ pub fn zero_shot(o: &Opts) -> Result<Vec<Table>> {
     // The three-context setting costs about 8x per meta-step (45 tasks x 20 inner steps,
     // one graph over the chain): half the steps.
     let all = [
-        ("2 [A][P]", SineFamily::TwoFactor, presets::zero_shot(), steps),
-        ("3 [A][Y][P]", SineFamily::ThreeFactor, three_context_recombination(true), (steps / 2).max(1)),
+        ("2 [A][P]", SineFamily::TwoFactor, o.deviate(presets::zero_shot()), steps),
+        ("3 [A][Y][P]", SineFamily::ThreeFactor, o.deviate(three_context_recombination(true)), (steps / 2).max(1)),
     ];
     for (label, family, mut cfg, steps) in
         all.into_iter().filter(|c| o.contexts.is_none_or(|k| c.0.starts_with(&k.to_string())))
@@ -549,7 +549,10 @@ pub fn n_context(o: &Opts) -> Result<Vec<Table>> {
         }
     }
     let mut r = Table::new(
-        &format!("Three-context recombination loss ({steps} meta-steps, amplitude in [1.5, 5], mean ± 95 % CI)"),
+        &format!(
+            "Three-context recombination loss ({steps} meta-steps, amplitude in [1.5, 5], mean ± 95 % CI{})",
+            o.deviation()
+        ),
         &[
             "recombination loop",
             "self-adapted",
@@ -562,7 +565,7 @@ pub fn n_context(o: &Opts) -> Result<Vec<Table>> {
     let names: Vec<String> = family.names().iter().map(|s| s.to_string()).collect();
     let eval = eval_set(family, 10, o.eval_tasks().min(200), EVAL_SEED, None)?;
     for (on, paper) in [(true, paper::RECOMBINATION_LOOP.0), (false, paper::RECOMBINATION_LOOP.1)] {
-        let cfg = three_context_recombination(on);
+        let cfg = if on { o.deviate(three_context_recombination(on)) } else { three_context_recombination(on) };
         let runs = vec![RunSpec { label: "3".into(), sampler: sampler(family, 10, None) }];
         let mut c =
             train(&cfg, runs, steps, steps, &eval, &format!("3[A][Y][P] loop {}", if on { "on" } else { "off" }))?;

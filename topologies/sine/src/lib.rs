@@ -35,6 +35,13 @@ pub enum Experiment {
     Timing(Opts),
 }
 
+/// Carried contexts, as a flag value.
+#[derive(clap::ValueEnum, Clone, Copy, Debug)]
+pub enum CarryArg {
+    Detached,
+    Differentiable,
+}
+
 #[derive(Args, Clone, Debug)]
 pub struct Opts {
     /// Output folder for CSV and PNG files.
@@ -72,6 +79,18 @@ pub struct Opts {
     /// (a deviation: the tables' titles name it).
     #[arg(long)]
     pub inner_lr: Option<f64>,
+    /// zero-shot, n-context's loop: carried contexts `detached` or `differentiable`
+    /// instead of the preset's (a deviation: the titles name it).
+    #[arg(long, value_enum)]
+    pub carry: Option<CarryArg>,
+    /// zero-shot, n-context's loop: DMCM's chain length N (warm-up included) instead of
+    /// the preset's (a deviation).
+    #[arg(long)]
+    pub chain: Option<usize>,
+    /// zero-shot, n-context's loop: the recombination loss's weight in the meta-loss
+    /// (the paper adds the two: 1; a deviation).
+    #[arg(long)]
+    pub recombination_weight: Option<f64>,
     /// ood: only these excluded fractions in percent (40, 60, 80).
     #[arg(long, value_delimiter = ',')]
     pub excluded: Vec<u32>,
@@ -115,16 +134,49 @@ impl Opts {
 
     /// What a table title adds when a setting deviates from the paper's.
     pub fn deviation(&self) -> String {
-        self.inner_lr.map_or(String::new(), |lr| format!("; inner lr {lr}, not the paper's"))
+        let mut d = String::new();
+        if let Some(lr) = self.inner_lr {
+            d += &format!("; inner lr {lr}, not the paper's");
+        }
+        if let Some(c) = self.carry {
+            d += &format!("; carry {c:?}").to_lowercase();
+        }
+        if let Some(n) = self.chain {
+            d += &format!("; chain N = {n}");
+        }
+        if let Some(w) = self.recombination_weight {
+            d += &format!("; recombination weight {w}");
+        }
+        if !d.is_empty() {
+            d += " (deviations)";
+        }
+        d
     }
 
-    /// The paper's preset for `m`, with `--eval-reset`, `--eval-order`, `--keep-best`
-    /// and `--inner-lr` applied.
-    pub fn preset(&self, m: dmcm_meta::Method) -> dmcm_meta::MetaConfig {
-        let mut c = dmcm_meta::presets::sine(m);
+    /// `c` with the deviations asked for applied.
+    pub fn deviate(&self, mut c: dmcm_meta::MetaConfig) -> dmcm_meta::MetaConfig {
         if let Some(lr) = self.inner_lr {
             c.inner_lr = lr;
         }
+        if let Some(carry) = self.carry {
+            c.carry = match carry {
+                CarryArg::Detached => dmcm_meta::Carry::Detached,
+                CarryArg::Differentiable => dmcm_meta::Carry::Differentiable,
+            };
+        }
+        if let Some(n) = self.chain {
+            c.tasks_per_step = n;
+        }
+        if let Some(w) = self.recombination_weight {
+            c.recombination_weight = w;
+        }
+        c
+    }
+
+    /// The paper's preset for `m`, with `--eval-reset`, `--eval-order`, `--keep-best`
+    /// and the deviations (`--inner-lr`, ...) applied.
+    pub fn preset(&self, m: dmcm_meta::Method) -> dmcm_meta::MetaConfig {
+        let mut c = self.deviate(dmcm_meta::presets::sine(m));
         let dmcm = m == dmcm_meta::Method::Dmcm;
         c.eval_reset = self.eval_reset && dmcm;
         c.eval_keep_best = self.keep_best && m != dmcm_meta::Method::Maml && m != dmcm_meta::Method::Anil;
@@ -183,4 +235,37 @@ pub fn run(exp: &Experiment) -> anyhow::Result<Vec<report::Table>> {
         println!("{}", serde_json::to_string_pretty(&tables)?);
     }
     Ok(tables)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        opts: Opts,
+    }
+
+    fn opts(args: &[&str]) -> Opts {
+        Cli::try_parse_from(std::iter::once("sine").chain(args.iter().copied())).expect("flags parse").opts
+    }
+
+    #[test]
+    fn deviations_change_the_preset_and_are_named() {
+        let plain = opts(&[]);
+        assert_eq!(plain.deviate(dmcm_meta::presets::zero_shot()), dmcm_meta::presets::zero_shot());
+        assert_eq!(plain.deviation(), "");
+        let o = opts(&["--carry", "detached", "--chain", "35", "--recombination-weight", "0.5", "--inner-lr", "0.01"]);
+        let c = o.deviate(dmcm_meta::presets::zero_shot());
+        assert_eq!(c.carry, dmcm_meta::Carry::Detached);
+        assert_eq!((c.tasks_per_step, c.recombination_weight, c.inner_lr), (35, 0.5, 0.01));
+        let d = o.deviation();
+        for part in ["inner lr 0.01", "carry detached", "chain N = 35", "recombination weight 0.5", "deviations"] {
+            assert!(d.contains(part), "{d:?} lacks {part:?}");
+        }
+        assert_eq!(opts(&["--shots", "5"]).shots(&[10, 5]), vec![5]);
+        assert_eq!(plain.shots(&[10, 5]), vec![10, 5]);
+    }
 }
