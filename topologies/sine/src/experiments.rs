@@ -508,8 +508,18 @@ pub fn n_context(o: &Opts) -> Result<Vec<Table>> {
         &["configuration", "full range", "OOD"],
     );
     let (mut full_series, mut ood_series) = (vec![], vec![]);
-    let configurations: &[&str] = if o.loop_only { &[] } else { &presets::N_CONTEXT };
-    for &name in configurations {
+    if let Some(bad) = o.configurations.iter().find(|c| !presets::N_CONTEXT.contains(&c.as_str())) {
+        anyhow::bail!("--configurations: {bad:?} is not one of the paper's {:?}", presets::N_CONTEXT);
+    }
+    let configurations: Vec<&str> = if o.loop_only {
+        vec![]
+    } else {
+        presets::N_CONTEXT
+            .into_iter()
+            .filter(|c| o.configurations.is_empty() || o.configurations.iter().any(|n| n == c))
+            .collect()
+    };
+    for name in configurations {
         let family = if name.starts_with('4') { SineFamily::FourFactor } else { SineFamily::ThreeFactor };
         let factors = family.names().len();
         let eval = eval_set(family, 10, o.eval_tasks(), EVAL_SEED, None)?;
@@ -547,6 +557,9 @@ pub fn n_context(o: &Opts) -> Result<Vec<Table>> {
         if !s.is_empty() {
             line_plot(&o.out.join(file), &Plot { title, x_label: "meta-steps", y_label: "MSE", log_y: true }, &s)?;
         }
+    }
+    if !o.configurations.is_empty() {
+        return Ok(vec![t]);
     }
     let mut r = Table::new(
         &format!(

@@ -62,6 +62,10 @@ pub struct Opts {
     /// n-context: only the three-context recombination loop comparison.
     #[arg(long)]
     pub loop_only: bool,
+    /// n-context: only these configurations (the paper's names, e.g. `3[A][Y][P]`),
+    /// without the recombination-loop comparison (to split the sweep over processes).
+    #[arg(long, value_delimiter = ',')]
+    pub configurations: Vec<String>,
     /// zero-shot: only the setting with this many contexts (2 or 3).
     #[arg(long)]
     pub contexts: Option<usize>,
