@@ -6,7 +6,7 @@ use super::paper;
 use super::plot::{line_plot, Plot, Series};
 use super::report::{f4, pm, Table};
 use super::train::{train, train_observed, Curve, RunSpec};
-use super::Opts;
+use super::{keep, Opts};
 use anyhow::{Context, Result};
 use dmcm_meta::eval::{eval_set, summarize, zero_shot_sources, EvalSet, EVAL_SEED};
 use dmcm_meta::{
@@ -94,6 +94,8 @@ pub fn curves(o: &Opts) -> Result<Vec<Table>> {
                 "-".into()
             };
             summary.row(vec![shots.to_string(), m.name().into(), last(0), last(1), paper]);
+            keep(o, &summary)?;
+            keep(o, &points)?;
             full.push(curve_series(&c, 0, m.name()));
             part.push(curve_series(&c, 1, m.name()));
         }
@@ -154,6 +156,7 @@ pub fn ood(o: &Opts) -> Result<Vec<Table>> {
                     pm(a.0, a.1),
                     pm(b.0, b.1),
                 ]);
+                keep(o, &t)?;
                 xs.push((excluded * 4) as f64);
                 h.push(a);
                 e.push(b);
@@ -494,6 +497,7 @@ pub fn mislabeled(o: &Opts) -> Result<Vec<Table>> {
                 format!("{} / {} / {}", f4(paper[0]), f4(paper[1]), f4(paper[2])),
             ]);
         }
+        keep(o, &t)?;
     }
     Ok(vec![t])
 }
@@ -545,6 +549,7 @@ pub fn n_context(o: &Opts) -> Result<Vec<Table>> {
         let last: Vec<f64> = ood.evals.iter().filter_map(|r| r.last().map(|e| e.mean)).collect();
         let (m, sd) = mean_std(&last);
         t.row(vec![name.into(), pm(f.mean, f.ci95), pm(m, sd)]);
+        keep(o, &t)?;
         full_series.push(curve_series(&full, 0, name));
         let per_eval: Vec<(f64, f64)> =
             (0..ood.steps.len()).map(|i| mean_std(&ood.evals.iter().map(|r| r[i].mean).collect::<Vec<_>>())).collect();
@@ -623,6 +628,8 @@ pub fn context_size(o: &Opts) -> Result<Vec<Table>> {
         let at = |i: usize| e.get(i).map_or("-".into(), |v| pm(v.mean, v.ci95));
         let best = e.iter().map(|v| v.mean).fold(f64::INFINITY, f64::min);
         t.row(vec![dim.to_string(), at(e.len() / 2), at(e.len() - 1), f4(best), format!("{:.0}", c.seconds)]);
+        keep(o, &t)?;
+        keep(o, &points)?;
         series.push(curve_series(&c, 0, &format!("{dim} per context")));
     }
     line_plot(

@@ -195,6 +195,32 @@ impl Opts {
     }
 }
 
+/// Where a table's CSV goes: its title up to the first parenthesis, as a file name.
+pub fn csv_path(out: &std::path::Path, t: &report::Table) -> PathBuf {
+    let name: String = t
+        .title
+        .chars()
+        .take_while(|c| *c != '(')
+        .filter_map(|c| {
+            if c.is_alphanumeric() {
+                Some(c.to_ascii_lowercase())
+            } else if c == ' ' {
+                Some('_')
+            } else {
+                None
+            }
+        })
+        .collect();
+    out.join(format!("{}.csv", name.trim_matches('_')))
+}
+
+/// Writes a table's CSV as it stands, so that the rows of a long run are kept as they
+/// come (a run stopped early keeps what it finished).
+pub fn keep(o: &Opts, t: &report::Table) -> anyhow::Result<()> {
+    std::fs::create_dir_all(&o.out)?;
+    t.write_csv(&csv_path(&o.out, t))
+}
+
 type ExperimentFn = fn(&Opts) -> anyhow::Result<Vec<report::Table>>;
 
 /// Runs one experiment; returns its tables (already printed unless `--json`).
@@ -216,21 +242,7 @@ pub fn run(exp: &Experiment) -> anyhow::Result<Vec<report::Table>> {
     tch::set_num_threads(threads);
     let tables = f(opts)?;
     for t in &tables {
-        let name: String = t
-            .title
-            .chars()
-            .take_while(|c| *c != '(')
-            .filter_map(|c| {
-                if c.is_alphanumeric() {
-                    Some(c.to_ascii_lowercase())
-                } else if c == ' ' {
-                    Some('_')
-                } else {
-                    None
-                }
-            })
-            .collect();
-        t.write_csv(&opts.out.join(format!("{}.csv", name.trim_matches('_'))))?;
+        t.write_csv(&csv_path(&opts.out, t))?;
         if !opts.json {
             t.print();
         }
@@ -254,6 +266,22 @@ mod tests {
 
     fn opts(args: &[&str]) -> Opts {
         Cli::try_parse_from(std::iter::once("sine").chain(args.iter().copied())).expect("flags parse").opts
+    }
+
+    #[test]
+    fn keep_writes_the_rows_so_far_under_the_tables_name() {
+        let dir = std::env::temp_dir().join(format!("dmcm-sine-keep-{}", std::process::id()));
+        let o = opts(&["--out", dir.to_str().expect("utf-8 path")]);
+        let mut t = report::Table::new("Sine OOD (30 patterns)", &["method", "loss"]);
+        t.row(vec!["MAML".into(), "0.4".into()]);
+        keep(&o, &t).expect("written");
+        let path = dir.join("sine_ood.csv");
+        assert_eq!(std::fs::read_to_string(&path).expect("kept").lines().count(), 2);
+        t.row(vec!["ANIL".into(), "0.2".into()]);
+        keep(&o, &t).expect("written again");
+        let text = std::fs::read_to_string(&path).expect("kept");
+        assert_eq!(text.lines().collect::<Vec<_>>(), ["method,loss", "MAML,0.4", "ANIL,0.2"]);
+        std::fs::remove_dir_all(&dir).ok();
     }
 
     #[test]
