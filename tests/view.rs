@@ -72,8 +72,10 @@ async fn a_foxglove_client_sees_a_runs_metrics_live_as_json() {
     for step in 2..=4 {
         metrics.put(put(step)).await.unwrap();
     }
+    // Step 1 was put before the subscription: the bridge may still be forwarding it when
+    // the subscription lands, so it may or may not arrive; 2..=4 must, in order.
     let mut steps = Vec::new();
-    while steps.len() < 3 {
+    while steps.last() != Some(&4) {
         let frame = match tokio::time::timeout(Duration::from_secs(20), ws.next()).await.unwrap().unwrap().unwrap() {
             Message::Binary(b) => b,
             _ => continue,
@@ -85,6 +87,8 @@ async fn a_foxglove_client_sees_a_runs_metrics_live_as_json() {
         assert_eq!(value["values"]["meta_loss"].as_f64(), Some(1.0 / step as f64));
         steps.push(step);
     }
-    assert_eq!(steps, vec![2, 3, 4], "every metrics message after the subscription, in order");
+    let after: Vec<u64> = steps.iter().copied().filter(|&s| s > 1).collect();
+    assert_eq!(after, vec![2, 3, 4], "every metrics message after the subscription, in order: {steps:?}");
+    assert!(steps.len() <= 4 && steps.iter().filter(|&&s| s == 1).count() <= 1, "no message twice: {steps:?}");
     bus.close().await.unwrap();
 }
