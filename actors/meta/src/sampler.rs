@@ -282,6 +282,16 @@ impl SineSampler {
         SampledTask { factors: factors.into_iter().map(FactorValue::Real).collect(), train, test, mislabeled: None }
     }
 
+    /// `task` with a wrong label, as `mislabel_reading` says. A steering label only flags
+    /// it (the chain already changed another factor; CAVIA's learner starts its context
+    /// from the previous task's); a data label moves its meta-loss points.
+    fn label_wrongly(&self, task: SampledTask, rng: &mut ChaCha8Rng) -> SampledTask {
+        match self.cfg.mislabel_reading {
+            MislabelReading::Steer => SampledTask { mislabeled: Some(MislabelReading::Steer), ..task },
+            MislabelReading::Data => self.with_neighbour_test(task, rng),
+        }
+    }
+
     /// `task` with its meta-loss points drawn from a neighbour (one random factor
     /// redrawn): the data its wrong label names. Unchanged if the region has no neighbour.
     fn with_neighbour_test(&self, mut task: SampledTask, rng: &mut ChaCha8Rng) -> SampledTask {
@@ -314,11 +324,7 @@ impl TaskSampler for SineSampler {
         let factors = self.redraw(&zeros, &all, rng).unwrap_or(zeros);
         let task = self.task(factors, rng);
         if self.cfg.mislabel > 0.0 && rng.random_bool(self.cfg.mislabel.min(1.0)) {
-            return match self.cfg.mislabel_reading {
-                // The learner starts its context from the previous task's.
-                MislabelReading::Steer => SampledTask { mislabeled: Some(MislabelReading::Steer), ..task },
-                MislabelReading::Data => self.with_neighbour_test(task, rng),
-            };
+            return self.label_wrongly(task, rng);
         }
         task
     }
@@ -334,10 +340,9 @@ impl TaskSampler for SineSampler {
         }
         // A task of another sampler (no real values) starts a fresh chain.
         match reals(&prev.factors).and_then(|prev| self.redraw(&prev, &changed, rng)) {
-            Some(f) if steer => SampledTask { mislabeled: Some(MislabelReading::Steer), ..self.task(f, rng) },
             Some(f) if mislabeled => {
                 let task = self.task(f, rng);
-                self.with_neighbour_test(task, rng)
+                self.label_wrongly(task, rng)
             }
             Some(f) => self.task(f, rng),
             None => {
