@@ -509,11 +509,15 @@ pub fn n_context(o: &Opts) -> Result<Vec<Table>> {
     let patterns = o.patterns(40, 2);
     let mut t = Table::new(
         &format!("N contexts ({steps} meta-steps; full: mean ± 95 % CI; OOD: mean ± std over {patterns} patterns)"),
-        &["configuration", "full range", "OOD"],
+        &["configuration", "full range", "OOD", "wall s"],
+    );
+    let mut curves = Table::new(
+        "N contexts along training (full: mean and 95 % CI; OOD: mean and std over patterns)",
+        &["configuration", "range", "meta-step", "mse", "ci95 or std"],
     );
     let (mut full_series, mut ood_series) = (vec![], vec![]);
     if let Some(bad) = o.configurations.iter().find(|c| !presets::N_CONTEXT.contains(&c.as_str())) {
-        anyhow::bail!("--configurations: {bad:?} is not one of the paper's {:?}", presets::N_CONTEXT);
+        anyhow::bail!("--configuration: {bad:?} is not one of the paper's {:?}", presets::N_CONTEXT);
     }
     let configurations: Vec<&str> = if o.loop_only {
         vec![]
@@ -538,22 +542,37 @@ pub fn n_context(o: &Opts) -> Result<Vec<Table>> {
             &eval,
             &format!("{name} full"),
         )?;
-        let runs = (0..patterns)
-            .map(|p| {
-                let region = Region::per_factor(factors, 4, 2, &mut ChaCha8Rng::seed_from_u64(500 + p as u64));
-                RunSpec { label: format!("pattern {p}"), sampler: sampler(family, 10, Some(region)) }
-            })
-            .collect();
-        let ood = train(&ood_cfg, runs, steps, every, &eval, &format!("{name} OOD"))?;
         let f = full.evals[0].last().copied().context("evaluated")?;
-        let last: Vec<f64> = ood.evals.iter().filter_map(|r| r.last().map(|e| e.mean)).collect();
-        let (m, sd) = mean_std(&last);
-        t.row(vec![name.into(), pm(f.mean, f.ci95), pm(m, sd)]);
-        keep(o, &t)?;
         full_series.push(curve_series(&full, 0, name));
-        let per_eval: Vec<(f64, f64)> =
-            (0..ood.steps.len()).map(|i| mean_std(&ood.evals.iter().map(|r| r[i].mean).collect::<Vec<_>>())).collect();
-        ood_series.push(spread_series(name, ood.steps.iter().map(|&s| s as f64).collect(), &per_eval, 0.25));
+        for (s, e) in full.steps.iter().zip(&full.evals[0]) {
+            curves.row(vec![name.into(), "full".into(), s.to_string(), f4(e.mean), f4(e.ci95)]);
+        }
+        // `--patterns 0`: the full range only (the OOD half costs about 40 times as much).
+        let mut seconds = full.seconds;
+        let ood_cell = if patterns == 0 {
+            "-".to_string()
+        } else {
+            let runs = (0..patterns)
+                .map(|p| {
+                    let region = Region::per_factor(factors, 4, 2, &mut ChaCha8Rng::seed_from_u64(500 + p as u64));
+                    RunSpec { label: format!("pattern {p}"), sampler: sampler(family, 10, Some(region)) }
+                })
+                .collect();
+            let ood = train(&ood_cfg, runs, steps, every, &eval, &format!("{name} OOD"))?;
+            seconds += ood.seconds;
+            let per_eval: Vec<(f64, f64)> = (0..ood.steps.len())
+                .map(|i| mean_std(&ood.evals.iter().map(|r| r[i].mean).collect::<Vec<_>>()))
+                .collect();
+            for (s, (m, sd)) in ood.steps.iter().zip(&per_eval) {
+                curves.row(vec![name.into(), "OOD".into(), s.to_string(), f4(*m), f4(*sd)]);
+            }
+            ood_series.push(spread_series(name, ood.steps.iter().map(|&s| s as f64).collect(), &per_eval, 0.25));
+            let (m, sd) = per_eval.last().copied().context("evaluated")?;
+            pm(m, sd)
+        };
+        t.row(vec![name.into(), pm(f.mean, f.ci95), ood_cell, format!("{seconds:.0}")]);
+        keep(o, &t)?;
+        keep(o, &curves)?;
     }
     for (s, file, title) in [
         (full_series, "n_context_full.png", "Three-factor sine, full range (95 % CI)"),

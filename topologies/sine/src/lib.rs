@@ -53,7 +53,8 @@ pub struct Opts {
     /// Override the number of meta-steps.
     #[arg(long)]
     pub steps: Option<u64>,
-    /// Override the number of exclusion patterns (ood, n-context).
+    /// Override the number of exclusion patterns (ood, n-context; for n-context 0 trains
+    /// the full range only).
     #[arg(long)]
     pub patterns: Option<usize>,
     /// Override the number of evaluation tasks (default 500, the paper's).
@@ -62,9 +63,10 @@ pub struct Opts {
     /// n-context: only the three-context recombination loop comparison.
     #[arg(long)]
     pub loop_only: bool,
-    /// n-context: only these configurations (the paper's names, e.g. `3[A][Y][P]`),
-    /// without the recombination-loop comparison (to split the sweep over processes).
-    #[arg(long, value_delimiter = ',')]
+    /// n-context: only this configuration (the paper's name, e.g. `3[A][Y][P]`; repeat the
+    /// flag for several: names hold commas), without the recombination-loop comparison
+    /// (to split the sweep over processes).
+    #[arg(long = "configuration")]
     pub configurations: Vec<String>,
     /// zero-shot: only the setting with this many contexts (2 or 3).
     #[arg(long)]
@@ -281,6 +283,25 @@ mod tests {
         keep(&o, &t).expect("written again");
         let text = std::fs::read_to_string(&path).expect("kept");
         assert_eq!(text.lines().collect::<Vec<_>>(), ["method,loss", "MAML,0.4", "ANIL,0.2"]);
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn n_context_takes_names_with_commas_and_zero_patterns_skips_the_ood_half() {
+        let dir = std::env::temp_dir().join(format!("dmcm-sine-ncontext-{}", std::process::id()));
+        let args = ["--configuration", "1[A,P,Y]", "--configuration", "2[A][Y]", "--patterns", "0"];
+        let o =
+            opts(&[&args[..], &["--steps", "2", "--eval-tasks", "4", "--out", dir.to_str().expect("utf-8")]].concat());
+        assert_eq!(o.configurations, ["1[A,P,Y]", "2[A][Y]"]);
+        let t = experiments::n_context(&o).expect("trained");
+        let rows: Vec<(&str, &str)> = t[0].rows.iter().map(|r| (r[0].as_str(), r[2].as_str())).collect();
+        assert_eq!(rows, [("1[A,P,Y]", "-"), ("2[A][Y]", "-")]);
+        let curves = std::fs::read_to_string(dir.join("n_contexts_along_training.csv")).expect("curves kept");
+        // Step 0, 1 and 2 of each configuration's full range; no OOD rows.
+        assert_eq!(curves.lines().filter(|l| l.contains(",full,")).count(), 6, "{curves}");
+        assert!(!curves.contains(",OOD,"), "{curves}");
+        let bad = experiments::n_context(&opts(&["--configuration", "3[A][P]"])).expect_err("unknown name");
+        assert!(bad.to_string().contains("\"3[A][P]\" is not one of the paper's"), "{bad}");
         std::fs::remove_dir_all(&dir).ok();
     }
 
