@@ -298,7 +298,7 @@ pub fn zero_shot(o: &Opts) -> Result<Vec<Table>> {
                     series[2 * i + j].y.push(v);
                 }
             }
-            Ok(())
+            keep(o, &curve)
         };
         let mut c = train_observed(&cfg, runs, steps, every, &eval, &format!("DMCM {label} + loop"), &mut observe)?;
         let k = &label[..1];
@@ -334,6 +334,7 @@ pub fn zero_shot(o: &Opts) -> Result<Vec<Table>> {
             };
             t.row(vec![label.into(), case.into(), cell(&z[0]), cell(&z[1]), cell(&z[2]), cell(&z[3]), p]);
         }
+        keep(o, &t)?;
         prediction_plot(
             o,
             &c.learner,
