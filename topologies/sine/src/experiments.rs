@@ -51,6 +51,11 @@ fn mean_std(v: &[f64]) -> (f64, f64) {
     (m, (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / n).sqrt())
 }
 
+/// Mean and std over a curve's runs (exclusion patterns) of evaluation `i`.
+fn spread_at(c: &Curve, i: usize) -> (f64, f64) {
+    mean_std(&c.evals.iter().map(|r| r[i].mean).collect::<Vec<_>>())
+}
+
 /// Fig. 3: loss vs meta-steps, full range and one 40 % range, 10-shot and 5-shot.
 pub fn curves(o: &Opts) -> Result<Vec<Table>> {
     let steps = o.steps(6000, 300);
@@ -147,8 +152,7 @@ pub fn ood(o: &Opts) -> Result<Vec<Table>> {
                     &eval,
                     &format!("{} {shots}-shot {}%", m.name(), excluded * 4),
                 )?;
-                let pick = |i: usize| mean_std(&c.evals.iter().map(|r| r[i].mean).collect::<Vec<_>>());
-                let (a, b) = (pick(1), pick(c.steps.len() - 1));
+                let (a, b) = (spread_at(&c, 1), spread_at(&c, c.steps.len() - 1));
                 t.row(vec![
                     shots.to_string(),
                     format!("{} %", excluded * 4),
@@ -561,9 +565,7 @@ pub fn n_context(o: &Opts) -> Result<Vec<Table>> {
                 .collect();
             let ood = train(&ood_cfg, runs, steps, every, &eval, &format!("{name} OOD"))?;
             seconds += ood.seconds;
-            let per_eval: Vec<(f64, f64)> = (0..ood.steps.len())
-                .map(|i| mean_std(&ood.evals.iter().map(|r| r[i].mean).collect::<Vec<_>>()))
-                .collect();
+            let per_eval: Vec<(f64, f64)> = (0..ood.steps.len()).map(|i| spread_at(&ood, i)).collect();
             for (s, (m, sd)) in ood.steps.iter().zip(&per_eval) {
                 curves.row(vec![name.into(), "OOD".into(), s.to_string(), f4(*m), f4(*sd)]);
             }
