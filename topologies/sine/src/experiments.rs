@@ -513,7 +513,10 @@ pub fn n_context(o: &Opts) -> Result<Vec<Table>> {
     let steps = o.steps(4000, 200);
     let patterns = o.patterns(40, 2);
     let mut t = Table::new(
-        &format!("N contexts ({steps} meta-steps; full: mean ± 95 % CI; OOD: mean ± std over {patterns} patterns)"),
+        &format!(
+            "N contexts ({steps} meta-steps; full: mean ± 95 % CI; OOD: mean ± std over {patterns} patterns{})",
+            if o.contexts_at_input { "; every context at the input (a deviation)" } else { "" }
+        ),
         &["configuration", "full range", "OOD", "wall s"],
     );
     let mut curves = Table::new(
@@ -536,8 +539,8 @@ pub fn n_context(o: &Opts) -> Result<Vec<Table>> {
         let family = if name.starts_with('4') { SineFamily::FourFactor } else { SineFamily::ThreeFactor };
         let factors = family.names().len();
         let eval = eval_set(family, 10, o.eval_tasks(), EVAL_SEED, None)?;
-        let full_cfg = presets::n_context(name, false).context("preset")?;
-        let ood_cfg = presets::n_context(name, true).context("preset")?;
+        let full_cfg = o.layout(presets::n_context(name, false).context("preset")?);
+        let ood_cfg = o.layout(presets::n_context(name, true).context("preset")?);
         let every = (steps / 10).max(1);
         let full = train(
             &full_cfg,
@@ -605,7 +608,8 @@ pub fn n_context(o: &Opts) -> Result<Vec<Table>> {
     let names: Vec<String> = family.names().iter().map(|s| s.to_string()).collect();
     let eval = eval_set(family, 10, o.eval_tasks().min(200), EVAL_SEED, None)?;
     for (on, paper) in [(true, paper::RECOMBINATION_LOOP.0), (false, paper::RECOMBINATION_LOOP.1)] {
-        let cfg = if on { o.deviate(three_context_recombination(on)) } else { three_context_recombination(on) };
+        let cfg =
+            if on { o.deviate(three_context_recombination(on)) } else { o.layout(three_context_recombination(on)) };
         let runs = vec![RunSpec { label: "3".into(), sampler: sampler(family, 10, None) }];
         let mut c =
             train(&cfg, runs, steps, steps, &eval, &format!("3[A][Y][P] loop {}", if on { "on" } else { "off" }))?;

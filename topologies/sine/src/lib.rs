@@ -97,6 +97,11 @@ pub struct Opts {
     /// (the paper adds the two: 1; a deviation).
     #[arg(long)]
     pub recombination_weight: Option<f64>,
+    /// zero-shot, n-context: every context joins the network at the input instead of
+    /// where the paper puts it (3[A][Y][P]: amplitude at hidden layer 1, y-shift at 2;
+    /// a deviation, to tell the layout's share of a result).
+    #[arg(long)]
+    pub contexts_at_input: bool,
     /// ood: only these excluded fractions in percent (40, 60, 80).
     #[arg(long, value_delimiter = ',')]
     pub excluded: Vec<u32>,
@@ -153,6 +158,9 @@ impl Opts {
         if let Some(w) = self.recombination_weight {
             d += &format!("; recombination weight {w}");
         }
+        if self.contexts_at_input {
+            d += "; every context at the input";
+        }
         if !d.is_empty() {
             d += " (deviations)";
         }
@@ -175,6 +183,17 @@ impl Opts {
         }
         if let Some(w) = self.recombination_weight {
             c.recombination_weight = w;
+        }
+        self.layout(c)
+    }
+
+    /// `c` with `--contexts-at-input` applied (the one deviation that also applies to
+    /// the N-context configurations).
+    pub fn layout(&self, mut c: dmcm_meta::MetaConfig) -> dmcm_meta::MetaConfig {
+        if self.contexts_at_input {
+            for g in &mut c.contexts {
+                g.layer = 0;
+            }
         }
         c
     }
@@ -310,12 +329,35 @@ mod tests {
         let plain = opts(&[]);
         assert_eq!(plain.deviate(dmcm_meta::presets::zero_shot()), dmcm_meta::presets::zero_shot());
         assert_eq!(plain.deviation(), "");
-        let o = opts(&["--carry", "detached", "--chain", "35", "--recombination-weight", "0.5", "--inner-lr", "0.01"]);
+        let o = opts(&[
+            "--carry",
+            "detached",
+            "--chain",
+            "35",
+            "--recombination-weight",
+            "0.5",
+            "--inner-lr",
+            "0.01",
+            "--contexts-at-input",
+        ]);
+        let three = dmcm_meta::presets::n_context("3[A][Y][P]", false).expect("known configuration");
+        assert_eq!(three.contexts.iter().map(|g| g.layer).collect::<Vec<_>>(), vec![1, 2, 0]);
+        let moved = o.layout(three.clone());
+        assert_eq!(moved.contexts.iter().map(|g| g.layer).collect::<Vec<_>>(), vec![0, 0, 0]);
+        assert_eq!((moved.contexts[0].dim, &moved.contexts[0].factors), (3, &three.contexts[0].factors));
+        assert_eq!(plain.layout(three.clone()), three);
         let c = o.deviate(dmcm_meta::presets::zero_shot());
         assert_eq!(c.carry, dmcm_meta::Carry::Detached);
         assert_eq!((c.tasks_per_step, c.recombination_weight, c.inner_lr), (35, 0.5, 0.01));
         let d = o.deviation();
-        for part in ["inner lr 0.01", "carry detached", "chain N = 35", "recombination weight 0.5", "deviations"] {
+        for part in [
+            "inner lr 0.01",
+            "carry detached",
+            "chain N = 35",
+            "recombination weight 0.5",
+            "at the input",
+            "deviations",
+        ] {
             assert!(d.contains(part), "{d:?} lacks {part:?}");
         }
         assert_eq!(opts(&["--shots", "5"]).shots(&[10, 5]), vec![5]);
