@@ -6,7 +6,7 @@ use super::learner::{pack, MetaError, PackedTasks};
 use super::sampler::{SineFamily, TaskData};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use tch::Kind;
 
 pub const EVAL_TASKS: usize = 500;
@@ -14,7 +14,7 @@ pub const EVAL_SEED: u64 = 20_250_500;
 pub const TEST_POINTS: usize = 100;
 
 /// Mean with a normal-approximation 95 % confidence half-width.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Summary {
     pub mean: f64,
     pub ci95: f64,

@@ -79,7 +79,8 @@ pub fn curves(o: &Opts) -> Result<Vec<Table>> {
                 RunSpec { label: "full".into(), sampler: sampler(SineFamily::TwoFactor, shots, None) },
                 RunSpec { label: "40 %".into(), sampler: sampler(SineFamily::TwoFactor, shots, Some(region.clone())) },
             ];
-            let c = train(&o.preset(m), runs, steps, every, &eval, &format!("{} {shots}-shot", m.name()))?;
+            let what = format!("{} {shots}-shot", m.name());
+            let c = train(&o.preset(m), runs, steps, every, &eval, &what, o.state(&what).as_deref())?;
             for (r, label) in c.labels.iter().enumerate() {
                 for (s, e) in c.steps.iter().zip(&c.evals[r]) {
                     points.row(vec![
@@ -144,14 +145,8 @@ pub fn ood(o: &Opts) -> Result<Vec<Table>> {
                         }
                     })
                     .collect();
-                let c = train(
-                    &o.preset(m),
-                    runs,
-                    steps,
-                    half,
-                    &eval,
-                    &format!("{} {shots}-shot {}%", m.name(), excluded * 4),
-                )?;
+                let what = format!("{} {shots}-shot {}%", m.name(), excluded * 4);
+                let c = train(&o.preset(m), runs, steps, half, &eval, &what, o.state(&what).as_deref())?;
                 let (a, b) = (spread_at(&c, 1), spread_at(&c, c.steps.len() - 1));
                 t.row(vec![
                     shots.to_string(),
@@ -251,6 +246,9 @@ const READINGS: [Reading; 3] = [
 /// Zero-shot recombination (Appendix "Zero-shot", Fig. 5 and the learning curve with the
 /// recombination loop), two contexts [A][P] and three [A][Y][P] (`--contexts` picks one).
 pub fn zero_shot(o: &Opts) -> Result<Vec<Table>> {
+    if o.resume {
+        anyhow::bail!("zero-shot does not resume (--resume): its measures along training live outside the model");
+    }
     let steps = o.steps(6000, 300);
     let tasks = o.eval_tasks();
     let chains = o.chains.unwrap_or(1);
@@ -304,7 +302,8 @@ pub fn zero_shot(o: &Opts) -> Result<Vec<Table>> {
             }
             keep(o, &curve)
         };
-        let mut c = train_observed(&cfg, runs, steps, every, &eval, &format!("DMCM {label} + loop"), &mut observe)?;
+        let what = format!("DMCM {label} + loop");
+        let mut c = train_observed(&cfg, runs, steps, every, &eval, &what, None, &mut observe)?;
         let k = &label[..1];
         line_plot(
             &o.out.join(format!("zero_shot_{k}ctx_training.png")),
@@ -487,7 +486,8 @@ pub fn mislabeled(o: &Opts) -> Result<Vec<Table>> {
                 runs.push(RunSpec { label: format!("{name} {p}"), sampler: SineSampler::new(cfg, None) });
             }
         }
-        let c = train(&o.preset(m), runs, steps, steps, &eval, &format!("{} mislabeled", m.name()))?;
+        let what = format!("{} mislabeled", m.name());
+        let c = train(&o.preset(m), runs, steps, steps, &eval, &what, o.state(&what).as_deref())?;
         let last: Vec<_> = c.evals.iter().map(|r| *r.last().expect("evaluated at the end")).collect();
         let paper = paper::MISLABELED.iter().find(|(n, _)| *n == m.name()).map(|(_, v)| *v).context("paper row")?;
         for (k, (_, name)) in readings.into_iter().enumerate() {
@@ -542,13 +542,15 @@ pub fn n_context(o: &Opts) -> Result<Vec<Table>> {
         let full_cfg = o.layout(presets::n_context(name, false).context("preset")?);
         let ood_cfg = o.layout(presets::n_context(name, true).context("preset")?);
         let every = (steps / 10).max(1);
+        let what = format!("{name} full");
         let full = train(
             &full_cfg,
             vec![RunSpec { label: "full".into(), sampler: sampler(family, 10, None) }],
             steps,
             every,
             &eval,
-            &format!("{name} full"),
+            &what,
+            o.state(&what).as_deref(),
         )?;
         let f = full.evals[0].last().copied().context("evaluated")?;
         full_series.push(curve_series(&full, 0, name));
@@ -566,7 +568,8 @@ pub fn n_context(o: &Opts) -> Result<Vec<Table>> {
                     RunSpec { label: format!("pattern {p}"), sampler: sampler(family, 10, Some(region)) }
                 })
                 .collect();
-            let ood = train(&ood_cfg, runs, steps, every, &eval, &format!("{name} OOD"))?;
+            let what = format!("{name} OOD");
+            let ood = train(&ood_cfg, runs, steps, every, &eval, &what, o.state(&what).as_deref())?;
             seconds += ood.seconds;
             let per_eval: Vec<(f64, f64)> = (0..ood.steps.len()).map(|i| spread_at(&ood, i)).collect();
             for (s, (m, sd)) in ood.steps.iter().zip(&per_eval) {
@@ -611,8 +614,8 @@ pub fn n_context(o: &Opts) -> Result<Vec<Table>> {
         let cfg =
             if on { o.deviate(three_context_recombination(on)) } else { o.layout(three_context_recombination(on)) };
         let runs = vec![RunSpec { label: "3".into(), sampler: sampler(family, 10, None) }];
-        let mut c =
-            train(&cfg, runs, steps, steps, &eval, &format!("3[A][Y][P] loop {}", if on { "on" } else { "off" }))?;
+        let what = format!("3[A][Y][P] loop {}", if on { "on" } else { "off" });
+        let mut c = train(&cfg, runs, steps, steps, &eval, &what, o.state(&what).as_deref())?;
         let groups = cfg.group_factors(&names);
         let sets = ZeroShotSets::new(family, &groups, o.eval_tasks())?;
         let s_adapt = c.learner.cfg.eval_rounds;
@@ -646,7 +649,8 @@ pub fn context_size(o: &Opts) -> Result<Vec<Table>> {
     let mut series = vec![];
     for dim in presets::CONTEXT_SIZES {
         let runs = vec![RunSpec { label: format!("{dim}"), sampler: sampler(family, 10, None) }];
-        let c = train(&presets::context_size(dim), runs, steps, every, &eval, &format!("[A, P][Y] x {dim}"))?;
+        let what = format!("[A, P][Y] x {dim}");
+        let c = train(&presets::context_size(dim), runs, steps, every, &eval, &what, o.state(&what).as_deref())?;
         let e = &c.evals[0];
         for (s, v) in c.steps.iter().zip(e) {
             points.row(vec![dim.to_string(), s.to_string(), f4(v.mean), f4(v.ci95)]);
@@ -689,7 +693,8 @@ pub fn carry(o: &Opts) -> Result<Vec<Table>> {
         for carry in [dmcm_meta::Carry::Detached, dmcm_meta::Carry::Differentiable] {
             let c = MetaConfig { carry, ..cfg.clone() };
             let runs = vec![RunSpec { label: "run".into(), sampler: sampler(family, 10, None) }];
-            let curve = train(&c, runs, steps, steps, &eval, &format!("{label} {carry:?}"))?;
+            let what = format!("{label} {carry:?}");
+            let curve = train(&c, runs, steps, steps, &eval, &what, o.state(&what).as_deref())?;
             let e = curve.evals[0].last().copied().context("evaluated")?;
             let tm = &curve.learner.timing;
             let train_s = tm.sampling_s + tm.forward_s + tm.backward_s + tm.optimizer_s;

@@ -5,6 +5,7 @@ pub mod experiments;
 pub mod paper;
 pub mod plot;
 pub mod report;
+pub mod resume;
 pub mod timing;
 pub mod train;
 
@@ -121,6 +122,12 @@ pub struct Opts {
     /// zero-shot-rounds: the numbers of test-time rounds to compare.
     #[arg(long, value_delimiter = ',', default_value = "1,3,5,10,20")]
     pub rounds: Vec<usize>,
+    /// Keep each training's state under `<out>/resume/` as it goes, and continue from it
+    /// when the same command runs again (a finished training is not run again): a sweep
+    /// longer than a session goes on in the next one. Not for zero-shot, whose measures
+    /// along training live outside the model.
+    #[arg(long)]
+    pub resume: bool,
     /// Print the tables as JSON instead.
     #[arg(long)]
     pub json: bool,
@@ -209,6 +216,11 @@ impl Opts {
             c.eval_order = self.eval_order.clone();
         }
         c
+    }
+
+    /// Where the training named `what` keeps its state, with `--resume`.
+    pub fn state(&self, what: &str) -> Option<PathBuf> {
+        self.resume.then(|| resume::state_path(&self.out.join("resume"), what))
     }
 
     pub fn eval_tasks(&self) -> usize {
