@@ -5,6 +5,7 @@
 use super::paper;
 use super::plot::{line_plot, Plot, Series};
 use super::report::{f4, pm, Table};
+use super::resume;
 use super::train::{train, train_observed, Curve, RunSpec};
 use super::{keep, Opts};
 use anyhow::{Context, Result};
@@ -553,6 +554,9 @@ pub fn n_context(o: &Opts) -> Result<Vec<Table>> {
             o.state(&what).as_deref(),
         )?;
         let f = full.evals[0].last().copied().context("evaluated")?;
+        // The model, for other test-time readings (`dmcm sine zero-shot-rounds --checkpoint`).
+        let factor_names: Vec<String> = family.names().iter().map(|s| s.to_string()).collect();
+        full.learner.checkpoint(&factor_names)?.write(&o.out.join(format!("{}.ckpt", resume::slug(&what))))?;
         full_series.push(curve_series(&full, 0, name));
         for (s, e) in full.steps.iter().zip(&full.evals[0]) {
             curves.row(vec![name.into(), "full".into(), s.to_string(), f4(e.mean), f4(e.ci95)]);

@@ -331,6 +331,11 @@ mod tests {
         // Step 0, 1 and 2 of each configuration's full range; no OOD rows.
         assert_eq!(curves.lines().filter(|l| l.contains(",full,")).count(), 6, "{curves}");
         assert!(!curves.contains(",OOD,"), "{curves}");
+        // Each full-range model is kept, with its own contexts, for other test-time readings.
+        let ck = dmcm_schema::ModelCheckpoint::read(&dir.join("2_a_y_full.ckpt")).expect("model kept");
+        let (l, names) = dmcm_meta::Learner::from_checkpoint(&ck).expect("loads");
+        assert_eq!((l.step, names), (2, vec!["A".to_string(), "P".into(), "Y".into()]));
+        assert_eq!(l.cfg, dmcm_meta::presets::n_context("2[A][Y]", false).expect("known"));
         let bad = experiments::n_context(&opts(&["--configuration", "3[A][P]"])).expect_err("unknown name");
         assert!(bad.to_string().contains("\"3[A][P]\" is not one of the paper's"), "{bad}");
         std::fs::remove_dir_all(&dir).ok();

@@ -40,17 +40,20 @@ pub struct Asked<'a> {
     pub eval: &'a EvalSet,
 }
 
-/// The state file of the training named `what` under `dir`.
-pub fn state_path(dir: &Path, what: &str) -> PathBuf {
-    let slug: String = what
-        .chars()
+/// `what` as a file name: lower-case letters and digits joined by `_`.
+pub fn slug(what: &str) -> String {
+    what.chars()
         .map(|c| if c.is_ascii_alphanumeric() { c.to_ascii_lowercase() } else { '_' })
         .collect::<String>()
         .split('_')
         .filter(|s| !s.is_empty())
         .collect::<Vec<_>>()
-        .join("_");
-    dir.join(format!("{slug}.state"))
+        .join("_")
+}
+
+/// The state file of the training named `what` under `dir`.
+pub fn state_path(dir: &Path, what: &str) -> PathBuf {
+    dir.join(format!("{}.state", slug(what)))
 }
 
 /// The saved learner and state at `path`, if there is one; a state written by another
