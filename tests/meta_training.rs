@@ -214,6 +214,42 @@ fn keeping_the_best_round_never_fits_the_adaptation_points_worse() {
     assert!(best.iter().zip(&last).any(|(b, a)| b < &(a * 0.99)), "no task had a better earlier round");
 }
 
+fn contexts(l: &Learner, train: &dmcm_actors::meta::PackedTasks) -> Vec<tch::Tensor> {
+    match l.adapt(train).unwrap() {
+        dmcm_actors::meta::Adapted::Contexts(c) => c,
+        dmcm_actors::meta::Adapted::Weights(_) => panic!("DMCM adapts contexts"),
+    }
+}
+
+#[test]
+fn joint_test_time_adaptation_moves_every_context_from_the_same_start() {
+    let family = SineFamily::TwoFactor;
+    let eval = eval_set(family, 10, 20, EVAL_SEED, None).unwrap();
+    let mut cfg = short(presets::zero_shot());
+    (cfg.eval_rounds, cfg.eval_reset, cfg.eval_keep_best) = (1, false, false);
+    let mut l = Learner::new(cfg, &names(family), (1, 1), 1).unwrap();
+    let mut s = samplers(family, 10);
+    for _ in 0..5 {
+        l.meta_step(&mut s).unwrap();
+    }
+    // One round: the sequential reading adapts its first context from zero with the other
+    // at zero, as the joint one does at its start; its second context starts from the
+    // adapted first, so it ends elsewhere. Reversing the order swaps which one agrees.
+    let order = |l: &mut Learner, o: [&str; 2]| {
+        l.cfg.eval_order = o.iter().map(|n| n.to_string()).collect();
+    };
+    order(&mut l, ["amplitude", "phase"]);
+    l.cfg.inner_steps = 1;
+    let amplitude_first = contexts(&l, &eval.train);
+    order(&mut l, ["phase", "amplitude"]);
+    let phase_first = contexts(&l, &eval.train);
+    l.cfg.eval_joint = true;
+    let joint = contexts(&l, &eval.train);
+    let same = |a: &tch::Tensor, b: &tch::Tensor| a.allclose(b, 1e-6, 1e-7, false);
+    assert!(same(&joint[0], &amplitude_first[0]) && same(&joint[1], &phase_first[1]));
+    assert!(!same(&joint[1], &amplitude_first[1]) && !same(&joint[0], &phase_first[0]));
+}
+
 #[test]
 fn test_time_order_follows_eval_order_and_rejects_unknown_names() {
     let family = SineFamily::TwoFactor;

@@ -105,6 +105,11 @@ pub struct MetaConfig {
     /// fit (it uses no data beyond the adaptation points).
     #[serde(default)]
     pub eval_keep_best: bool,
+    /// DMCM at test time: adapt every context together in each round instead of one after
+    /// the other (a diagnostic, not the paper's procedure: it tells how well the shared
+    /// weights fit a task apart from how the sequential rounds find its contexts).
+    #[serde(default)]
+    pub eval_joint: bool,
     #[serde(default)]
     pub seed: u64,
 }

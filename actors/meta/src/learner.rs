@@ -600,12 +600,18 @@ impl Learner {
                 _ => {
                     let mut ctx = zero_contexts(&self.spec, self.runs as i64, m, (self.kind, self.device));
                     let mut best: Option<(Vec<Tensor>, Tensor)> = None;
+                    let all: Vec<Adapt> = (0..ctx.len()).map(|_| Adapt::All).collect();
                     for _ in 0..rounds {
-                        for &j in &order {
-                            if reset {
-                                ctx[j] = ctx[j].zeros_like();
+                        if self.cfg.eval_joint {
+                            // Every context at once, continuing across rounds.
+                            ctx = self.adapt_contexts(&train.x, &train.y, ctx, &all, steps);
+                        } else {
+                            for &j in &order {
+                                if reset {
+                                    ctx[j] = ctx[j].zeros_like();
+                                }
+                                ctx = self.adapt_contexts(&train.x, &train.y, ctx, &self.only(j), steps);
                             }
-                            ctx = self.adapt_contexts(&train.x, &train.y, ctx, &self.only(j), steps);
                         }
                         if keep_best {
                             best = Some(self.keep_better(best, &ctx, train));

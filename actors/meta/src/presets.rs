@@ -27,6 +27,7 @@ fn base(method: Method, inner_lr: f64) -> MetaConfig {
         eval_reset: false,
         eval_order: vec![],
         eval_keep_best: false,
+        eval_joint: false,
         seed: 0,
     }
 }

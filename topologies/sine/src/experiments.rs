@@ -205,8 +205,9 @@ impl ZeroShotSets {
     /// says.
     fn eval(&self, l: &mut Learner, reading: Reading, rounds: usize) -> Result<ZeroShot> {
         let train = |s: &[EvalSet]| s.iter().map(|e| e.train.shallow()).collect::<Vec<_>>();
-        let was = (l.cfg.eval_reset, l.cfg.eval_keep_best, l.cfg.eval_rounds);
-        (l.cfg.eval_reset, l.cfg.eval_keep_best, l.cfg.eval_rounds) = (reading.reset, reading.keep_best, rounds);
+        let was = (l.cfg.eval_reset, l.cfg.eval_keep_best, l.cfg.eval_rounds, l.cfg.eval_joint);
+        (l.cfg.eval_reset, l.cfg.eval_keep_best, l.cfg.eval_rounds, l.cfg.eval_joint) =
+            (reading.reset, reading.keep_best, rounds, reading.joint);
         let z = (|| -> Result<ZeroShot> {
             Ok(ZeroShot {
                 self_adapted: l.evaluate(&self.target.train, &self.target.test)?.remove(0),
@@ -214,7 +215,7 @@ impl ZeroShotSets {
                 restricted: l.zero_shot(&train(&self.restricted_sources), &self.restricted.test)?.remove(0),
             })
         })();
-        (l.cfg.eval_reset, l.cfg.eval_keep_best, l.cfg.eval_rounds) = was;
+        (l.cfg.eval_reset, l.cfg.eval_keep_best, l.cfg.eval_rounds, l.cfg.eval_joint) = was;
         z
     }
 
@@ -236,13 +237,19 @@ struct Reading {
     name: &'static str,
     reset: bool,
     keep_best: bool,
+    joint: bool,
 }
 
 const READINGS: [Reading; 3] = [
-    Reading { name: "rounds continue", reset: false, keep_best: false },
-    Reading { name: "reset each round", reset: true, keep_best: false },
-    Reading { name: "reset, best round", reset: true, keep_best: true },
+    Reading { name: "rounds continue", reset: false, keep_best: false, joint: false },
+    Reading { name: "reset each round", reset: true, keep_best: false, joint: false },
+    Reading { name: "reset, best round", reset: true, keep_best: true, joint: false },
 ];
+
+/// A diagnostic beside the paper's sequential rounds (`zero-shot-rounds` only): every
+/// context adapted together, each task keeping its best round.
+const JOINT: Reading =
+    Reading { name: "all contexts together, best round", reset: false, keep_best: true, joint: true };
 
 /// Zero-shot recombination (Appendix "Zero-shot", Fig. 5 and the learning curve with the
 /// recombination loop), two contexts [A][P] and three [A][Y][P] (`--contexts` picks one).
@@ -425,7 +432,7 @@ pub fn zero_shot_rounds(o: &Opts) -> Result<Vec<Table>> {
         &["rounds", "test-time rounds", "target factors", "source factors per context", "recombination"],
     );
     for &rounds in &o.rounds {
-        for r in READINGS {
+        for r in READINGS.into_iter().chain([JOINT]) {
             let z = sets.eval(&mut l, r, rounds.max(1))?;
             sets.restricted_rows(&z, rounds, r.name, &mut per_task);
             let c = |v: &[f64]| {
