@@ -134,6 +134,11 @@ pub fn train_observed(
             pb.inc(1);
             if s % every == 0 || s == steps {
                 record(&mut learner, &mut curve_steps, &mut evals)?;
+                // A line per evaluation: long runs in the background show where they are.
+                let mean = evals.iter().filter_map(|e| e.last()).map(|v| v.mean).sum::<f64>() / evals.len() as f64;
+                pb.suspend(|| {
+                    tracing::info!("{what}: meta-step {s} of {steps}, evaluation MSE {mean:.4} (mean of runs)")
+                });
             }
             if s % save_every == 0 || s == steps {
                 keep(&learner, &curve_steps, &evals, None)?;
