@@ -234,3 +234,41 @@ fn feet_touch_the_ground_standing_and_lift_in_the_trot() {
         assert!(highest[f] > 0.02, "foot {f} lifted at most {:.3} m", highest[f]);
     }
 }
+
+#[test]
+fn the_joint_ranges_are_the_mjcfs_and_only_fallen_legs_collide() {
+    let w = World::new(flat(), RobotProperties::default()).unwrap();
+    // Hip, thigh, knee of each leg as in data/go1/go1.xml.
+    for leg in 0..4 {
+        assert_eq!(w.joint_ranges()[3 * leg], [-0.863, 0.863]);
+        assert_eq!(w.joint_ranges()[3 * leg + 1], [-0.686, 4.501]);
+        assert_eq!(w.joint_ranges()[3 * leg + 2], [-2.818, -0.888]);
+    }
+    // Dropped onto its feet: four feet on the ground, each with tens of newtons, and no
+    // collision (the foot spheres are not counted).
+    let mut w = World::new(flat(), RobotProperties::default()).unwrap();
+    for _ in 0..5 {
+        w.step(&home_pose());
+    }
+    assert_eq!(w.foot_contacts(), [true; 4]);
+    assert_eq!(w.leg_collision_bodies(), [false; 8]);
+    // Held at the home pose under PD (Kp 20) the trunk sags to about 0.21 m and the rear
+    // knees come down to the ground: exactly the two rear calves collide.
+    let (standing, _) = stand(RobotProperties::default(), 2.0);
+    assert_eq!(standing.leg_collision_bodies(), [false, false, false, false, false, true, false, true]);
+    assert_eq!(standing.leg_collisions(), 2);
+    // Laid on its right side: the right legs' thighs and calves are on the ground.
+    let mut w = World::new(flat(), RobotProperties::default()).unwrap();
+    let qp = w.data.qpos_mut();
+    qp[2] = 0.12;
+    let half = 0.5 * std::f64::consts::FRAC_PI_2;
+    qp[3..7].copy_from_slice(&[half.cos(), -half.sin(), 0.0, 0.0]);
+    let most = (0..50)
+        .map(|_| {
+            w.step(&home_pose());
+            w.leg_collisions()
+        })
+        .max()
+        .unwrap();
+    assert!((1..=8).contains(&most), "{most} of 8 leg bodies collided while lying on its side");
+}

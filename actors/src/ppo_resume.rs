@@ -43,12 +43,7 @@ pub fn save(path: &Path, state: &LearnerState) -> Result<(), ResumeError> {
     let io = |e: std::io::Error| ResumeError::Io { path: path.display().to_string(), why: e.to_string() };
     let bytes = rmp_serde::to_vec_named(state)
         .map_err(|e| ResumeError::Format { path: path.display().to_string(), why: e.to_string() })?;
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(io)?;
-    }
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, bytes).map_err(io)?;
-    std::fs::rename(&tmp, path).map_err(io)
+    dmcm_schema::replace_file(path, &bytes).map_err(io)
 }
 
 pub fn load(path: &Path) -> Result<LearnerState, ResumeError> {

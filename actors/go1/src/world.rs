@@ -30,10 +30,19 @@ pub enum WorldError {
     State(String),
     #[error("the scene has no foot site {0:?}")]
     NoFoot(&'static str),
+    #[error("the scene has no {0} named {1:?}")]
+    Missing(&'static str, String),
 }
 
 /// The foot sites of `data/go1/go1.xml` (the centres of the foot spheres), in leg order.
 const FOOT_SITES: [&str; 4] = ["FR", "FL", "RR", "RL"];
+/// The bodies whose contacts legged_gym's collision term penalises (`penalize_contacts_on
+/// = ["thigh", "calf"]`); the foot sphere on each calf is left out.
+const LEG_BODIES: [&str; 8] =
+    ["FR_thigh", "FR_calf", "FL_thigh", "FL_calf", "RR_thigh", "RR_calf", "RL_thigh", "RL_calf"];
+const FOOT_GEOMS: [&str; 4] = ["FR_foot", "FL_foot", "RR_foot", "RL_foot"];
+/// A contact force above this norm (N) counts as a collision, as in legged_gym.
+const COLLISION_FORCE: f64 = 0.1;
 /// The foot spheres' radius (m).
 const FOOT_RADIUS: f64 = 0.023;
 /// A foot this close to the ground (m, sphere bottom to ground) counts as in contact.
@@ -105,6 +114,11 @@ pub struct World {
     pub props: RobotProperties,
     substeps: usize,
     feet: [usize; 4],
+    /// For each geom, the index in `LEG_BODIES` of its body, when a contact on it is a
+    /// collision.
+    leg_of_geom: Vec<Option<usize>>,
+    /// The 12 joints' ranges (rad), leg order.
+    joint_ranges: [[f64; 2]; 12],
 }
 
 impl World {
@@ -127,7 +141,8 @@ impl World {
         for (f, name) in feet.iter_mut().zip(FOOT_SITES) {
             *f = model.name_to_id(MjtObjBase::mjOBJ_SITE, name).ok_or(WorldError::NoFoot(name))?;
         }
-        let mut w = World { data: MjData::new(model), pd, terrain, props, substeps, feet };
+        let (leg_of_geom, joint_ranges) = (collision_geoms(&model)?, hinge_ranges(&model)?);
+        let mut w = World { data: MjData::new(model), pd, terrain, props, substeps, feet, leg_of_geom, joint_ranges };
         w.reset()?;
         Ok(w)
     }
@@ -248,11 +263,69 @@ impl World {
         self.foot_heights().map(|h| h < CONTACT_HEIGHT)
     }
 
+    /// How many of the thighs and calves (feet left out) touch anything with more than
+    /// 0.1 N, from the contacts of the last physics step: legged_gym's collision count.
+    pub fn leg_collisions(&self) -> usize {
+        self.leg_collision_bodies().iter().filter(|&&h| h).count()
+    }
+
+    /// Which leg bodies collide, in the order FR thigh, FR calf, FL thigh, ... RL calf.
+    pub fn leg_collision_bodies(&self) -> [bool; 8] {
+        let mut hit = [false; 8];
+        for (i, c) in self.data.contact().iter().enumerate() {
+            let legs = c.geom.map(|g| usize::try_from(g).ok().and_then(|g| self.leg_of_geom.get(g).copied().flatten()));
+            if legs.iter().all(Option::is_none) {
+                continue;
+            }
+            let f = self.data.contact_force(i);
+            if (f[0] * f[0] + f[1] * f[1] + f[2] * f[2]).sqrt() > COLLISION_FORCE {
+                for leg in legs.into_iter().flatten() {
+                    hit[leg] = true;
+                }
+            }
+        }
+        hit
+    }
+
+    /// The 12 joints' ranges (rad) of the model, leg order.
+    pub fn joint_ranges(&self) -> &[[f64; 2]; 12] {
+        &self.joint_ranges
+    }
+
     /// Fallen: tilted past 60 degrees, or the trunk within 12 cm of the ground.
     pub fn fallen(&self) -> bool {
         let qp = self.data.qpos();
         to_body([qp[3], qp[4], qp[5], qp[6]], [0.0, 0.0, -1.0])[2] > -0.5 || self.clearance() < 0.12
     }
+}
+
+/// For each geom of `model`, the index in `LEG_BODIES` of its body when a contact on it
+/// is a collision (thighs and calves, feet left out).
+fn collision_geoms(model: &MjModel) -> Result<Vec<Option<usize>>, WorldError> {
+    let id = |kind, what: &'static str, name: &str| {
+        model.name_to_id(kind, name).ok_or_else(|| WorldError::Missing(what, name.to_string()))
+    };
+    let bodies = LEG_BODIES.iter().map(|b| id(MjtObjBase::mjOBJ_BODY, "body", b)).collect::<Result<Vec<_>, _>>()?;
+    let feet = FOOT_GEOMS.iter().map(|f| id(MjtObjBase::mjOBJ_GEOM, "geom", f)).collect::<Result<Vec<_>, _>>()?;
+    Ok(model
+        .geom_bodyid()
+        .iter()
+        .enumerate()
+        .map(|(g, &b)| {
+            let body = usize::try_from(b).ok()?;
+            (!feet.contains(&g)).then(|| bodies.iter().position(|&l| l == body)).flatten()
+        })
+        .collect())
+}
+
+/// The ranges of the 12 leg hinges: joint 0 is the trunk's free joint, the hinges follow
+/// in leg order.
+fn hinge_ranges(model: &MjModel) -> Result<[[f64; 2]; 12], WorldError> {
+    let hinges =
+        model.jnt_range().get(1..13).ok_or_else(|| WorldError::Missing("joint", "the 12 leg hinges".into()))?;
+    let mut ranges = [[0.0; 2]; 12];
+    ranges.copy_from_slice(hinges);
+    Ok(ranges)
 }
 
 /// Points under the trunk (trunk frame, m) whose ground a start clears: the feet of the

@@ -1,10 +1,12 @@
 //! The locomotion reward: legged_gym's terms (`LeggedRobotCfg.rewards`), each with its
 //! scale in the config (`[env.rewards]`), the defaults legged_gym's. A step's reward is
 //! the scaled sum times the control dt, as legged_gym's. Feet touch the ground when
-//! within `CONTACT_HEIGHT` of it (legged_gym reads contact forces). Not yet here:
-//! collisions and joint-limit terms.
+//! within `CONTACT_HEIGHT` of it (legged_gym reads contact forces). Two terms default
+//! to zero here where legged_gym's are not (collision -1, and its Go1-like robots'
+//! dof_pos_limits -10): the shipped topologies were trained and measured without them,
+//! so a topology turns them on in `[env.rewards]`.
 
-use dmcm_go1::world::CONTROL_DT;
+use dmcm_go1::world::{home_pose, CONTROL_DT};
 use dmcm_go1::{Command, State, World};
 use serde::{Deserialize, Serialize};
 
@@ -31,6 +33,16 @@ pub struct RewardScales {
     /// (trunk height over the ground - target)^2.
     pub base_height: f64,
     pub base_height_target: f64,
+    /// Sum of squared joint velocities.
+    pub dof_vel: f64,
+    /// Thighs and calves touching anything with more than 0.1 N (`World::leg_collisions`).
+    pub collision: f64,
+    /// Sum over joints of how far (rad) each is past its soft limit.
+    pub dof_pos_limits: f64,
+    /// The soft limits: this share of each joint's range, about its middle.
+    pub soft_dof_pos_limit: f64,
+    /// Sum of |q - home pose| while the command asks for less than 0.1 m/s.
+    pub stand_still: f64,
     /// legged_gym's feet air time: at each touchdown, the foot's time in the air minus
     /// 0.5 s, summed over the feet, while the command asks for more than 0.1 m/s.
     pub feet_air_time: f64,
@@ -85,6 +97,11 @@ impl Default for RewardScales {
             base_height: 0.0,
             base_height_target: 0.3,
             feet_air_time: 1.0,
+            dof_vel: 0.0,
+            collision: 0.0,
+            dof_pos_limits: 0.0,
+            soft_dof_pos_limit: 1.0,
+            stand_still: 0.0,
             termination: 0.0,
             only_positive_rewards: true,
         }
@@ -103,6 +120,10 @@ pub struct Reading<'a> {
     pub clearance: f64,
     /// `FeetAir::step` of this step.
     pub touchdown_air: f64,
+    /// `World::leg_collisions` after this step.
+    pub leg_collisions: usize,
+    /// The joints' ranges (rad), for the limit term.
+    pub joint_ranges: &'a [[f64; 2]; 12],
     pub fell: bool,
 }
 
@@ -119,6 +140,17 @@ fn sq(v: impl IntoIterator<Item = f64>) -> f64 {
     v.into_iter().map(|x| x * x).sum()
 }
 
+/// legged_gym's `_reward_dof_pos_limits`: how far past the soft limits the joints are.
+pub fn past_soft_limits(q: &[f64; 12], ranges: &[[f64; 2]; 12], soft: f64) -> f64 {
+    q.iter()
+        .zip(ranges)
+        .map(|(&q, &[lo, hi])| {
+            let (mid, half) = (0.5 * (lo + hi), 0.5 * (hi - lo) * soft);
+            (mid - half - q).max(0.0) + (q - mid - half).max(0.0)
+        })
+        .sum()
+}
+
 pub fn step_reward(k: &RewardScales, r: &Reading) -> StepReward {
     let (s, c) = (r.state, r.command);
     let err_xy = (s.lin_vel[0] - c.vx).powi(2) + (s.lin_vel[1] - c.vy).powi(2);
@@ -126,6 +158,8 @@ pub fn step_reward(k: &RewardScales, r: &Reading) -> StepReward {
     let sigma = k.tracking_sigma.max(1e-9);
     let acc = (0..12).map(|j| (s.qd[j] - r.last_qd[j]) / CONTROL_DT);
     let rate = (0..12).map(|j| r.action[j] - r.last_action[j]);
+    let still = c.vx.hypot(c.vy) < 0.1;
+    let off_home: f64 = s.q.iter().zip(home_pose()).map(|(q, h)| (q - h).abs()).sum();
     let rate_sum = k.tracking_lin_vel * (-err_xy / sigma).exp()
         + k.tracking_ang_vel * (-err_yaw / sigma).exp()
         + k.lin_vel_z * s.lin_vel[2].powi(2)
@@ -135,6 +169,10 @@ pub fn step_reward(k: &RewardScales, r: &Reading) -> StepReward {
         + k.dof_acc * sq(acc)
         + k.action_rate * sq(rate)
         + k.base_height * (r.clearance - k.base_height_target).powi(2)
+        + k.dof_vel * sq(s.qd.iter().copied())
+        + k.collision * r.leg_collisions as f64
+        + k.dof_pos_limits * past_soft_limits(&s.q, r.joint_ranges, k.soft_dof_pos_limit)
+        + if still { k.stand_still * off_home } else { 0.0 }
         + if c.vx.hypot(c.vy) > 0.1 { k.feet_air_time * r.touchdown_air } else { 0.0 };
     let without = if k.only_positive_rewards { rate_sum.max(0.0) } else { rate_sum } * CONTROL_DT;
     let termination = if r.fell { k.termination * CONTROL_DT } else { 0.0 };
@@ -168,6 +206,8 @@ pub fn step_world(
         last_qd: &last_qd,
         clearance: world.clearance(),
         touchdown_air,
+        leg_collisions: world.leg_collisions(),
+        joint_ranges: world.joint_ranges(),
         fell,
     };
     (step_reward(k, &reading), fell)
@@ -176,6 +216,9 @@ pub fn step_world(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Wide enough that the zero pose of `state` is inside every soft limit.
+    const RANGES: [[f64; 2]; 12] = [[-3.0, 3.0]; 12];
 
     fn state() -> State {
         State { q: [0.0; 12], qd: [0.0; 12], gravity: [0.0, 0.0, -1.0], lin_vel: [0.5, 0.0, 0.0], ang_vel: [0.0; 3] }
@@ -193,6 +236,8 @@ mod tests {
             last_qd: &zero,
             clearance: 0.3,
             touchdown_air: 0.0,
+            leg_collisions: 0,
+            joint_ranges: &RANGES,
             fell,
         };
         let k = RewardScales { termination: -100.0, ..RewardScales::default() };
@@ -217,6 +262,8 @@ mod tests {
             last_qd: &zero,
             clearance: 0.3,
             touchdown_air: 0.0,
+            leg_collisions: 0,
+            joint_ranges: &RANGES,
             fell: true,
         };
         let k = RewardScales { termination: -100.0, only_positive_rewards: false, ..RewardScales::default() };
@@ -225,6 +272,75 @@ mod tests {
         let clipped = step_reward(&RewardScales { only_positive_rewards: true, ..k }, &read);
         assert_eq!(clipped.without_termination, 0.0);
         assert!((clipped.total + 100.0 * CONTROL_DT).abs() < 1e-12, "{clipped:?}");
+    }
+
+    #[test]
+    fn the_joint_limit_term_pays_only_past_the_soft_limits() {
+        let ranges = [[-1.0, 1.0]; 12];
+        let mut q = [0.0; 12];
+        assert_eq!(past_soft_limits(&q, &ranges, 0.9), 0.0);
+        q[0] = 0.95; // 0.05 past +0.9
+        q[5] = -1.0; // 0.1 past -0.9
+        q[7] = 0.85; // inside
+        assert!((past_soft_limits(&q, &ranges, 0.9) - 0.15).abs() < 1e-12);
+        // At the full range (legged_gym's default share of 1) only q[5]'s -1.0 is at the edge.
+        assert_eq!(past_soft_limits(&q, &ranges, 1.0), 0.0);
+    }
+
+    #[test]
+    fn collisions_joint_limits_joint_speed_and_standing_still_each_pay_their_scale() {
+        // Hips in [-1, 1]; thighs and knees wide enough that the home pose is inside.
+        let ranges: [[f64; 2]; 12] = std::array::from_fn(|j| if j % 3 == 0 { [-1.0, 1.0] } else { [-3.0, 5.0] });
+        let mut s = state();
+        s.q = home_pose();
+        s.q[0] = 0.95; // the hip joint past its soft limit 0.9 by 0.05 (home is 0.0 there)
+        s.qd[3] = 2.0;
+        let zero = [0.0; 12];
+        let still = Command { vx: 0.0, vy: 0.0, yaw_rate: 0.0 };
+        let read = |c: &'_ Command, legs| {
+            step_reward(
+                &RewardScales {
+                    tracking_lin_vel: 0.0,
+                    tracking_ang_vel: 0.0,
+                    lin_vel_z: 0.0,
+                    ang_vel_xy: 0.0,
+                    torques: 0.0,
+                    dof_acc: 0.0,
+                    action_rate: 0.0,
+                    feet_air_time: 0.0,
+                    dof_vel: -0.5,
+                    collision: -1.0,
+                    dof_pos_limits: -10.0,
+                    soft_dof_pos_limit: 0.9,
+                    stand_still: -3.0,
+                    only_positive_rewards: false,
+                    ..RewardScales::default()
+                },
+                &Reading {
+                    state: &s,
+                    command: c,
+                    action: &zero,
+                    last_action: &zero,
+                    torques: &zero,
+                    last_qd: &s.qd,
+                    clearance: 0.3,
+                    touchdown_air: 0.0,
+                    leg_collisions: legs,
+                    joint_ranges: &ranges,
+                    fell: false,
+                },
+            )
+            .total
+                / CONTROL_DT
+        };
+        let off_home = 0.95; // only q[0] moved from the home pose
+        let expected = -0.5 * 4.0 - 2.0 - 10.0 * 0.05 - 3.0 * off_home;
+        assert!((read(&still, 2) - expected).abs() < 1e-9, "{}", read(&still, 2));
+        // Walking asked for: no stand-still cost.
+        let walk = Command { vx: 0.5, ..still };
+        assert!((read(&walk, 2) - (expected + 3.0 * off_home)).abs() < 1e-9);
+        // Each colliding body costs one collision scale.
+        assert!((read(&walk, 3) - read(&walk, 2) + 1.0).abs() < 1e-9);
     }
 
     #[test]

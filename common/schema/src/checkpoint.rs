@@ -67,12 +67,7 @@ impl ModelCheckpoint {
     /// Writes next to the target and renames, so a crash never leaves half a checkpoint.
     pub fn write(&self, path: &Path) -> Result<(), CheckpointFileError> {
         let bytes = rmp_serde::to_vec_named(self)?;
-        let write = |source| CheckpointFileError::Write { path: path.into(), source };
-        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).map_err(write)?;
-        }
-        let tmp = path.with_extension("partial");
-        std::fs::write(&tmp, bytes).and_then(|_| std::fs::rename(&tmp, path)).map_err(write)
+        crate::replace_file(path, &bytes).map_err(|source| CheckpointFileError::Write { path: path.into(), source })
     }
 }
 

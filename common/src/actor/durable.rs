@@ -76,9 +76,7 @@ impl Durable {
     /// Writes `bytes` to `name` so that a kill leaves either the old file or the new one.
     fn replace(&self, name: &str, bytes: &[u8]) -> Result<(), ActorError> {
         let path = self.dir.join(name);
-        let tmp = self.dir.join(format!("{name}.tmp"));
-        std::fs::write(&tmp, bytes).map_err(|e| io("writing", &tmp, e))?;
-        std::fs::rename(&tmp, &path).map_err(|e| io("replacing", &path, e))
+        dmcm_schema::replace_file(&path, bytes).map_err(|e| io("replacing", &path, e))
     }
 
     pub fn save_snapshot(&self, snapshot: &DurableSnapshot) -> Result<(), ActorError> {

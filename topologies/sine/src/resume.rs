@@ -100,11 +100,5 @@ pub fn load(path: &Path, asked: &Asked) -> Result<Option<(Learner, TrainingState
 /// Writes next to the target and renames: a kill never leaves half a state.
 pub fn save(path: &Path, state: &TrainingState) -> Result<()> {
     let bytes = rmp_serde::to_vec_named(state).context("encoding the training state")?;
-    if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    }
-    let tmp = path.with_extension("partial");
-    std::fs::write(&tmp, bytes)
-        .and_then(|_| std::fs::rename(&tmp, path))
-        .with_context(|| format!("writing training state {}", path.display()))
+    dmcm_schema::replace_file(path, &bytes).with_context(|| format!("writing training state {}", path.display()))
 }
