@@ -170,3 +170,105 @@ fn two_worker_processes_over_zenoh_give_the_curve_of_one_process() {
     assert_eq!(curve(routed.path()), curve(local.path()), "the processes over zenoh trained another policy");
     assert!(weights(routed.path()) == weights(local.path()), "the final weights differ");
 }
+
+/// A collector's four tasks, their contexts adapted by a shipped Go1 DMCM model, and a
+/// multi-DMCM learner reading them: with worlds of its own (`workers = None`), or with
+/// one synchronous worker that reads the same context stream when `worker_contexts`.
+fn with_contexts(dir: &Path, run: &str, workers: Option<bool>) -> String {
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/results/go1/walker/dmcm-1500.ckpt");
+    // The learner's worlds are the collector's grid (terrains, robot sets, seed), so each
+    // world's labels find their contexts.
+    let env = "terrains = [0, 8]\nproperty_sets = 2\nseed = 1\nenvs = 4\nepisode_s = 0.4";
+    let learner_inputs =
+        if workers.is_some() { r#"["contexts.contexts", "w0.rollout"]"# } else { r#"["contexts.contexts"]"# };
+    let mut t = format!(
+        r#"
+run = "{run}"
+start_timeout_s = 60
+[[actor]]
+name = "go1"
+[actor.collector]
+terrains = [0, 8]
+property_sets = 2
+control_steps = 120
+threads = 1
+seed = 1
+[[actor]]
+name = "contexts"
+inputs = ["go1.task"]
+[actor.context_extractor]
+checkpoint = "{model}"
+points = 20
+sets = 2
+[[actor]]
+name = "learner"
+inputs = {learner_inputs}
+[actor.ppo_learner]
+iterations = 6
+contexts = "inputs"
+metrics_every = 2
+policy_path = "{dir}/final.ckpt"
+curve_path = "{dir}/curve.csv"
+[actor.ppo_learner.env]
+{env}
+[actor.ppo_learner.ppo]
+{PPO}
+"#,
+        model = model.display(),
+        dir = dir.display()
+    );
+    if let Some(worker_contexts) = workers {
+        let (inputs, contexts) = match worker_contexts {
+            true => (r#"["learner.weights", "contexts.contexts"]"#, "inputs"),
+            false => (r#"["learner.weights"]"#, "none"),
+        };
+        t += &format!(
+            r#"
+[actor.ppo_learner.workers]
+per_update = 1
+max_staleness = 0
+[[actor]]
+name = "w0"
+inputs = {inputs}
+[actor.ppo_rollout_worker]
+worker = 0
+seed = 3
+contexts = "{contexts}"
+[actor.ppo_rollout_worker.env]
+{env}
+"#
+        );
+    }
+    t
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_worker_reading_the_context_stream_repeats_the_learners_own_multi_dmcm_training() {
+    let (own, remote) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    run(&with_contexts(own.path(), "ctx-own", None)).await;
+    let report = run(&with_contexts(remote.path(), "ctx-worker", Some(true))).await;
+    assert_eq!(curve(remote.path()), curve(own.path()), "the worker's rollouts trained another policy");
+    assert!(weights(remote.path()) == weights(own.path()), "the final weights differ");
+    // The policy reads the model's two contexts (20 + 20) after the 49 base values.
+    let ck = ModelCheckpoint::read(&remote.path().join("final.ckpt")).unwrap();
+    let settings: dmcm_actors::ppo::PolicySettings = ck.settings().unwrap();
+    assert_eq!(settings.contexts, vec![("terrain".to_string(), 20), ("robot".to_string(), 20)]);
+    assert_eq!(settings.obs_dim, 49 + 40);
+    assert_eq!(report.actors["w0"].summary["rollouts"], 6);
+    assert_eq!(report.actors["learner"].summary["rollouts_used"], 6);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_worker_without_the_context_stream_refuses_a_policy_that_reads_contexts() {
+    let dir = tempfile::tempdir().unwrap();
+    let t =
+        dmcm::Topology::parse(Path::new("workers.toml"), &with_contexts(dir.path(), "ctx-none", Some(false))).unwrap();
+    let bus = std::sync::Arc::new(dmcm_common::bus::InProcessBus::new());
+    let e = tokio::time::timeout(Duration::from_secs(300), dmcm::run_in_process(&t, bus))
+        .await
+        .expect("the learner and its worker did not finish")
+        .err()
+        .expect("a vanilla worker acted for a context policy");
+    let e = format!("{e:#}");
+    assert!(e.contains("w0") && e.contains("the policy reads contexts"), "{e}");
+}

@@ -13,7 +13,9 @@
 //! update, and it updates once `per_update` of their rollouts are in hand. A rollout
 //! whose policy is more than `max_staleness` versions behind is dropped and counted; the
 //! ones within the bound are corrected by PPO's own ratio (against the log-probabilities
-//! of the policy that acted, which they carry).
+//! of the policy that acted, which they carry). With contexts, the learner and its
+//! workers each read the extractor's stream: training starts once it has ended, while the
+//! rollout inputs stay open (`Actor::input_ended`).
 
 use crate::ppo::contexts::Assignment;
 use crate::ppo::go1_env::BASE_OBS;
@@ -22,7 +24,7 @@ use crate::ppo_curve::{CurveRow, CurveWriter};
 use crate::ppo_resume;
 use crate::ppo_window::{write_policy, Totals, Training, Window};
 use dmcm_common::actor::{
-    Actor, ActorError, Ctx, Flow, Inbound, Input, InputPort, Output, OutputSpec, Outputs, Worker,
+    Actor, ActorError, Ctx, Flow, Inbound, Input, InputPort, Output, OutputSpec, Outputs, Schema, Worker,
 };
 use dmcm_common::bus::Qos;
 use dmcm_common::schema::{ModelCheckpoint, PolicyWeights, PpoRollout, TaskContexts};
@@ -131,7 +133,8 @@ pub struct PpoLearner {
     bank: ContextBank,
     /// Context messages received (one per task).
     context_tasks: u64,
-    inputs_ended: bool,
+    /// Every `TaskContexts` input has ended: the bank is complete.
+    contexts_ended: bool,
     iteration: u64,
     from_workers: FromWorkers,
     /// When this process's training began, the wall time of earlier runs it resumed,
@@ -143,12 +146,14 @@ pub struct PpoLearner {
 
 fn build(cfg: &PpoLearnerConfig, bank: ContextBank) -> Result<Training, ActorError> {
     let bank = bank.with_assignment(cfg.assignment);
+    // The observation ends with the contexts, whoever steps the worlds.
+    let (obs_dim, contexts) = (BASE_OBS + bank.width(), bank.layout());
     let config = |e: PpoError| match e {
         PpoError::Device(e) => ActorError::Config(e),
         e => ActorError::Failed(format!("building the policy: {e}")),
     };
     let (ppo, env) = if cfg.workers.is_some() {
-        (Ppo::learner(cfg.ppo.clone(), BASE_OBS, 12).map_err(config)?, None)
+        (Ppo::learner(cfg.ppo.clone(), obs_dim, 12).map_err(config)?, None)
     } else {
         let mut env = Go1Env::new(cfg.env.clone(), bank).map_err(|e| ActorError::Config(e.to_string()))?;
         (Ppo::new(cfg.ppo.clone(), &mut env).map_err(config)?, Some(env))
@@ -157,8 +162,6 @@ fn build(cfg: &PpoLearnerConfig, bank: ContextBank) -> Result<Training, ActorErr
     if let Some(path) = &cfg.init_policy {
         start_from(&mut ppo, path)?;
     }
-    let obs_dim = BASE_OBS + env.as_ref().map_or(0, Go1Env::context_width);
-    let contexts = env.as_ref().map_or_else(Vec::new, Go1Env::context_layout);
     Ok(Training {
         ppo,
         env,
@@ -192,11 +195,6 @@ impl PpoLearner {
     async fn start(&mut self) -> Result<(), ActorError> {
         if self.cfg.contexts == ContextSource::Inputs && self.bank.is_empty() {
             return Err(ActorError::Config("contexts = \"inputs\" but no TaskContexts arrived on the input".into()));
-        }
-        if self.cfg.workers.is_some() && self.cfg.contexts != ContextSource::None {
-            return Err(ActorError::Config(
-                "[workers] trains a vanilla policy (contexts = \"none\"): rollout workers draw no contexts".into(),
-            ));
         }
         if self.cfg.workers.is_some() && self.cfg.resume {
             return Err(ActorError::Config(
@@ -351,7 +349,8 @@ impl Actor for PpoLearner {
     }
 
     fn inputs(_cfg: &Self::Config) -> Vec<InputPort> {
-        vec![Input::<TaskContexts>::port(), Input::<PpoRollout>::port()]
+        // Contexts retained: a restarted learner gets its whole bank back.
+        vec![Input::<TaskContexts>::retained(), Input::<PpoRollout>::port()]
     }
 
     fn new(cfg: &Self::Config, ctx: &Ctx) -> Result<Self, ActorError> {
@@ -365,7 +364,7 @@ impl Actor for PpoLearner {
             worker,
             bank: ContextBank::default(),
             context_tasks: 0,
-            inputs_ended: false,
+            contexts_ended: false,
             iteration: 0,
             from_workers: FromWorkers::default(),
             started: Instant::now(),
@@ -402,8 +401,12 @@ impl Actor for PpoLearner {
         Ok(())
     }
 
+    fn input_ended(&mut self, schema: Schema) {
+        self.contexts_ended |= schema.is::<TaskContexts>();
+    }
+
     fn inputs_ended(&mut self) {
-        self.inputs_ended = true;
+        self.contexts_ended = true;
     }
 
     async fn produce(&mut self, out: &Outputs) -> Result<Flow, ActorError> {
@@ -416,7 +419,7 @@ impl Actor for PpoLearner {
         }
         let ready = self.worker.call(|t| t.is_some()).await?;
         if !ready {
-            if self.cfg.contexts == ContextSource::Inputs && !self.inputs_ended {
+            if self.cfg.contexts == ContextSource::Inputs && !self.contexts_ended {
                 return Ok(Flow::Waiting);
             }
             self.start().await?;

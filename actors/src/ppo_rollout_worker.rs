@@ -7,13 +7,20 @@
 //! training is on-policy and repeats itself exactly, wherever the workers run. With
 //! `sync = false` a worker rolls out continuously with whatever version it has last
 //! received, and the learner's `max_staleness` bounds how old a rollout it uses.
+//!
+//! With `contexts = "inputs"` (multi-DMCM, single-CAVIA) a worker also reads the context
+//! extractor's stream, as its learner does, and builds its worlds once that stream has
+//! ended; its worlds draw each episode's contexts by `assignment`, and it refuses a policy
+//! that reads other contexts.
 
-use crate::ppo::{ContextBank, Go1Env, Go1EnvConfig, RolloutWorker};
+use crate::ppo::contexts::Assignment;
+use crate::ppo::{ContextBank, Go1Env, Go1EnvConfig, PolicySettings, RolloutWorker};
+use crate::ppo_learner::ContextSource;
 use dmcm_common::actor::{
-    Actor, ActorError, Ctx, Flow, Inbound, Input, InputPort, Output, OutputSpec, Outputs, Worker,
+    Actor, ActorError, Ctx, Flow, Inbound, Input, InputPort, Output, OutputSpec, Outputs, Schema, Worker,
 };
 use dmcm_common::bus::Qos;
-use dmcm_common::schema::{PolicyWeights, PpoRollout};
+use dmcm_common::schema::{PolicyWeights, PpoRollout, TaskContexts};
 use dmcm_common::topics::Plane;
 use serde::Deserialize;
 
@@ -34,6 +41,17 @@ pub struct RolloutWorkerConfig {
     pub sync: bool,
     #[serde(default = "default_threads")]
     pub torch_threads: i32,
+    /// `"inputs"`: the observation ends with contexts from the `TaskContexts` wired in
+    /// (the learner's `contexts`); `"none"`: a vanilla policy's.
+    #[serde(default = "default_contexts")]
+    pub contexts: ContextSource,
+    /// How each episode draws its contexts (the learner's `assignment`).
+    #[serde(default)]
+    pub assignment: Assignment,
+}
+
+fn default_contexts() -> ContextSource {
+    ContextSource::None
 }
 
 fn default_sync() -> bool {
@@ -46,6 +64,10 @@ fn default_threads() -> i32 {
 pub struct PpoRolloutWorker {
     cfg: RolloutWorkerConfig,
     worker: Worker<Option<RolloutWorker<Go1Env>>>,
+    /// The contexts received (`contexts = "inputs"`), until the worlds take them.
+    bank: ContextBank,
+    /// Every `TaskContexts` input has ended.
+    contexts_ended: bool,
     /// The newest weights received and not loaded yet.
     next: Option<PolicyWeights>,
     /// The version of the last rollout sent.
@@ -63,18 +85,37 @@ impl PpoRolloutWorker {
         let mut env_cfg = self.cfg.env.clone();
         env_cfg.seed += self.cfg.worker as u64;
         let seed = self.cfg.seed + self.cfg.worker as u64;
+        let bank = std::mem::take(&mut self.bank).with_assignment(self.cfg.assignment);
+        if self.cfg.contexts == ContextSource::Inputs && bank.is_empty() && self.worker.call(|s| s.is_none()).await? {
+            return Err(ActorError::Config("contexts = \"inputs\" but no TaskContexts arrived on the input".into()));
+        }
         self.worker
             .call(move |slot| -> Result<(), ActorError> {
                 if slot.is_none() {
-                    let env =
-                        Go1Env::new(env_cfg, ContextBank::default()).map_err(|e| ActorError::Config(e.to_string()))?;
+                    let env = Go1Env::new(env_cfg, bank).map_err(|e| ActorError::Config(e.to_string()))?;
                     *slot = Some(RolloutWorker::new(env, seed));
                 }
                 let rw = slot.as_mut().ok_or_else(|| ActorError::Failed("no worlds".into()))?;
+                same_contexts(&w, &rw.env().context_layout())?;
                 rw.load(w.version, &w.policy).map_err(|e| ActorError::Config(e.to_string()))
             })
             .await?
     }
+}
+
+/// Refuses weights of a policy that reads other contexts (names, widths or order) than
+/// `ours`, the contexts this worker's worlds give.
+fn same_contexts(w: &PolicyWeights, ours: &[(String, usize)]) -> Result<(), ActorError> {
+    let settings: PolicySettings =
+        w.policy.settings().map_err(|e| ActorError::Config(format!("policy version {}: {e}", w.version)))?;
+    if settings.contexts != ours {
+        return Err(ActorError::Config(format!(
+            "the policy reads contexts {:?}, this worker's worlds give {ours:?} (wire the learner's context \
+             stream into the worker, with the same `contexts` setting)",
+            settings.contexts
+        )));
+    }
+    Ok(())
 }
 
 impl Actor for PpoRolloutWorker {
@@ -87,7 +128,8 @@ impl Actor for PpoRolloutWorker {
     }
 
     fn inputs(_cfg: &Self::Config) -> Vec<InputPort> {
-        vec![Input::<PolicyWeights>::port()]
+        // Retained: a restarted worker gets every context back before it builds worlds.
+        vec![Input::<PolicyWeights>::port(), Input::<TaskContexts>::retained()]
     }
 
     fn new(cfg: &Self::Config, ctx: &Ctx) -> Result<Self, ActorError> {
@@ -99,6 +141,8 @@ impl Actor for PpoRolloutWorker {
         Ok(Self {
             cfg: cfg.clone(),
             worker,
+            bank: ContextBank::default(),
+            contexts_ended: false,
             next: None,
             sent_version: None,
             last_received: false,
@@ -109,7 +153,26 @@ impl Actor for PpoRolloutWorker {
     }
 
     async fn handle(&mut self, msg: Inbound<'_>, _out: &Outputs) -> Result<(), ActorError> {
+        if msg.envelope.is::<TaskContexts>() {
+            let c: TaskContexts = msg.decode()?;
+            if self.cfg.contexts == ContextSource::Inputs {
+                self.bank.add(&c).map_err(|e| ActorError::Config(e.to_string()))?;
+            }
+            return Ok(());
+        }
         let w: PolicyWeights = msg.decode()?;
+        // Checked on arrival where the contexts are known, so that a wrong wiring fails on
+        // this message (redelivered after each restart) and does not leave the learner
+        // waiting; otherwise when the worlds are built.
+        let known = match self.cfg.contexts {
+            ContextSource::None => Some(Vec::new()),
+            ContextSource::Inputs => self.contexts_ended.then(|| self.bank.layout()),
+        };
+        if let (Some(ours), false) = (known, w.last) {
+            if self.worker.call(|s| s.is_none()).await? {
+                same_contexts(&w, &ours)?;
+            }
+        }
         tracing::debug!(version = w.version, last = w.last, "weights received");
         if w.last {
             self.last_received = true;
@@ -129,6 +192,10 @@ impl Actor for PpoRolloutWorker {
         if self.last_received {
             // The learner ends after its workers (it waits for their end of stream).
             return Ok(Flow::Finish);
+        }
+        if self.cfg.contexts == ContextSource::Inputs && !self.contexts_ended {
+            // The worlds need every context first; the weights wait in `next`.
+            return Ok(Flow::Waiting);
         }
         self.load_next().await?;
         let version = self.worker.call(|w| w.as_ref().and_then(|w| w.version())).await?;
@@ -152,6 +219,14 @@ impl Actor for PpoRolloutWorker {
         self.rollouts += 1;
         self.env_steps += t * n;
         Ok(Flow::More)
+    }
+
+    fn input_ended(&mut self, schema: Schema) {
+        self.contexts_ended |= schema.is::<TaskContexts>();
+    }
+
+    fn inputs_ended(&mut self) {
+        self.contexts_ended = true;
     }
 
     async fn finish(&mut self, _out: &Outputs) -> Result<serde_json::Value, ActorError> {

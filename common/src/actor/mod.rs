@@ -116,6 +116,14 @@ pub trait Actor: Send + Sized + 'static {
         async { Ok(()) }
     }
 
+    /// Every input of messages of `schema` has ended (each upstream announced its end and
+    /// everything it announced arrived; a port nobody is wired into ends at once), while
+    /// inputs of other schemas may still be open: an actor that needs all of one input
+    /// before it can use another (a learner's contexts before its rollouts) starts here.
+    /// Called once per input port, before `inputs_ended`, and again after a restart.
+    /// Default: nothing to do.
+    fn input_ended(&mut self, _schema: Schema) {}
+
     /// Every input has ended while the actor was still producing (it returned `More` or
     /// `Waiting`): nothing more will arrive. Default: nothing to do.
     fn inputs_ended(&mut self) {}

@@ -19,6 +19,11 @@ impl Schema {
     pub fn of<M: Message>() -> Schema {
         Schema { name: M::SCHEMA, version: M::VERSION }
     }
+
+    /// Whether this is the schema of message type `M`.
+    pub fn is<M: Message>(&self) -> bool {
+        *self == Schema::of::<M>()
+    }
 }
 
 impl fmt::Display for Schema {

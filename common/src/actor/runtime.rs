@@ -15,7 +15,7 @@ use super::durable::{Durable, DurableSnapshot};
 use super::outputs::Outputs;
 use super::retained::RetainedLog;
 use super::sequence::{Arrival, SeqTracker};
-use super::{Actor, ActorError, Ctx, Flow, Inbound, OutputSpec};
+use super::{Actor, ActorError, Ctx, Flow, Inbound, OutputSpec, Schema};
 use crate::bus::{Bus, Publisher, Qos, Received, Subscription};
 use crate::codec;
 use crate::schema::{ActorResult, Control, SnapshotStats};
@@ -149,6 +149,8 @@ struct Carried {
     producing: bool,
     /// Every input has ended while the actor was still producing (it was told).
     inputs_ended: bool,
+    /// The actor's input ports, and whether it was told each one ended (`input_ended`).
+    ports: Vec<(Schema, bool)>,
     snapshot: Option<Vec<u8>>,
     /// Whether the actor snapshots at all (known after its first handled message).
     snapshots: Option<bool>,
@@ -216,6 +218,7 @@ pub async fn run_supervised<A: Actor>(
         stopped: None,
         producing: true,
         inputs_ended: false,
+        ports: A::inputs(&cfg).into_iter().map(|p| (p.schema, false)).collect(),
         snapshot: None,
         snapshots: None,
         journal: Vec::new(),
@@ -477,6 +480,30 @@ fn inputs_done(wiring: &Wiring, carried: &Carried) -> bool {
         && wiring.inputs.iter().zip(&carried.trackers).all(|(input, t)| shortfall(input, t, carried).is_none())
 }
 
+/// Tells the actor of each input port whose inputs have all ended since it last heard;
+/// whether it told of any.
+fn tell_ended_ports<A: Actor>(actor: &mut A, wiring: &Wiring, carried: &mut Carried) -> bool {
+    let mut told_any = false;
+    for i in 0..carried.ports.len() {
+        let (schema, told) = carried.ports[i];
+        if told {
+            continue;
+        }
+        let ended = wiring
+            .inputs
+            .iter()
+            .zip(&carried.trackers)
+            .filter(|(input, _)| input.stream.schema == schema)
+            .all(|(input, t)| carried.eos.contains_key(&input.from_id) && shortfall(input, t, carried).is_none());
+        if ended {
+            carried.ports[i].1 = true;
+            actor.input_ended(schema);
+            told_any = true;
+        }
+    }
+    told_any
+}
+
 /// Once every upstream has announced its end: the first input whose announced last
 /// message has not arrived, said as an error.
 fn tail_lost(wiring: &Wiring, carried: &Carried) -> Option<String> {
@@ -525,6 +552,12 @@ async fn incarnation<A: Actor>(
     if let Some(msg) = carried.in_hand.take() {
         if let Some(ended) = deliver(actor, wiring, out, carried, msg, Replay::Again).await {
             return ended;
+        }
+    }
+    // A new incarnation hears again of the ports that had ended.
+    for (schema, told) in &carried.ports {
+        if *told {
+            actor.input_ended(*schema);
         }
     }
     if carried.inputs_ended {
@@ -579,6 +612,10 @@ async fn incarnation<A: Actor>(
                 Ok(Err(e)) => return Ended::Failed(e.to_string()),
                 Err(panic) => return Ended::Failed(panic_message(&panic)),
             }
+        }
+        if tell_ended_ports(actor, wiring, carried) && carried.producing {
+            // It may go on now: let it produce before waiting for messages.
+            continue;
         }
         if inputs_done(wiring, carried) {
             if carried.producing && !carried.inputs_ended {
