@@ -563,3 +563,65 @@ fn a_pool_grows_only_by_tasks_that_complete_its_grid_and_keeps_its_normalisation
     let e = grown.extended(vec![odd]).err().unwrap();
     assert!(e.to_string().contains("task odd: factors [\"terrain\"]"), "{e}");
 }
+
+#[test]
+fn online_contexts_follow_a_robot_change_in_the_stream_to_the_new_robots_offline_context() {
+    use dmcm_actors::meta::online::{OnlineAdapter, OnlineSettings};
+    let pool = TaskPool::new(grid(3, 3, 4), 20, None).unwrap();
+    let mut learner = Learner::new(dmcm_config(), &pool.factor_names(), pool.dims(), 1).unwrap();
+    let mut samplers: Vec<Box<dyn TaskSampler>> = vec![Box::new(pool.clone())];
+    for _ in 0..300 {
+        learner.meta_step(&mut samplers).unwrap();
+    }
+    // Each task's offline contexts (own samples, 3 sets, their mean), as an extractor gives.
+    let at = Rounds { rounds: 3, reset: true, chain: 4 };
+    let tasks = extract_contexts(&learner, &pool, 3, Extraction::OwnSamples, at, 2).unwrap();
+    let offline = |id: &str, j: usize| -> Vec<f32> {
+        let sets = &tasks.iter().find(|t| t.task_id == id).unwrap().contexts[j];
+        (0..sets[0].len()).map(|i| sets.iter().map(|s| s[i]).sum::<f32>() / sets.len() as f32).collect()
+    };
+    let (robot_r0, robot_r2) = (offline("synthetic/t1/r0", 1), offline("synthetic/t1/r2", 1));
+    let start = vec![offline("synthetic/t1/r0", 0), robot_r0.clone()];
+    // Only the robot context adapts online, on the newest 40 transitions, every 10.
+    let settings = OnlineSettings { window: 40, every: 10, rounds: 3, adapt: vec!["robot".into()] };
+    let mut online = OnlineAdapter::new(learner, settings, start.clone(), Some(pool.norm.clone())).unwrap();
+    // The stream: robot r0 on terrain t1 for 200 transitions, then robot r2 (a payload
+    // picked up at sample 200).
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let (before, after) = (task(1, 0, &mut rng), task(1, 2, &mut rng));
+    let (x0, y0, x2, y2) =
+        (before.inputs.to_vec(), before.targets.to_vec(), after.inputs.to_vec(), after.targets.to_vec());
+    let dist = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(p, q)| (p - q).powi(2)).sum::<f32>();
+    let mut updates = Vec::new();
+    for s in 0..400 {
+        let (x, y, i) = if s < 200 { (&x0, &y0, s) } else { (&x2, &y2, s - 200) };
+        if let Some(u) = online.push(&x[2 * i..2 * i + 2], &y[i..i + 1]).unwrap() {
+            updates.push(u);
+        }
+    }
+    // A full window first (sample 40), then every 10 samples: 37 adaptations.
+    assert_eq!(updates.len(), 37);
+    for u in &updates {
+        let robot = &u.contexts[1];
+        let (to_r0, to_r2) = (dist(robot, &robot_r0), dist(robot, &robot_r2));
+        assert_eq!(u.contexts[0], start[0], "the terrain context stays at its start (not adapted online)");
+        if u.sample <= 200 {
+            assert!(to_r0 < to_r2, "sample {}: before the change, nearer r2's context ({to_r0} vs {to_r2})", u.sample);
+        }
+        if u.sample >= 240 {
+            assert!(to_r2 < to_r0, "sample {}: a window of r2 only, still nearer r0's ({to_r0} vs {to_r2})", u.sample);
+        }
+    }
+    // On a window of the new robot alone, the adapted contexts fit far better than the
+    // contexts the episode started with (r0's).
+    let settings = OnlineSettings { window: 40, every: 40, rounds: 3, adapt: vec!["robot".into()] };
+    let mut fresh =
+        OnlineAdapter::new(online.into_learner(), settings, start.clone(), Some(pool.norm.clone())).unwrap();
+    let first = (0..40).find_map(|i| fresh.push(&x2[2 * i..2 * i + 2], &y2[i..i + 1]).unwrap()).unwrap();
+    assert!(first.loss_after < 0.5 * first.loss_before, "{first:?}");
+    // Bad settings are refused by name.
+    let learner = fresh.into_learner();
+    let bad = OnlineSettings { window: 40, every: 10, rounds: 3, adapt: vec!["payload".into()] };
+    let e = OnlineAdapter::new(learner, bad, start, None).err().unwrap().to_string();
+    assert!(e.contains("no context \"payload\"") && e.contains("robot"), "{e}");
+}

@@ -13,6 +13,7 @@ pub mod extract;
 pub mod inbox;
 pub mod learner;
 pub mod mlp;
+pub mod online;
 pub mod params;
 pub mod pool;
 pub mod pool_eval;
