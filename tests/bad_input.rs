@@ -186,3 +186,11 @@ fn a_state_folder_on_an_actor_with_an_input_that_is_not_retained_is_refused_by_n
     assert!(err.contains("state_dir needs every data input retained; `src.task` is not"), "{err}");
     assert!(err.contains("stats"), "the actor is named: {err}");
 }
+
+#[test]
+fn an_online_scenario_whose_change_lies_outside_the_episode_is_refused_by_name() {
+    let out = dmcm().args(["go1", "online", "--change-at", "40", "--seconds", "30"]).output().unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("--change-at must lie inside the episode: 0 < 40 < 30"), "{err}");
+}

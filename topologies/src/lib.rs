@@ -17,6 +17,7 @@ pub mod go1_compare;
 pub mod go1_curves;
 pub mod go1_eval;
 pub mod go1_matrix;
+pub mod go1_online;
 pub mod go1_policy_eval;
 pub mod go1_trajectories;
 pub mod ppo_curves;

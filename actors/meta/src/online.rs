@@ -27,7 +27,8 @@ pub struct OnlineSettings {
     pub window: usize,
     /// New transitions between two adaptations.
     pub every: usize,
-    /// Sequential rounds over the online contexts per adaptation (the paper's S_adapt).
+    /// Sequential rounds over the online contexts per adaptation (the paper's S_adapt;
+    /// with one online context a single round is the same).
     pub rounds: usize,
     /// The contexts adapted online, by name; the others keep their starting values.
     pub adapt: Vec<String>,
@@ -158,7 +159,10 @@ impl OnlineAdapter {
                 .try_into()?)
         };
         let loss_before = loss(&ctx)?;
-        for _ in 0..self.settings.rounds {
+        // A round resets each online context and adapts it with the others carried: with
+        // one online context every round after the first repeats it exactly.
+        let rounds = if self.online.len() == 1 { 1 } else { self.settings.rounds };
+        for _ in 0..rounds {
             for &j in &self.online {
                 ctx = l.adapt_carried(&packed, &ctx, j)?;
             }

@@ -1,4 +1,4 @@
-//! `dmcm go1 eval|compare|matrix|policy-eval|curves|ppo-curves` and `dmcm terrain list|preview`.
+//! `dmcm go1 eval|compare|matrix|online|policy-eval|curves|ppo-curves` and `dmcm terrain list|preview`.
 
 use super::output::print;
 use anyhow::Result;
@@ -64,6 +64,49 @@ pub enum Go1Command {
         /// Write `matrix.csv` and `matrix.png` here.
         #[arg(long)]
         out: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Contexts adapted online (issue 15): the walking policy walks, a payload is attached
+    /// mid-episode, and the robot context is re-adapted from a sliding window of its own
+    /// transitions; how it moves from the old robot's offline context to the new one's,
+    /// and the adaptation's time per update against its cadence.
+    Online {
+        /// The dynamics model (a DMCM or CAVIA meta-learner checkpoint).
+        #[arg(long, default_value = "data/results/go1/walker/dmcm-1500.ckpt")]
+        dynamics: PathBuf,
+        /// The walking policy (a PPO checkpoint without contexts: the one that collected the
+        /// dynamics model's data), under its own training command range.
+        #[arg(long, default_value = "data/results/go1/walk/sweep/seed-1/walk-1500.ckpt")]
+        walker: PathBuf,
+        /// Dynamics terrain id (0: flat).
+        #[arg(long, default_value_t = 0)]
+        terrain: u32,
+        /// Payload attached (kg).
+        #[arg(long, default_value_t = 6.0)]
+        payload: f64,
+        /// When it is attached (s).
+        #[arg(long, default_value_t = 10.0)]
+        change_at: f64,
+        #[arg(long, default_value_t = 30.0)]
+        seconds: f64,
+        /// Transitions in the window.
+        #[arg(long, default_value_t = 100)]
+        window: usize,
+        /// Transitions between updates (10: every 0.2 s).
+        #[arg(long, default_value_t = 10)]
+        every: usize,
+        /// Sequential rounds per update (the paper's S_adapt: 10).
+        #[arg(long, default_value_t = 10)]
+        rounds: usize,
+        /// Contexts adapted online (repeatable); the others stay at the old robot's offline values.
+        #[arg(long = "adapt", default_value = "robot")]
+        adapt: Vec<String>,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Write every update's row here (CSV).
+        #[arg(long)]
+        csv: Option<PathBuf>,
         #[arg(long)]
         json: bool,
     },
@@ -280,6 +323,38 @@ pub async fn go1(what: Go1Command) -> Result<()> {
             dmcm::go1_curves::curves(&csvs, &out)?;
             println!("{}", out.display());
             Ok(())
+        }
+        Go1Command::Online {
+            dynamics,
+            walker,
+            terrain,
+            payload,
+            change_at,
+            seconds,
+            window,
+            every,
+            rounds,
+            adapt,
+            seed,
+            csv,
+            json,
+        } => {
+            let settings = dmcm_actors::meta::online::OnlineSettings { window, every, rounds, adapt };
+            let scenario = dmcm::go1_online::Scenario {
+                dynamics,
+                walker,
+                terrain,
+                payload_kg: payload,
+                change_at_s: change_at,
+                seconds,
+                settings,
+                seed,
+            };
+            let o = tokio::task::spawn_blocking(move || dmcm::go1_online::run(&scenario)).await??;
+            if let Some(path) = &csv {
+                std::fs::write(path, dmcm::go1_online::csv(&o))?;
+            }
+            print(json, &o, || dmcm::go1_online::text(&o))
         }
         Go1Command::Matrix { checkpoint, dataset, points, window_s, trials, out, json } => {
             let m = tokio::task::spawn_blocking(move || {
