@@ -267,8 +267,7 @@ async fn a_worker_without_the_context_stream_refuses_a_policy_that_reads_context
     let e = tokio::time::timeout(Duration::from_secs(300), dmcm::run_in_process(&t, bus))
         .await
         .expect("the learner and its worker did not finish")
-        .err()
-        .expect("a vanilla worker acted for a context policy");
+        .expect_err("a vanilla worker acted for a context policy");
     let e = format!("{e:#}");
     assert!(e.contains("w0") && e.contains("the policy reads contexts"), "{e}");
 }

@@ -68,6 +68,8 @@ pub struct PpoRolloutWorker {
     bank: ContextBank,
     /// Every `TaskContexts` input has ended.
     contexts_ended: bool,
+    /// The contexts its worlds give, once they are built.
+    worlds: Option<Vec<(String, usize)>>,
     /// The newest weights received and not loaded yet.
     next: Option<PolicyWeights>,
     /// The version of the last rollout sent.
@@ -86,20 +88,25 @@ impl PpoRolloutWorker {
         env_cfg.seed += self.cfg.worker as u64;
         let seed = self.cfg.seed + self.cfg.worker as u64;
         let bank = std::mem::take(&mut self.bank).with_assignment(self.cfg.assignment);
-        if self.cfg.contexts == ContextSource::Inputs && bank.is_empty() && self.worker.call(|s| s.is_none()).await? {
+        if self.cfg.contexts == ContextSource::Inputs && bank.is_empty() && self.worlds.is_none() {
             return Err(ActorError::Config("contexts = \"inputs\" but no TaskContexts arrived on the input".into()));
         }
-        self.worker
-            .call(move |slot| -> Result<(), ActorError> {
+        let layout = self
+            .worker
+            .call(move |slot| -> Result<Vec<(String, usize)>, ActorError> {
                 if slot.is_none() {
                     let env = Go1Env::new(env_cfg, bank).map_err(|e| ActorError::Config(e.to_string()))?;
                     *slot = Some(RolloutWorker::new(env, seed));
                 }
                 let rw = slot.as_mut().ok_or_else(|| ActorError::Failed("no worlds".into()))?;
-                same_contexts(&w, &rw.env().context_layout())?;
-                rw.load(w.version, &w.policy).map_err(|e| ActorError::Config(e.to_string()))
+                let layout = rw.env().context_layout();
+                same_contexts(&w, &layout)?;
+                rw.load(w.version, &w.policy).map_err(|e| ActorError::Config(e.to_string()))?;
+                Ok(layout)
             })
-            .await?
+            .await??;
+        self.worlds = Some(layout);
+        Ok(())
     }
 }
 
@@ -143,6 +150,7 @@ impl Actor for PpoRolloutWorker {
             worker,
             bank: ContextBank::default(),
             contexts_ended: false,
+            worlds: None,
             next: None,
             sent_version: None,
             last_received: false,
@@ -164,14 +172,12 @@ impl Actor for PpoRolloutWorker {
         // Checked on arrival where the contexts are known, so that a wrong wiring fails on
         // this message (redelivered after each restart) and does not leave the learner
         // waiting; otherwise when the worlds are built.
-        let known = match self.cfg.contexts {
+        let known = self.worlds.clone().or_else(|| match self.cfg.contexts {
             ContextSource::None => Some(Vec::new()),
             ContextSource::Inputs => self.contexts_ended.then(|| self.bank.layout()),
-        };
+        });
         if let (Some(ours), false) = (known, w.last) {
-            if self.worker.call(|s| s.is_none()).await? {
-                same_contexts(&w, &ours)?;
-            }
+            same_contexts(&w, &ours)?;
         }
         tracing::debug!(version = w.version, last = w.last, "weights received");
         if w.last {

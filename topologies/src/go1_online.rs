@@ -95,6 +95,9 @@ pub fn run(s: &Scenario) -> Result<Online> {
     let (learner, _) =
         Learner::from_checkpoint(&dyn_ck).with_context(|| format!("--dynamics {}", s.dynamics.display()))?;
     let names: Vec<String> = learner.cfg.contexts.iter().map(|c| c.name.clone()).collect();
+    if let Some(a) = s.settings.adapt.iter().find(|a| !names.contains(a)) {
+        bail!("--adapt {a}: {} has no such context; its contexts are {names:?}", s.dynamics.display());
+    }
     let dims: Vec<usize> = learner.spec.contexts.iter().map(|c| c.dim).collect();
     let (walker_ck, commands) = walker(&s.walker)?;
     let terrain = Terrain::generate(TerrainSet::Dynamics, s.terrain, s.seed).context("--terrain")?;

@@ -206,7 +206,8 @@ pub fn step_world(
         last_qd: &last_qd,
         clearance: world.clearance(),
         touchdown_air,
-        leg_collisions: world.leg_collisions(),
+        // Read from the contact list only when the term counts.
+        leg_collisions: if k.collision != 0.0 { world.leg_collisions() } else { 0 },
         joint_ranges: world.joint_ranges(),
         fell,
     };

@@ -1,20 +1,17 @@
 //! Replacing a file so that a kill or a crash leaves the old bytes or the new ones, never
 //! half of either. Checkpoints, resume states and actor snapshots all go through here.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
-/// Writes `bytes` beside `path` (as `<name>.partial`), flushes them to disk and renames
-/// the result over `path`. Creates the parent folder when it is missing.
+/// Writes `bytes` beside `path` (as `<name>.partial`) and renames the result over `path`.
+/// Creates the parent folder when it is missing. The guard is against a killed process:
+/// the bytes are not synced to disk, so a power cut right after may still lose them.
 pub fn replace_file(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir)?;
     }
     let partial = partial_path(path);
-    let mut file = std::fs::File::create(&partial)?;
-    file.write_all(bytes)?;
-    // Without the sync a power cut after the rename can leave an empty file in its place.
-    file.sync_all()?;
+    std::fs::write(&partial, bytes)?;
     std::fs::rename(&partial, path)
 }
 
