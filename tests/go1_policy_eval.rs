@@ -428,3 +428,16 @@ fn a_context_policy_is_evaluated_with_its_contexts_and_refused_without() {
     let e = evaluate(&c, &without, 1, 1.0, 1, 4, 0).err().unwrap().to_string();
     assert!(e.contains("4 context values") && e.contains("--dynamics"), "{e}");
 }
+
+#[test]
+fn a_robot_resting_on_its_knees_shows_in_the_leg_contact_share() {
+    // Held at the home pose under PD (Kp 20) the trunk sags and the rear knees come down
+    // on the ground (tests/go1_world.rs); the trot keeps its legs moving and its knees up
+    // most of the time. Flat ground: the walk check's first condition.
+    let flat = dmcm_actors::ppo::walk_conditions().into_iter().next().unwrap();
+    let low = evaluate(&flat, &stand, 2, 2.0, 2, 0, 0).unwrap();
+    let walking = evaluate(&flat, &trot, 2, 2.0, 2, 0, 0).unwrap();
+    eprintln!("stand {} trot {}", low.leg_contact_share, walking.leg_contact_share);
+    assert!(low.leg_contact_share > 0.5, "{low:?}");
+    assert!(walking.leg_contact_share < 0.5 * low.leg_contact_share, "{walking:?}");
+}

@@ -228,6 +228,18 @@ fn reward_scales_come_from_the_env_config() {
     assert!(default > 0.0 && torques_only < 0.0, "default {default}, torques only {torques_only}");
     // legged_gym's only-positive sums (the default) clip the torque cost to nothing.
     assert_eq!(standing_reward(only), 0.0);
+    // The collision term: standing at the home pose the rear knees come down to the ground
+    // within a second (tests/go1_world.rs), which only a collision scale makes cost.
+    let standing_for = |rewards: &str, steps: usize| {
+        let text = format!("terrains = [0]\nproperty_sets = 1\nenvs = 1\n[rewards]\n{rewards}");
+        let mut env = Go1Env::new(toml::from_str(&text).unwrap(), ContextBank::default()).unwrap();
+        env.reset();
+        (0..steps).map(|_| env.step(&[0.0; 12]).reward[0]).sum::<f32>()
+    };
+    let none = "tracking_lin_vel = 0.0\ntracking_ang_vel = 0.0\nlin_vel_z = 0.0\nang_vel_xy = 0.0\ndof_acc = 0.0\naction_rate = 0.0\nfeet_air_time = 0.0\ntorques = 0.0\nonly_positive_rewards = false";
+    assert_eq!(standing_for(none, 80), 0.0);
+    let knees = standing_for(&format!("{none}\ncollision = -1.0"), 80);
+    assert!(knees < -0.1, "80 steps with the rear knees down for most of them: {knees}");
     let e = toml::from_str::<Go1EnvConfig>("property_sets = 1\nenvs = 1\n[rewards]\ntorque = -1.0").unwrap_err();
     assert!(e.to_string().contains("unknown field `torque`"), "{e}");
 }

@@ -194,13 +194,13 @@ pub fn text(e: &PolicyEval) -> String {
         out += &format!("contexts on purpose from another world: {o}\n");
     }
     let head = format!(
-        "  {:<20} {:>9} {:>9} {:>9} {:>9} {:>10} {:>9} {:>8}\n",
-        "", "success", "vel RMSE", "reward", "lifespan", "dist succ", "ground +", "height"
+        "  {:<20} {:>9} {:>9} {:>9} {:>9} {:>10} {:>9} {:>8} {:>9}\n",
+        "", "success", "vel RMSE", "reward", "lifespan", "dist succ", "ground +", "height", "knees"
     );
     for c in &e.conditions {
         out += &format!("{}\n{head}", c.name);
         out += &format!(
-            "  {:<20} {:>9} {:>9} {:>9} {:>9} {:>10} {:>9} {:>8}\n",
+            "  {:<20} {:>9} {:>9} {:>9} {:>9} {:>10} {:>9} {:>8} {:>9}\n",
             "ours",
             c.successes,
             format!("{:.4}", c.velocity_rmse),
@@ -208,7 +208,8 @@ pub fn text(e: &PolicyEval) -> String {
             format!("{:.4}", c.lifespan),
             opt(c.distance_success, 3),
             format!("{:.3}", c.ground_gain_m),
-            format!("{:.4}", c.mean_body_height)
+            format!("{:.4}", c.mean_body_height),
+            format!("{:.3}", c.leg_contact_share)
         );
         if is_walking_check(&c.name) {
             let share = c.successes as f64 / c.trials.max(1) as f64;
@@ -240,12 +241,12 @@ pub fn text(e: &PolicyEval) -> String {
 pub fn write_csv(e: &PolicyEval, path: &Path) -> Result<()> {
     use std::fmt::Write;
     let mut s = String::from(
-        "policy,condition,trials,successes,velocity_rmse,reward,lifespan,distance_success,ground_gain_m,mean_body_height\n",
+        "policy,condition,trials,successes,velocity_rmse,reward,lifespan,distance_success,ground_gain_m,mean_body_height,leg_contact_share\n",
     );
     for c in &e.conditions {
         writeln!(
             s,
-            "{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{}",
             e.policy,
             c.name,
             c.trials,
@@ -255,7 +256,8 @@ pub fn write_csv(e: &PolicyEval, path: &Path) -> Result<()> {
             c.lifespan,
             c.distance_success.map_or(String::new(), |d| d.to_string()),
             c.ground_gain_m,
-            c.mean_body_height
+            c.mean_body_height,
+            c.leg_contact_share
         )?;
     }
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {

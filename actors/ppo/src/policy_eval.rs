@@ -308,6 +308,9 @@ pub struct ConditionResult {
     /// The trunk's mean height over the ground (m), over every control step before a
     /// fall, all trials (the paper's body-height-against-mass-context table).
     pub mean_body_height: f64,
+    /// Share of those steps at which a thigh or calf touched anything (legged_gym's
+    /// collision, `World::leg_collisions`): a policy that "walks" on its knees shows here.
+    pub leg_contact_share: f64,
     /// The trunk's path in the first trials (for viewing; not serialised).
     #[serde(skip)]
     pub trajectories: Vec<Trajectory>,
@@ -334,6 +337,8 @@ struct Trial {
     ground_gain: f64,
     /// Summed trunk height over the ground at each counted step.
     height: f64,
+    /// Counted steps with a thigh or calf touching.
+    leg_contact_steps: u64,
 }
 
 fn trial_seed(seed: u64, i: usize) -> u64 {
@@ -389,6 +394,7 @@ fn run_trial(
         distance: 0.0,
         ground_gain: 0.0,
         height: 0.0,
+        leg_contact_steps: 0,
     };
     let mut last = [0.0; 12];
     let mut feet = FeetAir::default();
@@ -416,6 +422,7 @@ fn run_trial(
         t.reward += r.without_termination;
         t.sq_err += r.velocity_sq_err;
         t.height += world.clearance();
+        t.leg_contact_steps += u64::from(world.leg_collisions() > 0);
         t.steps += 1;
     }
     t.ground_gain = ground(&world) - start_ground;
@@ -475,6 +482,7 @@ pub fn evaluate(
         distance_success: (!won.is_empty()).then(|| won.iter().map(|t| t.distance).sum::<f64>() / won.len() as f64),
         ground_gain_m: all.iter().map(|t| t.ground_gain).sum::<f64>() / n,
         mean_body_height: all.iter().map(|t| t.height).sum::<f64>() / cnt.max(1) as f64,
+        leg_contact_share: all.iter().map(|t| t.leg_contact_steps).sum::<u64>() as f64 / cnt.max(1) as f64,
         trajectories,
     })
 }
