@@ -242,3 +242,49 @@ pub fn csv(o: &Online) -> String {
     }
     t
 }
+
+/// The online context's distance to the new robot's over time, with the old robot's (1),
+/// a second offline reading of the new robot, and the change marked.
+pub fn png(o: &Online, path: &Path) -> Result<()> {
+    use crate::sine::plot::{line_plot, Plot, Series};
+    let t: Vec<f64> = o.rows.iter().map(|r| r.t_s).collect();
+    let (t0, t1) = (t.first().copied().unwrap_or(0.0), t.last().copied().unwrap_or(o.change_at_s));
+    let top = o.rows.iter().map(|r| r.to_after).fold(1.0, f64::max);
+    let flat = |label: &str, y: f64, color| Series {
+        label: label.into(),
+        x: vec![t0, t1],
+        y: vec![y, y],
+        band: None,
+        points: false,
+        color: Some(color),
+    };
+    let series = vec![
+        Series {
+            label: format!("online {:?} context", o.settings.adapt),
+            x: t,
+            y: o.rows.iter().map(|r| r.to_after).collect(),
+            band: None,
+            points: false,
+            color: Some(0),
+        },
+        flat("the old robot's offline context", 1.0, 1),
+        flat("the new robot's, read again from another task", o.offline_repeat, 2),
+        Series {
+            label: format!("+{} kg attached", o.payload_kg),
+            x: vec![o.change_at_s, o.change_at_s],
+            y: vec![0.0, top],
+            band: None,
+            points: false,
+            color: Some(3),
+        },
+    ];
+    let title =
+        format!("Online contexts: window {}, every {} ({} ms)", o.settings.window, o.settings.every, o.cadence_ms);
+    let plot = Plot {
+        title: &title,
+        x_label: "t (s)",
+        y_label: "distance to the new robot's offline context (relative)",
+        log_y: false,
+    };
+    line_plot(path, &plot, &series)
+}

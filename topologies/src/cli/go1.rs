@@ -107,6 +107,9 @@ pub enum Go1Command {
         /// Write every update's row here (CSV).
         #[arg(long)]
         csv: Option<PathBuf>,
+        /// Plot the online context's distance to the new robot's over time here (PNG).
+        #[arg(long)]
+        png: Option<PathBuf>,
         #[arg(long)]
         json: bool,
     },
@@ -337,6 +340,7 @@ pub async fn go1(what: Go1Command) -> Result<()> {
             adapt,
             seed,
             csv,
+            png,
             json,
         } => {
             let settings = dmcm_actors::meta::online::OnlineSettings { window, every, rounds, adapt };
@@ -353,6 +357,9 @@ pub async fn go1(what: Go1Command) -> Result<()> {
             let o = tokio::task::spawn_blocking(move || dmcm::go1_online::run(&scenario)).await??;
             if let Some(path) = &csv {
                 std::fs::write(path, dmcm::go1_online::csv(&o))?;
+            }
+            if let Some(path) = &png {
+                dmcm::go1_online::png(&o, path)?;
             }
             print(json, &o, || dmcm::go1_online::text(&o))
         }
