@@ -4,7 +4,8 @@
 //! command range. Printed: how far the online robot context is from the offline contexts
 //! (own-sample extraction on 700 points of a 40 s task, as the paper's) of the robot
 //! before and after the change, how soon after the change it comes within 10 % of the
-//! new robot's, and the adaptation's time per update against its cadence (real time).
+//! new robot's, and the adaptation's time per update against its cadence (real time),
+//! on one libtorch thread.
 
 use anyhow::{bail, Context, Result};
 use dmcm_actors::go1::terrain::{layout, TerrainSet};
@@ -91,6 +92,8 @@ pub fn run(s: &Scenario) -> Result<Online> {
     if !(s.change_at_s > 0.0 && s.seconds > s.change_at_s) {
         bail!("--change-at must lie inside the episode: 0 < {} < {} (--seconds)", s.change_at_s, s.seconds);
     }
+    // One core: the online loop is meant to keep up beside the robot's other work.
+    tch::set_num_threads(1);
     let dyn_ck = ModelCheckpoint::read(&s.dynamics).with_context(|| format!("--dynamics {}", s.dynamics.display()))?;
     let (learner, _) =
         Learner::from_checkpoint(&dyn_ck).with_context(|| format!("--dynamics {}", s.dynamics.display()))?;
