@@ -405,10 +405,6 @@ impl Actor for PpoLearner {
         self.contexts_ended |= schema.is::<TaskContexts>();
     }
 
-    fn inputs_ended(&mut self) {
-        self.contexts_ended = true;
-    }
-
     async fn produce(&mut self, out: &Outputs) -> Result<Flow, ActorError> {
         let workers = self.cfg.workers.is_some();
         if self.iteration >= self.cfg.iterations {

@@ -231,10 +231,6 @@ impl Actor for PpoRolloutWorker {
         self.contexts_ended |= schema.is::<TaskContexts>();
     }
 
-    fn inputs_ended(&mut self) {
-        self.contexts_ended = true;
-    }
-
     async fn finish(&mut self, _out: &Outputs) -> Result<serde_json::Value, ActorError> {
         Ok(serde_json::json!({
             "worker": self.cfg.worker,

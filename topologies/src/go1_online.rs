@@ -11,7 +11,7 @@ use anyhow::{bail, Context, Result};
 use dmcm_actors::go1::terrain::{layout, TerrainSet};
 use dmcm_actors::go1::world::CONTROL_DT;
 use dmcm_actors::go1::{CommandSchedule, Policy, RobotProperties, Spawn, Spawner, Terrain, World};
-use dmcm_actors::meta::online::{ContextUpdate, OnlineAdapter, OnlineSettings};
+use dmcm_actors::meta::online::{context_indices, ContextUpdate, OnlineAdapter, OnlineSettings};
 use dmcm_actors::meta::Learner;
 use dmcm_actors::ppo::{ContextAdapter, ContextData, PolicySettings, TrainedPolicy};
 use dmcm_common::schema::ModelCheckpoint;
@@ -82,10 +82,7 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
 fn walker(path: &Path) -> Result<(ModelCheckpoint, CommandSchedule)> {
     let w = ModelCheckpoint::read(path).with_context(|| format!("--walker {}", path.display()))?;
     let s: PolicySettings = w.settings().with_context(|| format!("--walker {}: settings", path.display()))?;
-    let (vx, vy, yaw) = (s.env.vx, s.env.vy, s.env.yaw_rate);
-    let commands =
-        CommandSchedule { vx: [vx.0, vx.1], vy: [vy.0, vy.1], yaw_rate: [yaw.0, yaw.1], ..CommandSchedule::paper(4.0) };
-    Ok((w, commands))
+    Ok((w, s.trained_commands(CommandSchedule::paper(4.0))))
 }
 
 pub fn run(s: &Scenario) -> Result<Online> {
@@ -97,10 +94,8 @@ pub fn run(s: &Scenario) -> Result<Online> {
     let dyn_ck = ModelCheckpoint::read(&s.dynamics).with_context(|| format!("--dynamics {}", s.dynamics.display()))?;
     let (learner, _) =
         Learner::from_checkpoint(&dyn_ck).with_context(|| format!("--dynamics {}", s.dynamics.display()))?;
-    let names: Vec<String> = learner.cfg.contexts.iter().map(|c| c.name.clone()).collect();
-    if let Some(a) = s.settings.adapt.iter().find(|a| !names.contains(a)) {
-        bail!("--adapt {a}: {} has no such context; its contexts are {names:?}", s.dynamics.display());
-    }
+    // Refused by name before any walking.
+    let online_idx = context_indices(&learner, &s.settings.adapt).context("--adapt")?;
     let dims: Vec<usize> = learner.spec.contexts.iter().map(|c| c.dim).collect();
     let (walker_ck, commands) = walker(&s.walker)?;
     let terrain = Terrain::generate(TerrainSet::Dynamics, s.terrain, s.seed).context("--terrain")?;
@@ -122,7 +117,6 @@ pub fn run(s: &Scenario) -> Result<Online> {
     };
     let offline_before = split(adapter.contexts(&World::new(terrain.clone(), before)?, s.seed)?);
     let offline_after = split(adapter.contexts(&World::new(terrain.clone(), after)?, s.seed)?);
-    let online_idx: Vec<usize> = s.settings.adapt.iter().filter_map(|a| names.iter().position(|n| n == a)).collect();
     let pick = |c: &[Vec<f32>]| -> Vec<f32> { online_idx.iter().flat_map(|&j| c[j].iter().copied()).collect() };
     let (ref_before, ref_after) = (pick(&offline_before), pick(&offline_after));
     let span = distance(&ref_before, &ref_after);

@@ -2,7 +2,6 @@
 //! trot) through the paper's evaluation conditions, printed beside the paper's numbers.
 
 use anyhow::{bail, Context, Result};
-use dmcm_actors::go1::CommandSchedule;
 use dmcm_actors::ppo::policy_eval::{evaluate, MakeController, PolicyEvalError};
 use dmcm_actors::ppo::policy_eval::{WALK_RMSE, WALK_SUCCESS_SHARE};
 use dmcm_actors::ppo::{
@@ -99,9 +98,7 @@ fn controller_factory(policy: &str, contexts: Option<Contexts>) -> Result<Box<Ma
             let w = ModelCheckpoint::read(path).with_context(|| format!("--context-policy {}", path.display()))?;
             let s: PolicySettings =
                 w.settings().with_context(|| format!("--context-policy {}: settings", path.display()))?;
-            let (vx, vy, yaw) = (s.env.vx, s.env.vy, s.env.yaw_rate);
-            data.commands =
-                CommandSchedule { vx: [vx.0, vx.1], vy: [vy.0, vy.1], yaw_rate: [yaw.0, yaw.1], ..data.commands };
+            data.commands = s.trained_commands(data.commands);
             Some(w)
         }
     };

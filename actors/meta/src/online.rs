@@ -59,6 +59,26 @@ pub struct OnlineAdapter {
     since: usize,
 }
 
+/// The positions in `learner`'s contexts of those named in `adapt`; an unknown name, or
+/// none, is refused naming the model's contexts.
+pub fn context_indices(learner: &Learner, adapt: &[String]) -> Result<Vec<usize>, MetaError> {
+    let names: Vec<&str> = learner.cfg.contexts.iter().map(|c| c.name.as_str()).collect();
+    let bad = |why: String| MetaError::Config(format!("online contexts: {why}"));
+    let online = adapt
+        .iter()
+        .map(|name| {
+            names
+                .iter()
+                .position(|n| n == name)
+                .ok_or_else(|| bad(format!("no context {name:?} to adapt; the model's are {names:?}")))
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    if online.is_empty() {
+        return Err(bad(format!("`adapt` names no context; the model's are {names:?}")));
+    }
+    Ok(online)
+}
+
 impl OnlineAdapter {
     /// An adapter on a CAVIA or DMCM model, starting from `start` (every context, the
     /// model's order: e.g. the offline contexts of the robot at the episode's start).
@@ -80,17 +100,7 @@ impl OnlineAdapter {
                 settings.window, settings.every, settings.rounds
             ));
         }
-        let names: Vec<&str> = learner.cfg.contexts.iter().map(|c| c.name.as_str()).collect();
-        let mut online = Vec::new();
-        for name in &settings.adapt {
-            match names.iter().position(|n| n == name) {
-                Some(j) => online.push(j),
-                None => return bad(format!("no context {name:?} to adapt; the model's are {names:?}")),
-            }
-        }
-        if online.is_empty() {
-            return bad(format!("`adapt` names no context; the model's are {names:?}"));
-        }
+        let online = context_indices(&learner, &settings.adapt)?;
         let dims: Vec<usize> = spec.iter().map(|c| c.dim).collect();
         let given: Vec<usize> = start.iter().map(Vec::len).collect();
         if given != dims {

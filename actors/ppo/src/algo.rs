@@ -132,6 +132,20 @@ pub struct PolicySettings {
     pub contexts: Vec<(String, usize)>,
 }
 
+impl PolicySettings {
+    /// `base` with the command ranges this policy was trained under (its worlds' vx, vy
+    /// and yaw rate): what it walks for context data.
+    pub fn trained_commands(&self, base: dmcm_go1::CommandSchedule) -> dmcm_go1::CommandSchedule {
+        let e = &self.env;
+        dmcm_go1::CommandSchedule {
+            vx: [e.vx.0, e.vx.1],
+            vy: [e.vy.0, e.vy.1],
+            yaw_rate: [e.yaw_rate.0, e.yaw_rate.1],
+            ..base
+        }
+    }
+}
+
 /// PPO: the networks it trains, their optimisers, the adaptive learning rate, and (when
 /// it steps worlds of its own) the acting state of those worlds. A learner fed by rollout
 /// workers has no worlds: `update` takes the rollouts they sent.

@@ -464,10 +464,6 @@ impl Go1Env {
         });
     }
 
-    pub fn context_width(&self) -> usize {
-        self.bank.width()
-    }
-
     /// The contexts' names and widths, in the observation's order.
     pub fn context_layout(&self) -> Vec<(String, usize)> {
         self.bank.layout()

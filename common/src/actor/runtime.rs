@@ -474,10 +474,14 @@ fn shortfall(input: &InputSpec, tracker: &SeqTracker, carried: &Carried) -> Opti
     (input.stream.qos != Qos::Latest && have < Some(seq)).then_some((seq, have))
 }
 
-/// True once every upstream announced its end and everything it announced has arrived.
+/// True once the input's upstream announced its end and everything it announced arrived.
+fn input_done(input: &InputSpec, tracker: &SeqTracker, carried: &Carried) -> bool {
+    carried.eos.contains_key(&input.from_id) && shortfall(input, tracker, carried).is_none()
+}
+
+/// True once every input is done.
 fn inputs_done(wiring: &Wiring, carried: &Carried) -> bool {
-    all_announced(wiring, carried)
-        && wiring.inputs.iter().zip(&carried.trackers).all(|(input, t)| shortfall(input, t, carried).is_none())
+    wiring.inputs.iter().zip(&carried.trackers).all(|(input, t)| input_done(input, t, carried))
 }
 
 /// Tells the actor of each input port whose inputs have all ended since it last heard;
@@ -494,7 +498,7 @@ fn tell_ended_ports<A: Actor>(actor: &mut A, wiring: &Wiring, carried: &mut Carr
             .iter()
             .zip(&carried.trackers)
             .filter(|(input, _)| input.stream.schema == schema)
-            .all(|(input, t)| carried.eos.contains_key(&input.from_id) && shortfall(input, t, carried).is_none());
+            .all(|(input, t)| input_done(input, t, carried));
         if ended {
             carried.ports[i].1 = true;
             actor.input_ended(schema);
