@@ -441,3 +441,88 @@ fn a_robot_resting_on_its_knees_shows_in_the_leg_contact_share() {
     assert!(low.leg_contact_share > 0.5, "{low:?}");
     assert!(walking.leg_contact_share < 0.5 * low.leg_contact_share, "{walking:?}");
 }
+
+/// The walking check's flat ground with a payload of `kg` attached at `at_s`.
+fn changing(at_s: f64, kg: f64) -> Condition {
+    let flat = dmcm_actors::ppo::walk_conditions().swap_remove(0);
+    let change = Some(dmcm_actors::ppo::policy_eval::Change { at_s, add_payload_kg: kg });
+    Condition { name: "changing".into(), change, ..flat }
+}
+
+#[test]
+fn a_payload_attached_mid_episode_changes_the_robot_there_and_nowhere_else() {
+    use dmcm_actors::ppo::policy_eval::Episode;
+    let c = changing(0.5, 6.0);
+    let mut ctl = Stand;
+    let mut e = Episode::start(&c, &mut ctl, 0, 50, 0, false).unwrap();
+    while e.steps_taken() < 25 {
+        assert_eq!(e.world().props.payload_kg, 0.0);
+        e.step(&mut ctl).unwrap();
+    }
+    let before = e.world().base_position();
+    e.step(&mut ctl).unwrap();
+    assert_eq!(e.world().props.payload_kg, 6.0, "the payload is on from step 25");
+    // The world was rebuilt in the state it was in: one control step on, not a jump.
+    let moved = (0..3).map(|i| (e.world().base_position()[i] - before[i]).abs()).fold(0.0, f64::max);
+    assert!(moved < 0.01, "the trunk jumped {moved} m at the change");
+    while e.step(&mut ctl).unwrap() {}
+    let t = e.end();
+    let (rmse, height, steps) = t.after_change().expect("readings after the change");
+    assert_eq!(steps, 25);
+    assert!(rmse > 0.3 && height > 0.1, "standing against a walking command: {rmse} {height}");
+
+    // Over trials: the same trials as without a change up to it, then a heavier robot
+    // that stands lower; the readings after the change count only its steps.
+    let with = evaluate(&changing(1.0, 6.0), &stand, 3, 2.0, 1, 0, 0).unwrap();
+    let without = evaluate(&changing(1.0, 0.0), &stand, 3, 2.0, 1, 0, 0).unwrap();
+    let (a, b) = (with.after_change.unwrap(), without.after_change.unwrap());
+    assert_eq!((a.reached, b.reached), (3, 3));
+    assert!(a.mean_body_height < b.mean_body_height - 0.002, "{a:?} / {b:?}");
+    assert!(with.online.is_none(), "no online counts for a controller that reads none");
+}
+
+#[test]
+fn online_contexts_adapt_on_the_trials_own_transitions_once_the_window_is_full() {
+    use dmcm_actors::meta::online::OnlineSettings;
+    use dmcm_actors::ppo::{OnlineContextPolicy, OnlineReading};
+    let (policy, dynamics) = (context_policy(4), dynamics_model());
+    let data = ContextData { steps: 300, points: 100, ..Default::default() };
+    let reading = |window, max_age_s| OnlineReading {
+        settings: OnlineSettings { window, every: 10, rounds: 1, adapt: vec!["robot".into()] },
+        max_age_s,
+    };
+    let make_with = |r: OnlineReading| {
+        let (policy, dynamics) = (policy.clone(), dynamics.clone());
+        move || -> Result<Box<dyn Controller>, PolicyEvalError> {
+            let p = TrainedPolicy::from_checkpoint_with_contexts(&policy)?;
+            let (learner, _) = dmcm_actors::meta::Learner::from_checkpoint(&dynamics).unwrap();
+            let start = ContextAdapter::from_checkpoint(&dynamics, data)?;
+            Ok(Box::new(OnlineContextPolicy::new(p, start, learner, r.clone())?))
+        }
+    };
+    let c = changing(0.5, 6.0);
+    let r = evaluate(&c, &make_with(reading(30, 0.5)), 2, 1.2, 1, 0, 0).unwrap();
+    let o = r.online.expect("online counts");
+    // Per trial that lives its 60 steps: 59 transitions (the last step's ends the trial),
+    // a window of 30 full at the 30th, then every 10: 30, 40, 50 -> 3 updates; the first
+    // 30 steps act on the start contexts, none stale (the adaptation is in the step).
+    let lived: u64 = (r.lifespan * 60.0 * 2.0).round() as u64;
+    assert_eq!(o.fresh_reads + o.before_first + o.stale_reads, lived, "{o:?}");
+    assert_eq!(r.successes, 2, "the untrained policy stands its 1.2 s: {r:?}");
+    assert_eq!((o.updates, o.before_first, o.stale_reads, o.failed_updates), (6, 60, 0, 0), "{o:?}");
+    // A context policy with the same start contexts but none adapted online acts
+    // otherwise once the first online contexts come.
+    let fixed = move || -> Result<Box<dyn Controller>, PolicyEvalError> {
+        let p = TrainedPolicy::from_checkpoint_with_contexts(&context_policy(4))?;
+        Ok(Box::new(AdaptedContextPolicy::new(p, ContextAdapter::from_checkpoint(&dynamics_model(), data)?)?))
+    };
+    let f = evaluate(&c, &fixed, 2, 1.2, 1, 0, 0).unwrap();
+    assert_ne!(f.velocity_rmse, r.velocity_rmse, "online contexts changed nothing");
+    // A context the model lacks is refused by name.
+    let bad = OnlineReading {
+        settings: OnlineSettings { window: 30, every: 10, rounds: 1, adapt: vec!["payload".into()] },
+        max_age_s: 0.5,
+    };
+    let e = make_with(bad)().err().unwrap().to_string();
+    assert!(e.contains("\"payload\"") && e.contains("robot"), "{e}");
+}

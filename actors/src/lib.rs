@@ -13,6 +13,8 @@ mod rng;
 
 pub mod collector;
 pub mod context_extractor;
+pub mod online_context;
+pub mod online_walker;
 pub mod ppo_curve;
 pub mod ppo_learner;
 pub mod ppo_resume;

@@ -2,12 +2,14 @@
 //! trot) through the paper's evaluation conditions, printed beside the paper's numbers.
 
 use anyhow::{bail, Context, Result};
-use dmcm_actors::ppo::policy_eval::{evaluate, MakeController, PolicyEvalError};
+use dmcm_actors::ppo::policy_eval::{evaluate, every_condition, MakeController, PolicyEvalError};
 use dmcm_actors::ppo::policy_eval::{WALK_RMSE, WALK_SUCCESS_SHARE};
 use dmcm_actors::ppo::{
-    paper_conditions, rl_walk_conditions, walk_conditions, Condition, ConditionResult, Controller, TrainedPolicy, Trot,
+    online_conditions, paper_conditions, rl_walk_conditions, walk_conditions, ConditionResult, Controller,
+    TrainedPolicy, Trot,
 };
 use dmcm_actors::ppo::{AdaptedContextPolicy, ContextAdapter, ContextData, ContextOrigin, PolicySettings};
+use dmcm_actors::ppo::{OnlineContextPolicy, OnlineReading};
 use dmcm_common::schema::ModelCheckpoint;
 use serde::Serialize;
 use std::path::Path;
@@ -75,6 +77,8 @@ pub struct Contexts<'a> {
     pub data: ContextData,
     /// Contexts from another world than the trial's (the wrong-context checks).
     pub origin: ContextOrigin,
+    /// Contexts adapted online from the trial's own transitions, from the start ones.
+    pub online: Option<&'a OnlineReading>,
 }
 
 fn controller_factory(policy: &str, contexts: Option<Contexts>) -> Result<Box<MakeController>> {
@@ -91,7 +95,12 @@ fn controller_factory(policy: &str, contexts: Option<Contexts>) -> Result<Box<Ma
         return Ok(Box::new(move || Ok(Box::new(TrainedPolicy::from_checkpoint(&ck)?) as Box<dyn Controller>)));
     };
     let dyn_ck = ModelCheckpoint::read(c.dynamics).with_context(|| format!("--dynamics {}", c.dynamics.display()))?;
-    let (mut data, origin) = (c.data, c.origin);
+    let (mut data, origin, online) = (c.data, c.origin, c.online.cloned());
+    if online.is_some() && origin != ContextOrigin::default() {
+        bail!(
+            "online contexts start from the trial's own world: leave out --robot-context-* and --terrain-context-from"
+        );
+    }
     let walker = match c.walker {
         None => None,
         Some(path) => {
@@ -111,24 +120,25 @@ fn controller_factory(policy: &str, contexts: Option<Contexts>) -> Result<Box<Ma
             None => ContextAdapter::from_checkpoint(&dyn_ck, data)?,
             Some(w) => ContextAdapter::with_walker(&dyn_ck, data, Box::new(TrainedPolicy::from_checkpoint(w)?))?,
         };
+        if let Some(reading) = &online {
+            let (learner, _) = dmcm_actors::meta::Learner::from_checkpoint(&dyn_ck)
+                .map_err(|e| PolicyEvalError::Contexts(format!("{}: {e}", dyn_ck.model)))?;
+            return Ok(Box::new(OnlineContextPolicy::new(p, adapter, learner, reading.clone())?));
+        }
         Ok(Box::new(AdaptedContextPolicy::new(p, adapter)?.with_origin(origin)))
     };
     make().with_context(|| format!("--policy {policy} with --dynamics {}", c.dynamics.display()))?;
     Ok(Box::new(make))
 }
 
-/// Which conditions run when none is named: the paper's, the walking check, or the
-/// walking check with RL-range robots.
+/// Which conditions run when none is named: the paper's, the walking check, the
+/// walking check with RL-range robots, or issue 15's mid-episode payloads.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Suite {
     Paper,
     Walk,
     RlWalk,
-}
-
-/// Every condition of every suite (what `--condition` names may pick from).
-fn every_condition() -> Vec<Condition> {
-    paper_conditions().into_iter().chain(walk_conditions()).chain(rl_walk_conditions()).collect()
+    Online,
 }
 
 /// Whether the walking check's goal applies to this condition.
@@ -159,6 +169,7 @@ pub fn run(plan: &Plan) -> Result<PolicyEval> {
         Suite::Paper => paper_conditions(),
         Suite::Walk => walk_conditions(),
         Suite::RlWalk => rl_walk_conditions(),
+        Suite::Online => online_conditions(),
     };
     let all: Vec<_> = if only.is_empty() { suite_conditions } else { every_condition() };
     for name in only {
@@ -208,6 +219,18 @@ pub fn text(e: &PolicyEval) -> String {
             format!("{:.4}", c.mean_body_height),
             format!("{:.3}", c.leg_contact_share)
         );
+        if let Some(a) = &c.after_change {
+            out += &format!(
+                "  after the change: {} trials reached it, {} fell after; velocity RMSE {:.4}, body height {:.4} m, lifespan {:.4}\n",
+                a.reached, a.fell_after, a.velocity_rmse, a.mean_body_height, a.lifespan
+            );
+        }
+        if let Some(o) = &c.online {
+            out += &format!(
+                "  online contexts: {} updates; steps on online contexts {}, on the start ones before the first {}, stale (fell back, counted) {}; failed updates {}\n",
+                o.updates, o.fresh_reads, o.before_first, o.stale_reads, o.failed_updates
+            );
+        }
         if is_walking_check(&c.name) {
             let share = c.successes as f64 / c.trials.max(1) as f64;
             let met = share >= WALK_SUCCESS_SHARE && c.velocity_rmse <= WALK_RMSE;
@@ -238,12 +261,17 @@ pub fn text(e: &PolicyEval) -> String {
 pub fn write_csv(e: &PolicyEval, path: &Path) -> Result<()> {
     use std::fmt::Write;
     let mut s = String::from(
-        "policy,condition,trials,successes,velocity_rmse,reward,lifespan,distance_success,ground_gain_m,mean_body_height,leg_contact_share\n",
+        "policy,condition,trials,successes,velocity_rmse,reward,lifespan,distance_success,ground_gain_m,mean_body_height,leg_contact_share,\
+         after_reached,after_fell,after_velocity_rmse,after_body_height,after_lifespan,online_updates,online_stale_reads\n",
     );
     for c in &e.conditions {
+        let after = c.after_change.map_or(",,,,".to_string(), |a| {
+            format!("{},{},{},{},{}", a.reached, a.fell_after, a.velocity_rmse, a.mean_body_height, a.lifespan)
+        });
+        let online = c.online.map_or(",".to_string(), |o| format!("{},{}", o.updates, o.stale_reads));
         writeln!(
             s,
-            "{},{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{},{after},{online}",
             e.policy,
             c.name,
             c.trials,

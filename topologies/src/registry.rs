@@ -7,6 +7,8 @@ use dmcm_actors::context_extractor::{ContextExtractor, ContextExtractorConfig};
 use dmcm_actors::dataset_source::{DatasetSource, DatasetSourceConfig};
 use dmcm_actors::load_source::{LoadSource, LoadSourceConfig};
 use dmcm_actors::meta_learner::{MetaLearner, MetaLearnerConfig};
+use dmcm_actors::online_context::{OnlineContext, OnlineContextConfig};
+use dmcm_actors::online_walker::{OnlineWalker, OnlineWalkerConfig};
 use dmcm_actors::ppo_learner::{PpoLearner, PpoLearnerConfig};
 use dmcm_actors::ppo_rollout_worker::{PpoRolloutWorker, RolloutWorkerConfig};
 use dmcm_actors::sine_source::{SineSource, SineSourceConfig};
@@ -109,6 +111,8 @@ actor_kinds! {
     ContextExtractor: ContextExtractor, ContextExtractorConfig, context_extractor, "adapts terrain and robot contexts per task";
     PpoLearner: PpoLearner, PpoLearnerConfig, ppo_learner, "trains a Go1 locomotion policy with PPO, with contexts";
     PpoRolloutWorker: PpoRolloutWorker, RolloutWorkerConfig, ppo_rollout_worker, "steps Go1 worlds with a PPO learner's latest weights, sends rollouts";
+    OnlineWalker: OnlineWalker, OnlineWalkerConfig, online_walker, "one Go1 walking a policy at 50 Hz; streams its transitions, reads live contexts";
+    OnlineContext: OnlineContext, OnlineContextConfig, online_context, "adapts a walking robot's contexts online from its live transitions";
 }
 
 /// The help text's list of actor kinds (from the table above).

@@ -220,9 +220,10 @@ pub struct ContextReader {
     max_age: f64,
     fallback: Vec<f32>,
     latest: Option<(f64, Vec<f32>)>,
-    /// Reads answered with the fallback because the newest contexts were too old (or none
-    /// had come).
+    /// Reads answered with the fallback because the newest contexts were too old.
     pub stale_reads: u64,
+    /// Reads answered with the fallback because none had come yet.
+    pub empty_reads: u64,
     pub fresh_reads: u64,
 }
 
@@ -230,7 +231,7 @@ impl ContextReader {
     /// `fallback`: what a read gets when the newest contexts are older than `max_age` (s),
     /// e.g. the contexts fixed at the episode's start.
     pub fn new(max_age: f64, fallback: Vec<f32>) -> ContextReader {
-        ContextReader { max_age, fallback, latest: None, stale_reads: 0, fresh_reads: 0 }
+        ContextReader { max_age, fallback, latest: None, stale_reads: 0, empty_reads: 0, fresh_reads: 0 }
     }
 
     /// New contexts, made at time `at` (s, the stream's clock). An older one than the
@@ -248,8 +249,12 @@ impl ContextReader {
                 self.fresh_reads += 1;
                 c
             }
-            _ => {
+            Some(_) => {
                 self.stale_reads += 1;
+                &self.fallback
+            }
+            None => {
+                self.empty_reads += 1;
                 &self.fallback
             }
         }
@@ -272,6 +277,6 @@ mod tests {
         r.update(2.0, vec![3.0, 3.0]);
         r.update(1.9, vec![9.0, 9.0]);
         assert_eq!(r.read(2.1), &[3.0, 3.0]);
-        assert_eq!((r.fresh_reads, r.stale_reads), (3, 2));
+        assert_eq!((r.fresh_reads, r.stale_reads, r.empty_reads), (3, 1, 1));
     }
 }

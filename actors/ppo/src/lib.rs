@@ -12,6 +12,7 @@ pub mod eval_contexts;
 pub mod go1_env;
 mod go1_grid;
 pub mod nets;
+pub mod online_policy;
 pub mod policy_eval;
 pub mod rewards;
 pub mod rollout;
@@ -23,8 +24,10 @@ pub use contexts::ContextBank;
 pub use env::{StepOut, Tally, VecEnv};
 pub use eval_contexts::{AdaptedContextPolicy, ContextAdapter, ContextData, ContextOrigin};
 pub use go1_env::{EnvState, Go1Env, Go1EnvConfig};
+pub use online_policy::{OnlineContextPolicy, OnlineReading};
 pub use policy_eval::{
-    paper_conditions, rl_walk_conditions, walk_conditions, Condition, ConditionResult, Controller, TrainedPolicy, Trot,
+    online_conditions, paper_conditions, rl_walk_conditions, walk_conditions, Condition, ConditionResult, Controller,
+    TrainedPolicy, Trot,
 };
 pub use rollout::Rollout;
 pub use worker::RolloutWorker;

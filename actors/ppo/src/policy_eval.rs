@@ -31,6 +31,38 @@ pub trait Controller: Policy {
     fn prepare(&mut self, _world: &World, _seed: u64) -> Result<(), PolicyEvalError> {
         Ok(())
     }
+
+    /// What a controller that reads its contexts online counted over its trials (none
+    /// for the others).
+    fn online_counts(&self) -> Option<OnlineCounts> {
+        None
+    }
+}
+
+/// An online-context controller's counters, summed over the trials it ran.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct OnlineCounts {
+    /// Adaptations made on the live window.
+    pub updates: u64,
+    /// Steps that acted on the newest online contexts.
+    pub fresh_reads: u64,
+    /// Steps that fell back to the episode-start contexts because the newest online ones
+    /// were older than the bound (counted, never silent).
+    pub stale_reads: u64,
+    /// Steps before the first online contexts (the window was filling): the start ones.
+    pub before_first: u64,
+    /// Adaptations that failed (logged); the contexts stayed as they were.
+    pub failed_updates: u64,
+}
+
+impl std::ops::AddAssign for OnlineCounts {
+    fn add_assign(&mut self, o: OnlineCounts) {
+        self.updates += o.updates;
+        self.fresh_reads += o.fresh_reads;
+        self.stale_reads += o.stale_reads;
+        self.before_first += o.before_first;
+        self.failed_updates += o.failed_updates;
+    }
 }
 
 /// The naive trot (the data-collection policy): the paper's baseline row.
@@ -232,6 +264,17 @@ pub struct Condition {
     pub robots: PropertySet,
     pub payload_kg: Option<f64>,
     pub commands: CommandSchedule,
+    /// A change of the robot in the middle of each trial (issue 15's scenarios).
+    pub change: Option<Change>,
+}
+
+/// The robot changes at `at_s` seconds into the trial: a payload of `add_payload_kg` is
+/// attached (the world is rebuilt with it and the state carried over, so the robot
+/// walks on without a jump).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Change {
+    pub at_s: f64,
+    pub add_payload_kg: f64,
 }
 
 /// The paper's conditions. Commands are resampled every 10 s (legged_gym's default).
@@ -246,6 +289,7 @@ pub fn paper_conditions() -> Vec<Condition> {
         robots,
         payload_kg,
         commands,
+        change: None,
     };
     let mut out = vec![
         c("stairs_0.27", 0, PropertySet::Rl, None, climb),
@@ -270,8 +314,28 @@ pub fn walk_conditions() -> Vec<Condition> {
         robots: PropertySet::Default,
         payload_kg: None,
         commands: ahead,
+        change: None,
     };
     vec![c("walk_flat", 0), c("walk_waves_0.04", 6)]
+}
+
+/// Issue 15's scenarios: the default robot walks, and a payload of 6 kg is attached at
+/// 10 s; on flat ground (`rl` terrain 0) asked to walk ahead at 0.5-1.0 m/s as the
+/// walking check, and on the payload sweep's 5 cm stairs (`eval` terrain 1) under its
+/// climbing commands.
+pub fn online_conditions() -> Vec<Condition> {
+    let change = Some(Change { at_s: 10.0, add_payload_kg: 6.0 });
+    let flat = walk_conditions().swap_remove(0);
+    let stairs = paper_conditions().into_iter().find(|c| c.name == "payload_0kg");
+    let mut out = vec![Condition { name: "change_6kg_flat".into(), change, ..flat }];
+    out.extend(stairs.map(|c| Condition {
+        name: "change_6kg_stairs_0.05".into(),
+        robots: PropertySet::Default,
+        payload_kg: None,
+        change,
+        ..c
+    }));
+    out
 }
 
 /// The walking check with robots of the paper's RL range (one drawn per trial), for the
@@ -281,6 +345,25 @@ pub fn rl_walk_conditions() -> Vec<Condition> {
         .into_iter()
         .map(|c| Condition { name: format!("rl_{}", c.name), robots: PropertySet::Rl, ..c })
         .collect()
+}
+
+/// Every condition of every suite (what a condition's name may pick from).
+pub fn every_condition() -> Vec<Condition> {
+    paper_conditions()
+        .into_iter()
+        .chain(walk_conditions())
+        .chain(rl_walk_conditions())
+        .chain(online_conditions())
+        .collect()
+}
+
+/// The condition called `name`; an unknown one is refused, listing them.
+pub fn condition_named(name: &str) -> Result<Condition, PolicyEvalError> {
+    let all = every_condition();
+    let names: Vec<String> = all.iter().map(|c| c.name.clone()).collect();
+    all.into_iter()
+        .find(|c| c.name == name)
+        .ok_or_else(|| PolicyEvalError::Bad(format!("no condition `{name}`; the conditions are {}", names.join(", "))))
 }
 
 /// What the walking check asks of a policy: this share of trials without a fall and
@@ -311,9 +394,28 @@ pub struct ConditionResult {
     /// Share of those steps at which a thigh or calf touched anything (legged_gym's
     /// collision, `World::leg_collisions`): a policy that "walks" on its knees shows here.
     pub leg_contact_share: f64,
+    /// Under a mid-episode change: the readings of the steps after it.
+    pub after_change: Option<AfterChange>,
+    /// An online-context controller's counters over these trials.
+    pub online: Option<OnlineCounts>,
     /// The trunk's path in the first trials (for viewing; not serialised).
     #[serde(skip)]
     pub trajectories: Vec<Trajectory>,
+}
+
+/// The readings after a mid-episode change, over the trials that lived to it.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct AfterChange {
+    /// Trials alive at the change.
+    pub reached: usize,
+    /// Of those, trials that then fell.
+    pub fell_after: usize,
+    /// Over every step after the change before a fall (m/s).
+    pub velocity_rmse: f64,
+    /// The trunk's mean height over the ground over those steps (m).
+    pub mean_body_height: f64,
+    /// Mean share of the time after the change lived, over the trials that reached it.
+    pub lifespan: f64,
 }
 
 /// One trial's trunk poses, one per control step from the start: position (m) and
@@ -326,7 +428,8 @@ pub struct Trajectory {
     pub blocks: Vec<dmcm_go1::terrain::Block>,
 }
 
-struct Trial {
+/// One trial's readings (`Episode::end`).
+pub struct Trial {
     path: Option<Trajectory>,
     lived: u64,
     survived: bool,
@@ -339,6 +442,25 @@ struct Trial {
     height: f64,
     /// Counted steps with a thigh or calf touching.
     leg_contact_steps: u64,
+    /// After the change (if the trial has one and lived to it): steps, squared velocity
+    /// error and height summed over them.
+    after: Option<(u64, f64, f64)>,
+}
+
+impl Trial {
+    /// Whether it lasted its episode without a fall.
+    pub fn survived(&self) -> bool {
+        self.survived
+    }
+    /// Control steps lived (before a fall).
+    pub fn lived(&self) -> u64 {
+        self.lived
+    }
+    /// Velocity RMSE (m/s) and mean body height (m) over the steps after the change, and
+    /// those steps; `None` without a change, or for a trial that fell before it.
+    pub fn after_change(&self) -> Option<(f64, f64, u64)> {
+        self.after.map(|(n, sq, h)| ((sq / n.max(1) as f64).sqrt(), h / n.max(1) as f64, n))
+    }
 }
 
 fn trial_seed(seed: u64, i: usize) -> u64 {
@@ -358,78 +480,189 @@ fn run_trial(
     seed: u64,
     keep_path: bool,
 ) -> Result<Trial, PolicyEvalError> {
-    let s = trial_seed(seed, i);
-    let terrain =
-        Terrain::generate(cond.terrain_set, cond.terrain, s).map_err(|e| PolicyEvalError::World(e.to_string()))?;
-    let (_, mut props) = cond.robots.sample(i as u32, seed);
-    if let Some(kg) = cond.payload_kg {
-        props.payload_kg = kg;
+    let mut e = Episode::start(cond, ctl, i, steps, seed, keep_path)?;
+    while e.step(ctl)? {}
+    Ok(e.end())
+}
+
+/// One trial, a control step at a time (the evaluation runs it to the end; the live
+/// `online_walker` actor steps it at the control rate): the world of trial `i` of a
+/// condition, its commands, the mid-episode change, and the readings.
+pub struct Episode {
+    world: World,
+    plan: dmcm_go1::CommandPlan,
+    steps: u64,
+    k: u64,
+    change: Option<(u64, Change)>,
+    scales: RewardScales,
+    home: [f64; 12],
+    scale: f64,
+    last: [f64; 12],
+    feet: FeetAir,
+    at: [f64; 3],
+    start_ground: f64,
+    t: Trial,
+}
+
+impl Episode {
+    /// Builds trial `i`'s world, prepares `ctl` on it, and resets both.
+    pub fn start(
+        cond: &Condition,
+        ctl: &mut dyn Controller,
+        i: usize,
+        steps: u64,
+        seed: u64,
+        keep_path: bool,
+    ) -> Result<Episode, PolicyEvalError> {
+        let s = trial_seed(seed, i);
+        let terrain =
+            Terrain::generate(cond.terrain_set, cond.terrain, s).map_err(|e| PolicyEvalError::World(e.to_string()))?;
+        let (_, mut props) = cond.robots.sample(i as u32, seed);
+        if let Some(kg) = cond.payload_kg {
+            props.payload_kg = kg;
+        }
+        let mut world = World::new(terrain, props).map_err(|e| PolicyEvalError::World(e.to_string()))?;
+        // Its own stream: what a controller draws does not move the trial's commands.
+        ctl.prepare(&world, s ^ 0xC0_47E7)?;
+        world.reset().map_err(|e| PolicyEvalError::World(e.to_string()))?;
+        let plan = cond.commands.plan(steps, s);
+        ctl.reset();
+        let t = Trial {
+            path: keep_path.then(|| Trajectory {
+                trial: i,
+                fell: false,
+                poses: vec![trunk_pose(&world)],
+                blocks: world.terrain.blocks.clone(),
+            }),
+            lived: 0,
+            survived: true,
+            sq_err: 0.0,
+            steps: 0,
+            reward: 0.0,
+            distance: 0.0,
+            ground_gain: 0.0,
+            height: 0.0,
+            leg_contact_steps: 0,
+            after: None,
+        };
+        Ok(Episode {
+            start_ground: ground_under(&world),
+            at: world.base_position(),
+            world,
+            plan,
+            steps,
+            k: 0,
+            change: cond.change.map(|c| ((c.at_s / CONTROL_DT).round() as u64, c)),
+            // legged_gym's scales: the same reward for every policy evaluated.
+            scales: RewardScales::default(),
+            home: home_pose(),
+            scale: ctl.action_scale(),
+            last: [0.0; 12],
+            feet: FeetAir::default(),
+            t,
+        })
     }
-    let mut world = World::new(terrain, props).map_err(|e| PolicyEvalError::World(e.to_string()))?;
-    // Its own stream: what a controller draws does not move the trial's commands.
-    ctl.prepare(&world, s ^ 0xC0_47E7)?;
-    world.reset().map_err(|e| PolicyEvalError::World(e.to_string()))?;
-    let plan = cond.commands.plan(steps, s);
-    ctl.reset();
-    let (home, scale) = (home_pose(), ctl.action_scale());
-    // legged_gym's scales: the same reward for every policy evaluated.
-    let scales = RewardScales::default();
-    let ground = |w: &World| {
-        let [x, y, _] = w.base_position();
-        w.terrain.height_at(x, y)
-    };
-    let start_ground = ground(&world);
-    let mut t = Trial {
-        path: keep_path.then(|| Trajectory {
-            trial: i,
-            fell: false,
-            poses: vec![trunk_pose(&world)],
-            blocks: world.terrain.blocks.clone(),
-        }),
-        lived: 0,
-        survived: true,
-        sq_err: 0.0,
-        steps: 0,
-        reward: 0.0,
-        distance: 0.0,
-        ground_gain: 0.0,
-        height: 0.0,
-        leg_contact_steps: 0,
-    };
-    let mut last = [0.0; 12];
-    let mut feet = FeetAir::default();
-    let mut at = world.base_position();
-    for k in 0..steps {
-        let cmd = plan.at(k);
-        let q = ctl.act(&world, &cmd);
+
+    /// The world as it is now.
+    pub fn world(&self) -> &World {
+        &self.world
+    }
+
+    /// Control steps taken.
+    pub fn steps_taken(&self) -> u64 {
+        self.k
+    }
+
+    /// Whether the robot has fallen (the episode is then over).
+    pub fn fell(&self) -> bool {
+        !self.t.survived
+    }
+
+    /// One control step with `ctl`; false once the episode is over (its length, or a fall).
+    pub fn step(&mut self, ctl: &mut dyn Controller) -> Result<bool, PolicyEvalError> {
+        if self.k >= self.steps || !self.t.survived {
+            return Ok(false);
+        }
+        let k = self.k;
+        if let Some((at, c)) = self.change {
+            if k == at {
+                self.world = changed_world(&self.world, c.add_payload_kg)?;
+                self.t.after = Some((0, 0.0, 0.0));
+            }
+        }
+        let cmd = self.plan.at(k);
+        let q = ctl.act(&self.world, &cmd);
         let mut a = [0.0; 12];
         for j in 0..12 {
-            a[j] = (q[j] - home[j]) / scale;
+            a[j] = (q[j] - self.home[j]) / self.scale;
         }
-        let (r, fell) = step_world(&scales, &mut world, &q, &cmd, &a, &last, &mut feet);
-        last = a;
+        let (r, fell) = step_world(&self.scales, &mut self.world, &q, &cmd, &a, &self.last, &mut self.feet);
+        self.last = a;
+        self.k += 1;
+        let t = &mut self.t;
         if let Some(p) = &mut t.path {
-            p.poses.push(trunk_pose(&world));
+            p.poses.push(trunk_pose(&self.world));
         }
-        let now = world.base_position();
-        t.distance += ((now[0] - at[0]).powi(2) + (now[1] - at[1]).powi(2)).sqrt();
-        at = now;
+        let now = self.world.base_position();
+        t.distance += ((now[0] - self.at[0]).powi(2) + (now[1] - self.at[1]).powi(2)).sqrt();
+        self.at = now;
         if fell {
             t.survived = false;
-            break;
+            return Ok(false);
         }
         t.lived = k + 1;
         t.reward += r.without_termination;
         t.sq_err += r.velocity_sq_err;
-        t.height += world.clearance();
-        t.leg_contact_steps += u64::from(world.leg_collisions() > 0);
+        t.height += self.world.clearance();
+        t.leg_contact_steps += u64::from(self.world.leg_collisions() > 0);
         t.steps += 1;
+        if let Some((n, sq, h)) = &mut t.after {
+            *n += 1;
+            *sq += r.velocity_sq_err;
+            *h += self.world.clearance();
+        }
+        Ok(self.k < self.steps)
     }
-    t.ground_gain = ground(&world) - start_ground;
-    if let Some(p) = &mut t.path {
-        p.fell = !t.survived;
+
+    /// The trial's readings.
+    pub fn end(mut self) -> Trial {
+        self.t.ground_gain = ground_under(&self.world) - self.start_ground;
+        if let Some(p) = &mut self.t.path {
+            p.fell = !self.t.survived;
+        }
+        self.t
     }
-    Ok(t)
+}
+
+fn ground_under(w: &World) -> f64 {
+    let [x, y, _] = w.base_position();
+    w.terrain.height_at(x, y)
+}
+
+/// `world` with `add_payload_kg` more payload, in the same state (pose, velocities, the
+/// PD controller's delayed targets).
+fn changed_world(world: &World, add_payload_kg: f64) -> Result<World, PolicyEvalError> {
+    let bad = |e: &dyn std::fmt::Display| PolicyEvalError::World(e.to_string());
+    let props = dmcm_go1::RobotProperties { payload_kg: world.props.payload_kg + add_payload_kg, ..world.props };
+    let saved = world.save_state();
+    let mut next = World::new(world.terrain.clone(), props).map_err(|e| bad(&e))?;
+    next.restore_state(&saved).map_err(|e| bad(&e))?;
+    Ok(next)
+}
+
+/// The readings after the change, over the trials that lived to it.
+fn after_change(all: &[Trial], steps: u64, change: &Change) -> AfterChange {
+    let at = ((change.at_s / CONTROL_DT).round() as u64).min(steps);
+    let reached: Vec<(&Trial, (u64, f64, f64))> = all.iter().filter_map(|t| t.after.map(|a| (t, a))).collect();
+    let (n, sq, h) = reached.iter().fold((0u64, 0.0, 0.0), |(n, s, h), (_, a)| (n + a.0, s + a.1, h + a.2));
+    let left = (steps - at).max(1) as f64;
+    AfterChange {
+        reached: reached.len(),
+        fell_after: reached.iter().filter(|(t, _)| !t.survived).count(),
+        velocity_rmse: (sq / n.max(1) as f64).sqrt(),
+        mean_body_height: h / n.max(1) as f64,
+        lifespan: reached.iter().map(|(_, a)| a.0 as f64 / left).sum::<f64>() / reached.len().max(1) as f64,
+    }
 }
 
 /// Runs `trials` trials of `cond`, each `episode_s` long, over `threads` threads; each
@@ -451,22 +684,29 @@ pub fn evaluate(
     let steps = (episode_s / CONTROL_DT).round().max(1.0) as u64;
     let threads = threads.clamp(1, trials);
     let per = trials.div_ceil(threads);
-    let results: Vec<Result<Vec<Trial>, PolicyEvalError>> = std::thread::scope(|scope| {
+    type Thread = (Vec<Trial>, Option<OnlineCounts>);
+    let results: Vec<Result<Thread, PolicyEvalError>> = std::thread::scope(|scope| {
         let handles: Vec<_> = (0..threads)
             .map(|w| {
-                scope.spawn(move || -> Result<Vec<Trial>, PolicyEvalError> {
+                scope.spawn(move || -> Result<Thread, PolicyEvalError> {
                     let mut ctl = make()?;
-                    (w * per..((w + 1) * per).min(trials))
+                    let trials = (w * per..((w + 1) * per).min(trials))
                         .map(|i| run_trial(cond, ctl.as_mut(), i, steps, seed, i < keep))
-                        .collect()
+                        .collect::<Result<Vec<_>, _>>()?;
+                    Ok((trials, ctl.online_counts()))
                 })
             })
             .collect();
         handles.into_iter().map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e))).collect()
     });
     let mut all = Vec::with_capacity(trials);
+    let mut online: Option<OnlineCounts> = None;
     for r in results {
-        all.extend(r?);
+        let (trials, counts) = r?;
+        all.extend(trials);
+        if let Some(c) = counts {
+            *online.get_or_insert_with(OnlineCounts::default) += c;
+        }
     }
     let trajectories = all.iter_mut().filter_map(|t| t.path.take()).collect();
     let n = all.len() as f64;
@@ -483,6 +723,8 @@ pub fn evaluate(
         ground_gain_m: all.iter().map(|t| t.ground_gain).sum::<f64>() / n,
         mean_body_height: all.iter().map(|t| t.height).sum::<f64>() / cnt.max(1) as f64,
         leg_contact_share: all.iter().map(|t| t.leg_contact_steps).sum::<u64>() as f64 / cnt.max(1) as f64,
+        after_change: cond.change.as_ref().map(|c| after_change(&all, steps, c)),
+        online,
         trajectories,
     })
 }

@@ -8,6 +8,7 @@ pub mod control;
 pub mod factors;
 pub mod file;
 pub mod metrics;
+pub mod online;
 pub mod rollout;
 pub mod task;
 
@@ -18,6 +19,7 @@ pub use control::{ActorResult, Control, SnapshotStats};
 pub use factors::FactorLabels;
 pub use file::replace_file;
 pub use metrics::Metrics;
+pub use online::{unix_ns, RobotContexts, RobotTransition};
 pub use rollout::{PolicyWeights, PpoRollout, RolloutCounters};
 pub use task::{CommandSpan, RolloutStats, Task, TaskView};
 

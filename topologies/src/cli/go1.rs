@@ -173,6 +173,24 @@ pub enum Go1Command {
         /// instead, as `SET:ID` (e.g. `rl:6`, the 4 cm waves; `eval:0`, the high stair).
         #[arg(long, value_parser = parse_terrain)]
         terrain_context_from: Option<(dmcm_actors::go1::TerrainSet, u32)>,
+        /// Contexts adapted online (issue 15): from the start contexts, the `--online-adapt`
+        /// contexts are re-adapted on a window of this many of the trial's own newest
+        /// transitions while it walks (needs --dynamics).
+        #[arg(long)]
+        online_window: Option<usize>,
+        /// New transitions between two online adaptations (10: every 200 ms).
+        #[arg(long, default_value_t = 10)]
+        online_every: usize,
+        /// Sequential rounds per online adaptation (with one online context, one is the same).
+        #[arg(long, default_value_t = 1)]
+        online_rounds: usize,
+        /// Contexts adapted online (repeatable); the others keep their start values.
+        #[arg(long = "online-adapt", default_value = "robot")]
+        online_adapt: Vec<String>,
+        /// Online contexts older than this (s) are not used: the policy falls back to the
+        /// start contexts and counts it.
+        #[arg(long, default_value_t = 0.5)]
+        online_max_age_s: f64,
         #[arg(long)]
         json: bool,
     },
@@ -259,8 +277,22 @@ pub async fn go1(what: Go1Command) -> Result<()> {
             robot_context_payload,
             robot_context_random,
             terrain_context_from,
+            online_window,
+            online_every,
+            online_rounds,
+            online_adapt,
+            online_max_age_s,
             json,
         } => {
+            let online = online_window.map(|window| dmcm_actors::ppo::OnlineReading {
+                settings: dmcm_actors::meta::online::OnlineSettings {
+                    window,
+                    every: online_every,
+                    rounds: online_rounds,
+                    adapt: online_adapt,
+                },
+                max_age_s: online_max_age_s,
+            });
             let keep = if trajectories.is_some() { watch } else { 0 };
             if context_s.is_nan() || context_s <= 0.0 {
                 anyhow::bail!("--context-s must be positive, not {context_s}");
@@ -280,12 +312,21 @@ pub async fn go1(what: Go1Command) -> Result<()> {
                     robot: robot_context_random.then_some(dmcm_actors::go1::PropertySet::Rl),
                     terrain: terrain_context_from,
                 };
+                if online.is_some() && dynamics.is_none() {
+                    anyhow::bail!("--online-window adapts a context policy's contexts online: give --dynamics too");
+                }
                 if origin != Default::default() && dynamics.is_none() {
                     anyhow::bail!("--robot-context-* and --terrain-context-from move a context policy's contexts: give --dynamics too");
                 }
                 let contexts = dynamics
                     .as_deref()
-                    .map(|dynamics| dmcm::go1_policy_eval::Contexts { dynamics, walker, data, origin });
+                    .map(|dynamics| dmcm::go1_policy_eval::Contexts {
+                        dynamics,
+                        walker,
+                        data,
+                        origin,
+                        online: online.as_ref(),
+                    });
                 let plan = dmcm::go1_policy_eval::Plan {
                     suite,
                     policy: &policy,
