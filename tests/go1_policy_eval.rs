@@ -445,7 +445,7 @@ fn a_robot_resting_on_its_knees_shows_in_the_leg_contact_share() {
 /// The walking check's flat ground with a payload of `kg` attached at `at_s`.
 fn changing(at_s: f64, kg: f64) -> Condition {
     let flat = dmcm_actors::ppo::walk_conditions().swap_remove(0);
-    let change = Some(dmcm_actors::ppo::policy_eval::Change { at_s, add_payload_kg: kg });
+    let change = Some(dmcm_actors::ppo::policy_eval::Change { at_s, add_payload_kg: kg, add_kp: 0.0 });
     Condition { name: "changing".into(), change, ..flat }
 }
 
@@ -479,6 +479,19 @@ fn a_payload_attached_mid_episode_changes_the_robot_there_and_nowhere_else() {
     assert_eq!((a.reached, b.reached), (3, 3));
     assert!(a.mean_body_height < b.mean_body_height - 0.002, "{a:?} / {b:?}");
     assert!(with.online.is_none(), "no online counts for a controller that reads none");
+
+    // A drop of the PD stiffness, the same way.
+    let kp = dmcm_actors::ppo::policy_eval::Change { at_s: 0.1, add_payload_kg: 0.0, add_kp: -5.0 };
+    let c = Condition { change: Some(kp), ..changing(0.1, 0.0) };
+    let mut e = Episode::start(&c, &mut ctl, 0, 10, 0, false).unwrap();
+    let kp_at = |e: &Episode| e.world().props.kp;
+    let default_kp = dmcm_actors::go1::properties::DEFAULT_KP;
+    while e.steps_taken() < 5 {
+        assert_eq!(kp_at(&e), default_kp);
+        e.step(&mut ctl).unwrap();
+    }
+    e.step(&mut ctl).unwrap();
+    assert_eq!((kp_at(&e), e.world().props.payload_kg), (default_kp - 5.0, 0.0));
 }
 
 #[test]

@@ -269,12 +269,13 @@ pub struct Condition {
 }
 
 /// The robot changes at `at_s` seconds into the trial: a payload of `add_payload_kg` is
-/// attached (the world is rebuilt with it and the state carried over, so the robot
-/// walks on without a jump).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+/// attached and its PD stiffness moves by `add_kp` (the world is rebuilt with them and
+/// the state carried over, so the robot walks on without a jump).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct Change {
     pub at_s: f64,
     pub add_payload_kg: f64,
+    pub add_kp: f64,
 }
 
 /// The paper's conditions. Commands are resampled every 10 s (legged_gym's default).
@@ -322,12 +323,17 @@ pub fn walk_conditions() -> Vec<Condition> {
 /// Issue 15's scenarios: the default robot walks, and a payload of 6 kg is attached at
 /// 10 s; on flat ground (`rl` terrain 0) asked to walk ahead at 0.5-1.0 m/s as the
 /// walking check, and on the payload sweep's 5 cm stairs (`eval` terrain 1) under its
-/// climbing commands.
+/// climbing commands; and on flat ground its Kp drops by 5 at 10 s (the paper's OOD
+/// robots: Kp -5..-4).
 pub fn online_conditions() -> Vec<Condition> {
-    let change = Some(Change { at_s: 10.0, add_payload_kg: 6.0 });
+    let change = Some(Change { at_s: 10.0, add_payload_kg: 6.0, add_kp: 0.0 });
+    let kp_drop = Some(Change { at_s: 10.0, add_payload_kg: 0.0, add_kp: -5.0 });
     let flat = walk_conditions().swap_remove(0);
     let stairs = paper_conditions().into_iter().find(|c| c.name == "payload_0kg");
-    let mut out = vec![Condition { name: "change_6kg_flat".into(), change, ..flat }];
+    let mut out = vec![
+        Condition { name: "change_6kg_flat".into(), change, ..flat.clone() },
+        Condition { name: "change_kp-5_flat".into(), change: kp_drop, ..flat },
+    ];
     out.extend(stairs.map(|c| Condition {
         name: "change_6kg_stairs_0.05".into(),
         robots: PropertySet::Default,
@@ -586,7 +592,7 @@ impl Episode {
         let k = self.k;
         if let Some((at, c)) = self.change {
             if k == at {
-                self.world = changed_world(&self.world, c.add_payload_kg)?;
+                self.world = changed_world(&self.world, &c)?;
                 self.t.after = Some((0, 0.0, 0.0));
             }
         }
@@ -639,11 +645,15 @@ fn ground_under(w: &World) -> f64 {
     w.terrain.height_at(x, y)
 }
 
-/// `world` with `add_payload_kg` more payload, in the same state (pose, velocities, the
-/// PD controller's delayed targets).
-fn changed_world(world: &World, add_payload_kg: f64) -> Result<World, PolicyEvalError> {
+/// `world` with the change's robot, in the same state (pose, velocities, the PD
+/// controller's delayed targets).
+fn changed_world(world: &World, c: &Change) -> Result<World, PolicyEvalError> {
     let bad = |e: &dyn std::fmt::Display| PolicyEvalError::World(e.to_string());
-    let props = dmcm_go1::RobotProperties { payload_kg: world.props.payload_kg + add_payload_kg, ..world.props };
+    let props = dmcm_go1::RobotProperties {
+        payload_kg: world.props.payload_kg + c.add_payload_kg,
+        kp: world.props.kp + c.add_kp,
+        ..world.props
+    };
     let saved = world.save_state();
     let mut next = World::new(world.terrain.clone(), props).map_err(|e| bad(&e))?;
     next.restore_state(&saved).map_err(|e| bad(&e))?;
