@@ -43,7 +43,7 @@ async fn panicking_actor_is_restarted_and_the_run_completes() {
 }
 
 #[tokio::test]
-async fn an_actor_that_keeps_failing_fails_the_run() {
+async fn a_misconfigured_actor_fails_the_run_at_once_naming_the_problem() {
     let t = Topology::parse(
         std::path::Path::new("sup.toml"),
         &TOPOLOGY.replace("SETTINGS", "").replace("tasks = 500", "tasks = 500\npoints = 0"),
@@ -51,7 +51,9 @@ async fn an_actor_that_keeps_failing_fails_the_run() {
     .unwrap();
     let bus: SharedBus = Arc::new(InProcessBus::new());
     let err = run_in_process(&t, bus).await.unwrap_err().to_string();
-    assert!(err.contains("sine_source `source` failed after 3 restarts") && err.contains("empty points"), "{err}");
+    // A config error would recur on every restart from the same config: no restart.
+    assert!(err.contains("sine_source `source`") && err.contains("empty points"), "{err}");
+    assert!(err.contains("not restarted"), "{err}");
 }
 
 #[tokio::test]

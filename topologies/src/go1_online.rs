@@ -54,6 +54,10 @@ pub struct Online {
     /// First time after the change from which the online context stays within 10 % of
     /// the new robot's offline context (`to_after` <= 0.1), seconds after the change.
     pub within_10pct_after_s: Option<f64>,
+    /// First time after the change from which the online context stays as close to the
+    /// new robot's offline context as a second offline reading of it is (`to_after` <=
+    /// `offline_repeat`): as close as the model's own offline readings agree.
+    pub within_offline_spread_after_s: Option<f64>,
     /// `to_after` at the last update before the change.
     pub before_change: Option<f64>,
     /// The new robot's offline context extracted again from another 40 s task (seed + 1),
@@ -164,12 +168,15 @@ pub fn run(s: &Scenario) -> Result<Online> {
         }
     }
     let t_change = s.change_at_s;
-    let within = rows
-        .iter()
-        .enumerate()
-        .filter(|(_, r)| r.t_s > t_change)
-        .find(|(i, _)| rows[*i..].iter().all(|r| r.to_after <= 0.1))
-        .map(|(_, r)| r.t_s - t_change);
+    let settled_within = |bound: f64| {
+        rows.iter()
+            .enumerate()
+            .filter(|(_, r)| r.t_s > t_change)
+            .find(|(i, _)| rows[*i..].iter().all(|r| r.to_after <= bound))
+            .map(|(_, r)| r.t_s - t_change)
+    };
+    let within = settled_within(0.1);
+    let within_spread = settled_within(offline_repeat);
     let mut ms: Vec<f64> = rows.iter().map(|r| r.adapt_ms).collect();
     ms.sort_by(f64::total_cmp);
     Ok(Online {
@@ -179,6 +186,7 @@ pub fn run(s: &Scenario) -> Result<Online> {
         settings: s.settings.clone(),
         fell_at_s,
         within_10pct_after_s: within,
+        within_offline_spread_after_s: within_spread,
         before_change: rows.iter().rev().find(|r| r.t_s <= t_change).map(|r| r.to_after),
         offline_repeat,
         adapt_ms_median: percentile(&ms, 0.5),
@@ -216,9 +224,12 @@ pub fn text(o: &Online) -> String {
     let opt = |v: Option<f64>| v.map_or("never".to_string(), |v| format!("{v:.2} s"));
     t += &format!("the new robot's offline context read again from another task: {:.3}\n", o.offline_repeat);
     t += &format!(
-        "before the change: {}; within 10 % of the new robot's context from {} after the change; fell: {}\n",
+        "before the change: {}; within 10 % of the new robot's context from {} after the change; \
+         as close as a second offline reading ({:.3}) from {}; fell: {}\n",
         o.before_change.map_or("-".into(), |v| format!("{v:.3}")),
         opt(o.within_10pct_after_s),
+        o.offline_repeat,
+        opt(o.within_offline_spread_after_s),
         opt(o.fell_at_s)
     );
     t += &format!(

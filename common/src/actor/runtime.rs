@@ -173,9 +173,22 @@ struct Carried {
 enum Ended {
     Finished(serde_json::Value),
     Failed(String),
+    /// An `ActorError::Config`: the actor would be rebuilt from the same config and fail
+    /// the same way (and a restart can leave it waiting for a message that is not sent
+    /// again), so the run fails at once, naming the problem.
+    Misconfigured(String),
     /// Messages of a reliable input never arrived (a link or router dropped them):
     /// restarting cannot bring them back, so the run fails at once.
     Lost(String),
+}
+
+/// How an actor's error ends its incarnation: a config error for good, anything else
+/// with a restart.
+fn ended_by(e: ActorError, during: &str) -> Ended {
+    match e {
+        ActorError::Config(why) => Ended::Misconfigured(format!("{during}{why}")),
+        other => Ended::Failed(format!("{during}{other}")),
+    }
 }
 
 /// After every upstream has announced its end, how long to wait for what it announced
@@ -256,7 +269,7 @@ pub async fn run_supervised<A: Actor>(
                 Ok(()) => incarnation(&mut actor, &wiring, &out, &mut carried, &mut data_rx, &mut ctl_rx).await,
                 Err(e) => Ended::Failed(e.to_string()),
             },
-            Err(e) => Ended::Failed(format!("building: {e}")),
+            Err(e) => ended_by(e, "building: "),
         };
         match ended {
             Ended::Finished(summary) => break summary,
@@ -267,6 +280,15 @@ pub async fn run_supervised<A: Actor>(
                 restarts += 1;
                 warn!(actor = %wiring.id, %why, restart = restarts, ?backoff, "actor failed; restarting from its config");
                 tokio::time::sleep(backoff).await;
+            }
+            Ended::Misconfigured(why) => {
+                error!(actor = %wiring.id, %why, restarts, "actor misconfigured; not restarted");
+                announce_end(&eos_pub, &out, &wiring.id).await?;
+                return Err(ActorError::Config(format!(
+                    "{} `{}`: {why} (a config error: not restarted, it would fail again)",
+                    A::KIND,
+                    wiring.id
+                )));
             }
             Ended::Lost(why) => {
                 error!(actor = %wiring.id, %why, "messages lost in transport");
@@ -613,7 +635,7 @@ async fn incarnation<A: Actor>(
                 // Told that nothing more will come and still waiting: it is done.
                 Ok(Ok(Flow::Waiting)) if carried.inputs_ended => carried.producing = false,
                 Ok(Ok(Flow::Waiting)) => {}
-                Ok(Err(e)) => return Ended::Failed(e.to_string()),
+                Ok(Err(e)) => return ended_by(e, ""),
                 Err(panic) => return Ended::Failed(panic_message(&panic)),
             }
         }
@@ -655,7 +677,7 @@ async fn incarnation<A: Actor>(
     }
     match AssertUnwindSafe(actor.finish(out)).catch_unwind().await {
         Ok(Ok(summary)) => Ended::Finished(summary),
-        Ok(Err(e)) => Ended::Failed(format!("finishing: {e}")),
+        Ok(Err(e)) => ended_by(e, "finishing: "),
         Err(panic) => Ended::Failed(panic_message(&panic)),
     }
 }
@@ -731,7 +753,7 @@ async fn deliver<A: Actor>(
         }
         Ok(Err(e)) => {
             carried.in_hand = Some(tagged);
-            Some(Ended::Failed(e.to_string()))
+            Some(ended_by(e, ""))
         }
         Err(panic) => {
             carried.in_hand = Some(tagged);
