@@ -98,6 +98,8 @@ impl OnlineContext {
             adapt_s: u.seconds,
         };
         out.send(&CONTEXTS, &msg).await?;
+        let values = [("loss_before", u.loss_before), ("loss_after", u.loss_after), ("adapt_ms", u.seconds * 1e3)];
+        out.metrics(msg.sample, &values).await?;
         Ok(())
     }
 

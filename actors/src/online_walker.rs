@@ -140,7 +140,16 @@ struct Stepped {
     more: bool,
     /// The step acted on the newest online contexts.
     fresh: bool,
+    /// What `metrics` shows live: the trunk's height over the ground and forward speed,
+    /// the robot's payload, the newest online contexts' age.
+    height: f64,
+    vx: f64,
+    payload_kg: f64,
+    context_age_s: Option<f64>,
 }
+
+/// Live readings go out on the metrics plane every this many steps (5 Hz).
+const METRICS_EVERY: u64 = 10;
 
 pub struct OnlineWalker {
     cfg: OnlineWalkerConfig,
@@ -433,7 +442,16 @@ impl Actor for OnlineWalker {
                 // A step that ended in a fall is not a transition of the walking robot.
                 let took = w.episode.steps_taken() > before && !w.episode.fell();
                 let transition = took.then_some((input, target));
-                Ok(Stepped { transition, more, fresh: w.ctl.fresh })
+                let world = w.episode.world();
+                Ok(Stepped {
+                    transition,
+                    more,
+                    fresh: w.ctl.fresh,
+                    height: world.clearance(),
+                    vx: world.state().lin_vel[0],
+                    payload_kg: world.props.payload_kg,
+                    context_age_s: w.ctl.reader.as_ref().and_then(|r| r.age(now)),
+                })
             })
             .await??;
         self.steps += 1;
@@ -442,6 +460,15 @@ impl Actor for OnlineWalker {
                 self.latency_ms.push(unix_ns().saturating_sub(sent) as f64 / 1e6);
                 self.latency_steps.push(self.steps as f64 - 1.0 - sample as f64);
             }
+        }
+        if self.steps % METRICS_EVERY == 0 {
+            let mut values = vec![
+                ("body_height", stepped.height),
+                ("forward_speed", stepped.vx),
+                ("payload_kg", stepped.payload_kg),
+            ];
+            values.extend(stepped.context_age_s.map(|a| ("context_age_s", a)));
+            out.metrics(self.steps, &values).await?;
         }
         if let Some((input, target)) = stepped.transition {
             let msg = RobotTransition {

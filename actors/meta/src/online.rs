@@ -242,6 +242,11 @@ impl ContextReader {
         }
     }
 
+    /// How old the newest contexts are at `now` (none yet: `None`).
+    pub fn age(&self, now: f64) -> Option<f64> {
+        self.latest.as_ref().map(|(at, _)| now - at)
+    }
+
     /// The contexts to act with at time `now`.
     pub fn read(&mut self, now: f64) -> &[f32] {
         match &self.latest {
@@ -278,5 +283,6 @@ mod tests {
         r.update(1.9, vec![9.0, 9.0]);
         assert_eq!(r.read(2.1), &[3.0, 3.0]);
         assert_eq!((r.fresh_reads, r.stale_reads, r.empty_reads), (3, 1, 1));
+        assert_eq!(r.age(2.5), Some(0.5));
     }
 }
