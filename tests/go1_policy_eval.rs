@@ -80,9 +80,19 @@ fn saved_policy_with(env: &Go1EnvConfig, ppo: &Ppo, obs_dim: usize, contexts: Ve
 
 #[test]
 fn a_saved_policy_acts_as_the_trained_one() {
+    saved_acts_as_trained(None);
+}
+
+#[test]
+fn a_saved_policy_with_a_state_estimator_acts_as_the_trained_one() {
+    saved_acts_as_trained(Some(dmcm_actors::ppo::nets::EstimatorConfig { hidden: vec![16], ..Default::default() }));
+}
+
+fn saved_acts_as_trained(estimator: Option<dmcm_actors::ppo::nets::EstimatorConfig>) {
     let cfg: Go1EnvConfig = toml::from_str("terrains = [0]\nproperty_sets = 1\nenvs = 2\nepisode_s = 1.0").unwrap();
     let mut env = Go1Env::new(cfg.clone(), ContextBank::default()).unwrap();
-    let ppo = Ppo::new(PpoConfig { hidden: vec![32, 16], seed: 5, ..PpoConfig::default() }, &mut env).unwrap();
+    let ppo =
+        Ppo::new(PpoConfig { hidden: vec![32, 16], seed: 5, estimator, ..PpoConfig::default() }, &mut env).unwrap();
     let ck = saved_policy(&cfg, &ppo, dmcm_actors::ppo::go1_env::BASE_OBS);
     let mut policy = TrainedPolicy::from_checkpoint(&ck).unwrap();
 

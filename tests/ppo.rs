@@ -324,3 +324,19 @@ fn a_cuda_device_that_is_not_there_is_refused_naming_it() {
     let e = toml::from_str::<PpoConfig>("device = \"tpu\"").unwrap_err().to_string();
     assert!(e.contains("device \"tpu\" is not one of"), "{e}");
 }
+
+#[test]
+fn the_state_estimator_learns_the_true_velocity_and_height_beside_ppo() {
+    tch::set_num_threads(1);
+    let mut env = Go1Env::new(env_cfg(8), ContextBank::default()).unwrap();
+    let estimator = Some(dmcm_actors::ppo::nets::EstimatorConfig { hidden: vec![32], ..Default::default() });
+    let cfg = PpoConfig { hidden: vec![16], horizon: 12, seed: 2, estimator, ..PpoConfig::default() };
+    let mut ppo = Ppo::new(cfg, &mut env).unwrap();
+    let losses: Vec<f64> = (0..12).map(|_| ppo.iterate(&mut env).estimator_loss.unwrap()).collect();
+    let (first, last) = (losses[0], losses[losses.len() - 1]);
+    assert!(last < 0.5 * first, "the estimator's loss did not fall: {losses:?}");
+    // Without one there is no loss to report.
+    let mut env = Go1Env::new(env_cfg(2), ContextBank::default()).unwrap();
+    let mut plain = Ppo::new(PpoConfig { hidden: vec![8], horizon: 4, ..PpoConfig::default() }, &mut env).unwrap();
+    assert_eq!(plain.iterate(&mut env).estimator_loss, None);
+}

@@ -28,6 +28,17 @@ fn weights(ppo: &Ppo) -> Vec<(String, Vec<f32>)> {
 
 #[test]
 fn a_resumed_training_repeats_the_iterations_of_an_uninterrupted_one() {
+    resumed_repeats_uninterrupted(ppo_cfg());
+}
+
+#[test]
+fn a_resumed_training_with_a_state_estimator_repeats_itself_estimator_included() {
+    let estimator = Some(dmcm_actors::ppo::nets::EstimatorConfig { hidden: vec![8], ..Default::default() });
+    resumed_repeats_uninterrupted(PpoConfig { estimator, ..ppo_cfg() });
+}
+
+fn resumed_repeats_uninterrupted(cfg: PpoConfig) {
+    let ppo_cfg = || cfg.clone();
     // One libtorch thread: with the default (every core), the resumed iterations differed
     // from the uninterrupted ones in the ninth digit while this file's other tests ran.
     tch::set_num_threads(1);

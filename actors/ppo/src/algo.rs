@@ -5,7 +5,7 @@
 
 use super::env::VecEnv;
 use crate::adam::Adam;
-use crate::nets::Nets;
+use crate::nets::{EstimatorConfig, Nets};
 use crate::rollout::{collect, Acting, ActingState, Rollout};
 use crate::state::{NamedTensor, RngState};
 use dmcm_meta::device::DeviceSetting;
@@ -43,6 +43,11 @@ pub struct PpoState {
     /// Adam's first and second moments (in the variables' name order) and its step count.
     pub actor_moments: (Vec<NamedTensor>, Vec<NamedTensor>, u64),
     pub critic_moments: (Vec<NamedTensor>, Vec<NamedTensor>, u64),
+    /// The state estimator's weights and moments (none without one).
+    #[serde(default)]
+    pub estimator: Vec<NamedTensor>,
+    #[serde(default)]
+    pub estimator_moments: Option<(Vec<NamedTensor>, Vec<NamedTensor>, u64)>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -65,6 +70,9 @@ pub struct PpoConfig {
     /// Where the networks and the update run: `cpu` (default), `cuda`, `cuda:N` (the
     /// meta-learner's setting); the worlds step on the CPU either way.
     pub device: DeviceSetting,
+    /// A concurrent state estimator (`[ppo.estimator]`): the actor reads estimates of the
+    /// trunk's velocity and height, not the simulator's values. None: off.
+    pub estimator: Option<EstimatorConfig>,
 }
 
 impl Default for PpoConfig {
@@ -85,6 +93,7 @@ impl Default for PpoConfig {
             init_std: 1.0,
             seed: 0,
             device: DeviceSetting::Cpu,
+            estimator: None,
         }
     }
 }
@@ -112,6 +121,9 @@ pub struct IterationStats {
     pub tracking_n: u64,
     #[serde(default)]
     pub terrain_level: f64,
+    /// The state estimator's loss (MSE on the true values) in the update's last minibatch.
+    #[serde(default)]
+    pub estimator_loss: Option<f64>,
     /// Wall time of the rollout (simulation and inference; summed over workers' rollouts),
     /// of its env steps alone, and of the update (s).
     pub rollout_s: f64,
@@ -154,6 +166,7 @@ pub struct Ppo {
     nets: Nets,
     actor_opt: Adam,
     critic_opt: Adam,
+    estimator_opt: Option<Adam>,
     lr: f64,
     acting: Option<Acting>,
     /// Minibatch order comes from here (and the action noise from `Acting`'s), not
@@ -216,11 +229,27 @@ impl Ppo {
     pub fn learner(cfg: PpoConfig, obs_dim: usize, act_dim: usize) -> Result<Ppo, PpoError> {
         let device = cfg.device.device().map_err(|e| PpoError::Device(e.to_string()))?;
         let (o, a) = (obs_dim as i64, act_dim as i64);
-        let nets = Nets::new(device, &cfg.hidden, o, a, cfg.init_std, cfg.seed);
+        if let Some(e) = &cfg.estimator {
+            e.check(o).map_err(PpoError::Weights)?;
+        }
+        let nets = Nets::with_estimator(device, &cfg.hidden, o, a, cfg.init_std, cfg.seed, cfg.estimator.as_ref());
         let (actor_opt, critic_opt) = (adam(&nets.actor_vs), adam(&nets.critic_vs));
+        let estimator_opt = nets.estimator.as_ref().map(|(vs, _)| adam(vs));
         let rng = ChaCha8Rng::seed_from_u64(cfg.seed as u64);
         let lr = cfg.lr;
-        Ok(Ppo { cfg, nets, actor_opt, critic_opt, lr, acting: None, rng, iteration: 0, obs_dim: o, act_dim: a })
+        Ok(Ppo {
+            cfg,
+            nets,
+            actor_opt,
+            critic_opt,
+            estimator_opt,
+            lr,
+            acting: None,
+            rng,
+            iteration: 0,
+            obs_dim: o,
+            act_dim: a,
+        })
     }
 
     /// Every weight of actor and critic, by name (`actor.l0.weight`, …, `log_std`), on
@@ -249,6 +278,8 @@ impl Ppo {
             critic: named(&self.nets.critic_vs),
             actor_moments: moments(&self.actor_opt),
             critic_moments: moments(&self.critic_opt),
+            estimator: self.nets.estimator.as_ref().map(|(vs, _)| named(vs)).unwrap_or_default(),
+            estimator_moments: self.estimator_opt.as_ref().map(moments),
         }
     }
 
@@ -260,6 +291,7 @@ impl Ppo {
             .actor
             .iter()
             .chain(&s.critic)
+            .chain(&s.estimator)
             .map(|n| n.tensor(device).map(|t| (n.name.clone(), t)))
             .collect::<Result<Vec<_>, _>>()
             .map_err(bad)?;
@@ -267,6 +299,13 @@ impl Ppo {
         let tensors = |ts: &[NamedTensor]| ts.iter().map(|t| t.tensor(device)).collect::<Result<Vec<_>, _>>();
         for (opt, (m, v, t)) in [(&mut self.actor_opt, &s.actor_moments), (&mut self.critic_opt, &s.critic_moments)] {
             opt.restore(&tensors(m).map_err(bad)?, &tensors(v).map_err(bad)?, *t).map_err(bad)?;
+        }
+        match (&mut self.estimator_opt, &s.estimator_moments) {
+            (Some(opt), Some((m, v, t))) => {
+                opt.restore(&tensors(m).map_err(bad)?, &tensors(v).map_err(bad)?, *t).map_err(bad)?
+            }
+            (None, None) => {}
+            _ => return Err(bad("a state with and a learner without a state estimator, or the reverse".into())),
         }
         match (&mut self.acting, &s.acting) {
             (Some(acting), Some(saved)) => acting.restore(saved, device)?,
@@ -344,7 +383,7 @@ impl Ppo {
                     adv.index_select(0, &idx),
                 );
                 let nets = &self.nets;
-                let mean = nets.actor.forward(&ob);
+                let mean = nets.actor_mean(&ob);
                 let lp = nets.log_prob(&mean, &ac);
                 let ratio = (&lp - &olp).exp();
                 let surr = (&ratio * &ad).minimum(&(ratio.clamp(1.0 - self.cfg.clip, 1.0 + self.cfg.clip) * &ad));
@@ -371,6 +410,16 @@ impl Ppo {
                 loss.backward();
                 self.actor_opt.step(self.lr, self.cfg.max_grad_norm);
                 self.critic_opt.step(self.lr, self.cfg.max_grad_norm);
+                // The estimator learns from the true values of the same minibatch.
+                if let (Some((_, e)), Some(opt), Some(cfg)) =
+                    (&self.nets.estimator, &mut self.estimator_opt, &self.cfg.estimator)
+                {
+                    opt.zero_grad();
+                    let l = e.loss(&ob);
+                    l.backward();
+                    opt.step(cfg.lr, self.cfg.max_grad_norm);
+                    stats.estimator_loss = Some(l.double_value(&[]));
+                }
             }
         }
         stats.lr = self.lr;

@@ -25,6 +25,80 @@ pub(crate) fn mlp(p: nn::Path, input: i64, hidden: &[i64], output: i64) -> nn::S
     seq.add(linear(&p / "out", d, output))
 }
 
+/// The concurrent state estimator's settings (the paper's, after Ji et al. 2022): an MLP
+/// that estimates the observation's `columns` (by default the Go1's: the trunk's linear
+/// velocity and its height over the ground, which a real robot does not measure) from the
+/// other columns, trained on the simulator's true values beside the PPO update; the actor
+/// reads the estimates in their place, the critic the true values.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EstimatorConfig {
+    pub hidden: Vec<i64>,
+    /// Adam's step size for its supervised loss.
+    pub lr: f64,
+    /// The observation columns it estimates.
+    pub columns: Vec<i64>,
+}
+
+impl Default for EstimatorConfig {
+    fn default() -> Self {
+        // go1_env::observation: lin_vel is columns 0-2, the clearance column 48.
+        EstimatorConfig { hidden: vec![256, 128], lr: 1e-3, columns: vec![0, 1, 2, 48] }
+    }
+}
+
+impl EstimatorConfig {
+    /// Refuses columns outside an observation of `obs` values, repeated ones, or all.
+    pub fn check(&self, obs: i64) -> Result<(), String> {
+        let mut seen = std::collections::BTreeSet::new();
+        for &c in &self.columns {
+            if c < 0 || c >= obs || !seen.insert(c) {
+                return Err(format!(
+                    "estimator columns {:?}: {c} is repeated or outside the observation's 0..{obs}",
+                    self.columns
+                ));
+            }
+        }
+        if self.columns.is_empty() || seen.len() as i64 == obs {
+            return Err(format!("estimator columns {:?}: none, or every column of {obs}", self.columns));
+        }
+        Ok(())
+    }
+}
+
+/// The estimator's network and the column indices it reads and writes.
+pub(crate) struct Estimator {
+    net: nn::Sequential,
+    keep: Tensor,
+    est: Tensor,
+}
+
+impl Estimator {
+    /// Its layers under `p` (`estimator.l0.weight`, …); `cfg` checked against `obs`.
+    pub(crate) fn new(p: nn::Path, obs: i64, cfg: &EstimatorConfig) -> Estimator {
+        let device = p.device();
+        let keep: Vec<i64> = (0..obs).filter(|c| !cfg.columns.contains(c)).collect();
+        let net = mlp(p, keep.len() as i64, &cfg.hidden, cfg.columns.len() as i64);
+        let est = Tensor::from_slice(&cfg.columns).to_device(device);
+        Estimator { net, keep: Tensor::from_slice(&keep).to_device(device), est }
+    }
+
+    fn estimate(&self, obs: &Tensor) -> Tensor {
+        self.net.forward(&obs.index_select(1, &self.keep))
+    }
+
+    /// `[N, obs]` with the estimated columns replaced by the estimates (no gradient into
+    /// the estimator: it learns from its own loss only).
+    pub(crate) fn actor_input(&self, obs: &Tensor) -> Tensor {
+        obs.index_copy(1, &self.est, &self.estimate(obs).detach())
+    }
+
+    /// Mean squared error of the estimates against the true columns.
+    pub(crate) fn loss(&self, obs: &Tensor) -> Tensor {
+        (self.estimate(obs) - obs.index_select(1, &self.est)).square().mean(Kind::Float)
+    }
+}
+
 /// libtorch's generator seeds the initial weights: one set of networks at a time.
 static INIT: Mutex<()> = Mutex::new(());
 
@@ -37,31 +111,66 @@ pub struct Nets {
     pub(crate) critic: nn::Sequential,
     pub(crate) log_std: Tensor,
     pub(crate) device: Device,
+    /// The concurrent state estimator, when the settings ask for one.
+    pub(crate) estimator: Option<(nn::VarStore, Estimator)>,
 }
 
 impl Nets {
     /// Fresh networks, their initial weights drawn from `seed`.
     pub fn new(device: Device, hidden: &[i64], obs: i64, act: i64, init_std: f64, seed: i64) -> Nets {
+        Nets::with_estimator(device, hidden, obs, act, init_std, seed, None)
+    }
+
+    /// With a concurrent state estimator where `estimator` is set (its config checked
+    /// against `obs` by the caller: `EstimatorConfig::check`).
+    pub fn with_estimator(
+        device: Device,
+        hidden: &[i64],
+        obs: i64,
+        act: i64,
+        init_std: f64,
+        seed: i64,
+        estimator: Option<&EstimatorConfig>,
+    ) -> Nets {
         let guard = INIT.lock().unwrap_or_else(|e| e.into_inner());
         tch::manual_seed(seed);
         let (actor_vs, critic_vs) = (nn::VarStore::new(device), nn::VarStore::new(device));
         let actor = mlp(actor_vs.root() / "actor", obs, hidden, act);
         let critic = mlp(critic_vs.root() / "critic", obs, hidden, 1);
         let log_std = actor_vs.root().var("log_std", &[act], nn::Init::Const(init_std.ln()));
+        // Drawn after the others, so actor and critic start as without an estimator.
+        let estimator = estimator.map(|cfg| {
+            let vs = nn::VarStore::new(device);
+            let e = Estimator::new(vs.root() / "estimator", obs, cfg);
+            (vs, e)
+        });
         drop(guard);
-        Nets { actor_vs, critic_vs, actor, critic, log_std, device }
+        Nets { actor_vs, critic_vs, actor, critic, log_std, device, estimator }
+    }
+
+    /// The actor's mean action for `[N, obs]` observations (estimates in place of the
+    /// estimated columns where there is an estimator).
+    pub(crate) fn actor_mean(&self, obs: &Tensor) -> Tensor {
+        match &self.estimator {
+            Some((_, e)) => self.actor.forward(&e.actor_input(obs)),
+            None => self.actor.forward(obs),
+        }
+    }
+
+    fn all_vars(&self) -> std::collections::HashMap<String, Tensor> {
+        let mut vars = self.actor_vs.variables();
+        vars.extend(self.critic_vs.variables());
+        if let Some((vs, _)) = &self.estimator {
+            vars.extend(vs.variables());
+        }
+        vars
     }
 
     /// Every weight of actor and critic, by name (`actor.l0.weight`, …, `log_std`), on
     /// the CPU.
     pub fn variables(&self) -> Vec<(String, Tensor)> {
-        let mut out: Vec<(String, Tensor)> = self
-            .actor_vs
-            .variables()
-            .into_iter()
-            .chain(self.critic_vs.variables())
-            .map(|(n, t)| (n, t.to_device(Device::Cpu)))
-            .collect();
+        let mut out: Vec<(String, Tensor)> =
+            self.all_vars().into_iter().map(|(n, t)| (n, t.to_device(Device::Cpu))).collect();
         out.sort_by(|a, b| a.0.cmp(&b.0));
         out
     }
@@ -80,17 +189,20 @@ impl Nets {
     /// Copies a trained policy's weights in by name, for a network whose observation may
     /// be wider than the given one's (contexts appended at its end): a first layer's extra
     /// input columns start at zero, so the networks act and value exactly as the given
-    /// ones until training moves them. Any other difference of shape is refused.
+    /// ones until training moves them; an estimator the given policy lacks starts fresh.
+    /// Any other difference of shape is refused.
     pub fn load_widened(&mut self, named: &[(String, Tensor)]) -> Result<(), String> {
         self.copy_in(named, true)
     }
 
     /// `load` and, with `widen`, `load_widened`.
     fn copy_in(&mut self, named: &[(String, Tensor)], widen: bool) -> Result<(), String> {
-        let mut vars = self.actor_vs.variables();
-        vars.extend(self.critic_vs.variables());
-        if vars.len() != named.len() {
-            return Err(format!("{} weights given for {} variables", named.len(), vars.len()));
+        let mut vars = self.all_vars();
+        let fresh_estimator = widen && !named.iter().any(|(n, _)| n.starts_with("estimator."));
+        let needed =
+            if fresh_estimator { vars.keys().filter(|n| !n.starts_with("estimator.")).count() } else { vars.len() };
+        if needed != named.len() {
+            return Err(format!("{} weights given for {needed} variables", named.len()));
         }
         let device = self.device;
         tch::no_grad(|| {
@@ -132,13 +244,65 @@ impl Nets {
 
     /// The policy's mean action for `[N, obs]` observations (deployment), on the CPU.
     pub fn act(&self, obs: &Tensor) -> Tensor {
-        tch::no_grad(|| self.actor.forward(&obs.to_device(self.device)).to_device(Device::Cpu))
+        tch::no_grad(|| self.actor_mean(&obs.to_device(self.device)).to_device(Device::Cpu))
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn estimating(cols: Vec<i64>) -> EstimatorConfig {
+        EstimatorConfig { hidden: vec![8], lr: 1e-3, columns: cols }
+    }
+
+    #[test]
+    fn with_an_estimator_the_actor_never_reads_the_estimated_columns_and_the_critic_does() {
+        let e = estimating(vec![0, 4]);
+        let nets = Nets::with_estimator(Device::Cpu, &[16], 6, 2, 1.0, 1, Some(&e));
+        let obs = Tensor::randn([3, 6], (Kind::Float, Device::Cpu));
+        // Other true values in the estimated columns: the same actions, another value.
+        let moved = obs.copy();
+        let _ = moved.narrow(1, 0, 1).fill_(5.0);
+        let _ = moved.narrow(1, 4, 1).fill_(-5.0);
+        assert!(nets.act(&obs).allclose(&nets.act(&moved), 0.0, 0.0, false));
+        assert!(!nets.value(&obs).allclose(&nets.value(&moved), 1e-3, 1e-3, false));
+        // A column it reads moves the action.
+        let other = obs.copy();
+        let _ = other.narrow(1, 2, 1).fill_(5.0);
+        assert!(!nets.act(&obs).allclose(&nets.act(&other), 1e-4, 1e-4, false));
+        // Without one, the actor reads every column.
+        let plain = Nets::new(Device::Cpu, &[16], 6, 2, 1.0, 1);
+        assert!(!plain.act(&obs).allclose(&plain.act(&moved), 1e-4, 1e-4, false));
+        // Actor and critic start as they would without the estimator; its weights are saved.
+        assert!(plain.act(&moved).allclose(&nets.actor.forward(&moved), 0.0, 0.0, false));
+        assert!(nets.names().iter().any(|n| n == "estimator.out.weight"), "{:?}", nets.names());
+    }
+
+    #[test]
+    fn estimator_columns_outside_the_observation_or_repeated_are_refused() {
+        assert!(estimating(vec![0, 48]).check(49).is_ok());
+        for bad in [vec![49], vec![-1], vec![1, 1], vec![], (0..4).collect()] {
+            let e = estimating(bad.clone()).check(4).err().unwrap_or_else(|| panic!("{bad:?} accepted"));
+            assert!(e.contains("estimator columns"), "{e}");
+        }
+    }
+
+    #[test]
+    fn a_policy_without_an_estimator_starts_one_with_an_estimator_fresh() {
+        let plain = Nets::new(Device::Cpu, &[16], 6, 2, 1.0, 1);
+        let mut with = Nets::with_estimator(Device::Cpu, &[16], 6, 2, 1.0, 2, Some(&estimating(vec![0])));
+        with.load_widened(&plain.variables()).unwrap();
+        assert!(with.critic.forward(&Tensor::ones([1, 6], (Kind::Float, Device::Cpu))).allclose(
+            &plain.critic.forward(&Tensor::ones([1, 6], (Kind::Float, Device::Cpu))),
+            0.0,
+            0.0,
+            false
+        ));
+        // An exact load needs every variable, the estimator's too.
+        let e = with.load(&plain.variables()).err().unwrap();
+        assert!(e.contains("weights given for"), "{e}");
+    }
 
     #[test]
     fn a_widened_network_acts_and_values_as_the_policy_it_started_from_whatever_the_contexts() {

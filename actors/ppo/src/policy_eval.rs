@@ -133,6 +133,9 @@ pub fn policy_settings(ck: &ModelCheckpoint) -> Result<PolicySettings, PolicyEva
 pub struct TrainedPolicy {
     _vs: nn::VarStore,
     actor: nn::Sequential,
+    /// The concurrent state estimator the policy was trained with (its estimates replace
+    /// the simulator's velocity and height in what the actor reads).
+    estimator: Option<crate::nets::Estimator>,
     scale: f64,
     last_action: [f64; 12],
     obs: Vec<f32>,
@@ -160,6 +163,13 @@ impl TrainedPolicy {
         let s = policy_settings(ck)?;
         let mut vs = nn::VarStore::new(Device::Cpu);
         let actor = mlp(vs.root() / "actor", s.obs_dim as i64, &s.ppo.hidden, 12);
+        let estimator = match &s.ppo.estimator {
+            Some(e) => {
+                e.check(s.obs_dim as i64).map_err(bad)?;
+                Some(crate::nets::Estimator::new(vs.root() / "estimator", s.obs_dim as i64, e))
+            }
+            None => None,
+        };
         let names: Vec<String> = vs.variables().into_keys().collect();
         let tensors = dmcm_meta::params::from_safetensors(&ck.safetensors, &names).map_err(|e| bad(e.to_string()))?;
         let mut vars = vs.variables();
@@ -177,6 +187,7 @@ impl TrainedPolicy {
         Ok(TrainedPolicy {
             _vs: vs,
             actor,
+            estimator,
             scale: s.env.action_scale,
             last_action: [0.0; 12],
             obs: Vec::new(),
@@ -229,7 +240,13 @@ impl Policy for TrainedPolicy {
     fn act(&mut self, world: &World, command: &Command) -> [f64; 12] {
         self.obs.clear();
         observation(world, command, &self.last_action, &self.contexts, &mut self.obs);
-        let mean = tch::no_grad(|| self.actor.forward(&Tensor::from_slice(&self.obs).view([1, -1])));
+        let mean = tch::no_grad(|| {
+            let obs = Tensor::from_slice(&self.obs).view([1, -1]);
+            match &self.estimator {
+                Some(e) => self.actor.forward(&e.actor_input(&obs)),
+                None => self.actor.forward(&obs),
+            }
+        });
         let a = Vec::<f32>::try_from(mean.flatten(0, -1)).unwrap_or_else(|_| vec![0.0; 12]);
         let home = home_pose();
         let mut q = [0.0; 12];

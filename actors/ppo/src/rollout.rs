@@ -93,7 +93,7 @@ pub fn collect(nets: &Nets, acting: &mut Acting, env: &mut dyn VecEnv, horizon: 
     let mut c = RolloutCounters::default();
     tch::no_grad(|| {
         for _ in 0..horizon {
-            let mean = nets.actor.forward(&acting.obs);
+            let mean = nets.actor_mean(&acting.obs);
             let noise = Tensor::from_slice(&normals(&mut acting.rng, (n * a) as usize)).view([n, a]).to_device(device);
             let action = &mean + noise * nets.log_std.exp();
             let lp = nets.log_prob(&mean, &action);

@@ -44,13 +44,20 @@ impl<E: VecEnv> RolloutWorker<E> {
                 self.env.obs_dim()
             )));
         }
-        if self.policy.as_ref().is_some_and(|(s, _, _)| s.ppo.hidden != settings.ppo.hidden) {
-            return Err(bad("the policy's layer widths changed between versions".into()));
+        if self
+            .policy
+            .as_ref()
+            .is_some_and(|(s, _, _)| s.ppo.hidden != settings.ppo.hidden || s.ppo.estimator != settings.ppo.estimator)
+        {
+            return Err(bad("the policy's layer widths or estimator changed between versions".into()));
         }
         if self.policy.is_none() {
             let (o, a) = (settings.obs_dim as i64, self.env.act_dim() as i64);
             let p = &settings.ppo;
-            let nets = Nets::new(Device::Cpu, &p.hidden, o, a, p.init_std, p.seed);
+            if let Some(e) = &p.estimator {
+                e.check(o).map_err(|e| bad(format!("settings: {e}")))?;
+            }
+            let nets = Nets::with_estimator(Device::Cpu, &p.hidden, o, a, p.init_std, p.seed, p.estimator.as_ref());
             let acting = Acting::start(&mut self.env, self.seed, Device::Cpu);
             self.policy = Some((settings.clone(), nets, acting));
         }
