@@ -461,7 +461,7 @@ impl Actor for OnlineWalker {
                 self.latency_steps.push(self.steps as f64 - 1.0 - sample as f64);
             }
         }
-        if self.steps % METRICS_EVERY == 0 {
+        if self.steps.is_multiple_of(METRICS_EVERY) {
             let mut values = vec![
                 ("body_height", stepped.height),
                 ("forward_speed", stepped.vx),
