@@ -549,3 +549,26 @@ fn online_contexts_adapt_on_the_trials_own_transitions_once_the_window_is_full()
     let e = make_with(bad)().err().unwrap().to_string();
     assert!(e.contains("\"payload\"") && e.contains("robot"), "{e}");
 }
+
+#[test]
+fn a_change_of_ground_puts_the_stairs_at_its_distance_and_reads_after_the_trunk_passes_it() {
+    use dmcm_actors::ppo::policy_eval::{condition_named, Episode};
+    let c = condition_named("change_ground_stairs_0.05_at_5m").unwrap();
+    let mut ctl = Stand;
+    let e = Episode::start(&c, &mut ctl, 0, 10, 0, false).unwrap();
+    let ground = &e.world().terrain;
+    assert_eq!(ground.height_at(4.9, 0.0), 0.0, "flat ground before 5 m");
+    assert!((ground.height_at(5.1, 0.0) - 0.05).abs() < 1e-9, "the first 5 cm tread at 5 m");
+    // A robot that stands never gets there; the shipped vanilla walker does, and climbs.
+    let stood = evaluate(&c, &stand, 2, 4.0, 1, 0, 0).unwrap();
+    assert_eq!(stood.after_change.unwrap().reached, 0);
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/data/results/go1/policy-variants/from-walk/rl-vanilla-best.ckpt");
+    let ck = ModelCheckpoint::read(std::path::Path::new(path)).unwrap();
+    let walker =
+        move || -> Result<Box<dyn Controller>, PolicyEvalError> { Ok(Box::new(TrainedPolicy::from_checkpoint(&ck)?)) };
+    let walked = evaluate(&c, &walker, 2, 14.0, 1, 0, 0).unwrap();
+    let after = walked.after_change.unwrap();
+    assert_eq!(after.reached, 2, "{walked:?}");
+    assert!(walked.ground_gain_m > 0.04, "{walked:?}");
+    assert!(after.mean_body_height > 0.1, "{after:?}");
+}

@@ -123,7 +123,7 @@ fn controller_factory(policy: &str, contexts: Option<Contexts>) -> Result<Box<Ma
         if let Some(reading) = &online {
             let (learner, _) = dmcm_actors::meta::Learner::from_checkpoint(&dyn_ck)
                 .map_err(|e| PolicyEvalError::Contexts(format!("{}: {e}", dyn_ck.model)))?;
-            return Ok(Box::new(OnlineContextPolicy::new(p, adapter, learner, reading.clone())?));
+            return Ok(Box::new(OnlineContextPolicy::new(p, adapter, learner, reading.clone())?.with_origin(origin)));
         }
         Ok(Box::new(AdaptedContextPolicy::new(p, adapter)?.with_origin(origin)))
     };
@@ -221,8 +221,12 @@ pub fn text(e: &PolicyEval) -> String {
         );
         if let Some(a) = &c.after_change {
             out += &format!(
-                "  after the change: {} trials reached it, {} fell after; velocity RMSE {:.4}, body height {:.4} m, lifespan {:.4}\n",
-                a.reached, a.fell_after, a.velocity_rmse, a.mean_body_height, a.lifespan
+                "  after the change: {} trials reached it, {} fell after; velocity RMSE {:.4}, body height {:.4} m, lifespan {}\n",
+                a.reached,
+                a.fell_after,
+                a.velocity_rmse,
+                a.mean_body_height,
+                opt(Some(a.lifespan), 4)
             );
         }
         if let Some(o) = &c.online {

@@ -117,6 +117,8 @@ pub enum TerrainError {
     Table(String),
     #[error("terrain {id} is not in the {set} set (it has {len} terrains, ids 0..{len})")]
     UnknownId { set: &'static str, id: u32, len: usize },
+    #[error("{0}")]
+    Features(String),
 }
 
 /// The dynamics, RL and evaluation sets and the course layout, parsed once.
@@ -271,6 +273,34 @@ impl Terrain {
         Ok(Terrain { spec, seed, friction, heightfield, blocks })
     }
 
+    /// The same terrain with its stairs beginning `at_m` ahead of the start instead of
+    /// after the run-up: flat ground to there, then the stairs (a change of ground at a
+    /// given distance); treads that would lie past the course's end are left out. Only
+    /// for rising stairs (the features that begin at the run-up).
+    pub fn with_features_from(&self, at_m: f64) -> Result<Terrain, TerrainError> {
+        let lay = layout()?;
+        if self.spec.kind != TerrainKind::StairsUp {
+            return Err(TerrainError::Features(format!(
+                "a change of ground at a distance needs rising stairs, not {}",
+                self.spec.label()
+            )));
+        }
+        if !(at_m >= lay.run_up && at_m < lay.x_max) {
+            return Err(TerrainError::Features(format!(
+                "the stairs can begin from {} m (the run-up) to the course's end ({} m), not at {at_m} m",
+                lay.run_up, lay.x_max
+            )));
+        }
+        let shift = at_m - lay.run_up;
+        let blocks = self
+            .blocks
+            .iter()
+            .map(|b| Block { center: [b.center[0] + shift, b.center[1], b.center[2]], ..*b })
+            .filter(|b| b.center[0] + b.half[0] <= lay.x_max)
+            .collect();
+        Ok(Terrain { blocks, ..self.clone() })
+    }
+
     /// Ground height under (x, y): the highest surface there.
     pub fn height_at(&self, x: f64, y: f64) -> f64 {
         let mut h = match &self.heightfield {
@@ -388,6 +418,21 @@ mod tests {
         }
         let rough = |s| Terrain::generate(TerrainSet::Dynamics, 43, s).unwrap();
         assert_ne!(rough(1).heightfield, rough(2).heightfield);
+    }
+
+    #[test]
+    fn stairs_can_begin_at_a_given_distance_with_flat_ground_before() {
+        let id = terrain_set(TerrainSet::Dynamics).unwrap().iter().find(|s| s.label() == "stairs_up-0.09").unwrap().id;
+        let t = Terrain::generate(TerrainSet::Dynamics, id, 0).unwrap();
+        let later = t.with_features_from(6.0).unwrap();
+        assert_eq!((later.height_at(5.9, 0.0), t.height_at(1.1, 0.0)), (0.0, 0.09));
+        assert!((later.height_at(6.1, 0.3) - 0.09).abs() < 1e-9);
+        assert!((later.height_at(6.0 + 0.31 * 2.5, 0.3) - 0.27).abs() < 1e-9, "the same treads, 5 m later");
+        assert!(later.blocks.len() < t.blocks.len(), "treads past the course's end are left out");
+        let e = t.with_features_from(0.5).err().unwrap().to_string();
+        assert!(e.contains("0.5"), "{e}");
+        let flat = Terrain::generate(TerrainSet::Dynamics, 0, 0).unwrap();
+        assert!(flat.with_features_from(6.0).is_err());
     }
 
     #[test]

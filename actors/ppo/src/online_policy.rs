@@ -10,7 +10,7 @@
 //! old; the live system (`online_context` actor) adapts beside the robot and its latency
 //! is measured there.
 
-use crate::eval_contexts::ContextAdapter;
+use crate::eval_contexts::{ContextAdapter, ContextOrigin};
 use crate::policy_eval::{Controller, OnlineCounts, PolicyEvalError, TrainedPolicy};
 use dmcm_go1::world::{State, CONTROL_DT};
 use dmcm_go1::{Command, Policy, World};
@@ -37,6 +37,9 @@ enum Model {
 pub struct OnlineContextPolicy {
     policy: TrainedPolicy,
     start: ContextAdapter,
+    /// Where the start contexts come from when not the trial's own world (e.g. the
+    /// terrain context of flat ground, for a change of ground ahead).
+    origin: ContextOrigin,
     model: Model,
     reading: OnlineReading,
     dims: Vec<usize>,
@@ -88,6 +91,7 @@ impl OnlineContextPolicy {
         Ok(OnlineContextPolicy {
             policy,
             start,
+            origin: ContextOrigin::default(),
             model: Model::Idle(Box::new(learner)),
             reader: ContextReader::new(reading.max_age_s, Vec::new()),
             reading,
@@ -99,6 +103,11 @@ impl OnlineContextPolicy {
             failed: 0,
             row: (Vec::new(), Vec::new()),
         })
+    }
+
+    /// Start contexts from `origin` instead of the trial's own world.
+    pub fn with_origin(self, origin: ContextOrigin) -> OnlineContextPolicy {
+        OnlineContextPolicy { origin, ..self }
     }
 
     fn split(&self, flat: &[f32]) -> Vec<Vec<f32>> {
@@ -170,7 +179,7 @@ impl Controller for OnlineContextPolicy {
         self.policy.action_scale()
     }
     fn prepare(&mut self, world: &World, seed: u64) -> Result<(), PolicyEvalError> {
-        let start = self.start.contexts(world, seed)?;
+        let start = self.start.contexts_from(world, &self.origin, seed)?;
         self.counts += self.trial_counts();
         let learner = match std::mem::replace(&mut self.model, Model::Gone) {
             Model::Idle(l) => *l,

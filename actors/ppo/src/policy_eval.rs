@@ -283,6 +283,10 @@ pub struct Condition {
     pub commands: CommandSchedule,
     /// A change of the robot in the middle of each trial (issue 15's scenarios).
     pub change: Option<Change>,
+    /// A change of ground at a distance: the terrain's stairs begin this far ahead of the
+    /// start (flat ground before); the readings "after the change" count from the step
+    /// the trunk passes it.
+    pub ground_from_m: Option<f64>,
 }
 
 /// The robot changes at `at_s` seconds into the trial: a payload of `add_payload_kg` is
@@ -308,6 +312,7 @@ pub fn paper_conditions() -> Vec<Condition> {
         payload_kg,
         commands,
         change: None,
+        ground_from_m: None,
     };
     let mut out = vec![
         c("stairs_0.27", 0, PropertySet::Rl, None, climb),
@@ -333,6 +338,7 @@ pub fn walk_conditions() -> Vec<Condition> {
         payload_kg: None,
         commands: ahead,
         change: None,
+        ground_from_m: None,
     };
     vec![c("walk_flat", 0), c("walk_waves_0.04", 6)]
 }
@@ -340,8 +346,8 @@ pub fn walk_conditions() -> Vec<Condition> {
 /// Issue 15's scenarios: the default robot walks, and a payload of 6 kg is attached at
 /// 10 s; on flat ground (`rl` terrain 0) asked to walk ahead at 0.5-1.0 m/s as the
 /// walking check, and on the payload sweep's 5 cm stairs (`eval` terrain 1) under its
-/// climbing commands; and on flat ground its Kp drops by 5 at 10 s (the paper's OOD
-/// robots: Kp -5..-4).
+/// climbing commands; on flat ground its Kp drops by 5 at 10 s (the paper's OOD robots:
+/// Kp -5..-4); and a change of ground: flat for 5 m, then the 5 cm stairs.
 pub fn online_conditions() -> Vec<Condition> {
     let change = Some(Change { at_s: 10.0, add_payload_kg: 6.0, add_kp: 0.0 });
     let kp_drop = Some(Change { at_s: 10.0, add_payload_kg: 0.0, add_kp: -5.0 });
@@ -351,11 +357,22 @@ pub fn online_conditions() -> Vec<Condition> {
         Condition { name: "change_6kg_flat".into(), change, ..flat.clone() },
         Condition { name: "change_kp-5_flat".into(), change: kp_drop, ..flat },
     ];
-    out.extend(stairs.map(|c| Condition {
+    out.extend(stairs.clone().map(|c| Condition {
         name: "change_6kg_stairs_0.05".into(),
         robots: PropertySet::Default,
         payload_kg: None,
         change,
+        ..c
+    }));
+    // Straight ahead at the climbing speeds, so that every trial meets the stairs (at
+    // about 10 s).
+    let ahead = CommandSchedule { every_s: 10.0, vx: [0.4, 0.6], vy: [0.0, 0.0], yaw_rate: [0.0, 0.0] };
+    out.extend(stairs.map(|c| Condition {
+        name: "change_ground_stairs_0.05_at_5m".into(),
+        robots: PropertySet::Default,
+        payload_kg: None,
+        ground_from_m: Some(5.0),
+        commands: ahead,
         ..c
     }));
     out
@@ -517,6 +534,7 @@ pub struct Episode {
     steps: u64,
     k: u64,
     change: Option<(u64, Change)>,
+    ground_from_m: Option<f64>,
     scales: RewardScales,
     home: [f64; 12],
     scale: f64,
@@ -538,8 +556,12 @@ impl Episode {
         keep_path: bool,
     ) -> Result<Episode, PolicyEvalError> {
         let s = trial_seed(seed, i);
-        let terrain =
+        let mut terrain =
             Terrain::generate(cond.terrain_set, cond.terrain, s).map_err(|e| PolicyEvalError::World(e.to_string()))?;
+        if let Some(at) = cond.ground_from_m {
+            terrain =
+                terrain.with_features_from(at).map_err(|e| PolicyEvalError::Bad(format!("{}: {e}", cond.name)))?;
+        }
         let (_, mut props) = cond.robots.sample(i as u32, seed);
         if let Some(kg) = cond.payload_kg {
             props.payload_kg = kg;
@@ -576,6 +598,7 @@ impl Episode {
             steps,
             k: 0,
             change: cond.change.map(|c| ((c.at_s / CONTROL_DT).round() as u64, c)),
+            ground_from_m: cond.ground_from_m,
             // legged_gym's scales: the same reward for every policy evaluated.
             scales: RewardScales::default(),
             home: home_pose(),
@@ -627,6 +650,9 @@ impl Episode {
             p.poses.push(trunk_pose(&self.world));
         }
         let now = self.world.base_position();
+        if self.ground_from_m.is_some_and(|at| now[0] >= at) && t.after.is_none() {
+            t.after = Some((0, 0.0, 0.0));
+        }
         t.distance += ((now[0] - self.at[0]).powi(2) + (now[1] - self.at[1]).powi(2)).sqrt();
         self.at = now;
         if fell {
@@ -677,18 +703,24 @@ fn changed_world(world: &World, c: &Change) -> Result<World, PolicyEvalError> {
     Ok(next)
 }
 
-/// The readings after the change, over the trials that lived to it.
-fn after_change(all: &[Trial], steps: u64, change: &Change) -> AfterChange {
-    let at = ((change.at_s / CONTROL_DT).round() as u64).min(steps);
+/// The readings after the change (at step `at`; a change of ground comes at each
+/// trial's own step: `at` = `steps`, and no lifespan after it is read), over the trials
+/// that lived to it.
+fn after_change(all: &[Trial], steps: u64, at: u64) -> AfterChange {
     let reached: Vec<(&Trial, (u64, f64, f64))> = all.iter().filter_map(|t| t.after.map(|a| (t, a))).collect();
     let (n, sq, h) = reached.iter().fold((0u64, 0.0, 0.0), |(n, s, h), (_, a)| (n + a.0, s + a.1, h + a.2));
     let left = (steps - at).max(1) as f64;
+    let lifespan = if at < steps {
+        reached.iter().map(|(_, a)| a.0 as f64 / left).sum::<f64>() / reached.len().max(1) as f64
+    } else {
+        f64::NAN
+    };
     AfterChange {
         reached: reached.len(),
         fell_after: reached.iter().filter(|(t, _)| !t.survived).count(),
         velocity_rmse: (sq / n.max(1) as f64).sqrt(),
         mean_body_height: h / n.max(1) as f64,
-        lifespan: reached.iter().map(|(_, a)| a.0 as f64 / left).sum::<f64>() / reached.len().max(1) as f64,
+        lifespan,
     }
 }
 
@@ -750,7 +782,11 @@ pub fn evaluate(
         ground_gain_m: all.iter().map(|t| t.ground_gain).sum::<f64>() / n,
         mean_body_height: all.iter().map(|t| t.height).sum::<f64>() / cnt.max(1) as f64,
         leg_contact_share: all.iter().map(|t| t.leg_contact_steps).sum::<u64>() as f64 / cnt.max(1) as f64,
-        after_change: cond.change.as_ref().map(|c| after_change(&all, steps, c)),
+        after_change: cond
+            .change
+            .as_ref()
+            .map(|c| after_change(&all, steps, ((c.at_s / CONTROL_DT).round() as u64).min(steps)))
+            .or_else(|| cond.ground_from_m.map(|_| after_change(&all, steps, steps))),
         online,
         trajectories,
     })
