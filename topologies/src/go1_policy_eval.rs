@@ -96,11 +96,6 @@ fn controller_factory(policy: &str, contexts: Option<Contexts>) -> Result<Box<Ma
     };
     let dyn_ck = ModelCheckpoint::read(c.dynamics).with_context(|| format!("--dynamics {}", c.dynamics.display()))?;
     let (mut data, origin, online) = (c.data, c.origin, c.online.cloned());
-    if online.is_some() && origin != ContextOrigin::default() {
-        bail!(
-            "online contexts start from the trial's own world: leave out --robot-context-* and --terrain-context-from"
-        );
-    }
     let walker = match c.walker {
         None => None,
         Some(path) => {
