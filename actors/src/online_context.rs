@@ -8,7 +8,7 @@
 //!
 //! One robot per extractor: transitions of another robot are refused, naming both.
 
-use crate::meta::online::{OnlineAdapter, OnlineSettings};
+use crate::meta::online::{quantile, OnlineAdapter, OnlineSettings};
 use crate::meta::Learner;
 use crate::meta_learner::read_checkpoint;
 use dmcm_common::actor::{Actor, ActorError, Ctx, Inbound, Input, InputPort, Output, OutputSpec, Outputs, Worker};
@@ -205,9 +205,7 @@ impl Actor for OnlineContext {
     }
 
     async fn finish(&mut self, _out: &Outputs) -> Result<serde_json::Value, ActorError> {
-        let mut ms = self.adapt_ms.clone();
-        ms.sort_by(f64::total_cmp);
-        let pick = |p: f64| (!ms.is_empty()).then(|| ms[((ms.len() - 1) as f64 * p).round() as usize]);
+        let pick = |p: f64| quantile(&self.adapt_ms, p);
         Ok(serde_json::json!({
             "robot": self.robot,
             "transitions": self.transitions,

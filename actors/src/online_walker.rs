@@ -23,7 +23,7 @@ use dmcm_common::schema::{unix_ns, RobotContexts, RobotTransition};
 use dmcm_common::topics::Plane;
 use dmcm_go1::world::CONTROL_DT;
 use dmcm_go1::{Command, Policy, World};
-use dmcm_meta::online::ContextReader;
+use dmcm_meta::online::{quantile, split_contexts, ContextReader};
 use serde::Deserialize;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -93,9 +93,16 @@ fn yes() -> bool {
 }
 
 /// The trained policy with contexts read through a `ContextReader` (start contexts as
-/// its fallback), remembering its last joint targets for the transition.
+/// its fallback), remembering its last joint targets for the transition. A context
+/// policy adapts its start contexts on the trial's world when the episode is prepared
+/// (the same seed as policy-eval's `AdaptedContextPolicy`).
 struct StreamPolicy {
     policy: TrainedPolicy,
+    /// The offline adaptation of the start contexts (none for a vanilla policy).
+    start: Option<ContextAdapter>,
+    /// Read the online stream (`contexts = "online"`), with this age bound (s).
+    online: Option<f64>,
+    start_contexts: Vec<f32>,
     reader: Option<ContextReader>,
     now: f64,
     last_q: [f64; 12],
@@ -124,6 +131,13 @@ impl Policy for StreamPolicy {
 impl Controller for StreamPolicy {
     fn action_scale(&self) -> f64 {
         self.policy.action_scale()
+    }
+    fn prepare(&mut self, world: &World, seed: u64) -> Result<(), PolicyEvalError> {
+        let Some(adapter) = &mut self.start else { return Ok(()) };
+        self.start_contexts = adapter.contexts(world, seed)?;
+        self.policy.set_contexts(self.start_contexts.clone())?;
+        self.reader = self.online.map(|max_age| ContextReader::new(max_age, self.start_contexts.clone()));
+        Ok(())
     }
 }
 
@@ -189,11 +203,7 @@ fn start_walk(cfg: &OnlineWalkerConfig) -> Result<Started, ActorError> {
     let cond = condition_named(&cfg.condition).map_err(|e| config(e.to_string()))?;
     let ck = read_checkpoint(&cfg.policy)?;
     let policy = TrainedPolicy::from_checkpoint_with_contexts(&ck).map_err(|e| config(e.to_string()))?;
-    let mut ctl = StreamPolicy { policy, reader: None, now: 0.0, last_q: [0.0; 12], fresh: false };
-    let steps = (cfg.episode_s / CONTROL_DT).round().max(1.0) as u64;
-    let mut layout = Vec::new();
-    let mut start = Vec::new();
-    if ctl.policy.context_width() > 0 {
+    let start = if policy.context_width() > 0 {
         let dyn_path =
             cfg.dynamics.as_ref().ok_or_else(|| config("the policy reads contexts: set `dynamics`".into()))?;
         let dyn_ck = read_checkpoint(dyn_path)?;
@@ -202,7 +212,7 @@ fn start_walk(cfg: &OnlineWalkerConfig) -> Result<Started, ActorError> {
             points: cfg.context_points,
             ..ContextData::default()
         };
-        let mut adapter = match &cfg.context_policy {
+        let adapter = match &cfg.context_policy {
             None => ContextAdapter::from_checkpoint(&dyn_ck, data),
             Some(p) => {
                 let w = read_checkpoint(p)?;
@@ -213,54 +223,31 @@ fn start_walk(cfg: &OnlineWalkerConfig) -> Result<Started, ActorError> {
             }
         }
         .map_err(|e| config(e.to_string()))?;
-        layout = adapter.layout();
-        let trained = ctl.policy.context_layout();
-        if adapter.width() != ctl.policy.context_width() || (!trained.is_empty() && trained != layout.as_slice()) {
-            return Err(config(format!(
-                "the policy reads contexts {trained:?} ({} values), the dynamics model adapts {layout:?}",
-                ctl.policy.context_width()
-            )));
-        }
-        // The start contexts: adapted on the trial's own world before the episode.
-        let scale = ctl.policy.action_scale();
-        let mut prepared = Prepared { adapter: &mut adapter, start: &mut start, scale };
-        let episode = Episode::start(&cond, &mut prepared, cfg.trial, steps, cfg.seed, false).map_err(failed)?;
-        ctl.policy.set_contexts(start.clone()).map_err(failed)?;
-        ctl.reader = (cfg.contexts == ContextMode::Online).then(|| ContextReader::new(cfg.max_age_s, start.clone()));
-        let dims = layout.iter().map(|(_, d)| *d).collect();
-        return Ok(Started { walk: Walk { episode, ctl, dims }, layout, start });
-    }
-    if cfg.contexts == ContextMode::Online {
+        adapter.check_policy(&policy).map_err(|e| config(e.to_string()))?;
+        Some(adapter)
+    } else if cfg.contexts == ContextMode::Online {
         return Err(config("contexts = \"online\" for a policy that reads no contexts (use \"fixed\")".into()));
-    }
+    } else {
+        None
+    };
+    let layout = start.as_ref().map(ContextAdapter::layout).unwrap_or_default();
+    let online = (cfg.contexts == ContextMode::Online).then_some(cfg.max_age_s);
+    let mut ctl = StreamPolicy {
+        policy,
+        start,
+        online,
+        start_contexts: Vec::new(),
+        reader: None,
+        now: 0.0,
+        last_q: [0.0; 12],
+        fresh: false,
+    };
+    let steps = (cfg.episode_s / CONTROL_DT).round().max(1.0) as u64;
+    // Prepares `ctl` on the trial's world: the start contexts.
     let episode = Episode::start(&cond, &mut ctl, cfg.trial, steps, cfg.seed, false).map_err(failed)?;
-    Ok(Started { walk: Walk { episode, ctl, dims: Vec::new() }, layout, start })
-}
-
-/// Stands in for the policy while the episode is prepared: adapts the start contexts on
-/// the trial's world (the same seed as policy-eval's `AdaptedContextPolicy`).
-struct Prepared<'a> {
-    adapter: &'a mut ContextAdapter,
-    start: &'a mut Vec<f32>,
-    /// The policy's, which the episode's action readings use.
-    scale: f64,
-}
-
-impl Policy for Prepared<'_> {
-    fn reset(&mut self) {}
-    fn act(&mut self, _world: &World, _command: &Command) -> [f64; 12] {
-        dmcm_go1::world::home_pose()
-    }
-}
-
-impl Controller for Prepared<'_> {
-    fn action_scale(&self) -> f64 {
-        self.scale
-    }
-    fn prepare(&mut self, world: &World, seed: u64) -> Result<(), PolicyEvalError> {
-        *self.start = self.adapter.contexts(world, seed)?;
-        Ok(())
-    }
+    let start = ctl.start_contexts.clone();
+    let dims = layout.iter().map(|(_, d)| *d).collect();
+    Ok(Started { walk: Walk { episode, ctl, dims }, layout, start })
 }
 
 impl OnlineWalker {
@@ -277,14 +264,8 @@ impl OnlineWalker {
             .await??;
         self.names = layout.iter().map(|(n, _)| n.clone()).collect();
         if !layout.is_empty() {
-            let mut at = 0;
-            let contexts = layout
-                .iter()
-                .map(|(_, d)| {
-                    at += d;
-                    start[at - d..at].to_vec()
-                })
-                .collect();
+            let dims: Vec<usize> = layout.iter().map(|(_, d)| *d).collect();
+            let contexts = split_contexts(&start, &dims);
             let msg = RobotContexts {
                 robot: self.robot.clone(),
                 sample: 0,
@@ -301,11 +282,7 @@ impl OnlineWalker {
     }
 
     fn summary(&self, walk: WalkEnd) -> serde_json::Value {
-        let pick = |v: &[f64], p: f64| {
-            let mut v = v.to_vec();
-            v.sort_by(f64::total_cmp);
-            (!v.is_empty()).then(|| v[((v.len() - 1) as f64 * p).round() as usize])
-        };
+        let pick = quantile;
         serde_json::json!({
             "robot": self.robot,
             "condition": self.cfg.condition,

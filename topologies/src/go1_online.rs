@@ -11,8 +11,11 @@ use anyhow::{bail, Context, Result};
 use dmcm_actors::go1::terrain::{layout, TerrainSet};
 use dmcm_actors::go1::world::CONTROL_DT;
 use dmcm_actors::go1::{CommandSchedule, Policy, RobotProperties, Spawn, Spawner, Terrain, World};
-use dmcm_actors::meta::online::{context_indices, ContextUpdate, OnlineAdapter, OnlineSettings};
+use dmcm_actors::meta::online::{
+    context_indices, quantile, split_contexts, ContextUpdate, OnlineAdapter, OnlineSettings,
+};
 use dmcm_actors::meta::Learner;
+use dmcm_actors::ppo::policy_eval::{changed_world, Change};
 use dmcm_actors::ppo::{ContextAdapter, ContextData, PolicySettings, TrainedPolicy};
 use dmcm_common::schema::ModelCheckpoint;
 use serde::Serialize;
@@ -75,13 +78,6 @@ fn distance(a: &[f32], b: &[f32]) -> f64 {
     a.iter().zip(b).map(|(p, q)| ((p - q) as f64).powi(2)).sum::<f64>().sqrt()
 }
 
-fn percentile(sorted: &[f64], p: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
-}
-
 /// The walker and the command range it was trained under (the context data's commands).
 fn walker(path: &Path) -> Result<(ModelCheckpoint, CommandSchedule)> {
     let w = ModelCheckpoint::read(path).with_context(|| format!("--walker {}", path.display()))?;
@@ -110,15 +106,7 @@ pub fn run(s: &Scenario) -> Result<Online> {
     let data = ContextData { commands, ..ContextData::default() };
     let mut adapter =
         ContextAdapter::with_walker(&dyn_ck, data, Box::new(TrainedPolicy::from_checkpoint(&walker_ck)?))?;
-    let split = |flat: Vec<f32>| -> Vec<Vec<f32>> {
-        let mut at = 0;
-        dims.iter()
-            .map(|&d| {
-                at += d;
-                flat[at - d..at].to_vec()
-            })
-            .collect()
-    };
+    let split = |flat: Vec<f32>| split_contexts(&flat, &dims);
     let offline_before = split(adapter.contexts(&World::new(terrain.clone(), before)?, s.seed)?);
     let offline_after = split(adapter.contexts(&World::new(terrain.clone(), after)?, s.seed)?);
     let pick = |c: &[Vec<f32>]| -> Vec<f32> { online_idx.iter().flat_map(|&j| c[j].iter().copied()).collect() };
@@ -146,9 +134,7 @@ pub fn run(s: &Scenario) -> Result<Online> {
     let (mut input, mut target) = (Vec::with_capacity(45), Vec::with_capacity(33));
     for step in 0..steps {
         if step == change {
-            let saved = world.save_state();
-            world = World::new(terrain.clone(), after)?;
-            world.restore_state(&saved)?;
+            world = changed_world(&world, &Change { at_s: s.change_at_s, add_payload_kg: s.payload_kg, add_kp: 0.0 })?;
         }
         let q = policy.act(&world, &plan.at(step));
         world.step(&q);
@@ -177,8 +163,7 @@ pub fn run(s: &Scenario) -> Result<Online> {
     };
     let within = settled_within(0.1);
     let within_spread = settled_within(offline_repeat);
-    let mut ms: Vec<f64> = rows.iter().map(|r| r.adapt_ms).collect();
-    ms.sort_by(f64::total_cmp);
+    let ms: Vec<f64> = rows.iter().map(|r| r.adapt_ms).collect();
     Ok(Online {
         terrain: s.terrain,
         payload_kg: s.payload_kg,
@@ -189,8 +174,8 @@ pub fn run(s: &Scenario) -> Result<Online> {
         within_offline_spread_after_s: within_spread,
         before_change: rows.iter().rev().find(|r| r.t_s <= t_change).map(|r| r.to_after),
         offline_repeat,
-        adapt_ms_median: percentile(&ms, 0.5),
-        adapt_ms_p99: percentile(&ms, 0.99),
+        adapt_ms_median: quantile(&ms, 0.5).unwrap_or(f64::NAN),
+        adapt_ms_p99: quantile(&ms, 0.99).unwrap_or(f64::NAN),
         cadence_ms: s.settings.every as f64 * CONTROL_DT * 1e3,
         rows,
     })

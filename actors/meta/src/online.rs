@@ -59,6 +59,25 @@ pub struct OnlineAdapter {
     since: usize,
 }
 
+/// Contexts laid end to end (the model's order) split into one vector per width.
+pub fn split_contexts(flat: &[f32], dims: &[usize]) -> Vec<Vec<f32>> {
+    let mut at = 0;
+    dims.iter()
+        .map(|&d| {
+            at += d;
+            flat[at - d..at].to_vec()
+        })
+        .collect()
+}
+
+/// The nearest-rank quantile `p` (0 to 1) of `values` (the online loop's timings); none
+/// of no values.
+pub fn quantile(values: &[f64], p: f64) -> Option<f64> {
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    (!v.is_empty()).then(|| v[((v.len() - 1) as f64 * p).round() as usize])
+}
+
 /// The positions in `learner`'s contexts of those named in `adapt`; an unknown name, or
 /// none, is refused naming the model's contexts.
 pub fn context_indices(learner: &Learner, adapt: &[String]) -> Result<Vec<usize>, MetaError> {
@@ -269,6 +288,14 @@ impl ContextReader {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn contexts_split_by_width_and_quantiles_pick_the_nearest_rank() {
+        assert_eq!(split_contexts(&[1.0, 2.0, 3.0], &[2, 1]), vec![vec![1.0, 2.0], vec![3.0]]);
+        let v = [5.0, 1.0, 3.0, 2.0, 4.0];
+        assert_eq!((quantile(&v, 0.0), quantile(&v, 0.5), quantile(&v, 1.0)), (Some(1.0), Some(3.0), Some(5.0)));
+        assert_eq!(quantile(&[], 0.5), None);
+    }
 
     #[test]
     fn a_reader_uses_fresh_contexts_and_falls_back_on_stale_ones_counting_them() {

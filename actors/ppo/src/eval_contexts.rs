@@ -121,6 +121,26 @@ impl ContextAdapter {
         self.learner.cfg.contexts.iter().map(|c| (c.name.clone(), c.dim)).collect()
     }
 
+    /// Refuses a policy that reads other contexts than this model adapts: another total
+    /// width, or (where the policy recorded what it was trained on) other names, widths or
+    /// order.
+    pub fn check_policy(&self, policy: &TrainedPolicy) -> Result<(), PolicyEvalError> {
+        if policy.context_width() != self.width() {
+            return Err(PolicyEvalError::Contexts(format!(
+                "the policy reads {} context values, the dynamics model adapts {}",
+                policy.context_width(),
+                self.width()
+            )));
+        }
+        let (trained, adapts) = (policy.context_layout(), self.layout());
+        if !trained.is_empty() && trained != adapts.as_slice() {
+            return Err(PolicyEvalError::Contexts(format!(
+                "the policy was trained on contexts {trained:?}, the dynamics model adapts {adapts:?}"
+            )));
+        }
+        Ok(())
+    }
+
     /// The walker's task on a copy of `world` (same terrain draw and robot), seeded by
     /// `seed`, and the contexts adapted on it, concatenated in the model's order.
     pub fn contexts(&mut self, world: &World, seed: u64) -> Result<Vec<f32>, PolicyEvalError> {
@@ -200,19 +220,7 @@ pub struct AdaptedContextPolicy {
 
 impl AdaptedContextPolicy {
     pub fn new(policy: TrainedPolicy, adapter: ContextAdapter) -> Result<AdaptedContextPolicy, PolicyEvalError> {
-        if policy.context_width() != adapter.width() {
-            return Err(PolicyEvalError::Contexts(format!(
-                "the policy reads {} context values, the dynamics model adapts {}",
-                policy.context_width(),
-                adapter.width()
-            )));
-        }
-        let (trained, adapts) = (policy.context_layout(), adapter.layout());
-        if !trained.is_empty() && trained != adapts.as_slice() {
-            return Err(PolicyEvalError::Contexts(format!(
-                "the policy was trained on contexts {trained:?}, the dynamics model adapts {adapts:?}"
-            )));
-        }
+        adapter.check_policy(&policy)?;
         Ok(AdaptedContextPolicy { policy, adapter, origin: ContextOrigin::default() })
     }
 

@@ -14,7 +14,7 @@ use crate::eval_contexts::{ContextAdapter, ContextOrigin};
 use crate::policy_eval::{Controller, OnlineCounts, PolicyEvalError, TrainedPolicy};
 use dmcm_go1::world::{State, CONTROL_DT};
 use dmcm_go1::{Command, Policy, World};
-use dmcm_meta::online::{ContextReader, OnlineAdapter, OnlineSettings};
+use dmcm_meta::online::{split_contexts, ContextReader, OnlineAdapter, OnlineSettings};
 use dmcm_meta::Learner;
 
 /// How the online contexts are read: the adaptation's settings and the age bound.
@@ -65,20 +65,8 @@ impl OnlineContextPolicy {
         reading: OnlineReading,
     ) -> Result<OnlineContextPolicy, PolicyEvalError> {
         let bad = |e: String| PolicyEvalError::Contexts(e);
+        start.check_policy(&policy)?;
         let layout = start.layout();
-        if policy.context_width() != start.width() {
-            return Err(bad(format!(
-                "the policy reads {} context values, the dynamics model adapts {}",
-                policy.context_width(),
-                start.width()
-            )));
-        }
-        if !policy.context_layout().is_empty() && policy.context_layout() != layout.as_slice() {
-            return Err(bad(format!(
-                "the policy was trained on contexts {:?}, the dynamics model adapts {layout:?}",
-                policy.context_layout()
-            )));
-        }
         if reading.max_age_s.is_nan() || reading.max_age_s <= 0.0 {
             return Err(bad(format!("the context age bound must be positive, not {}", reading.max_age_s)));
         }
@@ -108,17 +96,6 @@ impl OnlineContextPolicy {
     /// Start contexts from `origin` instead of the trial's own world.
     pub fn with_origin(self, origin: ContextOrigin) -> OnlineContextPolicy {
         OnlineContextPolicy { origin, ..self }
-    }
-
-    fn split(&self, flat: &[f32]) -> Vec<Vec<f32>> {
-        let mut at = 0;
-        self.dims
-            .iter()
-            .map(|&d| {
-                at += d;
-                flat[at - d..at].to_vec()
-            })
-            .collect()
     }
 
     fn trial_counts(&self) -> OnlineCounts {
@@ -188,8 +165,9 @@ impl Controller for OnlineContextPolicy {
                 return Err(PolicyEvalError::Contexts("the online model was lost to an earlier error".into()))
             }
         };
-        let online = OnlineAdapter::new(learner, self.reading.settings.clone(), self.split(&start), None)
-            .map_err(|e| PolicyEvalError::Contexts(e.to_string()))?;
+        let online =
+            OnlineAdapter::new(learner, self.reading.settings.clone(), split_contexts(&start, &self.dims), None)
+                .map_err(|e| PolicyEvalError::Contexts(e.to_string()))?;
         self.model = Model::Adapting(Box::new(online));
         self.reader = ContextReader::new(self.reading.max_age_s, start.clone());
         (self.updates, self.failed) = (0, 0);

@@ -690,7 +690,7 @@ fn ground_under(w: &World) -> f64 {
 
 /// `world` with the change's robot, in the same state (pose, velocities, the PD
 /// controller's delayed targets).
-fn changed_world(world: &World, c: &Change) -> Result<World, PolicyEvalError> {
+pub fn changed_world(world: &World, c: &Change) -> Result<World, PolicyEvalError> {
     let bad = |e: &dyn std::fmt::Display| PolicyEvalError::World(e.to_string());
     let props = dmcm_go1::RobotProperties {
         payload_kg: world.props.payload_kg + c.add_payload_kg,
