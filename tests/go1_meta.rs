@@ -7,7 +7,8 @@ use dmcm_actors::meta::cross::cross_context_matrix;
 use dmcm_actors::meta::extract::{between_group_share, extract_contexts, Extraction, Rounds, TaskExtraction};
 use dmcm_actors::meta::sampler::cell_of;
 use dmcm_actors::meta::{
-    compare_self_adapted, evaluate_pool, Learner, MetaConfig, PoolError, TaskPool, TaskSampler, TaskStore, ValueId,
+    compare_self_adapted, evaluate_pool, evaluate_pool_per_context, Learner, MetaConfig, PoolError, TaskPool,
+    TaskSampler, TaskStore, ValueId,
 };
 use dmcm_common::actor::FaultPlan;
 use dmcm_common::bus::{read_tasks, InProcessBus, Recorded, Recorder, SharedBus};
@@ -215,6 +216,16 @@ fn dmcm_on_a_pool_learns_contexts_that_recombine_across_tasks() {
     let gap = after.gap.unwrap();
     assert!((gap.mean - (recombined - random)).abs() < 1e-9, "{gap:?}");
     assert!(gap.mean + gap.ci95 < 0.0, "the gap's interval excludes 0: {gap:?}");
+    // Per context: the same readings, and each factor moves this family, so each context
+    // wrong alone costs, with an interval above zero, and less than both wrong at once.
+    assert!(after.one_wrong_cost.is_empty());
+    let per = evaluate_pool_per_context(&learner, &mut eval_pool, 50, 11).unwrap();
+    assert_eq!((per.recombined.unwrap().mean, per.random_context.unwrap().mean), (recombined, random));
+    assert_eq!(per.one_wrong_cost.len(), 2);
+    for (c, cost) in per.one_wrong_cost.iter().enumerate() {
+        assert!(cost.mean - cost.ci95 > 0.0, "context {c}: {cost:?}");
+        assert!(cost.mean < random - recombined, "context {c}: {cost:?}, both wrong {}", random - recombined);
+    }
     // Extracted contexts are disentangled: the terrain context varies with the terrain
     // and hardly with the robot, the robot context the other way round.
     // Own samples with contexts that continue from round to round do not separate: the
@@ -264,6 +275,52 @@ fn dmcm_on_a_pool_learns_contexts_that_recombine_across_tasks() {
     assert_eq!(tasks.len(), 7);
     let e = extract_contexts(&learner, &partial, 3, Extraction::Chain, at(true), 2).unwrap_err().to_string();
     assert!(e.contains("chain extraction needs a full grid"), "{e}");
+}
+
+#[test]
+fn a_context_whose_factor_does_not_move_the_data_takes_the_other_factor_when_adapted_first() {
+    // The robot sets the offset; the "terrain" label changes nothing in the data.
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let mut tasks = Vec::new();
+    for t in 0..3 {
+        for r in 0..3 {
+            let mut task = task(0, r, &mut rng);
+            task.task_id = format!("synthetic/t{t}/r{r}");
+            task.factors.factors[0].value_id = format!("t{t}");
+            task.factors.factors[0].values = vec![t as f64];
+            tasks.push(task);
+        }
+    }
+    let pool = TaskPool::new(tasks, 20, None).unwrap();
+    let mut learner = Learner::new(dmcm_config(), &pool.factor_names(), pool.dims(), 1).unwrap();
+    let mut eval_pool = pool.clone();
+    let mut samplers: Vec<Box<dyn TaskSampler>> = vec![Box::new(pool)];
+    for _ in 0..300 {
+        learner.meta_step(&mut samplers).unwrap();
+    }
+    let mut read = |order: [&str; 2]| {
+        learner.cfg.eval_order = order.iter().map(|s| s.to_string()).collect();
+        evaluate_pool_per_context(&learner, &mut eval_pool, 50, 11).unwrap()
+    };
+    // Adapted first on a task's own points, the terrain context takes up the robot's
+    // offset: the robot context gets nothing, and a terrain context from a task of the
+    // target's robot (another terrain) fits better than one of the target's terrain.
+    let first = read(["terrain", "robot"]);
+    let (terrain, robot) = (&first.one_wrong_cost[0], &first.one_wrong_cost[1]);
+    assert!(terrain.mean + terrain.ci95 < 0.0, "terrain first: terrain {terrain:?}");
+    assert!(first.recombined.unwrap().mean > 10.0 * first.self_adapted.mean, "terrain first: {first:?}");
+    // The robot context adapted first holds its factor: a wrong one costs, a wrong
+    // terrain context costs nothing, and recombination fits as well as self-adaptation.
+    let first = read(["robot", "terrain"]);
+    let (terrain, robot2) = (&first.one_wrong_cost[0], &first.one_wrong_cost[1]);
+    assert!(robot2.mean - robot2.ci95 > 0.0, "robot first: robot {robot2:?}");
+    assert!(terrain.mean.abs() < 0.01 * robot2.mean, "robot first: terrain {terrain:?} against robot {robot2:?}");
+    assert!(first.recombined.unwrap().mean < 2.0 * first.self_adapted.mean, "robot first: {first:?}");
+    assert!(robot.mean.abs() < 0.01 * robot2.mean, "terrain first, the robot context is empty: {robot:?}");
+    // An order that does not name the model's contexts is refused by name; the order stays.
+    let e = learner.set_eval_order(&["ground".to_string(), "robot".to_string()]).unwrap_err().to_string();
+    assert!(e.contains("\"ground\"") && e.contains("terrain"), "{e}");
+    assert_eq!(learner.eval_order_names().unwrap(), ["robot", "terrain"]);
 }
 
 #[test]

@@ -2,7 +2,7 @@
 //! read on the same targets and test points of one dataset, self-adapted, with the paired
 //! difference target by target.
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use dmcm_actors::meta::pool_eval::POOL_EVAL_SEED;
 use dmcm_actors::meta::{compare_self_adapted, Learner, PairedComparison, TaskPool};
 use dmcm_common::bus::read_tasks;
@@ -19,16 +19,38 @@ pub struct Go1Compare {
     pub readings: PairedComparison,
 }
 
-fn load(checkpoint: &Path, tasks: Vec<Task>, points: usize, dataset: &Path) -> Result<(Learner, TaskPool, String)> {
-    let (ck, learner, pool) = crate::go1_eval::model_on(checkpoint, tasks, points, dataset)?;
-    let name = format!("{} ({} at step {})", checkpoint.display(), ck.model, ck.step);
+/// `order`: the model's test-time order of its contexts by name, empty for its own.
+fn load(
+    checkpoint: &Path,
+    tasks: Vec<Task>,
+    points: usize,
+    dataset: &Path,
+    order: &[String],
+) -> Result<(Learner, TaskPool, String)> {
+    let (ck, mut learner, pool) = crate::go1_eval::model_on(checkpoint, tasks, points, dataset)?;
+    learner.set_eval_order(order).with_context(|| format!("the eval order for {}", checkpoint.display()))?;
+    let name = format!(
+        "{} ({} at step {}, contexts adapted in the order {})",
+        checkpoint.display(),
+        ck.model,
+        ck.step,
+        learner.eval_order_names()?.join(", ")
+    );
     Ok((learner, pool, name))
 }
 
-pub fn compare(a: &Path, b: &Path, dataset: &Path, points: usize, tasks: usize) -> Result<Go1Compare> {
+/// `a_order`: model `a`'s test-time order of its contexts (empty: the checkpoint's).
+pub fn compare(
+    a: &Path,
+    b: &Path,
+    dataset: &Path,
+    points: usize,
+    tasks: usize,
+    a_order: &[String],
+) -> Result<Go1Compare> {
     let collected: Vec<Task> = read_tasks(dataset)?.into_iter().map(|(_, t)| t).collect();
-    let (la, pa, name_a) = load(a, collected.clone(), points, dataset)?;
-    let (lb, pb, name_b) = load(b, collected, points, dataset)?;
+    let (la, pa, name_a) = load(a, collected.clone(), points, dataset, a_order)?;
+    let (lb, pb, name_b) = load(b, collected, points, dataset, &[])?;
     let readings = compare_self_adapted((&la, &pa), (&lb, &pb), tasks, POOL_EVAL_SEED)?;
     Ok(Go1Compare { a: name_a, b: name_b, dataset: dataset.display().to_string(), points, readings })
 }

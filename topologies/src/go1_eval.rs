@@ -5,7 +5,7 @@
 use anyhow::{Context, Result};
 use dmcm_actors::meta::extract::{between_group_share, extract_contexts, Extraction, Rounds, OWN_SAMPLE_ROUNDS};
 use dmcm_actors::meta::pool_eval::POOL_EVAL_SEED;
-use dmcm_actors::meta::{evaluate_pool, Learner, Method, PoolEval, TaskPool, TaskSampler};
+use dmcm_actors::meta::{evaluate_pool_per_context, Learner, Method, PoolEval, TaskPool, TaskSampler};
 use dmcm_common::bus::read_tasks;
 use dmcm_common::schema::{ModelCheckpoint, Task};
 use serde::Serialize;
@@ -19,6 +19,8 @@ pub struct Go1Eval {
     pub tasks_in_dataset: usize,
     pub readings: PoolEval,
     pub contexts: Vec<String>,
+    /// The order test-time adaptation visits the contexts in (own samples and readings).
+    pub eval_order: Vec<String>,
     pub factors: Vec<String>,
     /// `[context][factor]`: share of the context's variance between equal factor values,
     /// contexts adapted on each task's own points.
@@ -45,11 +47,20 @@ pub fn model_on(
     Ok((ck, learner, pool))
 }
 
-pub fn eval(checkpoint: &Path, dataset: &Path, points: usize, tasks: usize, sets: usize) -> Result<Go1Eval> {
+/// `order`: the contexts' test-time order by name, empty for the checkpoint's.
+pub fn eval(
+    checkpoint: &Path,
+    dataset: &Path,
+    points: usize,
+    tasks: usize,
+    sets: usize,
+    order: &[String],
+) -> Result<Go1Eval> {
     let collected: Vec<Task> = read_tasks(dataset)?.into_iter().map(|(_, t)| t).collect();
     let n = collected.len();
-    let (ck, learner, mut pool) = model_on(checkpoint, collected, points, dataset)?;
-    let readings = evaluate_pool(&learner, &mut pool, tasks, POOL_EVAL_SEED)?;
+    let (ck, mut learner, mut pool) = model_on(checkpoint, collected, points, dataset)?;
+    learner.set_eval_order(order).with_context(|| format!("--eval-order for {}", checkpoint.display()))?;
+    let readings = evaluate_pool_per_context(&learner, &mut pool, tasks, POOL_EVAL_SEED)?;
     let k = learner.cfg.contexts.len();
     // The paper's S_adapt rounds on the task's own points, each context reset at its turn.
     let at = Rounds {
@@ -72,6 +83,7 @@ pub fn eval(checkpoint: &Path, dataset: &Path, points: usize, tasks: usize, sets
         tasks_in_dataset: n,
         readings,
         contexts: learner.cfg.contexts.iter().map(|c| c.name.clone()).collect(),
+        eval_order: learner.eval_order_names()?,
         factors: pool.factor_names(),
         between_group_share: own,
         between_group_share_chain: along,
@@ -84,13 +96,20 @@ pub fn text(e: &Go1Eval) -> String {
         None => String::new(),
     };
     let mut out = format!(
-        "{} at step {} on {} ({} tasks), MSE in normalised units:\n",
-        e.model, e.step, e.dataset, e.tasks_in_dataset
+        "{} at step {} on {} ({} tasks; contexts adapted in the order {}), MSE in normalised units:\n",
+        e.model,
+        e.step,
+        e.dataset,
+        e.tasks_in_dataset,
+        e.eval_order.join(", ")
     );
     out += &row("self-adapted", Some(&e.readings.self_adapted));
     out += &row("zero-shot recombined", e.readings.recombined.as_ref());
     out += &row("contexts of other factor values", e.readings.random_context.as_ref());
     out += &row("recombined - other values (paired)", e.readings.gap.as_ref());
+    for (c, cost) in e.contexts.iter().zip(&e.readings.one_wrong_cost) {
+        out += &row(&format!("cost of a wrong {c} context (paired)"), Some(cost));
+    }
     for (how, shares) in [("own samples", &e.between_group_share), ("chains", &e.between_group_share_chain)] {
         if shares.is_empty() {
             continue;

@@ -17,9 +17,18 @@ use std::sync::{Arc, RwLock};
 /// Samples per second of a rollout (50 Hz control).
 const HZ: f64 = 50.0;
 
-pub fn matrix(checkpoint: &Path, dataset: &Path, points: usize, window_s: f64, trials: usize) -> Result<CrossMatrix> {
+/// `order`: the contexts' test-time order by name, empty for the checkpoint's.
+pub fn matrix(
+    checkpoint: &Path,
+    dataset: &Path,
+    points: usize,
+    window_s: f64,
+    trials: usize,
+    order: &[String],
+) -> Result<CrossMatrix> {
     let ck = dmcm_common::schema::ModelCheckpoint::read(checkpoint)?;
-    let (learner, trained_on) = Learner::from_checkpoint(&ck)?;
+    let (mut learner, trained_on) = Learner::from_checkpoint(&ck)?;
+    learner.set_eval_order(order).with_context(|| format!("--eval-order for {}", checkpoint.display()))?;
     let mut store = TaskStore::new(points);
     for (_, t) in read_tasks(dataset)? {
         store.add_task(&t).with_context(|| dataset.display().to_string())?;

@@ -577,6 +577,25 @@ impl Learner {
     /// other, `inner_steps` each, over `eval_rounds` rounds. No graph is kept. Fails on an
     /// `eval_order` that does not name the contexts (the config is public and may have
     /// changed since the learner was built).
+    /// Test-time adaptation in this order of the contexts (their names; empty: the
+    /// configured order), e.g. a dominant factor's context first.
+    pub fn set_eval_order(&mut self, names: &[String]) -> Result<(), MetaError> {
+        if names.is_empty() {
+            return Ok(());
+        }
+        let mut cfg = self.cfg.clone();
+        cfg.eval_order = names.to_vec();
+        cfg.test_order().map_err(MetaError::Config)?;
+        self.cfg = cfg;
+        Ok(())
+    }
+
+    /// The context names in the order test-time adaptation visits them.
+    pub fn eval_order_names(&self) -> Result<Vec<String>, MetaError> {
+        let order = self.cfg.test_order().map_err(MetaError::Config)?;
+        Ok(order.into_iter().map(|j| self.cfg.contexts[j].name.clone()).collect())
+    }
+
     pub fn adapt(&self, train: &PackedTasks) -> Result<Adapted, MetaError> {
         self.adapt_rounds(train, self.cfg.eval_rounds, self.cfg.eval_reset, self.cfg.eval_keep_best)
     }
@@ -679,7 +698,12 @@ impl Learner {
     /// target's test points are predicted with no adaptation on the target.
     pub fn zero_shot(&self, sources: &[PackedTasks], target: &PackedTasks) -> Result<Vec<Vec<f64>>, MetaError> {
         let joined = self.zero_shot_contexts(sources)?;
-        let out = self.predict(&Adapted::Contexts(joined), &target.x);
+        self.loss_with_contexts(joined, target)
+    }
+
+    /// Per task, the test loss of `target` under given joined contexts (one set per task).
+    pub fn loss_with_contexts(&self, contexts: Vec<Tensor>, target: &PackedTasks) -> Result<Vec<Vec<f64>>, MetaError> {
+        let out = self.predict(&Adapted::Contexts(contexts), &target.x);
         self.per_run(&task_mse(&out, &target.y.to_device(self.device)))
     }
 

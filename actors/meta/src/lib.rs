@@ -28,7 +28,7 @@ pub use device::DeviceSetting;
 pub use inbox::Inbox;
 pub use learner::{Adapted, Learner, MetaError, PackedTasks, StepLoss, Timing};
 pub use pool::{Normalizer, PoolError, SharedStore, TaskPool};
-pub use pool_eval::{compare_self_adapted, evaluate_pool, PairedComparison, PoolEval};
+pub use pool_eval::{compare_self_adapted, evaluate_pool, evaluate_pool_per_context, PairedComparison, PoolEval};
 pub use sampler::{
     Cell, FactorValue, MislabelReading, Region, SampledTask, SineConfig, SineFamily, SineSampler, TaskData,
     TaskSampler, ValueId,

@@ -17,6 +17,7 @@ use super::sampler::{Cell, TaskData, TaskSampler, ValueId};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
+use tch::Tensor;
 
 pub const POOL_EVAL_SEED: u64 = 20_250_700;
 /// Targets adapted in one batch (bounds memory: a batch holds every target's points
@@ -31,6 +32,12 @@ pub struct PoolEval {
     /// Recombined minus random on the same targets and test points: a paired interval,
     /// which leaves out how much the targets differ from each other.
     pub gap: Option<Summary>,
+    /// Per context (only when asked, see [`evaluate_pool_per_context`]): what one wrong
+    /// context costs, paired: the recombined contexts with context j alone taken from a
+    /// task of another value of its factors, minus recombined. Near zero: the model does
+    /// not read that context.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub one_wrong_cost: Vec<Summary>,
 }
 
 struct Target {
@@ -84,10 +91,32 @@ fn pack_all(learner: &Learner, data: &[&TaskData]) -> Result<PackedTasks, MetaEr
 
 /// The three readings over `tasks` targets drawn with `seed`.
 pub fn evaluate_pool(learner: &Learner, pool: &mut TaskPool, tasks: usize, seed: u64) -> Result<PoolEval, MetaError> {
+    pool_readings(learner, pool, tasks, seed, false)
+}
+
+/// The three readings and, for DMCM, what each context costs when it alone is wrong
+/// (`one_wrong_cost`): how much the model reads each context.
+pub fn evaluate_pool_per_context(
+    learner: &Learner,
+    pool: &mut TaskPool,
+    tasks: usize,
+    seed: u64,
+) -> Result<PoolEval, MetaError> {
+    pool_readings(learner, pool, tasks, seed, true)
+}
+
+fn pool_readings(
+    learner: &Learner,
+    pool: &mut TaskPool,
+    tasks: usize,
+    seed: u64,
+    per_context: bool,
+) -> Result<PoolEval, MetaError> {
     let targets = draw_targets(learner, pool, tasks, seed);
     let dmcm = learner.cfg.method == Method::Dmcm;
     let k = learner.spec.contexts.len();
     let (mut own, mut recombined, mut random) = (Vec::new(), Vec::new(), Vec::new());
+    let mut one_wrong: Vec<Vec<f64>> = vec![Vec::new(); if dmcm && per_context { k } else { 0 }];
     for chunk in targets.chunks(CHUNK) {
         let train = pack_all(learner, &chunk.iter().map(|t| &t.train).collect::<Vec<_>>())?;
         let test = pack_all(learner, &chunk.iter().map(|t| &t.test).collect::<Vec<_>>())?;
@@ -96,8 +125,18 @@ pub fn evaluate_pool(learner: &Learner, pool: &mut TaskPool, tasks: usize, seed:
             let sources = |pick: fn(&Target) -> &Vec<TaskData>| -> Result<Vec<PackedTasks>, MetaError> {
                 (0..k).map(|j| pack_all(learner, &chunk.iter().map(|t| &pick(t)[j]).collect::<Vec<_>>())).collect()
             };
-            recombined.extend(learner.zero_shot(&sources(|t| &t.shared)?, &test)?.remove(0));
-            random.extend(learner.zero_shot(&sources(|t| &t.random)?, &test)?.remove(0));
+            let shared = learner.zero_shot_contexts(&sources(|t| &t.shared)?)?;
+            let wrong = learner.zero_shot_contexts(&sources(|t| &t.random)?)?;
+            let joined = |pick: &dyn Fn(usize) -> bool| -> Vec<Tensor> {
+                (0..k).map(|j| if pick(j) { wrong[j].shallow_clone() } else { shared[j].shallow_clone() }).collect()
+            };
+            let rec = learner.loss_with_contexts(joined(&|_| false), &test)?.remove(0);
+            random.extend(learner.loss_with_contexts(joined(&|_| true), &test)?.remove(0));
+            for (j, costs) in one_wrong.iter_mut().enumerate() {
+                let with_j_wrong = learner.loss_with_contexts(joined(&|i| i == j), &test)?.remove(0);
+                costs.extend(paired_difference(&with_j_wrong, &rec));
+            }
+            recombined.extend(rec);
         }
     }
     Ok(PoolEval {
@@ -105,6 +144,7 @@ pub fn evaluate_pool(learner: &Learner, pool: &mut TaskPool, tasks: usize, seed:
         recombined: dmcm.then(|| summarize(&recombined)),
         random_context: dmcm.then(|| summarize(&random)),
         gap: dmcm.then(|| summarize(&paired_difference(&recombined, &random))),
+        one_wrong_cost: one_wrong.iter().map(|c| summarize(c)).collect(),
     })
 }
 

@@ -24,6 +24,10 @@ pub enum Go1Command {
         /// Context sets extracted per task.
         #[arg(long, default_value_t = 3)]
         sets: usize,
+        /// Adapt the contexts in this order at test time (names, e.g. `robot,terrain`)
+        /// instead of the checkpoint's.
+        #[arg(long, value_delimiter = ',')]
+        eval_order: Vec<String>,
         #[arg(long)]
         json: bool,
     },
@@ -42,6 +46,10 @@ pub enum Go1Command {
         /// Target tasks drawn (with repetition) from the dataset's grid.
         #[arg(long, default_value_t = 100)]
         tasks: usize,
+        /// Adapt model a's contexts in this order at test time (names, e.g.
+        /// `robot,terrain`) instead of its checkpoint's.
+        #[arg(long, value_delimiter = ',')]
+        a_eval_order: Vec<String>,
         #[arg(long)]
         json: bool,
     },
@@ -64,6 +72,10 @@ pub enum Go1Command {
         /// Write `matrix.csv` and `matrix.png` here.
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Adapt the contexts in this order at test time (names, e.g. `robot,terrain`)
+        /// instead of the checkpoint's.
+        #[arg(long, value_delimiter = ',')]
+        eval_order: Vec<String>,
         #[arg(long)]
         json: bool,
     },
@@ -248,15 +260,18 @@ fn parse_set(s: &str) -> Result<TerrainSet, String> {
 
 pub async fn go1(what: Go1Command) -> Result<()> {
     match what {
-        Go1Command::Eval { checkpoint, dataset, points, tasks, sets, json } => {
-            let e =
-                tokio::task::spawn_blocking(move || dmcm::go1_eval::eval(&checkpoint, &dataset, points, tasks, sets))
-                    .await??;
+        Go1Command::Eval { checkpoint, dataset, points, tasks, sets, eval_order, json } => {
+            let e = tokio::task::spawn_blocking(move || {
+                dmcm::go1_eval::eval(&checkpoint, &dataset, points, tasks, sets, &eval_order)
+            })
+            .await??;
             print(json, &e, || dmcm::go1_eval::text(&e))
         }
-        Go1Command::Compare { a, b, dataset, points, tasks, json } => {
-            let c = tokio::task::spawn_blocking(move || dmcm::go1_compare::compare(&a, &b, &dataset, points, tasks))
-                .await??;
+        Go1Command::Compare { a, b, dataset, points, tasks, a_eval_order, json } => {
+            let c = tokio::task::spawn_blocking(move || {
+                dmcm::go1_compare::compare(&a, &b, &dataset, points, tasks, &a_eval_order)
+            })
+            .await??;
             print(json, &c, || dmcm::go1_compare::text(&c))
         }
         Go1Command::PolicyEval {
@@ -404,9 +419,9 @@ pub async fn go1(what: Go1Command) -> Result<()> {
             }
             print(json, &o, || dmcm::go1_online::text(&o))
         }
-        Go1Command::Matrix { checkpoint, dataset, points, window_s, trials, out, json } => {
+        Go1Command::Matrix { checkpoint, dataset, points, window_s, trials, eval_order, out, json } => {
             let m = tokio::task::spawn_blocking(move || {
-                dmcm::go1_matrix::matrix(&checkpoint, &dataset, points, window_s, trials)
+                dmcm::go1_matrix::matrix(&checkpoint, &dataset, points, window_s, trials, &eval_order)
             })
             .await??;
             if let Some(dir) = &out {
