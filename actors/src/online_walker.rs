@@ -282,7 +282,6 @@ impl OnlineWalker {
     }
 
     fn summary(&self, walk: WalkEnd) -> serde_json::Value {
-        let pick = quantile;
         serde_json::json!({
             "robot": self.robot,
             "condition": self.cfg.condition,
@@ -299,12 +298,12 @@ impl OnlineWalker {
             "fresh_reads": walk.reads.0,
             "stale_reads": walk.reads.1,
             "before_first_reads": walk.reads.2,
-            "arrival_ms_median": pick(&self.arrival_ms, 0.5),
-            "arrival_ms_p99": pick(&self.arrival_ms, 0.99),
-            "latency_ms_median": pick(&self.latency_ms, 0.5),
-            "latency_ms_p99": pick(&self.latency_ms, 0.99),
-            "latency_steps_median": pick(&self.latency_steps, 0.5),
-            "latency_steps_max": pick(&self.latency_steps, 1.0),
+            "arrival_ms_median": quantile(&self.arrival_ms, 0.5),
+            "arrival_ms_p99": quantile(&self.arrival_ms, 0.99),
+            "latency_ms_median": quantile(&self.latency_ms, 0.5),
+            "latency_ms_p99": quantile(&self.latency_ms, 0.99),
+            "latency_steps_median": quantile(&self.latency_steps, 0.5),
+            "latency_steps_max": quantile(&self.latency_steps, 1.0),
         })
     }
 }

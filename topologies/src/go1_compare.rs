@@ -2,7 +2,7 @@
 //! read on the same targets and test points of one dataset, self-adapted, with the paired
 //! difference target by target.
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use dmcm_actors::meta::pool_eval::POOL_EVAL_SEED;
 use dmcm_actors::meta::{compare_self_adapted, Learner, PairedComparison, TaskPool};
 use dmcm_common::bus::read_tasks;
@@ -27,8 +27,7 @@ fn load(
     dataset: &Path,
     order: &[String],
 ) -> Result<(Learner, TaskPool, String)> {
-    let (ck, mut learner, pool) = crate::go1_eval::model_on(checkpoint, tasks, points, dataset)?;
-    learner.set_eval_order(order).with_context(|| format!("the eval order for {}", checkpoint.display()))?;
+    let (ck, learner, pool) = crate::go1_eval::model_on(checkpoint, tasks, points, dataset, order)?;
     let name = format!(
         "{} ({} at step {}, contexts adapted in the order {})",
         checkpoint.display(),

@@ -29,16 +29,20 @@ pub struct Go1Eval {
     pub between_group_share_chain: Vec<Vec<f64>>,
 }
 
-/// A checkpoint's model and a pool of `dataset`'s tasks under the model's normalisation,
-/// checked to fit each other.
+/// A checkpoint's model, adapting its contexts in `order` at test time (names; empty:
+/// the checkpoint's order), and a pool of `dataset`'s tasks under the model's
+/// normalisation, checked to fit each other.
 pub fn model_on(
     checkpoint: &Path,
     tasks: Vec<Task>,
     points: usize,
     dataset: &Path,
+    order: &[String],
 ) -> Result<(ModelCheckpoint, Learner, TaskPool)> {
     let ck = ModelCheckpoint::read(checkpoint)?;
-    let (learner, trained_on) = Learner::from_checkpoint(&ck).with_context(|| format!("{}", checkpoint.display()))?;
+    let (mut learner, trained_on) =
+        Learner::from_checkpoint(&ck).with_context(|| format!("{}", checkpoint.display()))?;
+    learner.set_eval_order(order).with_context(|| format!("the eval order for {}", checkpoint.display()))?;
     let pool =
         TaskPool::new(tasks, points, learner.normalizer.clone()).with_context(|| format!("{}", dataset.display()))?;
     learner
@@ -58,8 +62,7 @@ pub fn eval(
 ) -> Result<Go1Eval> {
     let collected: Vec<Task> = read_tasks(dataset)?.into_iter().map(|(_, t)| t).collect();
     let n = collected.len();
-    let (ck, mut learner, mut pool) = model_on(checkpoint, collected, points, dataset)?;
-    learner.set_eval_order(order).with_context(|| format!("--eval-order for {}", checkpoint.display()))?;
+    let (ck, learner, mut pool) = model_on(checkpoint, collected, points, dataset, order)?;
     let readings = evaluate_pool_per_context(&learner, &mut pool, tasks, POOL_EVAL_SEED)?;
     let k = learner.cfg.contexts.len();
     // The paper's S_adapt rounds on the task's own points, each context reset at its turn.

@@ -572,11 +572,6 @@ impl Learner {
         Ok(StepLoss { basic: basic_v, recombination: recomb_v })
     }
 
-    /// Test-time adaptation on `[1 or R, M, n, d]` points: CAVIA and MAML/ANIL take
-    /// `inner_steps` steps (times `eval_rounds`); DMCM adapts its contexts one after the
-    /// other, `inner_steps` each, over `eval_rounds` rounds. No graph is kept. Fails on an
-    /// `eval_order` that does not name the contexts (the config is public and may have
-    /// changed since the learner was built).
     /// Test-time adaptation in this order of the contexts (their names; empty: the
     /// configured order), e.g. a dominant factor's context first.
     pub fn set_eval_order(&mut self, names: &[String]) -> Result<(), MetaError> {
@@ -596,6 +591,11 @@ impl Learner {
         Ok(order.into_iter().map(|j| self.cfg.contexts[j].name.clone()).collect())
     }
 
+    /// Test-time adaptation on `[1 or R, M, n, d]` points: CAVIA and MAML/ANIL take
+    /// `inner_steps` steps (times `eval_rounds`); DMCM adapts its contexts one after the
+    /// other, `inner_steps` each, over `eval_rounds` rounds. No graph is kept. Fails on an
+    /// `eval_order` that does not name the contexts (the config is public and may have
+    /// changed since the learner was built).
     pub fn adapt(&self, train: &PackedTasks) -> Result<Adapted, MetaError> {
         self.adapt_rounds(train, self.cfg.eval_rounds, self.cfg.eval_reset, self.cfg.eval_keep_best)
     }
