@@ -14,7 +14,7 @@
 
 use crate::meta_learner::read_checkpoint;
 use crate::ppo::policy_eval::{condition_named, Controller, Episode, PolicyEvalError, TrainedPolicy};
-use crate::ppo::{ContextAdapter, ContextData, PolicySettings};
+use crate::ppo::{ContextAdapter, ContextData};
 use dmcm_common::actor::{
     Actor, ActorError, Ctx, Flow, Inbound, Input, InputPort, Output, OutputSpec, Outputs, Worker,
 };
@@ -207,22 +207,13 @@ fn start_walk(cfg: &OnlineWalkerConfig) -> Result<Started, ActorError> {
         let dyn_path =
             cfg.dynamics.as_ref().ok_or_else(|| config("the policy reads contexts: set `dynamics`".into()))?;
         let dyn_ck = read_checkpoint(dyn_path)?;
-        let mut data = ContextData {
+        let data = ContextData {
             steps: (cfg.context_s / CONTROL_DT).round() as u64,
             points: cfg.context_points,
             ..ContextData::default()
         };
-        let adapter = match &cfg.context_policy {
-            None => ContextAdapter::from_checkpoint(&dyn_ck, data),
-            Some(p) => {
-                let w = read_checkpoint(p)?;
-                let s: PolicySettings = w.settings().map_err(|e| config(format!("{}: {e}", p.display())))?;
-                data.commands = s.trained_commands(data.commands);
-                let walker = TrainedPolicy::from_checkpoint(&w).map_err(|e| config(e.to_string()))?;
-                ContextAdapter::with_walker(&dyn_ck, data, Box::new(walker))
-            }
-        }
-        .map_err(|e| config(e.to_string()))?;
+        let walker = cfg.context_policy.as_deref().map(read_checkpoint).transpose()?;
+        let adapter = ContextAdapter::walked_by(&dyn_ck, data, walker.as_ref()).map_err(|e| config(e.to_string()))?;
         adapter.check_policy(&policy).map_err(|e| config(e.to_string()))?;
         Some(adapter)
     } else if cfg.contexts == ContextMode::Online {

@@ -25,13 +25,23 @@ pub struct Go1Eval {
     /// `[context][factor]`: share of the context's variance between equal factor values,
     /// contexts adapted on each task's own points.
     pub between_group_share: Vec<Vec<f64>>,
-    /// The same with DMCM contexts extracted along chains of other tasks (a full grid).
+    /// The same with DMCM contexts extracted along chains of other tasks (a full grid);
+    /// empty when not asked for (`--no-chains`).
     pub between_group_share_chain: Vec<Vec<f64>>,
 }
 
-/// A checkpoint's model, adapting its contexts in `order` at test time (names; empty:
-/// the checkpoint's order), and a pool of `dataset`'s tasks under the model's
-/// normalisation, checked to fit each other.
+/// A checkpoint's model adapting its contexts in `order` at test time (names; empty: the
+/// checkpoint's order), with the factor names it was trained on.
+pub fn load_model(checkpoint: &Path, order: &[String]) -> Result<(ModelCheckpoint, Learner, Vec<String>)> {
+    let ck = ModelCheckpoint::read(checkpoint)?;
+    let (mut learner, trained_on) =
+        Learner::from_checkpoint(&ck).with_context(|| format!("{}", checkpoint.display()))?;
+    learner.set_eval_order(order).with_context(|| format!("the eval order for {}", checkpoint.display()))?;
+    Ok((ck, learner, trained_on))
+}
+
+/// `load_model`, and a pool of `dataset`'s tasks under the model's normalisation, checked
+/// to fit each other.
 pub fn model_on(
     checkpoint: &Path,
     tasks: Vec<Task>,
@@ -39,10 +49,7 @@ pub fn model_on(
     dataset: &Path,
     order: &[String],
 ) -> Result<(ModelCheckpoint, Learner, TaskPool)> {
-    let ck = ModelCheckpoint::read(checkpoint)?;
-    let (mut learner, trained_on) =
-        Learner::from_checkpoint(&ck).with_context(|| format!("{}", checkpoint.display()))?;
-    learner.set_eval_order(order).with_context(|| format!("the eval order for {}", checkpoint.display()))?;
+    let (ck, learner, trained_on) = load_model(checkpoint, order)?;
     let pool =
         TaskPool::new(tasks, points, learner.normalizer.clone()).with_context(|| format!("{}", dataset.display()))?;
     learner
@@ -51,7 +58,8 @@ pub fn model_on(
     Ok((ck, learner, pool))
 }
 
-/// `order`: the contexts' test-time order by name, empty for the checkpoint's.
+/// `order`: the contexts' test-time order by name, empty for the checkpoint's. Without
+/// `chains` the chain shares are left empty.
 pub fn eval(
     checkpoint: &Path,
     dataset: &Path,
@@ -59,6 +67,7 @@ pub fn eval(
     tasks: usize,
     sets: usize,
     order: &[String],
+    chains: bool,
 ) -> Result<Go1Eval> {
     let collected: Vec<Task> = read_tasks(dataset)?.into_iter().map(|(_, t)| t).collect();
     let n = collected.len();
@@ -78,7 +87,8 @@ pub fn eval(
         let extracted = extract_contexts(&learner, &pool, sets, how, at, POOL_EVAL_SEED)?;
         Ok(between_group_share(&extracted, k, pool.factor_names().len()))
     };
-    let (own, along) = (share(Extraction::OwnSamples)?, share(Extraction::Chain)?);
+    let own = share(Extraction::OwnSamples)?;
+    let along = if chains { share(Extraction::Chain)? } else { Vec::new() };
     Ok(Go1Eval {
         model: ck.model.clone(),
         step: ck.step,

@@ -7,7 +7,7 @@ use anyhow::{Context, Result};
 use dmcm_actors::meta::cross::{cross_context_matrix, CrossMatrix};
 use dmcm_actors::meta::eval::Summary;
 use dmcm_actors::meta::extract::{Rounds, OWN_SAMPLE_ROUNDS};
-use dmcm_actors::meta::{Learner, TaskPool, TaskSampler, TaskStore};
+use dmcm_actors::meta::{TaskPool, TaskSampler, TaskStore};
 use dmcm_common::bus::read_tasks;
 use plotters::prelude::*;
 use std::io::Write;
@@ -26,9 +26,7 @@ pub fn matrix(
     trials: usize,
     order: &[String],
 ) -> Result<CrossMatrix> {
-    let ck = dmcm_common::schema::ModelCheckpoint::read(checkpoint)?;
-    let (mut learner, trained_on) = Learner::from_checkpoint(&ck)?;
-    learner.set_eval_order(order).with_context(|| format!("--eval-order for {}", checkpoint.display()))?;
+    let (_, learner, trained_on) = crate::go1_eval::load_model(checkpoint, order)?;
     let mut store = TaskStore::new(points);
     for (_, t) in read_tasks(dataset)? {
         store.add_task(&t).with_context(|| dataset.display().to_string())?;

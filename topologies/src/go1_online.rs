@@ -103,9 +103,7 @@ pub fn run(s: &Scenario) -> Result<Online> {
     let after = RobotProperties { payload_kg: before.payload_kg + s.payload_kg, ..before };
     // The offline contexts of both robots, as the extractor gives them (700 points of a
     // 40 s task walked by the same walker).
-    let data = ContextData { commands, ..ContextData::default() };
-    let mut adapter =
-        ContextAdapter::with_walker(&dyn_ck, data, Box::new(TrainedPolicy::from_checkpoint(&walker_ck)?))?;
+    let mut adapter = ContextAdapter::walked_by(&dyn_ck, ContextData::default(), Some(&walker_ck))?;
     let split = |flat: Vec<f32>| split_contexts(&flat, &dims);
     let offline_before = split(adapter.contexts(&World::new(terrain.clone(), before)?, s.seed)?);
     let offline_after = split(adapter.contexts(&World::new(terrain.clone(), after)?, s.seed)?);

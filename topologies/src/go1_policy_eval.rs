@@ -8,7 +8,7 @@ use dmcm_actors::ppo::{
     online_conditions, paper_conditions, rl_walk_conditions, walk_conditions, ConditionResult, Controller,
     TrainedPolicy, Trot,
 };
-use dmcm_actors::ppo::{AdaptedContextPolicy, ContextAdapter, ContextData, ContextOrigin, PolicySettings};
+use dmcm_actors::ppo::{AdaptedContextPolicy, ContextAdapter, ContextData, ContextOrigin};
 use dmcm_actors::ppo::{OnlineContextPolicy, OnlineReading};
 use dmcm_common::schema::ModelCheckpoint;
 use serde::Serialize;
@@ -95,14 +95,12 @@ fn controller_factory(policy: &str, contexts: Option<Contexts>) -> Result<Box<Ma
         return Ok(Box::new(move || Ok(Box::new(TrainedPolicy::from_checkpoint(&ck)?) as Box<dyn Controller>)));
     };
     let dyn_ck = ModelCheckpoint::read(c.dynamics).with_context(|| format!("--dynamics {}", c.dynamics.display()))?;
-    let (mut data, origin, online) = (c.data, c.origin, c.online.cloned());
+    let (data, origin, online) = (c.data, c.origin, c.online.cloned());
     let walker = match c.walker {
         None => None,
         Some(path) => {
             let w = ModelCheckpoint::read(path).with_context(|| format!("--context-policy {}", path.display()))?;
-            let s: PolicySettings =
-                w.settings().with_context(|| format!("--context-policy {}: settings", path.display()))?;
-            data.commands = s.trained_commands(data.commands);
+            TrainedPolicy::from_checkpoint(&w).with_context(|| format!("--context-policy {}", path.display()))?;
             Some(w)
         }
     };
@@ -111,10 +109,7 @@ fn controller_factory(policy: &str, contexts: Option<Contexts>) -> Result<Box<Ma
         if p.context_width() == 0 {
             return Err(PolicyEvalError::Contexts("the policy reads no contexts; leave out --dynamics".into()));
         }
-        let adapter = match &walker {
-            None => ContextAdapter::from_checkpoint(&dyn_ck, data)?,
-            Some(w) => ContextAdapter::with_walker(&dyn_ck, data, Box::new(TrainedPolicy::from_checkpoint(w)?))?,
-        };
+        let adapter = ContextAdapter::walked_by(&dyn_ck, data, walker.as_ref())?;
         if let Some(reading) = &online {
             let (learner, _) = dmcm_actors::meta::Learner::from_checkpoint(&dyn_ck)
                 .map_err(|e| PolicyEvalError::Contexts(format!("{}: {e}", dyn_ck.model)))?;

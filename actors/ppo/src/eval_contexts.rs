@@ -7,7 +7,7 @@
 //! Nothing about the trial is looked up in a bank: an OOD robot gets the contexts its own
 //! data gives, which is what a context policy is meant to generalise through.
 
-use crate::policy_eval::{Controller, PolicyEvalError, TrainedPolicy};
+use crate::policy_eval::{policy_settings, Controller, PolicyEvalError, TrainedPolicy};
 use dmcm_go1::terrain::{layout, TerrainSet};
 use dmcm_go1::{
     labels, Command, CommandSchedule, NaiveTrot, Policy, PropertySet, Spawn, Spawner, Terrain, TrotParams, World,
@@ -88,6 +88,18 @@ impl ContextAdapter {
     /// With the naive trot walking for the context data.
     pub fn from_checkpoint(ck: &ModelCheckpoint, data: ContextData) -> Result<ContextAdapter, PolicyEvalError> {
         ContextAdapter::with_walker(ck, data, Box::new(NaiveTrot::new(TrotParams::default())))
+    }
+
+    /// With the trained policy in `walker` walking under the commands it was trained on
+    /// (e.g. the policy that collected the model's data), or the naive trot without one.
+    pub fn walked_by(
+        ck: &ModelCheckpoint,
+        mut data: ContextData,
+        walker: Option<&ModelCheckpoint>,
+    ) -> Result<ContextAdapter, PolicyEvalError> {
+        let Some(w) = walker else { return ContextAdapter::from_checkpoint(ck, data) };
+        data.commands = policy_settings(w)?.trained_commands(data.commands);
+        ContextAdapter::with_walker(ck, data, Box::new(TrainedPolicy::from_checkpoint(w)?))
     }
 
     /// With `walker` (e.g. the trained policy that collected the model's data, under its

@@ -28,6 +28,10 @@ pub enum Go1Command {
         /// instead of the checkpoint's.
         #[arg(long, value_delimiter = ',')]
         eval_order: Vec<String>,
+        /// Skip the shares of contexts extracted along chains (most of the run's time on
+        /// a large grid); the own-sample shares are still read.
+        #[arg(long)]
+        no_chains: bool,
         #[arg(long)]
         json: bool,
     },
@@ -260,9 +264,9 @@ fn parse_set(s: &str) -> Result<TerrainSet, String> {
 
 pub async fn go1(what: Go1Command) -> Result<()> {
     match what {
-        Go1Command::Eval { checkpoint, dataset, points, tasks, sets, eval_order, json } => {
+        Go1Command::Eval { checkpoint, dataset, points, tasks, sets, eval_order, no_chains, json } => {
             let e = tokio::task::spawn_blocking(move || {
-                dmcm::go1_eval::eval(&checkpoint, &dataset, points, tasks, sets, &eval_order)
+                dmcm::go1_eval::eval(&checkpoint, &dataset, points, tasks, sets, &eval_order, !no_chains)
             })
             .await??;
             print(json, &e, || dmcm::go1_eval::text(&e))
