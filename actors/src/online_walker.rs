@@ -13,7 +13,7 @@
 //! contexts adapted up to it (wall clock: one machine, or clocks kept in step).
 
 use crate::meta_learner::read_checkpoint;
-use crate::ppo::policy_eval::{condition_named, Controller, Episode, PolicyEvalError, TrainedPolicy};
+use crate::ppo::policy_eval::{condition_named, policy_settings, Controller, Episode, PolicyEvalError, TrainedPolicy};
 use crate::ppo::{ContextAdapter, ContextData};
 use dmcm_common::actor::{
     Actor, ActorError, Ctx, Flow, Inbound, Input, InputPort, Output, OutputSpec, Outputs, Worker,
@@ -212,7 +212,15 @@ fn start_walk(cfg: &OnlineWalkerConfig) -> Result<Started, ActorError> {
             points: cfg.context_points,
             ..ContextData::default()
         };
-        let walker = cfg.context_policy.as_deref().map(read_checkpoint).transpose()?;
+        let walker = match &cfg.context_policy {
+            None => None,
+            Some(p) => {
+                let w = read_checkpoint(p)?;
+                // Refused naming the file; `walked_by`'s errors do not know it.
+                policy_settings(&w).map_err(|e| config(format!("{}: {e}", p.display())))?;
+                Some(w)
+            }
+        };
         let adapter = ContextAdapter::walked_by(&dyn_ck, data, walker.as_ref()).map_err(|e| config(e.to_string()))?;
         adapter.check_policy(&policy).map_err(|e| config(e.to_string()))?;
         Some(adapter)

@@ -8,8 +8,8 @@ use dmcm_actors::ppo::{
     online_conditions, paper_conditions, rl_walk_conditions, walk_conditions, ConditionResult, Controller,
     TrainedPolicy, Trot,
 };
+use dmcm_actors::ppo::{policy_eval, OnlineContextPolicy, OnlineReading};
 use dmcm_actors::ppo::{AdaptedContextPolicy, ContextAdapter, ContextData, ContextOrigin};
-use dmcm_actors::ppo::{OnlineContextPolicy, OnlineReading};
 use dmcm_common::schema::ModelCheckpoint;
 use serde::Serialize;
 use std::path::Path;
@@ -100,7 +100,8 @@ fn controller_factory(policy: &str, contexts: Option<Contexts>) -> Result<Box<Ma
         None => None,
         Some(path) => {
             let w = ModelCheckpoint::read(path).with_context(|| format!("--context-policy {}", path.display()))?;
-            TrainedPolicy::from_checkpoint(&w).with_context(|| format!("--context-policy {}", path.display()))?;
+            // Refused here, once, naming the flag; `walked_by` builds it in each thread.
+            policy_eval::policy_settings(&w).with_context(|| format!("--context-policy {}", path.display()))?;
             Some(w)
         }
     };
