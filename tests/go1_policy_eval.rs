@@ -6,6 +6,7 @@ use dmcm::go1_policy_eval::{Plan, Suite};
 use dmcm_actors::go1::world::home_pose;
 use dmcm_actors::go1::{Command, Policy, World};
 use dmcm_actors::meta::params::to_safetensors;
+use dmcm_actors::ppo::observation::{observe, ObsHistory, ObservationKind};
 use dmcm_actors::ppo::policy_eval::{evaluate, PolicyEvalError};
 use dmcm_actors::ppo::{paper_conditions, Condition, Controller, Go1Env, Go1EnvConfig, PolicySettings, Ppo, PpoConfig};
 use dmcm_actors::ppo::{AdaptedContextPolicy, ContextAdapter, ContextBank, ContextData, TrainedPolicy, Trot};
@@ -16,7 +17,7 @@ struct Stand;
 
 impl Policy for Stand {
     fn reset(&mut self) {}
-    fn act(&mut self, _world: &World, _command: &Command) -> [f64; 12] {
+    fn act(&mut self, _world: &mut World, _command: &Command) -> [f64; 12] {
         home_pose()
     }
 }
@@ -80,20 +81,33 @@ fn saved_policy_with(env: &Go1EnvConfig, ppo: &Ppo, obs_dim: usize, contexts: Ve
 
 #[test]
 fn a_saved_policy_acts_as_the_trained_one() {
-    saved_acts_as_trained(None);
+    saved_acts_as_trained(ObservationKind::Base, None);
 }
 
 #[test]
 fn a_saved_policy_with_a_state_estimator_acts_as_the_trained_one() {
-    saved_acts_as_trained(Some(dmcm_actors::ppo::nets::EstimatorConfig { hidden: vec![16], ..Default::default() }));
+    saved_acts_as_trained(
+        ObservationKind::Base,
+        Some(dmcm_actors::ppo::nets::EstimatorConfig { hidden: vec![16], ..Default::default() }),
+    );
 }
 
-fn saved_acts_as_trained(estimator: Option<dmcm_actors::ppo::nets::EstimatorConfig>) {
-    let cfg: Go1EnvConfig = toml::from_str("terrains = [0]\nproperty_sets = 1\nenvs = 2\nepisode_s = 1.0").unwrap();
+#[test]
+fn a_saved_policy_on_the_papers_observation_with_its_estimator_acts_as_the_trained_one() {
+    let columns = dmcm_actors::ppo::observation::PAPER_ESTIMATED_COLUMNS.to_vec();
+    let estimator = dmcm_actors::ppo::nets::EstimatorConfig { hidden: vec![16], columns, ..Default::default() };
+    saved_acts_as_trained(ObservationKind::Paper, Some(estimator));
+}
+
+fn saved_acts_as_trained(kind: ObservationKind, estimator: Option<dmcm_actors::ppo::nets::EstimatorConfig>) {
+    let cfg = Go1EnvConfig {
+        observation: kind,
+        ..toml::from_str("terrains = [0]\nproperty_sets = 1\nenvs = 2\nepisode_s = 1.0").unwrap()
+    };
     let mut env = Go1Env::new(cfg.clone(), ContextBank::default()).unwrap();
     let ppo =
         Ppo::new(PpoConfig { hidden: vec![32, 16], seed: 5, estimator, ..PpoConfig::default() }, &mut env).unwrap();
-    let ck = saved_policy(&cfg, &ppo, dmcm_actors::ppo::go1_env::BASE_OBS);
+    let ck = saved_policy(&cfg, &ppo, kind.width());
     let mut policy = TrainedPolicy::from_checkpoint(&ck).unwrap();
 
     let terrain = dmcm_actors::go1::Terrain::generate(cfg.terrain_set, 0, 0).unwrap();
@@ -101,14 +115,17 @@ fn saved_acts_as_trained(estimator: Option<dmcm_actors::ppo::nets::EstimatorConf
     world.reset().unwrap();
     let command = Command { vx: 0.5, vy: 0.1, yaw_rate: -0.3 };
     policy.reset();
-    for _ in 0..3 {
+    let mut history = ObsHistory::default();
+    // Past the paper's longest lag (4 steps), so the past frames differ from the present.
+    for _ in 0..7 {
         let mut obs = Vec::new();
         // The observation after the previous action: the last action is the policy's own.
         let last = policy.last_action();
-        dmcm_actors::ppo::go1_env::observation(&world, &command, &last, &[], &mut obs);
+        observe(kind, &mut world, &command, &last, &mut history, &[], &mut obs);
+        assert_eq!(obs.len(), kind.width());
         let mean = ppo.act(&tch::Tensor::from_slice(&obs).view([1, -1]));
         let want: Vec<f32> = Vec::try_from(mean.flatten(0, -1)).unwrap();
-        let q = policy.act(&world, &command);
+        let q = policy.act(&mut world, &command);
         let home = home_pose();
         for j in 0..12 {
             let a = (q[j] - home[j]) / cfg.action_scale;

@@ -3,6 +3,7 @@
 //! meta-trained model, end to end.
 
 use dmcm_actors::ppo::go1_env::BASE_OBS;
+use dmcm_actors::ppo::observation::{ObservationKind, PAPER_OBS};
 use dmcm_actors::ppo::{ContextBank, Go1Env, Go1EnvConfig, IterationStats, Ppo, PpoConfig, StepOut, VecEnv};
 use dmcm_common::schema::{ContextVectors, F32Array, TaskContexts};
 use rand::{Rng, SeedableRng};
@@ -196,6 +197,47 @@ fn the_go1_env_observes_its_contexts_and_ends_episodes() {
     cfg.property_sets = 3;
     let e = Go1Env::new(cfg, grid_bank()).err().unwrap();
     assert!(e.to_string().contains("no contexts for robot = \"training-0002-s0\""), "{e}");
+}
+
+#[test]
+fn the_papers_observation_adds_feet_and_the_frames_of_2_and_4_steps_ago() {
+    let paper = |envs| Go1EnvConfig { observation: ObservationKind::Paper, ..env_cfg(envs) };
+    let (mut base, mut env) =
+        (Go1Env::new(env_cfg(4), grid_bank()).unwrap(), Go1Env::new(paper(4), grid_bank()).unwrap());
+    assert_eq!((PAPER_OBS, env.obs_dim()), (129, 129 + 5));
+    let (d, b) = (env.obs_dim(), base.obs_dim());
+    // A frame of step t: last action (columns 36-47), joint positions (12-23), velocities (24-35).
+    let frame = |o: &[f32]| [&o[36..48], &o[12..24], &o[24..36]].concat();
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let (mut seen, mut obs, mut base_obs) = (Vec::new(), env.reset(), base.reset());
+    for t in 0..12 {
+        for i in 0..4 {
+            let (o, ob) = (&obs[i * d..(i + 1) * d], &base_obs[i * b..(i + 1) * b]);
+            // The base columns and the contexts are the base observation's, at the same state.
+            assert_eq!((&o[..BASE_OBS], &o[PAPER_OBS..]), (&ob[..BASE_OBS], &ob[BASE_OBS..]), "env {i} step {t}");
+            if i == 0 {
+                seen.push(o.to_vec());
+            }
+        }
+        let o = &seen[t];
+        // 2 and 4 steps ago; before the episode had that many steps, its first frame.
+        let (two, four) = (&o[57..93], &o[93..129]);
+        assert_eq!(two, frame(&seen[t.saturating_sub(2)]), "step {t}");
+        assert_eq!(four, frame(&seen[t.saturating_sub(4)]), "step {t}");
+        if t >= 4 {
+            assert_ne!(two, four, "step {t}: the actions differ from step to step");
+        }
+        let actions: Vec<f32> = (0..4 * 12).map(|_| rng.random_range(-0.5..0.5)).collect();
+        (obs, base_obs) = (env.step(&actions).obs, base.step(&actions).obs);
+    }
+    // Standing on flat ground (terrain 0) after the first steps: feet on the ground read
+    // as contacts, within CONTACT_HEIGHT (x5 in the observation).
+    let settled = &seen[11];
+    for f in 0..4 {
+        let (h, c) = (settled[49 + f], settled[53 + f]);
+        assert_eq!(c, if h < 5.0 * 0.005 { 1.0 } else { 0.0 }, "foot {f}: height {h}");
+    }
+    assert!(settled[53..57].contains(&1.0), "no foot on the ground: {:?}", &settled[49..57]);
 }
 
 #[test]

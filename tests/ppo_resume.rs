@@ -37,8 +37,19 @@ fn a_resumed_training_with_a_state_estimator_repeats_itself_estimator_included()
     resumed_repeats_uninterrupted(PpoConfig { estimator, ..ppo_cfg() });
 }
 
+#[test]
+fn a_resumed_training_on_the_papers_observation_repeats_itself_past_frames_included() {
+    let paper = Go1EnvConfig { observation: dmcm_actors::ppo::observation::ObservationKind::Paper, ..env_cfg() };
+    resumed_repeats_uninterrupted_on(ppo_cfg(), paper);
+}
+
 fn resumed_repeats_uninterrupted(cfg: PpoConfig) {
+    resumed_repeats_uninterrupted_on(cfg, env_cfg());
+}
+
+fn resumed_repeats_uninterrupted_on(cfg: PpoConfig, env: Go1EnvConfig) {
     let ppo_cfg = || cfg.clone();
+    let env_cfg = || env.clone();
     // One libtorch thread: with the default (every core), the resumed iterations differed
     // from the uninterrupted ones in the ninth digit while this file's other tests ran.
     tch::set_num_threads(1);

@@ -113,7 +113,7 @@ impl Policy for StreamPolicy {
     fn reset(&mut self) {
         self.policy.reset();
     }
-    fn act(&mut self, world: &World, command: &Command) -> [f64; 12] {
+    fn act(&mut self, world: &mut World, command: &Command) -> [f64; 12] {
         if let Some(r) = &mut self.reader {
             let before = r.fresh_reads;
             let c = r.read(self.now);

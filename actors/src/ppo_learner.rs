@@ -18,7 +18,6 @@
 //! rollout inputs stay open (`Actor::input_ended`).
 
 use crate::ppo::contexts::Assignment;
-use crate::ppo::go1_env::BASE_OBS;
 use crate::ppo::{ContextBank, Go1Env, Go1EnvConfig, Ppo, PpoConfig, PpoError, Rollout};
 use crate::ppo_curve::{CurveRow, CurveWriter};
 use crate::ppo_resume;
@@ -147,7 +146,7 @@ pub struct PpoLearner {
 fn build(cfg: &PpoLearnerConfig, bank: ContextBank) -> Result<Training, ActorError> {
     let bank = bank.with_assignment(cfg.assignment);
     // The observation ends with the contexts, whoever steps the worlds.
-    let (obs_dim, contexts) = (BASE_OBS + bank.width(), bank.layout());
+    let (obs_dim, contexts) = (cfg.env.observation.width() + bank.width(), bank.layout());
     let config = |e: PpoError| match e {
         PpoError::Device(e) => ActorError::Config(e),
         e => ActorError::Failed(format!("building the policy: {e}")),
@@ -466,7 +465,7 @@ impl Actor for PpoLearner {
                     "iterations": t.ppo.iteration,
                     "env_steps": t.env_steps(&cfg),
                     "obs_dim": t.obs_dim,
-                    "context_width": t.obs_dim - BASE_OBS,
+                    "context_width": t.obs_dim - cfg.env.observation.width(),
                     "first": t.first,
                     "last": t.last,
                     "episodes": episodes,

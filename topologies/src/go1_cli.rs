@@ -163,7 +163,7 @@ impl dmcm_actors::go1::Policy for Recording {
     fn reset(&mut self) {
         self.inner.reset();
     }
-    fn act(&mut self, w: &World, c: &Command) -> [f64; 12] {
+    fn act(&mut self, w: &mut World, c: &Command) -> [f64; 12] {
         let q = self.inner.act_on(&w.state(), c);
         self.sent.push(q);
         q

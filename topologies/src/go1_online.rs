@@ -134,7 +134,7 @@ pub fn run(s: &Scenario) -> Result<Online> {
         if step == change {
             world = changed_world(&world, &Change { at_s: s.change_at_s, add_payload_kg: s.payload_kg, add_kp: 0.0 })?;
         }
-        let q = policy.act(&world, &plan.at(step));
+        let q = policy.act(&mut world, &plan.at(step));
         world.step(&q);
         if world.fallen() {
             fell_at_s = Some((step + 1) as f64 * CONTROL_DT);

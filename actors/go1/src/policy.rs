@@ -20,7 +20,7 @@ pub trait Policy: Send {
     fn reset(&mut self);
     /// Joint targets for the next control step, from the world as it is now (what the
     /// robot senses, and for a trained policy its height over the ground).
-    fn act(&mut self, world: &World, command: &Command) -> [f64; 12];
+    fn act(&mut self, world: &mut World, command: &Command) -> [f64; 12];
 }
 
 /// The trot's settings. Why each feedback term is there: an open-loop position trot makes
@@ -134,7 +134,7 @@ impl Policy for NaiveTrot {
         self.heading = 0.0;
     }
 
-    fn act(&mut self, world: &World, cmd: &Command) -> [f64; 12] {
+    fn act(&mut self, world: &mut World, cmd: &Command) -> [f64; 12] {
         self.act_on(&world.state(), cmd)
     }
 }

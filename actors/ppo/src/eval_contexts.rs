@@ -251,7 +251,7 @@ impl Policy for AdaptedContextPolicy {
     fn reset(&mut self) {
         self.policy.reset();
     }
-    fn act(&mut self, world: &World, command: &Command) -> [f64; 12] {
+    fn act(&mut self, world: &mut World, command: &Command) -> [f64; 12] {
         self.policy.act(world, command)
     }
 }

@@ -2,10 +2,8 @@
 //! robot-property sets (the same grid definition as a collector's, so each world's
 //! factor labels match the tasks the contexts were extracted on), stepped on threads.
 //!
-//! Observation (49 + contexts): base linear velocity 3 (simulator truth; the paper
-//! estimates it with a learned estimator), angular velocity 3, projected gravity 3,
-//! command 3, joint positions relative to home 12, joint velocities 12, last action 12,
-//! trunk height over the ground 1, then the contexts drawn for the episode. Action: 12
+//! Observation (`observation.rs`): the base 49 values or the paper's 129, then the
+//! contexts drawn for the episode. Action: 12
 //! joint-target offsets, q_des = home + `action_scale` x action, through the world's PD.
 //! Reward per control step: legged_gym's terms with the scales of `[env.rewards]`
 //! (`rewards.rs`). An episode ends on a fall or after `episode_s`.
@@ -14,6 +12,7 @@ use super::contexts::ContextBank;
 use super::env::{StepOut, Tally, VecEnv};
 use super::go1_grid::{next_level, Cell, Grid, GridSpec};
 use super::rewards::{step_world, FeetAir, RewardScales};
+use crate::observation::{observe, ObsHistory, ObservationKind};
 use crate::state::RngState;
 use dmcm_go1::world::home_pose;
 use dmcm_go1::{default_property_set, default_terrain_set};
@@ -22,7 +21,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-pub const BASE_OBS: usize = 49;
+pub use crate::observation::BASE_OBS;
 
 /// The grid fields (terrain_set .. seed) read like a collector's, so that a policy's
 /// worlds can be set to the grid its contexts were extracted on by copying them.
@@ -48,6 +47,9 @@ pub struct Go1EnvConfig {
     pub episode_s: f64,
     #[serde(default = "default_action_scale")]
     pub action_scale: f64,
+    /// What the policy reads: `base` (49 values) or the paper's 129 (`observation.rs`).
+    #[serde(default)]
+    pub observation: ObservationKind,
     /// Command ranges: forward and sideways speed (m/s), yaw rate (rad/s); the paper's
     /// by default (vx, vy in [-1, 1], yaw rate in [-pi, pi]).
     #[serde(default = "default_speed")]
@@ -143,6 +145,10 @@ pub struct SlotState {
     pub command: Command,
     pub contexts: Vec<f32>,
     pub last_action: [f64; 12],
+    /// The paper's observation's past frames (empty for `base`, and in states saved
+    /// before it existed).
+    #[serde(default)]
+    pub history: ObsHistory,
     pub feet: FeetAir,
     pub steps: u64,
     pub rng: RngState,
@@ -169,6 +175,7 @@ struct Slot {
     command: Command,
     contexts: Vec<f32>,
     last_action: [f64; 12],
+    history: ObsHistory,
     feet: FeetAir,
     steps: u64,
     rng: ChaCha8Rng,
@@ -228,6 +235,7 @@ impl Slot {
         let labels = &grid.cells[self.cell].labels;
         self.contexts = if bank.is_empty() { Vec::new() } else { bank.draw(labels, &mut self.rng)? };
         self.last_action = [0.0; 12];
+        self.history.clear();
         self.feet = FeetAir::default();
         self.steps = 0;
         Ok(())
@@ -243,8 +251,8 @@ impl Slot {
         }
     }
 
-    fn observe(&self, out: &mut Vec<f32>) {
-        observation(&self.world, &self.command, &self.last_action, &self.contexts, out);
+    fn observe(&mut self, kind: ObservationKind, out: &mut Vec<f32>) {
+        observe(kind, &mut self.world, &self.command, &self.last_action, &mut self.history, &self.contexts, out);
     }
 
     /// One control step; the reward and whether the episode ended (fall, time).
@@ -267,24 +275,6 @@ impl Slot {
         self.steps += 1;
         (r.total as f32, fell, fell, r.velocity_sq_err)
     }
-}
-
-/// The policy's observation (without contexts: `contexts` is appended as given), the
-/// same in training and in evaluation.
-pub fn observation(world: &World, command: &Command, last_action: &[f64; 12], contexts: &[f32], out: &mut Vec<f32>) {
-    let s = world.state();
-    let home = home_pose();
-    let c = command;
-    let mut push = |v: f64| out.push(v as f32);
-    s.lin_vel.iter().for_each(|&v| push(2.0 * v));
-    s.ang_vel.iter().for_each(|&v| push(0.25 * v));
-    s.gravity.iter().for_each(|&v| push(v));
-    [2.0 * c.vx, 2.0 * c.vy, 0.25 * c.yaw_rate].into_iter().for_each(&mut push);
-    s.q.iter().zip(&home).for_each(|(&q, &h)| push(q - h));
-    s.qd.iter().for_each(|&v| push(0.05 * v));
-    last_action.iter().for_each(|&v| push(v));
-    push(world.clearance());
-    out.extend_from_slice(contexts);
 }
 
 impl Go1Env {
@@ -333,6 +323,7 @@ impl Go1Env {
                 command: Command::default(),
                 contexts: Vec::new(),
                 last_action: [0.0; 12],
+                history: ObsHistory::default(),
                 feet: FeetAir::default(),
                 steps: 0,
                 rng,
@@ -361,6 +352,7 @@ impl Go1Env {
                 command: s.command,
                 contexts: s.contexts.clone(),
                 last_action: s.last_action,
+                history: s.history.clone(),
                 feet: s.feet,
                 steps: s.steps,
                 rng: RngState::of(&s.rng),
@@ -395,6 +387,7 @@ impl Go1Env {
             s.command = v.command;
             s.contexts.clone_from(&v.contexts);
             s.last_action = v.last_action;
+            s.history.clone_from(&v.history);
             s.feet = v.feet;
             s.steps = v.steps;
             s.rng = v.rng.rng();
@@ -480,7 +473,7 @@ impl VecEnv for Go1Env {
     }
 
     fn obs_dim(&self) -> usize {
-        BASE_OBS + self.bank.width()
+        self.cfg.observation.width() + self.bank.width()
     }
 
     fn act_dim(&self) -> usize {
@@ -494,11 +487,12 @@ impl VecEnv for Go1Env {
 
     fn reset(&mut self) -> Vec<f32> {
         let mut obs = Vec::with_capacity(self.slots.len() * self.obs_dim());
+        let kind = self.cfg.observation;
         for s in &mut self.slots {
             // The bank was checked for every cell's labels when the env was built.
             let cell = s.cell;
             let _ = s.begin(&self.cfg, &self.bank, &self.grid, cell);
-            s.observe(&mut obs);
+            s.observe(kind, &mut obs);
         }
         obs
     }
@@ -527,8 +521,8 @@ impl VecEnv for Go1Env {
                                     let next = s.next_cell(cfg, grid);
                                     let _ = s.begin(cfg, bank, grid, next);
                                 }
-                                let mut o = Vec::with_capacity(BASE_OBS + bank.width());
-                                s.observe(&mut o);
+                                let mut o = Vec::with_capacity(cfg.observation.width() + bank.width());
+                                s.observe(cfg.observation, &mut o);
                                 (r, done, fell, err, o)
                             })
                             .collect::<Vec<_>>()

@@ -12,6 +12,7 @@ pub mod eval_contexts;
 pub mod go1_env;
 mod go1_grid;
 pub mod nets;
+pub mod observation;
 pub mod online_policy;
 pub mod policy_eval;
 pub mod rewards;

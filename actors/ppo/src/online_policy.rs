@@ -136,7 +136,7 @@ impl Policy for OnlineContextPolicy {
         self.prev = None;
         self.step = 0;
     }
-    fn act(&mut self, world: &World, command: &Command) -> [f64; 12] {
+    fn act(&mut self, world: &mut World, command: &Command) -> [f64; 12] {
         let now = self.step as f64 * CONTROL_DT;
         let state = world.state();
         self.observe(&state, now);

@@ -6,8 +6,8 @@
 //! distance walked by the successful trials.
 
 use crate::algo::PolicySettings;
-use crate::go1_env::{observation, BASE_OBS};
 use crate::nets::mlp;
+use crate::observation::{observe, ObsHistory, ObservationKind};
 use crate::rewards::{step_world, FeetAir, RewardScales};
 use dmcm_go1::world::{home_pose, CONTROL_DT};
 use dmcm_go1::{Command, CommandSchedule, NaiveTrot, Policy, PropertySet, Terrain, TerrainSet, TrotParams, World};
@@ -87,7 +87,7 @@ impl Policy for Trot {
     fn reset(&mut self) {
         self.0.reset();
     }
-    fn act(&mut self, world: &World, command: &Command) -> [f64; 12] {
+    fn act(&mut self, world: &mut World, command: &Command) -> [f64; 12] {
         self.0.act(world, command)
     }
 }
@@ -123,8 +123,12 @@ pub fn policy_settings(ck: &ModelCheckpoint) -> Result<PolicySettings, PolicyEva
         return Err(bad(format!("model `{}` is not a Go1 PPO policy (ppo/go1)", ck.model)));
     }
     let s: PolicySettings = ck.settings().map_err(|e| bad(format!("settings: {e}")))?;
-    if s.obs_dim < BASE_OBS {
-        return Err(bad(format!("an observation of {} values, fewer than the base {BASE_OBS}", s.obs_dim)));
+    let base = s.env.observation.width();
+    if s.obs_dim < base {
+        return Err(bad(format!(
+            "an observation of {} values, fewer than the {base} of its {:?} observation",
+            s.obs_dim, s.env.observation
+        )));
     }
     Ok(s)
 }
@@ -137,7 +141,9 @@ pub struct TrainedPolicy {
     /// the simulator's velocity and height in what the actor reads).
     estimator: Option<crate::nets::Estimator>,
     scale: f64,
+    observation: ObservationKind,
     last_action: [f64; 12],
+    history: ObsHistory,
     obs: Vec<f32>,
     /// What the observation ends with: `context_width` values once set.
     contexts: Vec<f32>,
@@ -151,8 +157,9 @@ impl TrainedPolicy {
     /// how many.
     pub fn from_checkpoint(ck: &ModelCheckpoint) -> Result<TrainedPolicy, PolicyEvalError> {
         let s = policy_settings(ck)?;
-        if s.obs_dim > BASE_OBS {
-            return Err(PolicyEvalError::NeedsContexts(s.obs_dim - BASE_OBS));
+        let width = s.obs_dim - s.env.observation.width();
+        if width > 0 {
+            return Err(PolicyEvalError::NeedsContexts(width));
         }
         TrainedPolicy::from_checkpoint_with_contexts(ck)
     }
@@ -189,10 +196,12 @@ impl TrainedPolicy {
             actor,
             estimator,
             scale: s.env.action_scale,
+            observation: s.env.observation,
             last_action: [0.0; 12],
+            history: ObsHistory::default(),
             obs: Vec::new(),
             contexts: Vec::new(),
-            context_width: s.obs_dim - BASE_OBS,
+            context_width: s.obs_dim - s.env.observation.width(),
             context_layout: s.contexts.clone(),
         })
     }
@@ -236,10 +245,12 @@ impl TrainedPolicy {
 impl Policy for TrainedPolicy {
     fn reset(&mut self) {
         self.last_action = [0.0; 12];
+        self.history.clear();
     }
-    fn act(&mut self, world: &World, command: &Command) -> [f64; 12] {
+    fn act(&mut self, world: &mut World, command: &Command) -> [f64; 12] {
         self.obs.clear();
-        observation(world, command, &self.last_action, &self.contexts, &mut self.obs);
+        let (kind, last) = (self.observation, &self.last_action);
+        observe(kind, world, command, last, &mut self.history, &self.contexts, &mut self.obs);
         let mean = tch::no_grad(|| {
             let obs = Tensor::from_slice(&self.obs).view([1, -1]);
             match &self.estimator {
@@ -637,7 +648,7 @@ impl Episode {
             }
         }
         let cmd = self.plan.at(k);
-        let q = ctl.act(&self.world, &cmd);
+        let q = ctl.act(&mut self.world, &cmd);
         let mut a = [0.0; 12];
         for j in 0..12 {
             a[j] = (q[j] - self.home[j]) / self.scale;
