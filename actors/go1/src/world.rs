@@ -48,6 +48,11 @@ const FOOT_RADIUS: f64 = 0.023;
 /// A foot this close to the ground (m, sphere bottom to ground) counts as in contact.
 pub const CONTACT_HEIGHT: f64 = 0.005;
 
+/// Which of these foot heights (`World::foot_heights`) touch the ground.
+pub fn contacts(heights: [f64; 4]) -> [bool; 4] {
+    heights.map(|h| h < CONTACT_HEIGHT)
+}
+
 /// MuJoCo's XML compiler is not safe to run on two threads at once: worlds built side by
 /// side on PPO threads failed with "unknown error in attribute 'elevation'" on the
 /// heightfield. One compile at a time in the process; stepping stays parallel.
@@ -260,7 +265,7 @@ impl World {
 
     /// Which feet touch the ground (within `CONTACT_HEIGHT`).
     pub fn foot_contacts(&mut self) -> [bool; 4] {
-        self.foot_heights().map(|h| h < CONTACT_HEIGHT)
+        contacts(self.foot_heights())
     }
 
     /// How many of the thighs and calves (feet left out) touch anything with more than

@@ -145,6 +145,12 @@ pub struct PolicySettings {
 }
 
 impl PolicySettings {
+    /// How many context values the observation ends with (0: vanilla); `obs_dim` is at
+    /// least the observation's own width (`policy_eval::policy_settings` checks it).
+    pub fn context_width(&self) -> usize {
+        self.obs_dim - self.env.observation.width()
+    }
+
     /// `base` with the command ranges this policy was trained under (its worlds' vx, vy
     /// and yaw rate): what it walks for context data.
     pub fn trained_commands(&self, base: dmcm_go1::CommandSchedule) -> dmcm_go1::CommandSchedule {

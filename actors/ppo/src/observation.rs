@@ -11,7 +11,7 @@
 //! velocities as they were observed 2 and then 4 control steps ago (72). Both end with the
 //! contexts drawn for the episode.
 
-use dmcm_go1::world::{home_pose, CONTACT_HEIGHT};
+use dmcm_go1::world::{contacts, home_pose};
 use dmcm_go1::{Command, World};
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
@@ -90,10 +90,13 @@ pub fn observe(
     let s = world.state();
     let home = home_pose();
     let c = command;
-    let mut frame = Vec::with_capacity(FRAME);
-    frame.extend(last_action.iter().map(|&v| v as f32));
-    frame.extend(s.q.iter().zip(&home).map(|(&q, &h)| (q - h) as f32));
-    frame.extend(s.qd.iter().map(|&v| (0.05 * v) as f32));
+    // On the stack: the base observation reads it and keeps nothing.
+    let mut frame = [0.0f32; FRAME];
+    for j in 0..12 {
+        frame[j] = last_action[j] as f32;
+        frame[12 + j] = (s.q[j] - home[j]) as f32;
+        frame[24 + j] = (0.05 * s.qd[j]) as f32;
+    }
     let mut push = |v: f64| out.push(v as f32);
     s.lin_vel.iter().for_each(|&v| push(2.0 * v));
     s.ang_vel.iter().for_each(|&v| push(0.25 * v));
@@ -105,11 +108,11 @@ pub fn observe(
     if kind == ObservationKind::Paper {
         let feet = world.foot_heights();
         out.extend(feet.iter().map(|&h| (5.0 * h) as f32));
-        out.extend(feet.iter().map(|&h| if h < CONTACT_HEIGHT { 1.0 } else { 0.0 }));
+        out.extend(contacts(feet).map(|c| if c { 1.0 } else { 0.0 }));
         for lag in LAGS {
             out.extend_from_slice(history.at(lag, &frame));
         }
-        history.push(frame);
+        history.push(frame.to_vec());
     }
     out.extend_from_slice(contexts);
 }

@@ -157,9 +157,8 @@ impl TrainedPolicy {
     /// how many.
     pub fn from_checkpoint(ck: &ModelCheckpoint) -> Result<TrainedPolicy, PolicyEvalError> {
         let s = policy_settings(ck)?;
-        let width = s.obs_dim - s.env.observation.width();
-        if width > 0 {
-            return Err(PolicyEvalError::NeedsContexts(width));
+        if s.context_width() > 0 {
+            return Err(PolicyEvalError::NeedsContexts(s.context_width()));
         }
         TrainedPolicy::from_checkpoint_with_contexts(ck)
     }
@@ -201,7 +200,7 @@ impl TrainedPolicy {
             history: ObsHistory::default(),
             obs: Vec::new(),
             contexts: Vec::new(),
-            context_width: s.obs_dim - s.env.observation.width(),
+            context_width: s.context_width(),
             context_layout: s.contexts.clone(),
         })
     }
