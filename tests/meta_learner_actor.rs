@@ -137,3 +137,54 @@ async fn evaluation_along_training_gives_a_curve_that_ends_at_the_final_evaluati
     assert!(lines[0].starts_with("step,self_adapted,self_adapted_ci95,recombined"), "{text}");
     assert!(lines[2].starts_with(&format!("20,{}", s["eval_mse"].as_f64().unwrap())), "{text}");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn resume_goes_on_from_the_checkpoint_file_and_keeps_one_curve() {
+    let (split, whole) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let extra =
+        |dir: &Path| format!("resume = true\neval_every = 10\ncurve_csv = \"{}\"", dir.join("curve.csv").display());
+    // No checkpoint yet: `resume` starts fresh.
+    let (report, _) = run(&topology(split.path(), &extra(split.path())), FaultPlan::default()).await;
+    assert_eq!(report.actors["learner"].summary["resumed_at"], 0);
+    // An evaluation after the last checkpoint (a run stopped between the two) is not kept.
+    let csv = split.path().join("curve.csv");
+    let mut text = std::fs::read_to_string(&csv).unwrap();
+    text.push_str("25,9,9,,,,,,\n");
+    std::fs::write(&csv, text).unwrap();
+
+    // Started again with more steps, the same topology goes on from step 20.
+    let (report, _) =
+        run(&topology(split.path(), &extra(split.path())).replace("steps = 20", "steps = 30"), FaultPlan::default())
+            .await;
+    let s = &report.actors["learner"].summary;
+    assert_eq!((s["resumed_at"].as_u64(), s["steps"].as_u64()), (Some(20), Some(30)), "{s}");
+    let steps = |s: &serde_json::Value| {
+        s["curve"].as_array().unwrap().iter().map(|p| p["step"].as_u64().unwrap()).collect::<Vec<_>>()
+    };
+    assert_eq!(steps(s), vec![10, 20, 30], "one curve over both starts, without the stale row");
+
+    // It repeats an uninterrupted run of 30 steps, curve file and all.
+    let (report, _) =
+        run(&topology(whole.path(), &extra(whole.path())).replace("steps = 20", "steps = 30"), FaultPlan::default())
+            .await;
+    assert_eq!(report.actors["learner"].summary["curve"], s["curve"]);
+    let read = |d: &Path| std::fs::read_to_string(d.join("curve.csv")).unwrap();
+    assert_eq!(read(split.path()), read(whole.path()));
+}
+
+#[test]
+fn resume_needs_a_checkpoint_path_and_excludes_resume_from() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = |extra: &str, ck: bool| {
+        let mut text = topology(dir.path(), extra);
+        if !ck {
+            text = text.lines().filter(|l| !l.starts_with("checkpoint_path")).collect::<Vec<_>>().join("\n");
+        }
+        let t = Topology::parse(Path::new("meta.toml"), &text).unwrap();
+        let dmcm::registry::ActorKind::MetaLearner(c) = &t.actors[0].kind else { panic!("not a meta-learner") };
+        c.resume_path().map_err(|e| e.to_string())
+    };
+    assert!(cfg("resume = true", false).unwrap_err().contains("needs a checkpoint_path"));
+    assert!(cfg("resume = true\nresume_from = \"x.ckpt\"", true).unwrap_err().contains("both resume_from and resume"));
+    assert_eq!(cfg("resume = true", true).unwrap(), None, "no file yet: fresh weights");
+}

@@ -5,6 +5,7 @@
 
 pub mod dataset_source;
 pub mod load_source;
+pub mod meta_curve;
 pub mod meta_learner;
 pub mod sine_source;
 pub mod task_stats;

@@ -8,6 +8,8 @@
 
 use crate::meta::inbox::InboxReport;
 use crate::meta::{DeviceSetting, FinalEval, Inbox, MetaConfig, MetaError, SourceConfig, TaskPool, Timing, Training};
+pub use crate::meta_curve::CurvePoint;
+use crate::meta_curve::{read_curve, write_curve};
 use dmcm_common::actor::{
     Actor, ActorError, Ctx, Flow, Inbound, Input, InputPort, Output, OutputSpec, Outputs, Worker,
 };
@@ -39,6 +41,11 @@ pub struct MetaLearnerConfig {
     /// Start from this checkpoint file instead of fresh weights.
     #[serde(default)]
     pub resume_from: Option<PathBuf>,
+    /// Go on from `checkpoint_path` when that file is there (a training spread over
+    /// several starts: stop it, start the same topology again); fresh weights when it is
+    /// not. The checkpoint's own settings are the run's (as with `resume_from`).
+    #[serde(default)]
+    pub resume: bool,
     /// Tasks of the final evaluation (the paper's fixed set; 0 skips it).
     #[serde(default = "default_eval_tasks")]
     pub eval_tasks: usize,
@@ -46,7 +53,8 @@ pub struct MetaLearnerConfig {
     /// final evaluation does: a learning curve in the report and as metrics.
     #[serde(default)]
     pub eval_every: u64,
-    /// Also write that curve here as CSV (`dmcm go1 curves` plots it).
+    /// Also write that curve here as CSV (`dmcm go1 curves` plots it), after every
+    /// evaluation; a resumed run keeps the file's rows up to the checkpoint's step.
     #[serde(default)]
     pub curve_csv: Option<PathBuf>,
     /// libtorch intra-op threads (the sine network's tensors are too small for more).
@@ -71,6 +79,19 @@ fn default_eval_tasks() -> usize {
 }
 
 impl MetaLearnerConfig {
+    /// The checkpoint file to start from: `resume_from`, or with `resume` the
+    /// `checkpoint_path` if it is there.
+    pub fn resume_path(&self) -> Result<Option<PathBuf>, ActorError> {
+        match (&self.resume_from, self.resume, &self.checkpoint_path) {
+            (Some(_), true, _) => Err(ActorError::Config(
+                "both resume_from and resume are set: resume goes on from checkpoint_path; give one".into(),
+            )),
+            (None, true, None) => Err(ActorError::Config("resume = true needs a checkpoint_path to go on from".into())),
+            (None, true, Some(p)) => Ok(p.exists().then(|| p.clone())),
+            (from, false, _) => Ok(from.clone()),
+        }
+    }
+
     /// The upstream actor whose tasks are the final evaluation's, if any.
     pub fn eval_from(&self) -> Option<&str> {
         match &self.source {
@@ -91,14 +112,6 @@ pub struct Progress {
     /// The evaluation along training so far.
     #[serde(default)]
     curve: Vec<CurvePoint>,
-}
-
-/// One evaluation along training.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct CurvePoint {
-    pub step: u64,
-    #[serde(flatten)]
-    pub eval: FinalEval,
 }
 
 /// The actor's report.
@@ -133,40 +146,23 @@ pub struct MetaLearner {
     nan_at_step: Option<u64>,
 }
 
-/// The learning curve as CSV: step and each reading's mean and 95 % interval.
-fn write_curve(path: &Path, curve: &[CurvePoint]) -> std::io::Result<()> {
-    use std::io::Write;
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir)?;
-    }
-    let mut f = std::io::BufWriter::new(std::fs::File::create(path)?);
-    writeln!(f, "step,self_adapted,self_adapted_ci95,recombined,recombined_ci95,random_context,random_context_ci95,gap,gap_ci95")?;
-    let v = |x: Option<f64>| x.map_or(String::new(), |x| x.to_string());
-    for p in curve {
-        let e = &p.eval;
-        writeln!(
-            f,
-            "{},{},{},{},{},{},{},{},{}",
-            p.step,
-            v(e.eval_mse),
-            v(e.eval_ci95),
-            v(e.eval_recombined_mse),
-            v(e.eval_recombined_ci95),
-            v(e.eval_random_context_mse),
-            v(e.eval_random_context_ci95),
-            v(e.eval_gap),
-            v(e.eval_gap_ci95)
-        )?;
-    }
-    f.flush()
-}
-
 fn failed(e: MetaError) -> ActorError {
     ActorError::Failed(e.to_string())
 }
 
 fn config(e: MetaError) -> ActorError {
     ActorError::Config(e.to_string())
+}
+
+/// A resumed run's curve so far: the rows of `curve_csv` up to the checkpoint's step.
+fn resumed_curve(cfg: &MetaLearnerConfig, resume: Option<&ModelCheckpoint>) -> Result<Vec<CurvePoint>, ActorError> {
+    match (resume, &cfg.curve_csv) {
+        (Some(ck), Some(path)) => {
+            let curve = read_curve(path).map_err(|e| ActorError::Config(e.to_string()))?;
+            Ok(curve.into_iter().filter(|p| p.step <= ck.step).collect())
+        }
+        _ => Ok(vec![]),
+    }
 }
 
 /// A checkpoint file, or a config error naming it.
@@ -241,6 +237,9 @@ impl MetaLearner {
         }
         out.metrics(step, &values).await?;
         self.progress.curve.push(CurvePoint { step, eval });
+        if let Some(path) = &self.cfg.curve_csv {
+            write_curve(path, &self.progress.curve).map_err(|e| ActorError::Failed(e.to_string()))?;
+        }
         Ok(())
     }
 
@@ -285,7 +284,7 @@ impl Actor for MetaLearner {
     fn new(cfg: &Self::Config, ctx: &Ctx) -> Result<Self, ActorError> {
         // A device that is not there fails the actor at once, not when tasks have come.
         let device = cfg.device.device().map_err(config)?;
-        let resume = cfg.resume_from.as_deref().map(read_checkpoint).transpose()?;
+        let resume = cfg.resume_path()?.as_deref().map(read_checkpoint).transpose()?;
         let (training, inbox) = match &cfg.source {
             SourceConfig::Inputs(src) => (None, Some(Inbox::for_source(src, resume.as_ref()).map_err(config)?)),
             SourceConfig::Sine(_) => {
@@ -302,7 +301,7 @@ impl Actor for MetaLearner {
             cfg: cfg.clone(),
             worker,
             step,
-            progress: Progress { resumed_at: step, ..Progress::default() },
+            progress: Progress { resumed_at: step, curve: resumed_curve(cfg, resume.as_ref())?, ..Progress::default() },
             inbox,
             resume,
             snapshotted: None,
@@ -399,10 +398,6 @@ impl Actor for MetaLearner {
             eval,
             store: self.inbox.as_ref().map(Inbox::report),
         };
-        if let Some(path) = &self.cfg.curve_csv {
-            write_curve(path, &self.progress.curve)
-                .map_err(|e| ActorError::Failed(format!("curve_csv {}: {e}", path.display())))?;
-        }
         serde_json::to_value(report).map_err(|e| ActorError::Failed(e.to_string()))
     }
 
