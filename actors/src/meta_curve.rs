@@ -3,8 +3,8 @@
 //! when a run resumes, so that a training spread over several starts has one curve.
 
 use crate::meta::FinalEval;
+use dmcm_common::schema::replace_file;
 use serde::{Deserialize, Serialize};
-use std::io::Write;
 use std::path::Path;
 
 /// One evaluation along training.
@@ -26,17 +26,11 @@ pub enum CurveError {
     Format { path: String, line: usize, what: String },
 }
 
-/// The curve, replacing the file (written to a temporary file and renamed, so a stop
-/// mid-write leaves the previous curve).
+/// The curve, replacing the file (`replace_file`: a stop mid-write leaves the previous
+/// curve).
 pub fn write_curve(path: &Path, curve: &[CurvePoint]) -> Result<(), CurveError> {
-    let io = |source| CurveError::Io { path: path.display().to_string(), source };
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(io)?;
-    }
-    let tmp = path.with_extension("csv.tmp");
-    let mut f = std::io::BufWriter::new(std::fs::File::create(&tmp).map_err(io)?);
-    writeln!(f, "{HEADER}").map_err(io)?;
     let v = |x: Option<f64>| x.map_or(String::new(), |x| x.to_string());
+    let mut text = format!("{HEADER}\n");
     for p in curve {
         let e = &p.eval;
         let cells = [
@@ -50,11 +44,9 @@ pub fn write_curve(path: &Path, curve: &[CurvePoint]) -> Result<(), CurveError> 
             e.eval_gap_ci95,
         ];
         let row: Vec<String> = cells.into_iter().map(v).collect();
-        writeln!(f, "{},{}", p.step, row.join(",")).map_err(io)?;
+        text.push_str(&format!("{},{}\n", p.step, row.join(",")));
     }
-    f.flush().map_err(io)?;
-    drop(f);
-    std::fs::rename(&tmp, path).map_err(io)
+    replace_file(path, text.as_bytes()).map_err(|source| CurveError::Io { path: path.display().to_string(), source })
 }
 
 /// The rows of a curve written by `write_curve`; a missing file is an empty curve.
@@ -115,7 +107,9 @@ mod tests {
         let curve = vec![point(150, 0.0841, Some(-0.0004)), point(300, 0.052_312_345_678_9, None)];
         write_curve(&path, &curve).unwrap();
         assert_eq!(read_curve(&path).unwrap(), curve);
-        assert!(!path.with_extension("csv.tmp").exists());
+        let names: Vec<_> =
+            std::fs::read_dir(path.parent().unwrap()).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert_eq!(names, vec![std::ffi::OsString::from("curve.csv")], "no partial file left beside it");
     }
 
     #[test]
