@@ -82,9 +82,33 @@ pub struct Rollout {
     pub counters: RolloutCounters,
 }
 
+/// libtorch's intra-op threads set to one until dropped, then put back. The rollout's
+/// batched forward is small, and with more threads their OpenMP workers spin-wait after
+/// each forward on the cores the env's threads then step the worlds on.
+struct OneIntraOpThread(i32);
+
+impl OneIntraOpThread {
+    fn set() -> OneIntraOpThread {
+        let before = tch::get_num_threads();
+        if before != 1 {
+            tch::set_num_threads(1);
+        }
+        OneIntraOpThread(before)
+    }
+}
+
+impl Drop for OneIntraOpThread {
+    fn drop(&mut self) {
+        if self.0 != 1 {
+            tch::set_num_threads(self.0);
+        }
+    }
+}
+
 /// `horizon` steps of every world of `env`.
 pub fn collect(nets: &Nets, acting: &mut Acting, env: &mut dyn VecEnv, horizon: usize, gamma: f64) -> Rollout {
     let started = std::time::Instant::now();
+    let _threads = OneIntraOpThread::set();
     let device = nets.device;
     let before = env.tally();
     let (n, a) = (env.envs() as i64, env.act_dim() as i64);
@@ -260,5 +284,39 @@ mod tests {
         assert_eq!(back.counters, r.counters);
         let e = Rollout::from_message(&m, 6, 4, Device::Cpu).err().unwrap().to_string();
         assert!(e.contains("obs of shape [3, 2, 5], expected [3, 2, 6]"), "{e}");
+    }
+
+    /// Records libtorch's intra-op thread count at each of its steps.
+    struct ThreadsSeen(Vec<i32>);
+
+    impl VecEnv for ThreadsSeen {
+        fn envs(&self) -> usize {
+            2
+        }
+        fn obs_dim(&self) -> usize {
+            3
+        }
+        fn act_dim(&self) -> usize {
+            1
+        }
+        fn reset(&mut self) -> Vec<f32> {
+            vec![0.5; 6]
+        }
+        fn step(&mut self, _actions: &[f32]) -> crate::env::StepOut {
+            self.0.push(tch::get_num_threads());
+            crate::env::StepOut { obs: vec![0.5; 6], reward: vec![1.0; 2], done: vec![false; 2], timeout: vec![] }
+        }
+    }
+
+    #[test]
+    fn the_worlds_step_beside_one_intra_op_thread_and_the_count_comes_back_after() {
+        tch::set_num_threads(2);
+        let nets = Nets::new(Device::Cpu, &[8], 3, 1, 0.5, 0);
+        let mut env = ThreadsSeen(vec![]);
+        let mut acting = Acting::start(&mut env, 0, Device::Cpu);
+        let r = collect(&nets, &mut acting, &mut env, 4, 0.99);
+        assert_eq!(r.shape(), (4, 2));
+        assert_eq!(env.0, vec![1; 4]);
+        assert_eq!(tch::get_num_threads(), 2, "the update's threads are put back");
     }
 }
