@@ -2,11 +2,13 @@
 """How much the context policies' first layer weighs their context inputs: mean |w| of
 actor.l0.weight over the 40 context columns against the 49 base-observation columns.
 The context columns started at zero (init_policy). Reads the checkpoints' safetensors
-blob directly (no torch needed).
-  python3 data/results/go1/policy-variants/from-walk/context-weights.py > .../context-weights.txt"""
-import json, os, struct
+blob directly (no torch needed). The checkpoints are read from the folder given, or from
+this script's own.
+  python3 data/results/go1/policy-variants/from-walk/context-weights.py > .../context-weights.txt
+  python3 data/results/go1/policy-variants/from-walk/context-weights.py data/results/go1/policy-variants/from-height-walk"""
+import json, os, struct, sys
 
-HERE = os.path.dirname(os.path.abspath(__file__))
+HERE = sys.argv[1] if len(sys.argv) > 1 else os.path.dirname(os.path.abspath(__file__))
 BASE_OBS = 49
 
 
