@@ -21,6 +21,7 @@ pub mod presets;
 pub mod sampler;
 pub mod source;
 pub mod store;
+pub mod threads;
 pub mod training;
 
 pub use config::{Carry, ContextGroup, MetaConfig, Method};
@@ -35,4 +36,5 @@ pub use sampler::{
 };
 pub use source::{InputsSourceConfig, RegionConfig, SineSourceConfig, SourceConfig, Start};
 pub use store::TaskStore;
+pub use threads::IntraOpThreads;
 pub use training::{EvalSource, FinalEval, Training};

@@ -82,33 +82,11 @@ pub struct Rollout {
     pub counters: RolloutCounters,
 }
 
-/// libtorch's intra-op threads set to one until dropped, then put back. The rollout's
-/// batched forward is small, and with more threads their OpenMP workers spin-wait after
-/// each forward on the cores the env's threads then step the worlds on.
-struct OneIntraOpThread(i32);
-
-impl OneIntraOpThread {
-    fn set() -> OneIntraOpThread {
-        let before = tch::get_num_threads();
-        if before != 1 {
-            tch::set_num_threads(1);
-        }
-        OneIntraOpThread(before)
-    }
-}
-
-impl Drop for OneIntraOpThread {
-    fn drop(&mut self) {
-        if self.0 != 1 {
-            tch::set_num_threads(self.0);
-        }
-    }
-}
-
 /// `horizon` steps of every world of `env`.
 pub fn collect(nets: &Nets, acting: &mut Acting, env: &mut dyn VecEnv, horizon: usize, gamma: f64) -> Rollout {
     let started = std::time::Instant::now();
-    let _threads = OneIntraOpThread::set();
+    // The batched forward is small: on more threads, OpenMP spin-waits on the worlds' cores.
+    let _threads = dmcm_meta::IntraOpThreads::set(1);
     let device = nets.device;
     let before = env.tally();
     let (n, a) = (env.envs() as i64, env.act_dim() as i64);

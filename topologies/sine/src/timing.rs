@@ -69,10 +69,8 @@ pub fn timing(o: &Opts) -> Result<Vec<Table>> {
         // batched methods' per-task weight products are big enough to split over both
         // cores; everything else runs on one libtorch thread (tiny ops lose to threading).
         let steps = if variant == "paper fidelity" || variant == TWO_THREADS { steps } else { (steps / 4).max(5) };
-        let threads = tch::get_num_threads();
-        if variant == TWO_THREADS {
-            tch::set_num_threads(2);
-        }
+        // Put back at the end of this case, on an error return too.
+        let _threads = (variant == TWO_THREADS).then(|| dmcm_meta::IntraOpThreads::set(2));
         let fam = family(label);
         let names: Vec<String> = fam.names().iter().map(|s| s.to_string()).collect();
         let mut samplers: Vec<Box<dyn TaskSampler>> = vec![Box::new(SineSampler::new(SineConfig::new(fam, 10), None))];
@@ -89,7 +87,6 @@ pub fn timing(o: &Opts) -> Result<Vec<Table>> {
         let start = Instant::now();
         learner.adapt(&eval.train)?;
         let adapt_s = start.elapsed().as_secs_f64();
-        tch::set_num_threads(threads);
         let tm = &learner.timing;
         let per400 = train_s * 400.0 / steps as f64;
         let tasks = if cfg.method == Method::Dmcm { cfg.chains } else { 1 };
