@@ -66,11 +66,11 @@ fn ppo_learns_to_reach_a_goal() {
     let mut env = Reach::new(32);
     let cfg = PpoConfig { hidden: vec![32, 32], horizon: 20, seed: 3, init_std: 0.5, ..PpoConfig::default() };
     let mut ppo = Ppo::new(cfg, &mut env).unwrap();
-    let first: Vec<f64> = (0..3).map(|_| ppo.iterate(&mut env).unwrap().episode_return.unwrap()).collect();
+    let first: Vec<f64> = (0..3).map(|_| ppo.iterate(&mut env).episode_return.unwrap()).collect();
     for _ in 0..170 {
-        ppo.iterate(&mut env).unwrap();
+        ppo.iterate(&mut env);
     }
-    let last: Vec<f64> = (0..3).map(|_| ppo.iterate(&mut env).unwrap().episode_return.unwrap()).collect();
+    let last: Vec<f64> = (0..3).map(|_| ppo.iterate(&mut env).episode_return.unwrap()).collect();
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
     // Returns are negative: a quarter of the first ones' size means the point gets to its goal.
     assert!(mean(&last) > 0.25 * mean(&first), "episode return {first:?} -> {last:?}");
@@ -119,7 +119,7 @@ fn a_timeout_is_bootstrapped_and_a_terminal_state_is_not() {
         let cfg = PpoConfig { hidden: vec![16], seed: 2, ..PpoConfig::default() };
         let mut ppo = Ppo::new(cfg, &mut env).unwrap();
         for _ in 0..50 {
-            ppo.iterate(&mut env).unwrap();
+            ppo.iterate(&mut env);
         }
         ppo.value(&tch::Tensor::from_slice(&[1.0f32]).view([1, 1])).double_value(&[0])
     };
@@ -248,7 +248,7 @@ fn ppo_with_the_same_seed_repeats_itself() {
         let mut ppo = Ppo::new(cfg, &mut env).unwrap();
         // Wall times differ from run to run; everything else repeats.
         (0..3)
-            .map(|_| IterationStats { rollout_s: 0.0, env_s: 0.0, update_s: 0.0, ..ppo.iterate(&mut env).unwrap() })
+            .map(|_| IterationStats { rollout_s: 0.0, env_s: 0.0, update_s: 0.0, ..ppo.iterate(&mut env) })
             .collect::<Vec<_>>()
     };
     assert_eq!(run(), run());
@@ -374,11 +374,11 @@ fn the_state_estimator_learns_the_true_velocity_and_height_beside_ppo() {
     let estimator = Some(dmcm_actors::ppo::nets::EstimatorConfig { hidden: vec![32], ..Default::default() });
     let cfg = PpoConfig { hidden: vec![16], horizon: 12, seed: 2, estimator, ..PpoConfig::default() };
     let mut ppo = Ppo::new(cfg, &mut env).unwrap();
-    let losses: Vec<f64> = (0..12).map(|_| ppo.iterate(&mut env).unwrap().estimator_loss.unwrap()).collect();
+    let losses: Vec<f64> = (0..12).map(|_| ppo.iterate(&mut env).estimator_loss.unwrap()).collect();
     let (first, last) = (losses[0], losses[losses.len() - 1]);
     assert!(last < 0.5 * first, "the estimator's loss did not fall: {losses:?}");
     // Without one there is no loss to report.
     let mut env = Go1Env::new(env_cfg(2), ContextBank::default()).unwrap();
     let mut plain = Ppo::new(PpoConfig { hidden: vec![8], horizon: 4, ..PpoConfig::default() }, &mut env).unwrap();
-    assert_eq!(plain.iterate(&mut env).unwrap().estimator_loss, None);
+    assert_eq!(plain.iterate(&mut env).estimator_loss, None);
 }

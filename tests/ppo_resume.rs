@@ -55,13 +55,13 @@ fn resumed_repeats_uninterrupted_on(cfg: PpoConfig, env: Go1EnvConfig) {
     tch::set_num_threads(1);
     let mut env = Go1Env::new(env_cfg(), Default::default()).unwrap();
     let mut ppo = Ppo::new(ppo_cfg(), &mut env).unwrap();
-    let straight: Vec<IterationStats> = (0..5).map(|_| untimed(ppo.iterate(&mut env).unwrap())).collect();
+    let straight: Vec<IterationStats> = (0..5).map(|_| untimed(ppo.iterate(&mut env))).collect();
     let straight_weights = weights(&ppo);
 
     let mut env = Go1Env::new(env_cfg(), Default::default()).unwrap();
     let mut ppo = Ppo::new(ppo_cfg(), &mut env).unwrap();
     for _ in 0..2 {
-        ppo.iterate(&mut env).unwrap();
+        ppo.iterate(&mut env);
     }
     // Through the bytes a state file holds.
     let bytes = rmp_serde::to_vec_named(&(ppo.save_state(), env.save_state())).unwrap();
@@ -70,10 +70,10 @@ fn resumed_repeats_uninterrupted_on(cfg: PpoConfig, env: Go1EnvConfig) {
 
     let mut env = Go1Env::new(env_cfg(), Default::default()).unwrap();
     let mut ppo = Ppo::new(ppo_cfg(), &mut env).unwrap();
-    let fresh = untimed(ppo.iterate(&mut env).unwrap());
+    let fresh = untimed(ppo.iterate(&mut env));
     ppo.restore_state(&ps).unwrap();
     env.restore_state(&es).unwrap();
-    let resumed: Vec<IterationStats> = (0..3).map(|_| untimed(ppo.iterate(&mut env).unwrap())).collect();
+    let resumed: Vec<IterationStats> = (0..3).map(|_| untimed(ppo.iterate(&mut env))).collect();
     assert_eq!(resumed, straight[2..], "the resumed iterations differ from the uninterrupted ones");
     assert_eq!(weights(&ppo), straight_weights);
     assert!(straight.iter().map(|s| s.episodes).sum::<u64>() > 6, "episodes ended and began within the test");

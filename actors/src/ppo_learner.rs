@@ -260,7 +260,7 @@ impl PpoLearner {
                 let t = t.as_mut().ok_or_else(|| ActorError::Failed("no policy".into()))?;
                 loop {
                     let env = t.env.as_mut().ok_or_else(|| ActorError::Failed("no worlds".into()))?;
-                    let s = t.ppo.iterate(env).map_err(|e| ActorError::Failed(format!("ppo iteration: {e}")))?;
+                    let s = t.ppo.iterate(env);
                     let steps = cfg.ppo.horizon as u64 * env.envs_count() as u64;
                     t.record(s, steps);
                     if window_ends(&cfg, t.ppo.iteration) {
@@ -298,7 +298,7 @@ impl PpoLearner {
                     .collect::<Result<Vec<_>, _>>()
                     .map_err(|e| ActorError::Failed(format!("a worker's rollout: {e}")))?;
                 let steps = rollouts.iter().map(|r| r.shape()).map(|(a, b)| (a * b) as u64).sum();
-                let s = t.ppo.update(&rollouts).map_err(|e| ActorError::Failed(format!("ppo update: {e}")))?;
+                let s = t.ppo.update(&rollouts);
                 t.record(s, steps);
                 if window_ends(&cfg, t.ppo.iteration) {
                     return t.close_window(&cfg, clock).map(Some);

@@ -95,13 +95,13 @@ pub fn bench_ppo(envs: usize, iterations: u64, threads: &[usize]) -> Result<PpoB
         tch::set_num_threads(t as i32);
         let mut env = Go1Env::new(env_config(envs, t)?, Default::default()).map_err(failed)?;
         let mut ppo = Ppo::new(ppo_cfg.clone(), &mut env).map_err(failed)?;
-        ppo.iterate(&mut env).map_err(failed)?; // warm-up: allocations, compiled cells
+        ppo.iterate(&mut env); // warm-up: allocations, compiled cells
         let began = env.save_state();
         let mut recording = Recording { env: &mut env, actions: Vec::new() };
         let start = Instant::now();
         let (mut update_s, mut in_env_s) = (0.0, 0.0);
         for _ in 0..iterations.max(1) {
-            let s = ppo.iterate(&mut recording).map_err(failed)?;
+            let s = ppo.iterate(&mut recording);
             update_s += s.update_s;
             in_env_s += s.env_s;
         }

@@ -31,21 +31,10 @@ impl Adam {
         }
     }
 
-    /// The parameters it steps, in the order `step_with` takes their gradients.
-    pub fn params(&self) -> &[Tensor] {
-        &self.params
-    }
-
     /// One step at `lr` after scaling the gradients to a global norm of at most `max_norm`.
     pub fn step(&mut self, lr: f64, max_norm: f64) {
-        let grads: Vec<Tensor> = self.params.iter().map(|p| p.grad()).collect();
-        self.step_with(&grads, lr, max_norm);
-    }
-
-    /// `step` with the gradients given (one per parameter, in `params`' order; an
-    /// undefined one leaves its parameter as it is), e.g. summed over minibatch shards.
-    pub fn step_with(&mut self, grads: &[Tensor], lr: f64, max_norm: f64) {
         tch::no_grad(|| {
+            let grads: Vec<Tensor> = self.params.iter().map(|p| p.grad()).collect();
             let defined: Vec<&Tensor> = grads.iter().filter(|g| g.defined()).collect();
             if defined.is_empty() {
                 return;
@@ -56,7 +45,7 @@ impl Adam {
             self.t += 1;
             let step_size = lr / (1.0 - BETA1.powi(self.t as i32));
             let correction2 = (1.0 - BETA2.powi(self.t as i32)).sqrt();
-            for ((p, g), (m, v)) in self.params.iter_mut().zip(grads).zip(self.m.iter_mut().zip(self.v.iter_mut())) {
+            for ((p, g), (m, v)) in self.params.iter_mut().zip(&grads).zip(self.m.iter_mut().zip(self.v.iter_mut())) {
                 if !g.defined() {
                     continue;
                 }

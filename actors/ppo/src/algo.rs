@@ -7,14 +7,12 @@ use super::env::VecEnv;
 use crate::adam::Adam;
 use crate::nets::{EstimatorConfig, Nets};
 use crate::rollout::{collect, Acting, ActingState, Rollout};
-use crate::shards::{shard_count, Coefs, Minibatch, ShardPool};
 use crate::state::{NamedTensor, RngState};
 use dmcm_meta::device::DeviceSetting;
-use dmcm_meta::IntraOpThreads;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use tch::nn;
+use tch::nn::{self, Module};
 use tch::{Kind, Tensor};
 
 #[derive(Debug, thiserror::Error)]
@@ -184,8 +182,6 @@ pub struct Ppo {
     pub iteration: u64,
     obs_dim: i64,
     act_dim: i64,
-    /// The update's shard threads, one fewer than its libtorch threads.
-    shards: ShardPool,
 }
 
 /// A var store's variables in the order of their names (the optimiser's and the saved
@@ -259,7 +255,6 @@ impl Ppo {
             iteration: 0,
             obs_dim: o,
             act_dim: a,
-            shards: ShardPool::new(1),
         })
     }
 
@@ -347,7 +342,7 @@ impl Ppo {
     }
 
     /// One PPO iteration on its own worlds: a rollout, then the update.
-    pub fn iterate(&mut self, env: &mut dyn VecEnv) -> Result<IterationStats, PpoError> {
+    pub fn iterate(&mut self, env: &mut dyn VecEnv) -> IterationStats {
         let (seed, device) = (self.cfg.seed as u64, self.nets.device);
         let acting = self.acting.get_or_insert_with(|| Acting::start(env, seed, device));
         let r = collect(&self.nets, acting, env, self.cfg.horizon, self.cfg.gamma);
@@ -357,7 +352,7 @@ impl Ppo {
     /// The update on rollouts of the current policy (or, from workers, of a recent one:
     /// the clipped ratio is taken against the log-probabilities of the policy that
     /// acted, which the rollouts carry).
-    pub fn update(&mut self, rollouts: &[Rollout]) -> Result<IterationStats, PpoError> {
+    pub fn update(&mut self, rollouts: &[Rollout]) -> IterationStats {
         let mut stats = IterationStats { iteration: self.iteration, ..Default::default() };
         tally(rollouts, &mut stats);
         let started = std::time::Instant::now();
@@ -378,22 +373,6 @@ impl Ppo {
         let total = obs.size()[0];
         let batch = (total / self.cfg.minibatches.max(1) as i64).max(1);
         let mut kl_last = 0.0;
-        let coefs = Coefs { clip: self.cfg.clip, value_coef: self.cfg.value_coef, entropy: self.cfg.entropy };
-        let shards = shard_count(batch, tch::get_num_threads().max(1) as usize);
-        if self.shards.shards() != shards {
-            self.shards = ShardPool::new(shards);
-        }
-        // With shards, each thread runs its shard on one libtorch thread (the pool's threads
-        // take the count at their first step); the count is put back after the update.
-        let _one = (shards > 1).then(|| IntraOpThreads::set(1));
-        let n_actor = self.actor_opt.params().len();
-        let policy_params: Vec<Tensor> =
-            self.actor_opt.params().iter().chain(self.critic_opt.params()).map(Tensor::shallow_clone).collect();
-        let estimator_params: Vec<Tensor> = self
-            .estimator_opt
-            .as_ref()
-            .map(|o| o.params().iter().map(Tensor::shallow_clone).collect())
-            .unwrap_or_default();
         for _ in 0..self.cfg.epochs {
             let mut order: Vec<i64> = (0..total).collect();
             for i in (1..order.len()).rev() {
@@ -409,24 +388,43 @@ impl Ppo {
                     returns.index_select(0, &idx),
                     adv.index_select(0, &idx),
                 );
-                let mb = Minibatch { obs: ob, actions: ac, old_logp: olp, returns: ret, adv: ad };
-                let g = self.shards.grads(&self.nets, &policy_params, &estimator_params, &mb, coefs)?;
+                let nets = &self.nets;
+                let mean = nets.actor_mean(&ob);
+                let lp = nets.log_prob(&mean, &ac);
+                let ratio = (&lp - &olp).exp();
+                let surr = (&ratio * &ad).minimum(&(ratio.clamp(1.0 - self.cfg.clip, 1.0 + self.cfg.clip) * &ad));
+                let value = nets.critic.forward(&ob).squeeze_dim(-1);
+                let value_loss = (&ret - value).square().mean(Kind::Float);
+                let entropy =
+                    (&nets.log_std + 0.5 * (2.0 * std::f64::consts::PI * std::f64::consts::E).ln()).sum(Kind::Float);
+                let loss = -surr.mean(Kind::Float) + value_loss * self.cfg.value_coef - entropy * self.cfg.entropy;
                 // KL(old || new) estimate; adapt the step size before the update.
-                kl_last = g.kl;
+                let kl = tch::no_grad(|| {
+                    let log_ratio = &lp - &olp;
+                    (log_ratio.exp() - 1.0 - &log_ratio).mean(Kind::Float).double_value(&[])
+                });
+                kl_last = kl;
                 if self.cfg.kl_target > 0.0 {
-                    if g.kl > 2.0 * self.cfg.kl_target {
+                    if kl > 2.0 * self.cfg.kl_target {
                         self.lr = (self.lr / 1.5).max(1e-5);
-                    } else if g.kl < self.cfg.kl_target / 2.0 {
+                    } else if kl < self.cfg.kl_target / 2.0 {
                         self.lr = (self.lr * 1.5).min(1e-2);
                     }
                 }
-                let (actor_grads, critic_grads) = g.policy.split_at(n_actor);
-                self.actor_opt.step_with(actor_grads, self.lr, self.cfg.max_grad_norm);
-                self.critic_opt.step_with(critic_grads, self.lr, self.cfg.max_grad_norm);
+                self.actor_opt.zero_grad();
+                self.critic_opt.zero_grad();
+                loss.backward();
+                self.actor_opt.step(self.lr, self.cfg.max_grad_norm);
+                self.critic_opt.step(self.lr, self.cfg.max_grad_norm);
                 // The estimator learns from the true values of the same minibatch.
-                if let (Some(opt), Some(cfg)) = (&mut self.estimator_opt, &self.cfg.estimator) {
-                    opt.step_with(&g.estimator, cfg.lr, self.cfg.max_grad_norm);
-                    stats.estimator_loss = g.estimator_loss;
+                if let (Some((_, e)), Some(opt), Some(cfg)) =
+                    (&self.nets.estimator, &mut self.estimator_opt, &self.cfg.estimator)
+                {
+                    opt.zero_grad();
+                    let l = e.loss(&ob);
+                    l.backward();
+                    opt.step(cfg.lr, self.cfg.max_grad_norm);
+                    stats.estimator_loss = Some(l.double_value(&[]));
                 }
             }
         }
@@ -435,6 +433,6 @@ impl Ppo {
         stats.update_s = started.elapsed().as_secs_f64();
         stats.action_std = self.nets.log_std.exp().mean(Kind::Float).double_value(&[]);
         self.iteration += 1;
-        Ok(stats)
+        stats
     }
 }

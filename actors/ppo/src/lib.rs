@@ -17,7 +17,6 @@ pub mod online_policy;
 pub mod policy_eval;
 pub mod rewards;
 pub mod rollout;
-mod shards;
 pub mod state;
 pub mod worker;
 

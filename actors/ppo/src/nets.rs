@@ -15,42 +15,14 @@ fn linear(p: nn::Path, input: i64, output: i64) -> nn::Linear {
     nn::linear(p, input, output, nn::LinearConfig { ws_init: init, bs_init: Some(init), bias: true })
 }
 
-/// Linear layers with an ELU between each two (rsl_rl's activation).
-#[derive(Debug)]
-pub(crate) struct Mlp {
-    layers: Vec<nn::Linear>,
-}
-
-pub(crate) fn mlp(p: nn::Path, input: i64, hidden: &[i64], output: i64) -> Mlp {
-    let mut layers = Vec::with_capacity(hidden.len() + 1);
+pub(crate) fn mlp(p: nn::Path, input: i64, hidden: &[i64], output: i64) -> nn::Sequential {
+    let mut seq = nn::seq();
     let mut d = input;
     for (i, &h) in hidden.iter().enumerate() {
-        layers.push(linear(&p / format!("l{i}"), d, h));
+        seq = seq.add(linear(&p / format!("l{i}"), d, h)).add_fn(|x| x.elu());
         d = h;
     }
-    layers.push(linear(&p / "out", d, output));
-    Mlp { layers }
-}
-
-impl Mlp {
-    /// Another handle on the same weights (shared storage and gradient identity), to be
-    /// moved to another thread.
-    fn replica(&self) -> Mlp {
-        let layers = self
-            .layers
-            .iter()
-            .map(|l| nn::Linear { ws: l.ws.shallow_clone(), bs: l.bs.as_ref().map(Tensor::shallow_clone) })
-            .collect();
-        Mlp { layers }
-    }
-}
-
-impl Module for Mlp {
-    fn forward(&self, xs: &Tensor) -> Tensor {
-        // `mlp` always makes the output layer, so there is a first one.
-        let Some((first, rest)) = self.layers.split_first() else { return xs.shallow_clone() };
-        rest.iter().fold(first.forward(xs), |x, l| l.forward(&x.elu()))
-    }
+    seq.add(linear(&p / "out", d, output))
 }
 
 /// The concurrent state estimator's settings (the paper's, after Ji et al. 2022): an MLP
@@ -96,7 +68,7 @@ impl EstimatorConfig {
 
 /// The estimator's network and the column indices it reads and writes.
 pub(crate) struct Estimator {
-    net: Mlp,
+    net: nn::Sequential,
     keep: Tensor,
     est: Tensor,
 }
@@ -109,10 +81,6 @@ impl Estimator {
         let net = mlp(p, keep.len() as i64, &cfg.hidden, cfg.columns.len() as i64);
         let est = Tensor::from_slice(&cfg.columns).to_device(device);
         Estimator { net, keep: Tensor::from_slice(&keep).to_device(device), est }
-    }
-
-    fn replica(&self) -> Estimator {
-        Estimator { net: self.net.replica(), keep: self.keep.shallow_clone(), est: self.est.shallow_clone() }
     }
 
     fn estimate(&self, obs: &Tensor) -> Tensor {
@@ -139,8 +107,8 @@ static INIT: Mutex<()> = Mutex::new(());
 pub struct Nets {
     pub(crate) actor_vs: nn::VarStore,
     pub(crate) critic_vs: nn::VarStore,
-    pub(crate) actor: Mlp,
-    pub(crate) critic: Mlp,
+    pub(crate) actor: nn::Sequential,
+    pub(crate) critic: nn::Sequential,
     pub(crate) log_std: Tensor,
     pub(crate) device: Device,
     /// The concurrent state estimator, when the settings ask for one.
@@ -183,17 +151,9 @@ impl Nets {
     /// The actor's mean action for `[N, obs]` observations (estimates in place of the
     /// estimated columns where there is an estimator).
     pub(crate) fn actor_mean(&self, obs: &Tensor) -> Tensor {
-        actor_mean(&self.actor, self.estimator.as_ref().map(|(_, e)| e), obs)
-    }
-
-    /// Handles on the same weights that another thread can own: the update runs shards of
-    /// a minibatch through replicas on several threads at once.
-    pub(crate) fn replica(&self) -> Replica {
-        Replica {
-            actor: self.actor.replica(),
-            critic: self.critic.replica(),
-            log_std: self.log_std.shallow_clone(),
-            estimator: self.estimator.as_ref().map(|(_, e)| e.replica()),
+        match &self.estimator {
+            Some((_, e)) => self.actor.forward(&e.actor_input(obs)),
+            None => self.actor.forward(obs),
         }
     }
 
@@ -268,7 +228,13 @@ impl Nets {
     }
 
     pub(crate) fn log_prob(&self, mean: &Tensor, actions: &Tensor) -> Tensor {
-        log_prob(&self.log_std, mean, actions)
+        let std = self.log_std.exp();
+        let z = (actions - mean) / &std;
+        (z.square() * -0.5 - &self.log_std - 0.5 * (2.0 * std::f64::consts::PI).ln()).sum_dim_intlist(
+            -1,
+            false,
+            Kind::Float,
+        )
     }
 
     /// The critic's value of `[N, obs]` observations, `[N]`, on the CPU.
@@ -279,43 +245,6 @@ impl Nets {
     /// The policy's mean action for `[N, obs]` observations (deployment), on the CPU.
     pub fn act(&self, obs: &Tensor) -> Tensor {
         tch::no_grad(|| self.actor_mean(&obs.to_device(self.device)).to_device(Device::Cpu))
-    }
-}
-
-fn actor_mean(actor: &Mlp, estimator: Option<&Estimator>, obs: &Tensor) -> Tensor {
-    match estimator {
-        Some(e) => actor.forward(&e.actor_input(obs)),
-        None => actor.forward(obs),
-    }
-}
-
-/// Log-density of `actions` under the diagonal Gaussian at `mean`, `[N]`.
-fn log_prob(log_std: &Tensor, mean: &Tensor, actions: &Tensor) -> Tensor {
-    let z = (actions - mean) / log_std.exp();
-    (z.square() * -0.5 - log_std - 0.5 * (2.0 * std::f64::consts::PI).ln()).sum_dim_intlist(-1, false, Kind::Float)
-}
-
-/// The networks' forward parts on handles of their own (`Nets::replica`): `Send`, so a
-/// thread can run a shard of the update with them; gradients reach the same weights.
-pub(crate) struct Replica {
-    pub(crate) critic: Mlp,
-    actor: Mlp,
-    pub(crate) log_std: Tensor,
-    estimator: Option<Estimator>,
-}
-
-impl Replica {
-    pub(crate) fn actor_mean(&self, obs: &Tensor) -> Tensor {
-        actor_mean(&self.actor, self.estimator.as_ref(), obs)
-    }
-
-    pub(crate) fn log_prob(&self, mean: &Tensor, actions: &Tensor) -> Tensor {
-        log_prob(&self.log_std, mean, actions)
-    }
-
-    /// The estimator's loss on `obs`, where there is one.
-    pub(crate) fn estimator_loss(&self, obs: &Tensor) -> Option<Tensor> {
-        self.estimator.as_ref().map(|e| e.loss(obs))
     }
 }
 
