@@ -4,7 +4,7 @@
 
 use dmcm_actors::ppo::go1_env::BASE_OBS;
 use dmcm_actors::ppo::observation::{ObservationKind, PAPER_OBS};
-use dmcm_actors::ppo::{ContextBank, Go1Env, Go1EnvConfig, IterationStats, Ppo, PpoConfig, StepOut, VecEnv};
+use dmcm_actors::ppo::{ContextBank, Go1Env, Go1EnvConfig, IterationStats, Ppo, PpoConfig, Precision, StepOut, VecEnv};
 use dmcm_common::schema::{ContextVectors, F32Array, TaskContexts};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -63,8 +63,33 @@ impl VecEnv for Reach {
 
 #[test]
 fn ppo_learns_to_reach_a_goal() {
+    learns_to_reach_a_goal(Precision::F32);
+}
+
+#[test]
+fn ppo_with_the_updates_products_in_bf16_learns_to_reach_a_goal() {
+    learns_to_reach_a_goal(Precision::Bf16);
+}
+
+#[test]
+fn a_topologys_update_precision_is_read_and_an_unknown_one_is_refused_naming_the_choices() {
+    let cfg: PpoConfig = toml::from_str("update_precision = \"bf16\"").unwrap();
+    assert_eq!(cfg.update_precision, Precision::Bf16);
+    assert_eq!(PpoConfig::default().update_precision, Precision::F32);
+    let e = toml::from_str::<PpoConfig>("update_precision = \"half\"").unwrap_err().to_string();
+    assert!(e.contains("half") && e.contains("bf16"), "{e}");
+}
+
+fn learns_to_reach_a_goal(update_precision: Precision) {
     let mut env = Reach::new(32);
-    let cfg = PpoConfig { hidden: vec![32, 32], horizon: 20, seed: 3, init_std: 0.5, ..PpoConfig::default() };
+    let cfg = PpoConfig {
+        hidden: vec![32, 32],
+        horizon: 20,
+        seed: 3,
+        init_std: 0.5,
+        update_precision,
+        ..PpoConfig::default()
+    };
     let mut ppo = Ppo::new(cfg, &mut env).unwrap();
     let first: Vec<f64> = (0..3).map(|_| ppo.iterate(&mut env).episode_return.unwrap()).collect();
     for _ in 0..170 {

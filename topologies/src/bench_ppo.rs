@@ -11,7 +11,7 @@
 //! tensors), so that what the ratio loses can be told apart from what walking costs the
 //! simulator over standing.
 
-use dmcm_actors::ppo::{Go1Env, Go1EnvConfig, Ppo, PpoConfig, StepOut, Tally, VecEnv};
+use dmcm_actors::ppo::{Go1Env, Go1EnvConfig, Ppo, PpoConfig, Precision, StepOut, Tally, VecEnv};
 use dmcm_common::actor::ActorError;
 use serde::Serialize;
 use std::time::Instant;
@@ -71,6 +71,8 @@ pub struct PpoBench {
     pub envs: usize,
     pub horizon: usize,
     pub iterations: u64,
+    /// The update's weight products (`PpoConfig::update_precision`).
+    pub update_precision: Precision,
     pub runs: Vec<PpoThreadsRun>,
     /// The ratio at the most threads timed.
     pub ratio: f64,
@@ -87,8 +89,13 @@ fn env_config(envs: usize, threads: usize) -> Result<Go1EnvConfig, ActorError> {
     toml::from_str(&text).map_err(failed)
 }
 
-pub fn bench_ppo(envs: usize, iterations: u64, threads: &[usize]) -> Result<PpoBench, ActorError> {
-    let ppo_cfg = PpoConfig { horizon: 24, ..PpoConfig::default() };
+pub fn bench_ppo(
+    envs: usize,
+    iterations: u64,
+    threads: &[usize],
+    update_precision: Precision,
+) -> Result<PpoBench, ActorError> {
+    let ppo_cfg = PpoConfig { horizon: 24, update_precision, ..PpoConfig::default() };
     let mut runs = Vec::new();
     for &t in threads {
         let t = t.max(1);
@@ -141,5 +148,5 @@ pub fn bench_ppo(envs: usize, iterations: u64, threads: &[usize]) -> Result<PpoB
         });
     }
     let ratio = runs.last().map(|r| r.ratio).unwrap_or(f64::NAN);
-    Ok(PpoBench { envs, horizon: ppo_cfg.horizon, iterations, runs, ratio })
+    Ok(PpoBench { envs, horizon: ppo_cfg.horizon, iterations, update_precision, runs, ratio })
 }

@@ -5,14 +5,14 @@
 
 use super::env::VecEnv;
 use crate::adam::Adam;
-use crate::nets::{EstimatorConfig, Nets};
+use crate::nets::{EstimatorConfig, Nets, Precision};
 use crate::rollout::{collect, Acting, ActingState, Rollout};
 use crate::state::{NamedTensor, RngState};
 use dmcm_meta::device::DeviceSetting;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use tch::nn::{self, Module};
+use tch::nn;
 use tch::{Kind, Tensor};
 
 #[derive(Debug, thiserror::Error)]
@@ -73,6 +73,9 @@ pub struct PpoConfig {
     /// A concurrent state estimator (`[ppo.estimator]`): the actor reads estimates of the
     /// trunk's velocity and height, not the simulator's values. None: off.
     pub estimator: Option<EstimatorConfig>,
+    /// The update's weight products in `f32` (default) or `bf16` (mixed precision:
+    /// weights, optimiser and losses stay f32; `nets::Precision`).
+    pub update_precision: Precision,
 }
 
 impl Default for PpoConfig {
@@ -94,6 +97,7 @@ impl Default for PpoConfig {
             seed: 0,
             device: DeviceSetting::Cpu,
             estimator: None,
+            update_precision: Precision::F32,
         }
     }
 }
@@ -389,11 +393,11 @@ impl Ppo {
                     adv.index_select(0, &idx),
                 );
                 let nets = &self.nets;
-                let mean = nets.actor_mean(&ob);
+                let mean = nets.actor_mean_in(&ob, self.cfg.update_precision);
                 let lp = nets.log_prob(&mean, &ac);
                 let ratio = (&lp - &olp).exp();
                 let surr = (&ratio * &ad).minimum(&(ratio.clamp(1.0 - self.cfg.clip, 1.0 + self.cfg.clip) * &ad));
-                let value = nets.critic.forward(&ob).squeeze_dim(-1);
+                let value = nets.critic.forward_in(&ob, self.cfg.update_precision).squeeze_dim(-1);
                 let value_loss = (&ret - value).square().mean(Kind::Float);
                 let entropy =
                     (&nets.log_std + 0.5 * (2.0 * std::f64::consts::PI * std::f64::consts::E).ln()).sum(Kind::Float);

@@ -15,14 +15,72 @@ fn linear(p: nn::Path, input: i64, output: i64) -> nn::Linear {
     nn::linear(p, input, output, nn::LinearConfig { ws_init: init, bs_init: Some(init), bias: true })
 }
 
-pub(crate) fn mlp(p: nn::Path, input: i64, hidden: &[i64], output: i64) -> nn::Sequential {
-    let mut seq = nn::seq();
+/// The precision of the update's weight products. `bf16`: inputs, weights and biases of
+/// each linear layer are cast to bfloat16 for its product (and the activations between
+/// stay in it), the network's output is cast back to f32; weights, gradients, the
+/// optimiser and the losses stay f32 (autocast's split). On CPUs with bf16 dot products
+/// (AVX512-BF16) the products run about twice as fast; the rollout acts in f32 either way.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Precision {
+    #[default]
+    F32,
+    Bf16,
+}
+
+impl std::str::FromStr for Precision {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Precision, String> {
+        match s {
+            "f32" => Ok(Precision::F32),
+            "bf16" => Ok(Precision::Bf16),
+            _ => Err(format!("unknown update precision `{s}` (f32 or bf16)")),
+        }
+    }
+}
+
+/// Linear layers with an ELU between each two (rsl_rl's activation).
+#[derive(Debug)]
+pub(crate) struct Mlp {
+    layers: Vec<nn::Linear>,
+}
+
+pub(crate) fn mlp(p: nn::Path, input: i64, hidden: &[i64], output: i64) -> Mlp {
+    let mut layers = Vec::with_capacity(hidden.len() + 1);
     let mut d = input;
     for (i, &h) in hidden.iter().enumerate() {
-        seq = seq.add(linear(&p / format!("l{i}"), d, h)).add_fn(|x| x.elu());
+        layers.push(linear(&p / format!("l{i}"), d, h));
         d = h;
     }
-    seq.add(linear(&p / "out", d, output))
+    layers.push(linear(&p / "out", d, output));
+    Mlp { layers }
+}
+
+impl Mlp {
+    /// `forward` with its products in `precision`; the output is f32 either way.
+    pub(crate) fn forward_in(&self, xs: &Tensor, precision: Precision) -> Tensor {
+        match precision {
+            Precision::F32 => self.forward(xs),
+            Precision::Bf16 => {
+                let bf = |t: &Tensor| t.to_kind(Kind::BFloat16);
+                let layer = |x: &Tensor, l: &nn::Linear| x.linear(&bf(&l.ws), l.bs.as_ref().map(bf));
+                self.fold(bf(xs), layer).to_kind(Kind::Float)
+            }
+        }
+    }
+
+    /// The layers applied in turn with an ELU between each two.
+    fn fold(&self, xs: Tensor, layer: impl Fn(&Tensor, &nn::Linear) -> Tensor) -> Tensor {
+        // `mlp` always makes the output layer, so there is a first one.
+        let Some((first, rest)) = self.layers.split_first() else { return xs };
+        rest.iter().fold(layer(&xs, first), |x, l| layer(&x.elu(), l))
+    }
+}
+
+impl Module for Mlp {
+    fn forward(&self, xs: &Tensor) -> Tensor {
+        self.fold(xs.shallow_clone(), |x, l| l.forward(x))
+    }
 }
 
 /// The concurrent state estimator's settings (the paper's, after Ji et al. 2022): an MLP
@@ -68,7 +126,7 @@ impl EstimatorConfig {
 
 /// The estimator's network and the column indices it reads and writes.
 pub(crate) struct Estimator {
-    net: nn::Sequential,
+    net: Mlp,
     keep: Tensor,
     est: Tensor,
 }
@@ -107,8 +165,8 @@ static INIT: Mutex<()> = Mutex::new(());
 pub struct Nets {
     pub(crate) actor_vs: nn::VarStore,
     pub(crate) critic_vs: nn::VarStore,
-    pub(crate) actor: nn::Sequential,
-    pub(crate) critic: nn::Sequential,
+    pub(crate) actor: Mlp,
+    pub(crate) critic: Mlp,
     pub(crate) log_std: Tensor,
     pub(crate) device: Device,
     /// The concurrent state estimator, when the settings ask for one.
@@ -151,9 +209,14 @@ impl Nets {
     /// The actor's mean action for `[N, obs]` observations (estimates in place of the
     /// estimated columns where there is an estimator).
     pub(crate) fn actor_mean(&self, obs: &Tensor) -> Tensor {
+        self.actor_mean_in(obs, Precision::F32)
+    }
+
+    /// `actor_mean` with the actor's products in `precision` (the estimator's stay f32).
+    pub(crate) fn actor_mean_in(&self, obs: &Tensor, precision: Precision) -> Tensor {
         match &self.estimator {
-            Some((_, e)) => self.actor.forward(&e.actor_input(obs)),
-            None => self.actor.forward(obs),
+            Some((_, e)) => self.actor.forward_in(&e.actor_input(obs), precision),
+            None => self.actor.forward_in(obs, precision),
         }
     }
 
@@ -277,6 +340,40 @@ mod tests {
         // Actor and critic start as they would without the estimator; its weights are saved.
         assert!(plain.act(&moved).allclose(&nets.actor.forward(&moved), 0.0, 0.0, false));
         assert!(nets.names().iter().any(|n| n == "estimator.out.weight"), "{:?}", nets.names());
+    }
+
+    #[test]
+    fn bf16_products_come_close_to_f32_and_leave_f32_gradients_on_f32_weights() {
+        let nets = Nets::new(Device::Cpu, &[64, 32], 6, 3, 1.0, 1);
+        let obs = Tensor::randn([256, 6], (Kind::Float, Device::Cpu));
+        let grads = |p: Precision| {
+            nets.actor_vs.variables().values().for_each(|v| {
+                let mut g = v.grad();
+                if g.defined() {
+                    let _ = g.zero_();
+                }
+            });
+            let out = nets.actor_mean_in(&obs, p);
+            out.square().mean(Kind::Float).backward();
+            let w = &nets.actor_vs.variables()["actor.l0.weight"];
+            (out.detach(), w.grad().copy())
+        };
+        let (exact, g_exact) = grads(Precision::F32);
+        let (mixed, g_mixed) = grads(Precision::Bf16);
+        assert_eq!((mixed.kind(), g_mixed.kind()), (Kind::Float, Kind::Float));
+        let rel = |a: &Tensor, b: &Tensor| ((a - b).norm() / b.norm()).double_value(&[]);
+        // bf16 keeps 8 bits of mantissa: within a few per cent, but not the same numbers.
+        assert!(rel(&mixed, &exact) < 0.03, "output off by {}", rel(&mixed, &exact));
+        assert!(rel(&mixed, &exact) > 1e-5, "the bf16 path gave f32's numbers");
+        assert!(rel(&g_mixed, &g_exact) < 0.05, "gradient off by {}", rel(&g_mixed, &g_exact));
+    }
+
+    #[test]
+    fn the_update_precision_is_read_by_name_and_an_unknown_one_is_refused() {
+        assert_eq!("bf16".parse::<Precision>(), Ok(Precision::Bf16));
+        assert_eq!("f32".parse::<Precision>(), Ok(Precision::F32));
+        let e = "f16".parse::<Precision>().unwrap_err();
+        assert!(e.contains("`f16`") && e.contains("bf16"), "{e}");
     }
 
     #[test]

@@ -6,7 +6,7 @@
 //! distance walked by the successful trials.
 
 use crate::algo::PolicySettings;
-use crate::nets::mlp;
+use crate::nets::{mlp, Mlp};
 use crate::observation::{observe, ObsHistory, ObservationKind};
 use crate::rewards::{step_world, FeetAir, RewardScales};
 use dmcm_go1::world::{home_pose, CONTROL_DT};
@@ -136,7 +136,7 @@ pub fn policy_settings(ck: &ModelCheckpoint) -> Result<PolicySettings, PolicyEva
 /// A PPO policy from the PPO learner's checkpoint, acting on its mean action.
 pub struct TrainedPolicy {
     _vs: nn::VarStore,
-    actor: nn::Sequential,
+    actor: Mlp,
     /// The concurrent state estimator the policy was trained with (its estimates replace
     /// the simulator's velocity and height in what the actor reads).
     estimator: Option<crate::nets::Estimator>,

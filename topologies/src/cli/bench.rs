@@ -107,6 +107,9 @@ pub enum BenchCommand {
         iterations: u64,
         #[arg(long, value_delimiter = ',', default_value = "1,2")]
         threads: Vec<usize>,
+        /// The update's weight products: `f32` (default) or `bf16` (mixed precision).
+        #[arg(long, default_value = "f32")]
+        update_precision: dmcm_actors::ppo::Precision,
         #[arg(long)]
         json: bool,
     },
@@ -205,15 +208,17 @@ pub async fn bench(what: BenchCommand) -> Result<()> {
                 out + &format!("flops_ratio (best) {:.2} (goal >= 0.5)", b.flops_ratio)
             })
         }
-        BenchCommand::Ppo { envs, iterations, threads, json } => {
+        BenchCommand::Ppo { envs, iterations, threads, update_precision, json } => {
             let pb = spinner("bench ppo");
-            let b =
-                tokio::task::spawn_blocking(move || dmcm::bench_ppo::bench_ppo(envs, iterations, &threads)).await??;
+            let b = tokio::task::spawn_blocking(move || {
+                dmcm::bench_ppo::bench_ppo(envs, iterations, &threads, update_precision)
+            })
+            .await??;
             pb.finish_and_clear();
             print(json, &b, || {
                 let mut out = format!(
-                    "PPO training loop vs bare simulation, {} worlds x {} steps per iteration, {} iterations\n",
-                    b.envs, b.horizon, b.iterations
+                    "PPO training loop vs bare simulation, {} worlds x {} steps per iteration, {} iterations, update in {:?}\n",
+                    b.envs, b.horizon, b.iterations, b.update_precision
                 );
                 for r in &b.runs {
                     out += &format!(
