@@ -3,7 +3,7 @@
 //! certificate is refused; a role puts only on the keys of its actor kinds or instance.
 
 mod support;
-use dmcm_common::bus::{Bus, Login, Mode, Qos, Security, Tls, ZenohArgs, ZenohBus};
+use dmcm_common::bus::{Bus, Login, Mode, Qos, Security, Subscription, Tls, ZenohArgs, ZenohBus};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 use support::*;
@@ -80,6 +80,19 @@ async fn put(bus: &ZenohBus, key: &str) {
     bus.publisher(key, Qos::TASKS).await.unwrap().put(key.as_bytes().to_vec()).await.unwrap();
 }
 
+async fn put_until_seen(bus: &ZenohBus, key: &str, seen: &mut Subscription) {
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(30);
+    loop {
+        put(bus, key).await;
+        if let Ok(Some(m)) = tokio::time::timeout(Duration::from_millis(200), seen.recv()).await {
+            if m.key == key {
+                return;
+            }
+        }
+        assert!(tokio::time::Instant::now() < deadline, "{key} never reached the watcher");
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_role_puts_only_on_the_keys_of_its_actor_kinds_or_instance() {
     let r = secure_router();
@@ -89,7 +102,13 @@ async fn a_role_puts_only_on_the_keys_of_its_actor_kinds_or_instance() {
     // A session of its own: zenoh delivers a session's puts to its own subscribers directly.
     let watcher = ZenohBus::open(&r.client("certs", Some("viewer"), "viewer", "v-secret")).await.unwrap();
     let mut seen = watcher.subscribe("dmcm/**", Qos::Reliable { depth: 64 }).await.unwrap();
-    tokio::time::sleep(Duration::from_millis(500)).await;
+    // A zenoh client drops a put for which it knows no subscriber, so each session that may
+    // put first repeats an allowed put until the watcher has it: the watcher's subscription
+    // has then reached it, and its refused puts below do go to the router. A fixed sleep
+    // was not enough on a loaded machine.
+    put_until_seen(&collector, "dmcm/r/data/collector/collector0/task/v1", &mut seen).await;
+    put_until_seen(&operator, "dmcm/r/control/cli/op/stop/v1", &mut seen).await;
+    while let Ok(Some(_)) = tokio::time::timeout(Duration::from_millis(500), seen.recv()).await {}
 
     // Refused first; each session's allowed put comes after its refused ones on the same
     // link, so once the allowed ones have arrived a refused one would have too.
