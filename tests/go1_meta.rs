@@ -515,6 +515,20 @@ async fn go1_rollouts_meta_train_dmcm_from_a_recording_and_resume_from_its_check
     assert_eq!(resumed.actors["contexts"].summary["model_step"], 6);
     let summary = &resumed.actors["learner"].summary;
     assert_eq!((summary["resumed_at"].as_u64(), summary["steps"].as_u64()), (Some(4), Some(6)), "{summary}");
+
+    // `go1 eval --no-shares` reads the same targets as with shares, and skips the shares.
+    use dmcm::go1_eval::{eval as go1_eval, Shares};
+    let with = go1_eval(&ckpt, &eval, 20, 6, 2, &[], Shares::OwnSamples).unwrap();
+    let without = go1_eval(&ckpt, &eval, 20, 6, 2, &[], Shares::None).unwrap();
+    assert_eq!(with.step, 6);
+    assert_eq!(with.between_group_share.len(), 2, "a row per context");
+    assert!(with.between_group_share_chain.is_empty() && without.between_group_share.is_empty());
+    assert_eq!(
+        serde_json::to_value(&with.readings).unwrap(),
+        serde_json::to_value(&without.readings).unwrap(),
+        "the readings do not depend on the shares"
+    );
+    assert!(with.readings.self_adapted.n > 0 && with.readings.self_adapted.mean > 0.0);
 }
 
 const LIVE: &str = r#"

@@ -58,8 +58,31 @@ pub fn model_on(
     Ok((ck, learner, pool))
 }
 
-/// `order`: the contexts' test-time order by name, empty for the checkpoint's. Without
-/// `chains` the chain shares are left empty.
+/// Which context shares an evaluation reads after the pool readings. At 700 points on a
+/// 352-task grid the own-sample shares alone cost about as much as 150 target readings.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Shares {
+    /// The readings only (`--no-shares`): both share tables are left empty.
+    None,
+    /// Contexts adapted on each task's own points (`--no-chains`).
+    OwnSamples,
+    /// Own samples, and contexts extracted along chains of other tasks.
+    OwnAndChains,
+}
+
+impl Shares {
+    /// The command line's two flags; `--no-shares` implies `--no-chains`.
+    pub fn from_flags(no_shares: bool, no_chains: bool) -> Self {
+        match (no_shares, no_chains) {
+            (true, _) => Shares::None,
+            (false, true) => Shares::OwnSamples,
+            (false, false) => Shares::OwnAndChains,
+        }
+    }
+}
+
+/// `order`: the contexts' test-time order by name, empty for the checkpoint's. `shares`
+/// picks which share tables are read; the others are left empty.
 pub fn eval(
     checkpoint: &Path,
     dataset: &Path,
@@ -67,7 +90,7 @@ pub fn eval(
     tasks: usize,
     sets: usize,
     order: &[String],
-    chains: bool,
+    shares: Shares,
 ) -> Result<Go1Eval> {
     let collected: Vec<Task> = read_tasks(dataset)?.into_iter().map(|(_, t)| t).collect();
     let n = collected.len();
@@ -87,8 +110,8 @@ pub fn eval(
         let extracted = extract_contexts(&learner, &pool, sets, how, at, POOL_EVAL_SEED)?;
         Ok(between_group_share(&extracted, k, pool.factor_names().len()))
     };
-    let own = share(Extraction::OwnSamples)?;
-    let along = if chains { share(Extraction::Chain)? } else { Vec::new() };
+    let own = if shares == Shares::None { Vec::new() } else { share(Extraction::OwnSamples)? };
+    let along = if shares == Shares::OwnAndChains { share(Extraction::Chain)? } else { Vec::new() };
     Ok(Go1Eval {
         model: ck.model.clone(),
         step: ck.step,

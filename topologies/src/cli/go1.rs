@@ -32,6 +32,10 @@ pub enum Go1Command {
         /// a large grid); the own-sample shares are still read.
         #[arg(long)]
         no_chains: bool,
+        /// Read only the pool readings (self-adapted, recombined, other values), no
+        /// context shares: at 700 points this saves about 35 min on a 352-task grid.
+        #[arg(long)]
+        no_shares: bool,
         #[arg(long)]
         json: bool,
     },
@@ -264,9 +268,10 @@ fn parse_set(s: &str) -> Result<TerrainSet, String> {
 
 pub async fn go1(what: Go1Command) -> Result<()> {
     match what {
-        Go1Command::Eval { checkpoint, dataset, points, tasks, sets, eval_order, no_chains, json } => {
+        Go1Command::Eval { checkpoint, dataset, points, tasks, sets, eval_order, no_chains, no_shares, json } => {
+            let shares = dmcm::go1_eval::Shares::from_flags(no_shares, no_chains);
             let e = tokio::task::spawn_blocking(move || {
-                dmcm::go1_eval::eval(&checkpoint, &dataset, points, tasks, sets, &eval_order, !no_chains)
+                dmcm::go1_eval::eval(&checkpoint, &dataset, points, tasks, sets, &eval_order, shares)
             })
             .await??;
             print(json, &e, || dmcm::go1_eval::text(&e))
