@@ -407,3 +407,81 @@ fn the_state_estimator_learns_the_true_velocity_and_height_beside_ppo() {
     let mut plain = Ppo::new(PpoConfig { hidden: vec![8], horizon: 4, ..PpoConfig::default() }, &mut env).unwrap();
     assert_eq!(plain.iterate(&mut env).estimator_loss, None);
 }
+
+/// A `Go1Env` seen only through `step`: a rollout steps it as a whole on its own thread.
+struct Whole<'a>(&'a mut Go1Env);
+
+impl VecEnv for Whole<'_> {
+    fn envs(&self) -> usize {
+        self.0.envs()
+    }
+    fn obs_dim(&self) -> usize {
+        self.0.obs_dim()
+    }
+    fn act_dim(&self) -> usize {
+        self.0.act_dim()
+    }
+    fn reset(&mut self) -> Vec<f32> {
+        self.0.reset()
+    }
+    fn step(&mut self, actions: &[f32]) -> StepOut {
+        self.0.step(actions)
+    }
+    fn tally(&self) -> dmcm_actors::ppo::Tally {
+        self.0.tally()
+    }
+}
+
+#[test]
+fn a_rollout_in_parts_on_their_own_threads_is_the_whole_env_stepped_on_one() {
+    use dmcm_actors::ppo::nets::Nets;
+    use dmcm_actors::ppo::rollout::{collect, Acting};
+    // 7 worlds on 3 threads: parts of 3, 3 and 1. 60 steps of 1 s episodes (50 steps):
+    // every world's episode ends and starts again inside the rollout.
+    let rollout = |threads: usize, whole: bool| {
+        let mut env = Go1Env::new(Go1EnvConfig { threads, ..env_cfg(7) }, grid_bank()).unwrap();
+        let nets = Nets::new(tch::Device::Cpu, &[32], env.obs_dim() as i64, 12, 0.5, 3);
+        let mut acting = Acting::start(&mut env, 5, tch::Device::Cpu);
+        let r = match whole {
+            true => collect(&nets, &mut acting, &mut Whole(&mut env), 60, 0.99),
+            false => collect(&nets, &mut acting, &mut env, 60, 0.99),
+        };
+        let mut m = r.to_message(0, 0).unwrap();
+        m.counters.episode_returns.sort_by(f64::total_cmp);
+        (m.counters.rollout_s, m.counters.env_s) = (0.0, 0.0);
+        (m, env.tally(), acting.save().obs)
+    };
+    let (one, tally, last) = rollout(1, true);
+    assert_eq!(one.obs.shape(), &[60, 7, env_cfg(7).observation.width() as u32 + 5][..]);
+    assert!(tally.episodes >= 7, "{tally:?}");
+    let gap = |a: &F32Array, b: &F32Array| {
+        assert_eq!(a.shape(), b.shape());
+        a.to_vec().iter().zip(b.to_vec()).map(|(x, y)| (x - y).abs()).fold(0f32, f32::max)
+    };
+    for (threads, whole) in [(1, false), (3, false), (3, true)] {
+        let (other, t, l) = rollout(threads, whole);
+        let fields = [
+            ("obs", &one.obs, &other.obs),
+            ("actions", &one.actions, &other.actions),
+            ("logp", &one.logp, &other.logp),
+            ("values", &one.values, &other.values),
+            ("rewards", &one.rewards, &other.rewards),
+            ("dones", &one.dones, &other.dones),
+            ("last_value", &one.last_value, &other.last_value),
+        ];
+        // A part's forward reads fewer rows than the whole batch's: libtorch's products may
+        // round differently (about 5e-7 here), nothing more. A world in the wrong row, or
+        // another world's noise, would be off by the width of the observation's values.
+        let tolerance = if threads == 1 || whole { 0.0 } else { 1e-5 };
+        for (name, a, b) in fields {
+            assert!(gap(a, b) <= tolerance, "{name}: {} with {threads} threads, whole: {whole}", gap(a, b));
+        }
+        let (c, o) = (&one.counters, &other.counters);
+        assert_eq!((c.episodes, c.falls, &c.episode_lengths), (o.episodes, o.falls, &o.episode_lengths));
+        assert!((c.reward_sum - o.reward_sum).abs() < 1e-6 && (c.tracking_sq - o.tracking_sq).abs() < 1e-4);
+        assert_eq!((t.episodes, t.falls, t.tracking_n), (tally.episodes, tally.falls, tally.tracking_n));
+        assert_eq!(l.shape, last.shape);
+        let last_gap = l.data.iter().zip(&last.data).map(|(x, y)| (x - y).abs()).fold(0f32, f32::max);
+        assert!(last_gap <= tolerance, "the last observation: {last_gap}");
+    }
+}

@@ -11,7 +11,7 @@
 //! tensors), so that what the ratio loses can be told apart from what walking costs the
 //! simulator over standing.
 
-use dmcm_actors::ppo::{Go1Env, Go1EnvConfig, Ppo, PpoConfig, Precision, StepOut, Tally, VecEnv};
+use dmcm_actors::ppo::{EnvPart, Go1Env, Go1EnvConfig, PartCounts, Ppo, PpoConfig, Precision, StepOut, Tally, VecEnv};
 use dmcm_common::actor::ActorError;
 use serde::Serialize;
 use std::time::Instant;
@@ -38,10 +38,43 @@ pub struct PpoThreadsRun {
     pub ratio_same_actions: f64,
 }
 
+/// How the timed loop's rollout steps the worlds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RolloutSteps {
+    /// Each thread's share of the worlds with its own policy forwards (`VecEnv::parts`).
+    Parts,
+    /// The whole env between forwards on the calling thread, the worlds split over the
+    /// threads at every control step (the rollout before parts, for comparison).
+    Whole,
+}
+
 /// The env, keeping every step's actions for the replay.
 struct Recording<'a> {
     env: &'a mut Go1Env,
+    steps: RolloutSteps,
     actions: Vec<Vec<f32>>,
+    /// Each part's actions per step while a rollout runs in parts; `absorb` joins them.
+    parted: Vec<Vec<Vec<f32>>>,
+}
+
+/// A part of the env, keeping its actions.
+struct RecordingPart<'a> {
+    part: Box<dyn EnvPart + 'a>,
+    actions: &'a mut Vec<Vec<f32>>,
+}
+
+impl EnvPart for RecordingPart<'_> {
+    fn envs(&self) -> usize {
+        self.part.envs()
+    }
+    fn step(&mut self, actions: &[f32]) -> StepOut {
+        self.actions.push(actions.to_vec());
+        self.part.step(actions)
+    }
+    fn counts(&self) -> PartCounts {
+        self.part.counts()
+    }
 }
 
 impl VecEnv for Recording<'_> {
@@ -64,6 +97,27 @@ impl VecEnv for Recording<'_> {
     fn tally(&self) -> Tally {
         self.env.tally()
     }
+    fn parts(&mut self) -> Option<Vec<Box<dyn EnvPart + '_>>> {
+        if self.steps == RolloutSteps::Whole {
+            return None;
+        }
+        let parts = self.env.parts()?;
+        self.parted = vec![Vec::new(); parts.len()];
+        let recorded = parts.into_iter().zip(self.parted.iter_mut());
+        Some(
+            recorded
+                .map(|(part, actions)| Box::new(RecordingPart { part, actions }) as Box<dyn EnvPart + '_>)
+                .collect(),
+        )
+    }
+    fn absorb(&mut self, counts: &[PartCounts]) {
+        let steps = self.parted.first().map_or(0, Vec::len);
+        for t in 0..steps {
+            self.actions.push(self.parted.iter().flat_map(|p| p.get(t).into_iter().flatten().copied()).collect());
+        }
+        self.parted.clear();
+        self.env.absorb(counts);
+    }
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -73,6 +127,7 @@ pub struct PpoBench {
     pub iterations: u64,
     /// The update's weight products (`PpoConfig::update_precision`).
     pub update_precision: Precision,
+    pub rollout_steps: RolloutSteps,
     pub runs: Vec<PpoThreadsRun>,
     /// The ratio at the most threads timed.
     pub ratio: f64,
@@ -94,6 +149,7 @@ pub fn bench_ppo(
     iterations: u64,
     threads: &[usize],
     update_precision: Precision,
+    rollout_steps: RolloutSteps,
 ) -> Result<PpoBench, ActorError> {
     let ppo_cfg = PpoConfig { horizon: 24, update_precision, ..PpoConfig::default() };
     let mut runs = Vec::new();
@@ -104,7 +160,7 @@ pub fn bench_ppo(
         let mut ppo = Ppo::new(ppo_cfg.clone(), &mut env).map_err(failed)?;
         ppo.iterate(&mut env); // warm-up: allocations, compiled cells
         let began = env.save_state();
-        let mut recording = Recording { env: &mut env, actions: Vec::new() };
+        let mut recording = Recording { env: &mut env, steps: rollout_steps, actions: Vec::new(), parted: Vec::new() };
         let start = Instant::now();
         let (mut update_s, mut in_env_s) = (0.0, 0.0);
         for _ in 0..iterations.max(1) {
@@ -148,5 +204,5 @@ pub fn bench_ppo(
         });
     }
     let ratio = runs.last().map(|r| r.ratio).unwrap_or(f64::NAN);
-    Ok(PpoBench { envs, horizon: ppo_cfg.horizon, iterations, update_precision, runs, ratio })
+    Ok(PpoBench { envs, horizon: ppo_cfg.horizon, iterations, update_precision, rollout_steps, runs, ratio })
 }

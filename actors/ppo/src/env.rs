@@ -26,6 +26,34 @@ pub trait VecEnv {
     fn tally(&self) -> Tally {
         Tally::default()
     }
+    /// The worlds cut into disjoint parts, in world order, each stepping on a thread of
+    /// its own: a rollout then runs each part's policy on the part's thread, so no core
+    /// waits for the others between control steps. `None` (the default): the env steps as
+    /// a whole on the calling thread. After the parts are done, their counts go back
+    /// through `absorb`.
+    fn parts(&mut self) -> Option<Vec<Box<dyn EnvPart + '_>>> {
+        None
+    }
+    /// Adds what the parts counted to the env's own counts.
+    fn absorb(&mut self, _counts: &[PartCounts]) {}
+}
+
+/// A share of a `VecEnv`'s worlds, stepped on its own thread (`VecEnv::parts`).
+pub trait EnvPart: Send {
+    fn envs(&self) -> usize;
+    /// Applies `[n, act_dim]` actions to this part's `n` worlds.
+    fn step(&mut self, actions: &[f32]) -> StepOut;
+    /// What this part counted since it was cut.
+    fn counts(&self) -> PartCounts;
+}
+
+/// The additive counts of `Tally` (falls, episodes, tracking error), as a part keeps them.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PartCounts {
+    pub falls: u64,
+    pub episodes: u64,
+    pub tracking_sq: f64,
+    pub tracking_n: u64,
 }
 
 /// An environment's running counts (falls, episodes, squared velocity error and its

@@ -9,7 +9,7 @@
 //! (`rewards.rs`). An episode ends on a fall or after `episode_s`.
 
 use super::contexts::ContextBank;
-use super::env::{StepOut, Tally, VecEnv};
+use super::env::{EnvPart, PartCounts, StepOut, Tally, VecEnv};
 use super::go1_grid::{next_level, Cell, Grid, GridSpec};
 use super::rewards::{step_world, FeetAir, RewardScales};
 use crate::observation::{observe, ObsHistory, ObservationKind};
@@ -498,52 +498,114 @@ impl VecEnv for Go1Env {
     }
 
     fn step(&mut self, actions: &[f32]) -> StepOut {
-        let n = self.slots.len();
-        let threads = self.cfg.threads.clamp(1, n);
-        let per = n.div_ceil(threads);
-        let max_steps = self.max_steps;
-        let (cfg, bank, grid) = (&self.cfg, &self.bank, &self.grid);
-        let results: Vec<(f32, bool, bool, f64, Vec<f32>)> = std::thread::scope(|scope| {
-            let handles: Vec<_> = self
-                .slots
-                .chunks_mut(per)
-                .zip(actions.chunks(per * 12))
-                .map(|(slots, acts)| {
-                    scope.spawn(move || {
-                        slots
-                            .iter_mut()
-                            .zip(acts.chunks(12))
-                            .map(|(s, a)| {
-                                let (r, fell, _, err) = s.step(a, cfg, grid);
-                                let done = fell || s.steps >= max_steps;
-                                if done {
-                                    // Every cell compiled and had contexts at build time.
-                                    let next = s.next_cell(cfg, grid);
-                                    let _ = s.begin(cfg, bank, grid, next);
-                                }
-                                let mut o = Vec::with_capacity(cfg.observation.width() + bank.width());
-                                s.observe(cfg.observation, &mut o);
-                                (r, done, fell, err, o)
-                            })
-                            .collect::<Vec<_>>()
-                    })
+        let obs_dim = self.obs_dim();
+        let mut parts = self.cut();
+        let outs: Vec<StepOut> = std::thread::scope(|scope| {
+            let mut at = 0;
+            let handles: Vec<_> = parts
+                .iter_mut()
+                .map(|part| {
+                    let acts = &actions[at * 12..(at + part.slots.len()) * 12];
+                    at += part.slots.len();
+                    scope.spawn(move || part.step(acts))
                 })
                 .collect();
             // A world that panicked takes the step down with it (the supervisor restarts the actor).
-            handles.into_iter().flat_map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e))).collect()
+            handles.into_iter().map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e))).collect()
         });
-        let mut out =
-            StepOut { obs: Vec::with_capacity(n * self.obs_dim()), reward: vec![], done: vec![], timeout: vec![] };
-        for (r, done, fell, err, o) in results {
+        let counts: Vec<PartCounts> = parts.iter().map(|p| p.counts).collect();
+        drop(parts);
+        self.absorb(&counts);
+        let n = self.slots.len();
+        let mut out = StepOut {
+            obs: Vec::with_capacity(n * obs_dim),
+            reward: Vec::with_capacity(n),
+            done: Vec::with_capacity(n),
+            timeout: Vec::with_capacity(n),
+        };
+        for o in outs {
+            out.obs.extend(o.obs);
+            out.reward.extend(o.reward);
+            out.done.extend(o.done);
+            out.timeout.extend(o.timeout);
+        }
+        out
+    }
+
+    fn parts(&mut self) -> Option<Vec<Box<dyn EnvPart + '_>>> {
+        Some(self.cut().into_iter().map(|p| Box::new(p) as Box<dyn EnvPart + '_>).collect())
+    }
+
+    fn absorb(&mut self, counts: &[PartCounts]) {
+        for c in counts {
+            self.episodes += c.episodes;
+            self.falls += c.falls;
+            self.tracking_sq += c.tracking_sq;
+            self.tracking_n += c.tracking_n;
+        }
+    }
+}
+
+/// One thread's share of a `Go1Env`'s worlds (`VecEnv::parts`): its slots, the env's
+/// settings, and what it counted.
+struct Go1Part<'a> {
+    slots: &'a mut [Slot],
+    cfg: &'a Go1EnvConfig,
+    bank: &'a ContextBank,
+    grid: &'a Grid,
+    max_steps: u64,
+    counts: PartCounts,
+}
+
+impl Go1Env {
+    /// The worlds cut into `threads` parts of (nearly) equal size, in order.
+    fn cut(&mut self) -> Vec<Go1Part<'_>> {
+        let n = self.slots.len();
+        let per = n.div_ceil(self.cfg.threads.clamp(1, n.max(1)));
+        let (cfg, bank, grid, max_steps) = (&self.cfg, &self.bank, &self.grid, self.max_steps);
+        self.slots
+            .chunks_mut(per.max(1))
+            .map(|slots| Go1Part { slots, cfg, bank, grid, max_steps, counts: PartCounts::default() })
+            .collect()
+    }
+}
+
+impl EnvPart for Go1Part<'_> {
+    fn envs(&self) -> usize {
+        self.slots.len()
+    }
+
+    fn step(&mut self, actions: &[f32]) -> StepOut {
+        let (cfg, bank, grid) = (self.cfg, self.bank, self.grid);
+        let n = self.slots.len();
+        let width = cfg.observation.width() + bank.width();
+        let mut out = StepOut {
+            obs: Vec::with_capacity(n * width),
+            reward: Vec::with_capacity(n),
+            done: Vec::with_capacity(n),
+            timeout: Vec::with_capacity(n),
+        };
+        for (s, a) in self.slots.iter_mut().zip(actions.chunks(12)) {
+            let (r, fell, _, err) = s.step(a, cfg, grid);
+            let done = fell || s.steps >= self.max_steps;
+            if done {
+                // Every cell compiled and had contexts at build time.
+                let next = s.next_cell(cfg, grid);
+                let _ = s.begin(cfg, bank, grid, next);
+            }
+            s.observe(cfg.observation, &mut out.obs);
             out.reward.push(r);
             out.done.push(done);
             out.timeout.push(done && !fell);
-            out.obs.extend(o);
-            self.episodes += done as u64;
-            self.falls += fell as u64;
-            self.tracking_sq += err;
-            self.tracking_n += 1;
+            self.counts.episodes += done as u64;
+            self.counts.falls += fell as u64;
+            self.counts.tracking_sq += err;
+            self.counts.tracking_n += 1;
         }
         out
+    }
+
+    fn counts(&self) -> PartCounts {
+        self.counts
     }
 }

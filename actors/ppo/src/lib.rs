@@ -22,7 +22,7 @@ pub mod worker;
 
 pub use algo::{IterationStats, PolicySettings, Ppo, PpoConfig, PpoError, PpoState};
 pub use contexts::ContextBank;
-pub use env::{StepOut, Tally, VecEnv};
+pub use env::{EnvPart, PartCounts, StepOut, Tally, VecEnv};
 pub use eval_contexts::{AdaptedContextPolicy, ContextAdapter, ContextData, ContextOrigin};
 pub use go1_env::{EnvState, Go1Env, Go1EnvConfig};
 pub use nets::Precision;

@@ -69,6 +69,17 @@ impl Mlp {
         }
     }
 
+    /// A second handle on the same weights, for a forward on another thread (a tch tensor
+    /// may move between threads but not be shared by them).
+    pub(crate) fn shallow(&self) -> Mlp {
+        let layers = self
+            .layers
+            .iter()
+            .map(|l| nn::Linear { ws: l.ws.shallow_clone(), bs: l.bs.as_ref().map(Tensor::shallow_clone) })
+            .collect();
+        Mlp { layers }
+    }
+
     /// The layers applied in turn with an ELU between each two.
     fn fold(&self, xs: Tensor, layer: impl Fn(&Tensor, &nn::Linear) -> Tensor) -> Tensor {
         // `mlp` always makes the output layer, so there is a first one.
@@ -141,6 +152,10 @@ impl Estimator {
         Estimator { net, keep: Tensor::from_slice(&keep).to_device(device), est }
     }
 
+    fn shallow(&self) -> Estimator {
+        Estimator { net: self.net.shallow(), keep: self.keep.shallow_clone(), est: self.est.shallow_clone() }
+    }
+
     fn estimate(&self, obs: &Tensor) -> Tensor {
         self.net.forward(&obs.index_select(1, &self.keep))
     }
@@ -155,6 +170,13 @@ impl Estimator {
     pub(crate) fn loss(&self, obs: &Tensor) -> Tensor {
         (self.estimate(obs) - obs.index_select(1, &self.est)).square().mean(Kind::Float)
     }
+}
+
+/// Log-probability of `[N, A]` actions under independent normals around `mean` with
+/// standard deviations `exp(log_std)`, summed over the action, `[N]`.
+fn gaussian_log_prob(log_std: &Tensor, mean: &Tensor, actions: &Tensor) -> Tensor {
+    let z = (actions - mean) / log_std.exp();
+    (z.square() * -0.5 - log_std - 0.5 * (2.0 * std::f64::consts::PI).ln()).sum_dim_intlist(-1, false, Kind::Float)
 }
 
 /// libtorch's generator seeds the initial weights: one set of networks at a time.
@@ -291,13 +313,19 @@ impl Nets {
     }
 
     pub(crate) fn log_prob(&self, mean: &Tensor, actions: &Tensor) -> Tensor {
-        let std = self.log_std.exp();
-        let z = (actions - mean) / &std;
-        (z.square() * -0.5 - &self.log_std - 0.5 * (2.0 * std::f64::consts::PI).ln()).sum_dim_intlist(
-            -1,
-            false,
-            Kind::Float,
-        )
+        gaussian_log_prob(&self.log_std, mean, actions)
+    }
+
+    /// What acting needs of the networks, on handles of their own: a rollout's part
+    /// steps on its own thread with them.
+    pub(crate) fn acting(&self) -> ActingNets {
+        ActingNets {
+            actor: self.actor.shallow(),
+            critic: self.critic.shallow(),
+            log_std: self.log_std.shallow_clone(),
+            estimator: self.estimator.as_ref().map(|(_, e)| e.shallow()),
+            device: self.device,
+        }
     }
 
     /// The critic's value of `[N, obs]` observations, `[N]`, on the CPU.
@@ -426,5 +454,34 @@ mod tests {
         let mut narrow = Nets::new(Device::Cpu, &[16, 8], 5, 3, 1.0, 1);
         let e = narrow.load_widened(&wide.variables()).unwrap_err();
         assert!(e.contains("l0.weight") && e.contains("[16, 7]"), "{e}");
+    }
+}
+
+/// The rollout's forward passes (`Nets::acting`): the same weights, on handles that can
+/// move to a part's thread.
+pub(crate) struct ActingNets {
+    actor: Mlp,
+    critic: Mlp,
+    pub(crate) log_std: Tensor,
+    estimator: Option<Estimator>,
+    pub(crate) device: Device,
+}
+
+impl ActingNets {
+    /// The actor's mean action, as `Nets::actor_mean`.
+    pub(crate) fn actor_mean(&self, obs: &Tensor) -> Tensor {
+        match &self.estimator {
+            Some(e) => self.actor.forward(&e.actor_input(obs)),
+            None => self.actor.forward(obs),
+        }
+    }
+
+    pub(crate) fn value(&self, obs: &Tensor) -> Tensor {
+        self.critic.forward(obs).squeeze_dim(-1)
+    }
+
+    /// Log-probability of `actions` under the Gaussian around `mean`, as `Nets::log_prob`.
+    pub(crate) fn log_prob(&self, mean: &Tensor, actions: &Tensor) -> Tensor {
+        gaussian_log_prob(&self.log_std, mean, actions)
     }
 }

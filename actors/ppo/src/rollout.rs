@@ -3,8 +3,8 @@
 //! rollout can come from the learner's own worlds or from a rollout worker elsewhere.
 
 use crate::algo::PpoError;
-use crate::env::VecEnv;
-use crate::nets::Nets;
+use crate::env::{PartCounts, VecEnv};
+use crate::nets::{ActingNets, Nets};
 use crate::state::{NamedTensor, RngState};
 use dmcm_schema::{F32Array, PpoRollout, RolloutCounters};
 use rand::Rng;
@@ -82,60 +82,65 @@ pub struct Rollout {
     pub counters: RolloutCounters,
 }
 
-/// `horizon` steps of every world of `env`.
+/// `horizon` steps of every world of `env`. An env that cuts into parts (`VecEnv::parts`)
+/// runs each part on a thread of its own, its policy forwards included, so no core waits
+/// for another between control steps; any other env steps as a whole on this thread.
 pub fn collect(nets: &Nets, acting: &mut Acting, env: &mut dyn VecEnv, horizon: usize, gamma: f64) -> Rollout {
     let started = std::time::Instant::now();
     // The batched forward is small: on more threads, OpenMP spin-waits on the worlds' cores.
     let _threads = dmcm_meta::IntraOpThreads::set(1);
-    let device = nets.device;
     let before = env.tally();
-    let (n, a) = (env.envs() as i64, env.act_dim() as i64);
-    let (mut obs, mut actions, mut logp, mut values, mut rewards, mut dones) =
-        (vec![], vec![], vec![], vec![], vec![], vec![]);
-    let mut c = RolloutCounters::default();
-    tch::no_grad(|| {
-        for _ in 0..horizon {
-            let mean = nets.actor_mean(&acting.obs);
-            let noise = Tensor::from_slice(&normals(&mut acting.rng, (n * a) as usize)).view([n, a]).to_device(device);
-            let action = &mean + noise * nets.log_std.exp();
-            let lp = nets.log_prob(&mean, &action);
-            let v = nets.critic.forward(&acting.obs).squeeze_dim(-1);
-            let flat = Vec::<f32>::try_from(action.flatten(0, -1).to_device(Device::Cpu)).unwrap_or_default();
-            let stepped = std::time::Instant::now();
-            let out = env.step(&flat);
-            c.env_s += stepped.elapsed().as_secs_f64();
-            for (i, (&r, &d)) in out.reward.iter().zip(&out.done).enumerate() {
-                c.reward_sum += r as f64;
-                acting.running[i].0 += r as f64;
-                acting.running[i].1 += 1;
-                if d {
-                    c.episode_returns.push(acting.running[i].0);
-                    c.episode_lengths.push(acting.running[i].1 as f64);
-                    acting.running[i] = (0.0, 0);
-                }
-            }
-            // A timeout is no terminal state: its return goes on past the cut, which the
-            // value of the state the step started from stands in for (rsl_rl's
-            // bootstrap), since the next observation is already the new episode's.
-            let mut learn = out.reward.clone();
-            if out.timeout.contains(&true) {
-                // Values come off the device only on the steps that need them.
-                let v_now = Vec::<f32>::try_from(v.to_device(Device::Cpu)).unwrap_or_default();
-                for (i, _) in out.timeout.iter().enumerate().filter(|(_, &t)| t) {
-                    learn[i] += (gamma as f32) * v_now.get(i).copied().unwrap_or(0.0);
-                }
-            }
-            obs.push(acting.obs.shallow_clone());
-            actions.push(action);
-            logp.push(lp);
-            values.push(v);
-            rewards.push(Tensor::from_slice(&learn).to_device(device));
-            let done: Vec<f32> = out.done.iter().map(|&d| d as u8 as f32).collect();
-            dones.push(Tensor::from_slice(&done).to_device(device));
-            acting.obs = Tensor::from_slice(&out.obs).view([n, env.obs_dim() as i64]).to_device(device);
+    let (n, dims) = (env.envs(), Dims { act: env.act_dim(), obs: env.obs_dim(), gamma });
+    // Drawn up front in the order a step-by-step rollout draws them, so that the noise
+    // does not depend on how the worlds are cut.
+    let noise: Vec<Vec<f32>> = (0..horizon).map(|_| normals(&mut acting.rng, n * dims.act)).collect();
+    let Acting { obs, running, .. } = acting;
+    let parted = match env.parts() {
+        Some(parts) => Some(std::thread::scope(|scope| {
+            let (mut at, mut rest) = (0, running.as_mut_slice());
+            let handles: Vec<_> = parts
+                .into_iter()
+                .map(|mut part| {
+                    let m = part.envs();
+                    let cut = m.min(rest.len());
+                    let (mine, others) = std::mem::take(&mut rest).split_at_mut(cut);
+                    rest = others;
+                    let (obs, rows, nets, noise) =
+                        (obs.narrow(0, at as i64, m as i64), at..at + m, nets.acting(), &noise);
+                    at += m;
+                    scope.spawn(move || {
+                        // OpenMP's and MKL's thread counts are per thread: one here too.
+                        tch::set_num_threads(1);
+                        let run = tch::no_grad(|| run_part(&nets, obs, mine, noise, rows, dims, &mut |a| part.step(a)));
+                        (run, part.counts())
+                    })
+                })
+                .collect();
+            // A world that panicked takes the rollout down with it (the supervisor restarts the actor).
+            handles.into_iter().map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e))).unzip()
+        })),
+        None => None,
+    };
+    let (runs, counts): (Vec<PartRun>, Vec<PartCounts>) = match parted {
+        Some(done) => done,
+        None => {
+            let whole = obs.shallow_clone();
+            let run =
+                tch::no_grad(|| run_part(&nets.acting(), whole, running, &noise, 0..n, dims, &mut |a| env.step(a)));
+            (vec![run], Vec::new())
         }
-    });
+    };
+    env.absorb(&counts);
+    let cat = |f: fn(&PartRun) -> &Tensor, dim: i64| Tensor::cat(&runs.iter().map(f).collect::<Vec<_>>(), dim);
+    acting.obs = cat(|r| &r.last_obs, 0);
     let after = env.tally();
+    let mut c = RolloutCounters::default();
+    for r in &runs {
+        c.reward_sum += r.reward_sum;
+        c.episode_returns.extend(&r.episode_returns);
+        c.episode_lengths.extend(&r.episode_lengths);
+        c.env_s += r.env_s / runs.len() as f64;
+    }
     c.falls = after.falls - before.falls;
     c.episodes = after.episodes - before.episodes;
     c.tracking_sq = after.tracking_sq - before.tracking_sq;
@@ -144,14 +149,109 @@ pub fn collect(nets: &Nets, acting: &mut Acting, env: &mut dyn VecEnv, horizon: 
     let last_value = tch::no_grad(|| nets.critic.forward(&acting.obs).squeeze_dim(-1));
     c.rollout_s = started.elapsed().as_secs_f64();
     Rollout {
-        obs: Tensor::stack(&obs, 0),
+        obs: cat(|r| &r.obs, 1),
+        actions: cat(|r| &r.actions, 1),
+        logp: cat(|r| &r.logp, 1),
+        values: cat(|r| &r.values, 1),
+        rewards: cat(|r| &r.rewards, 1),
+        dones: cat(|r| &r.dones, 1),
+        last_value,
+        counters: c,
+    }
+}
+
+/// The widths a rollout's parts share, and the discount a timeout bootstraps with.
+#[derive(Clone, Copy)]
+struct Dims {
+    act: usize,
+    obs: usize,
+    gamma: f64,
+}
+
+/// What one part of the worlds brings back from a rollout: its `[T, m, ..]` tensors, its
+/// last observation and its counts.
+struct PartRun {
+    obs: Tensor,
+    actions: Tensor,
+    logp: Tensor,
+    values: Tensor,
+    rewards: Tensor,
+    dones: Tensor,
+    last_obs: Tensor,
+    reward_sum: f64,
+    episode_returns: Vec<f64>,
+    episode_lengths: Vec<f64>,
+    env_s: f64,
+}
+
+/// The steps of the worlds `rows` (of the whole env) from `obs`, `[m, obs]`, one per row
+/// of `noise`; `running` is these worlds' episodes so far.
+fn run_part(
+    nets: &ActingNets,
+    mut obs: Tensor,
+    running: &mut [(f64, u64)],
+    noise: &[Vec<f32>],
+    rows: std::ops::Range<usize>,
+    dims: Dims,
+    step: &mut dyn FnMut(&[f32]) -> crate::env::StepOut,
+) -> PartRun {
+    let (m, device) = (rows.len() as i64, nets.device);
+    let std = nets.log_std.exp();
+    let (mut all_obs, mut actions, mut logp, mut values, mut rewards, mut dones) =
+        (vec![], vec![], vec![], vec![], vec![], vec![]);
+    let (mut reward_sum, mut episode_returns, mut episode_lengths, mut env_s) = (0.0, vec![], vec![], 0.0);
+    for z in noise {
+        let mean = nets.actor_mean(&obs);
+        let z = Tensor::from_slice(&z[rows.start * dims.act..rows.end * dims.act]).view([m, dims.act as i64]);
+        let action = &mean + z.to_device(device) * &std;
+        let lp = nets.log_prob(&mean, &action);
+        let v = nets.value(&obs);
+        let flat = Vec::<f32>::try_from(action.flatten(0, -1).to_device(Device::Cpu)).unwrap_or_default();
+        let stepped = std::time::Instant::now();
+        let out = step(&flat);
+        env_s += stepped.elapsed().as_secs_f64();
+        for (i, (&r, &d)) in out.reward.iter().zip(&out.done).enumerate() {
+            reward_sum += r as f64;
+            running[i].0 += r as f64;
+            running[i].1 += 1;
+            if d {
+                episode_returns.push(running[i].0);
+                episode_lengths.push(running[i].1 as f64);
+                running[i] = (0.0, 0);
+            }
+        }
+        // A timeout is no terminal state: its return goes on past the cut, which the
+        // value of the state the step started from stands in for (rsl_rl's bootstrap),
+        // since the next observation is already the new episode's.
+        let mut learn = out.reward.clone();
+        if out.timeout.contains(&true) {
+            // Values come off the device only on the steps that need them.
+            let v_now = Vec::<f32>::try_from(v.to_device(Device::Cpu)).unwrap_or_default();
+            for (i, _) in out.timeout.iter().enumerate().filter(|(_, &t)| t) {
+                learn[i] += (dims.gamma as f32) * v_now.get(i).copied().unwrap_or(0.0);
+            }
+        }
+        let next = Tensor::from_slice(&out.obs).view([m, dims.obs as i64]).to_device(device);
+        all_obs.push(std::mem::replace(&mut obs, next));
+        actions.push(action);
+        logp.push(lp);
+        values.push(v);
+        rewards.push(Tensor::from_slice(&learn).to_device(device));
+        let done: Vec<f32> = out.done.iter().map(|&d| d as u8 as f32).collect();
+        dones.push(Tensor::from_slice(&done).to_device(device));
+    }
+    PartRun {
+        obs: Tensor::stack(&all_obs, 0),
         actions: Tensor::stack(&actions, 0),
         logp: Tensor::stack(&logp, 0),
         values: Tensor::stack(&values, 0),
         rewards: Tensor::stack(&rewards, 0),
         dones: Tensor::stack(&dones, 0),
-        last_value,
-        counters: c,
+        last_obs: obs,
+        reward_sum,
+        episode_returns,
+        episode_lengths,
+        env_s,
     }
 }
 
