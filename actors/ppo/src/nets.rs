@@ -339,6 +339,35 @@ impl Nets {
     }
 }
 
+/// The rollout's forward passes (`Nets::acting`): the same weights, on handles that can
+/// move to a part's thread.
+pub(crate) struct ActingNets {
+    actor: Mlp,
+    critic: Mlp,
+    pub(crate) log_std: Tensor,
+    estimator: Option<Estimator>,
+    pub(crate) device: Device,
+}
+
+impl ActingNets {
+    /// The actor's mean action, as `Nets::actor_mean`.
+    pub(crate) fn actor_mean(&self, obs: &Tensor) -> Tensor {
+        match &self.estimator {
+            Some(e) => self.actor.forward(&e.actor_input(obs)),
+            None => self.actor.forward(obs),
+        }
+    }
+
+    pub(crate) fn value(&self, obs: &Tensor) -> Tensor {
+        self.critic.forward(obs).squeeze_dim(-1)
+    }
+
+    /// Log-probability of `actions` under the Gaussian around `mean`, as `Nets::log_prob`.
+    pub(crate) fn log_prob(&self, mean: &Tensor, actions: &Tensor) -> Tensor {
+        gaussian_log_prob(&self.log_std, mean, actions)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -454,34 +483,5 @@ mod tests {
         let mut narrow = Nets::new(Device::Cpu, &[16, 8], 5, 3, 1.0, 1);
         let e = narrow.load_widened(&wide.variables()).unwrap_err();
         assert!(e.contains("l0.weight") && e.contains("[16, 7]"), "{e}");
-    }
-}
-
-/// The rollout's forward passes (`Nets::acting`): the same weights, on handles that can
-/// move to a part's thread.
-pub(crate) struct ActingNets {
-    actor: Mlp,
-    critic: Mlp,
-    pub(crate) log_std: Tensor,
-    estimator: Option<Estimator>,
-    pub(crate) device: Device,
-}
-
-impl ActingNets {
-    /// The actor's mean action, as `Nets::actor_mean`.
-    pub(crate) fn actor_mean(&self, obs: &Tensor) -> Tensor {
-        match &self.estimator {
-            Some(e) => self.actor.forward(&e.actor_input(obs)),
-            None => self.actor.forward(obs),
-        }
-    }
-
-    pub(crate) fn value(&self, obs: &Tensor) -> Tensor {
-        self.critic.forward(obs).squeeze_dim(-1)
-    }
-
-    /// Log-probability of `actions` under the Gaussian around `mean`, as `Nets::log_prob`.
-    pub(crate) fn log_prob(&self, mean: &Tensor, actions: &Tensor) -> Tensor {
-        gaussian_log_prob(&self.log_std, mean, actions)
     }
 }

@@ -95,8 +95,8 @@ pub fn collect(nets: &Nets, acting: &mut Acting, env: &mut dyn VecEnv, horizon: 
     // does not depend on how the worlds are cut.
     let noise: Vec<Vec<f32>> = (0..horizon).map(|_| normals(&mut acting.rng, n * dims.act)).collect();
     let Acting { obs, running, .. } = acting;
-    let parted = match env.parts() {
-        Some(parts) => Some(std::thread::scope(|scope| {
+    let parted = env.parts().map(|parts| {
+        std::thread::scope(|scope| {
             let (mut at, mut rest) = (0, running.as_mut_slice());
             let handles: Vec<_> = parts
                 .into_iter()
@@ -118,9 +118,8 @@ pub fn collect(nets: &Nets, acting: &mut Acting, env: &mut dyn VecEnv, horizon: 
                 .collect();
             // A world that panicked takes the rollout down with it (the supervisor restarts the actor).
             handles.into_iter().map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e))).unzip()
-        })),
-        None => None,
-    };
+        })
+    });
     let (runs, counts): (Vec<PartRun>, Vec<PartCounts>) = match parted {
         Some(done) => done,
         None => {
