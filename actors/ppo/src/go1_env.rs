@@ -417,11 +417,9 @@ impl Go1Env {
     /// of every world towards the home pose on the same threads as `step`, with no
     /// observation, reward or episode bookkeeping.
     pub fn simulate(&mut self, steps: u64) {
-        let n = self.slots.len();
-        let per = n.div_ceil(self.cfg.threads.clamp(1, n));
         let home = home_pose();
         std::thread::scope(|scope| {
-            for slots in self.slots.chunks_mut(per) {
+            for Go1Part { slots, .. } in self.cut() {
                 scope.spawn(move || {
                     for _ in 0..steps {
                         slots.iter_mut().for_each(|s| s.world.step(&home));
@@ -436,15 +434,16 @@ impl Go1Env {
     /// them, on the same threads, with no observation, reward or episode bookkeeping (a
     /// world that fell stays down: no reset).
     pub fn simulate_actions(&mut self, steps: &[Vec<f32>]) {
-        let n = self.slots.len();
-        let per = n.div_ceil(self.cfg.threads.clamp(1, n));
         let (home, scale) = (home_pose(), self.cfg.action_scale);
         std::thread::scope(|scope| {
-            for (chunk, slots) in self.slots.chunks_mut(per).enumerate() {
+            let mut at = 0;
+            for Go1Part { slots, .. } in self.cut() {
+                let first = at;
+                at += slots.len();
                 scope.spawn(move || {
                     for actions in steps {
                         for (i, s) in slots.iter_mut().enumerate() {
-                            let a = &actions[(chunk * per + i) * 12..][..12];
+                            let a = &actions[(first + i) * 12..][..12];
                             let mut q = [0.0; 12];
                             for j in 0..12 {
                                 q[j] = home[j] + scale * (a[j] as f64).clamp(-10.0, 10.0);
