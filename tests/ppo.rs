@@ -280,6 +280,51 @@ fn ppo_with_the_same_seed_repeats_itself() {
 }
 
 #[test]
+fn the_update_with_actor_and_critic_on_threads_of_their_own_is_the_update_one_after_the_other() {
+    use dmcm_actors::ppo::UpdateThreads;
+    let run = |update_threads: UpdateThreads, threads: i32| {
+        // Apart, each network gets one libtorch thread: together on one thread runs the
+        // very same products, so the weights must agree to the bit.
+        tch::set_num_threads(threads);
+        let mut env = Reach::new(16);
+        let cfg = PpoConfig { hidden: vec![32, 16], horizon: 12, seed: 4, update_threads, ..PpoConfig::default() };
+        let mut ppo = Ppo::new(cfg, &mut env).unwrap();
+        let stats: Vec<(f64, f64)> = (0..4).map(|_| ppo.iterate(&mut env)).map(|s| (s.kl, s.lr)).collect();
+        let weights: Vec<(String, Vec<f32>)> =
+            ppo.variables().into_iter().map(|(n, t)| (n, Vec::<f32>::try_from(t.flatten(0, -1)).unwrap())).collect();
+        (stats, weights)
+    };
+    let (together, start) = (run(UpdateThreads::Together, 1), run(UpdateThreads::Together, 1));
+    assert_eq!(together, start, "together repeats itself");
+    let apart = run(UpdateThreads::Apart, 2);
+    assert_eq!(apart.0, together.0, "KL and learning rate per iteration");
+    for ((name, a), (_, t)) in apart.1.iter().zip(&together.1) {
+        assert_eq!(a, t, "{name}");
+    }
+    // Both networks moved: a critic left unstepped apart would still agree with nothing.
+    let fresh = {
+        let mut env = Reach::new(16);
+        let cfg = PpoConfig { hidden: vec![32, 16], horizon: 12, seed: 4, ..PpoConfig::default() };
+        Ppo::new(cfg, &mut env).unwrap().variables()
+    };
+    for prefix in ["actor.", "critic."] {
+        let moved = fresh
+            .iter()
+            .zip(&apart.1)
+            .filter(|((n, _), _)| n.starts_with(prefix))
+            .any(|((_, f), (_, a))| Vec::<f32>::try_from(f.flatten(0, -1)).unwrap() != *a);
+        assert!(moved, "the {prefix} weights did not move");
+    }
+    let cfg: PpoConfig = toml::from_str("update_threads = \"together\"").unwrap();
+    assert_eq!(
+        (cfg.update_threads, PpoConfig::default().update_threads),
+        (UpdateThreads::Together, UpdateThreads::Apart)
+    );
+    let e = toml::from_str::<PpoConfig>("update_threads = \"both\"").unwrap_err().to_string();
+    assert!(e.contains("both") && e.contains("together"), "{e}");
+}
+
+#[test]
 fn reward_scales_come_from_the_env_config() {
     let standing_reward = |rewards: &str| {
         let text = format!("terrains = [0]\nproperty_sets = 1\nenvs = 1\n[rewards]\n{rewards}");

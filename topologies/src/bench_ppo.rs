@@ -5,13 +5,17 @@
 //! The worlds are the walking topology's: the default robot on flat ground and 4 cm
 //! waves (`data/topologies/go1-walk.toml`). The bare simulation steps them towards the
 //! home pose (the robots stand: `ratio`), and again with the very actions the training
-//! loop's policy sent, from the worlds' state where the loop began (`ratio_same_actions`,
-//! like for like: the same contacts, save that a fallen world is not reset); the loop's
-//! time is also split into the env's steps, the update and the rest (inference,
-//! tensors), so that what the ratio loses can be told apart from what walking costs the
-//! simulator over standing.
+//! loop's policy sent, from the worlds' state where each iteration began
+//! (`ratio_same_actions`, like for like: the same contacts, save that a world that falls
+//! within the iteration is not reset). Each iteration is timed right before its replay
+//! and as many steps of the standing simulation, so that the machine's drift falls on
+//! all alike. The loop's time is also split into the env's steps, the update and the rest
+//! (inference, tensors), so that what the ratio loses can be told apart from what walking
+//! costs the simulator over standing.
 
-use dmcm_actors::ppo::{EnvPart, Go1Env, Go1EnvConfig, PartCounts, Ppo, PpoConfig, Precision, StepOut, Tally, VecEnv};
+use dmcm_actors::ppo::{
+    EnvPart, Go1Env, Go1EnvConfig, PartCounts, Ppo, PpoConfig, Precision, StepOut, Tally, UpdateThreads, VecEnv,
+};
 use dmcm_common::actor::ActorError;
 use serde::Serialize;
 use std::time::Instant;
@@ -127,6 +131,8 @@ pub struct PpoBench {
     pub iterations: u64,
     /// The update's weight products (`PpoConfig::update_precision`).
     pub update_precision: Precision,
+    /// The update's networks side by side or one after the other (`PpoConfig::update_threads`).
+    pub update_threads: UpdateThreads,
     pub rollout_steps: RolloutSteps,
     pub runs: Vec<PpoThreadsRun>,
     /// The ratio at the most threads timed.
@@ -149,9 +155,10 @@ pub fn bench_ppo(
     iterations: u64,
     threads: &[usize],
     update_precision: Precision,
+    update_threads: UpdateThreads,
     rollout_steps: RolloutSteps,
 ) -> Result<PpoBench, ActorError> {
-    let ppo_cfg = PpoConfig { horizon: 24, update_precision, ..PpoConfig::default() };
+    let ppo_cfg = PpoConfig { horizon: 24, update_precision, update_threads, ..PpoConfig::default() };
     let mut runs = Vec::new();
     for &t in threads {
         let t = t.max(1);
@@ -159,44 +166,47 @@ pub fn bench_ppo(
         let mut env = Go1Env::new(env_config(envs, t)?, Default::default()).map_err(failed)?;
         let mut ppo = Ppo::new(ppo_cfg.clone(), &mut env).map_err(failed)?;
         ppo.iterate(&mut env); // warm-up: allocations, compiled cells
-        let began = env.save_state();
-        let mut recording = Recording { env: &mut env, steps: rollout_steps, actions: Vec::new(), parted: Vec::new() };
-        let start = Instant::now();
-        let (mut update_s, mut in_env_s) = (0.0, 0.0);
-        for _ in 0..iterations.max(1) {
-            let s = ppo.iterate(&mut recording);
-            update_s += s.update_s;
-            in_env_s += s.env_s;
-        }
-        let train_s = start.elapsed().as_secs_f64();
-        let actions = recording.actions;
         let mut replay = Go1Env::new(env_config(envs, t)?, Default::default()).map_err(failed)?;
         replay.simulate(1); // compiled cells, as the loop's warm-up had them
-        replay.restore_state(&began).map_err(failed)?;
-        let start = Instant::now();
-        replay.simulate_actions(&actions);
-        let replay_s = start.elapsed().as_secs_f64();
-        let steps = (iterations.max(1) * ppo_cfg.horizon as u64 * env.envs() as u64) as f64;
         let mut bare = Go1Env::new(env_config(envs, t)?, Default::default()).map_err(failed)?;
         bare.simulate(ppo_cfg.horizon as u64);
-        let sim_steps = iterations.max(1) * ppo_cfg.horizon as u64;
-        let start = Instant::now();
-        bare.simulate(sim_steps);
-        let sim_s = start.elapsed().as_secs_f64();
         let zeros = vec![0f32; envs * 12];
-        let start = Instant::now();
-        for _ in 0..sim_steps {
-            bare.step(&zeros);
+        // Each timed iteration is followed by its replay, the standing simulation and the
+        // env alone for as many steps: a drift in the machine's speed (a shared VM's cores
+        // change pace within minutes) then weighs on all four alike.
+        let (mut train_s, mut replay_s, mut sim_s, mut env_s) = (0.0, 0.0, 0.0, 0.0);
+        let (mut update_s, mut in_env_s, mut replayed) = (0.0, 0.0, 0usize);
+        for _ in 0..iterations.max(1) {
+            let began = env.save_state();
+            let mut recording =
+                Recording { env: &mut env, steps: rollout_steps, actions: Vec::new(), parted: Vec::new() };
+            let start = Instant::now();
+            let s = ppo.iterate(&mut recording);
+            train_s += start.elapsed().as_secs_f64();
+            (update_s, in_env_s) = (update_s + s.update_s, in_env_s + s.env_s);
+            let actions = recording.actions;
+            replay.restore_state(&began).map_err(failed)?;
+            let start = Instant::now();
+            replay.simulate_actions(&actions);
+            replay_s += start.elapsed().as_secs_f64();
+            replayed += actions.len() * envs;
+            let start = Instant::now();
+            bare.simulate(ppo_cfg.horizon as u64);
+            sim_s += start.elapsed().as_secs_f64();
+            let start = Instant::now();
+            for _ in 0..ppo_cfg.horizon {
+                bare.step(&zeros);
+            }
+            env_s += start.elapsed().as_secs_f64();
         }
-        let env_s = start.elapsed().as_secs_f64();
-        let (train, sim) = (steps / train_s, (sim_steps * envs as u64) as f64 / sim_s);
-        let replayed = (actions.len() * envs) as f64 / replay_s;
+        let steps = (iterations.max(1) * ppo_cfg.horizon as u64 * env.envs() as u64) as f64;
+        let (train, sim, replayed) = (steps / train_s, steps / sim_s, replayed as f64 / replay_s);
         runs.push(PpoThreadsRun {
             threads: t,
             train_steps_per_s: train,
             sim_steps_per_s: sim,
             replay_steps_per_s: replayed,
-            env_steps_per_s: (sim_steps * envs as u64) as f64 / env_s,
+            env_steps_per_s: steps / env_s,
             env_share: in_env_s / train_s,
             update_share: update_s / train_s,
             ratio: train / sim,
@@ -204,5 +214,14 @@ pub fn bench_ppo(
         });
     }
     let ratio = runs.last().map(|r| r.ratio).unwrap_or(f64::NAN);
-    Ok(PpoBench { envs, horizon: ppo_cfg.horizon, iterations, update_precision, rollout_steps, runs, ratio })
+    Ok(PpoBench {
+        envs,
+        horizon: ppo_cfg.horizon,
+        iterations,
+        update_precision,
+        update_threads,
+        rollout_steps,
+        runs,
+        ratio,
+    })
 }

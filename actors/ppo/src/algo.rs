@@ -8,7 +8,9 @@ use crate::adam::Adam;
 use crate::nets::{EstimatorConfig, Nets, Precision};
 use crate::rollout::{collect, Acting, ActingState, Rollout};
 use crate::state::{NamedTensor, RngState};
+use crate::update::{minibatch_step, Minibatch, Stepping, UpdateThreads};
 use dmcm_meta::device::DeviceSetting;
+use dmcm_meta::IntraOpThreads;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -76,6 +78,9 @@ pub struct PpoConfig {
     /// The update's weight products in `f32` (default) or `bf16` (mixed precision:
     /// weights, optimiser and losses stay f32; `nets::Precision`).
     pub update_precision: Precision,
+    /// Actor and critic side by side on threads of their own in each minibatch step
+    /// (`apart`, default) or one after the other (`together`): `update::UpdateThreads`.
+    pub update_threads: UpdateThreads,
 }
 
 impl Default for PpoConfig {
@@ -98,6 +103,7 @@ impl Default for PpoConfig {
             device: DeviceSetting::Cpu,
             estimator: None,
             update_precision: Precision::F32,
+            update_threads: UpdateThreads::Apart,
         }
     }
 }
@@ -360,6 +366,8 @@ impl Ppo {
         let mut stats = IterationStats { iteration: self.iteration, ..Default::default() };
         tally(rollouts, &mut stats);
         let started = std::time::Instant::now();
+        let apart = self.cfg.update_threads.apart_on(self.nets.device);
+        let _threads = apart.then(|| IntraOpThreads::set(1));
         let (o, a) = (self.obs_dim, self.act_dim);
         let flat = |t: &Tensor, d: i64| if d == 0 { t.flatten(0, 1) } else { t.flatten(0, 1).view([-1, d]) };
         let (mut obs, mut actions, mut old_logp, mut returns, mut adv) = (vec![], vec![], vec![], vec![], vec![]);
@@ -385,47 +393,22 @@ impl Ppo {
             let perm = Tensor::from_slice(&order).to_device(self.nets.device);
             for start in (0..total).step_by(batch as usize) {
                 let idx = perm.narrow(0, start, batch.min(total - start));
-                let (ob, ac, olp, ret, ad) = (
-                    obs.index_select(0, &idx),
-                    actions.index_select(0, &idx),
-                    old_logp.index_select(0, &idx),
-                    returns.index_select(0, &idx),
-                    adv.index_select(0, &idx),
-                );
-                let nets = &self.nets;
-                let mean = nets.actor_mean_in(&ob, self.cfg.update_precision);
-                let lp = nets.log_prob(&mean, &ac);
-                let ratio = (&lp - &olp).exp();
-                let surr = (&ratio * &ad).minimum(&(ratio.clamp(1.0 - self.cfg.clip, 1.0 + self.cfg.clip) * &ad));
-                let value = nets.critic.forward_in(&ob, self.cfg.update_precision).squeeze_dim(-1);
-                let value_loss = (&ret - value).square().mean(Kind::Float);
-                let entropy =
-                    (&nets.log_std + 0.5 * (2.0 * std::f64::consts::PI * std::f64::consts::E).ln()).sum(Kind::Float);
-                let loss = -surr.mean(Kind::Float) + value_loss * self.cfg.value_coef - entropy * self.cfg.entropy;
-                // KL(old || new) estimate; adapt the step size before the update.
-                let kl = tch::no_grad(|| {
-                    let log_ratio = &lp - &olp;
-                    (log_ratio.exp() - 1.0 - &log_ratio).mean(Kind::Float).double_value(&[])
-                });
-                kl_last = kl;
-                if self.cfg.kl_target > 0.0 {
-                    if kl > 2.0 * self.cfg.kl_target {
-                        self.lr = (self.lr / 1.5).max(1e-5);
-                    } else if kl < self.cfg.kl_target / 2.0 {
-                        self.lr = (self.lr * 1.5).min(1e-2);
-                    }
-                }
-                self.actor_opt.zero_grad();
-                self.critic_opt.zero_grad();
-                loss.backward();
-                self.actor_opt.step(self.lr, self.cfg.max_grad_norm);
-                self.critic_opt.step(self.lr, self.cfg.max_grad_norm);
+                let mb = Minibatch {
+                    obs: obs.index_select(0, &idx),
+                    actions: actions.index_select(0, &idx),
+                    old_logp: old_logp.index_select(0, &idx),
+                    returns: returns.index_select(0, &idx),
+                    adv: adv.index_select(0, &idx),
+                };
+                let stepping =
+                    Stepping { actor_opt: &mut self.actor_opt, critic_opt: &mut self.critic_opt, lr: &mut self.lr };
+                kl_last = minibatch_step(&self.nets, &self.cfg, stepping, &mb, apart);
                 // The estimator learns from the true values of the same minibatch.
                 if let (Some((_, e)), Some(opt), Some(cfg)) =
                     (&self.nets.estimator, &mut self.estimator_opt, &self.cfg.estimator)
                 {
                     opt.zero_grad();
-                    let l = e.loss(&ob);
+                    let l = e.loss(&mb.obs);
                     l.backward();
                     opt.step(cfg.lr, self.cfg.max_grad_norm);
                     stats.estimator_loss = Some(l.double_value(&[]));

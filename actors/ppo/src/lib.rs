@@ -18,6 +18,7 @@ pub mod policy_eval;
 pub mod rewards;
 pub mod rollout;
 pub mod state;
+pub mod update;
 pub mod worker;
 
 pub use algo::{IterationStats, PolicySettings, Ppo, PpoConfig, PpoError, PpoState};
@@ -32,4 +33,5 @@ pub use policy_eval::{
     TrainedPolicy, Trot,
 };
 pub use rollout::Rollout;
+pub use update::UpdateThreads;
 pub use worker::RolloutWorker;

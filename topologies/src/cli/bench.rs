@@ -110,6 +110,10 @@ pub enum BenchCommand {
         /// The update's weight products: `f32` (default) or `bf16` (mixed precision).
         #[arg(long, default_value = "f32")]
         update_precision: dmcm_actors::ppo::Precision,
+        /// The update's actor and critic side by side on threads of their own (`apart`,
+        /// default) or one after the other on all threads (`together`, for comparison).
+        #[arg(long, default_value = "apart")]
+        update_threads: dmcm_actors::ppo::UpdateThreads,
         /// Step the whole env between the policy's forwards on one thread, as the rollout
         /// did before each thread took its own share of the worlds (for comparison).
         #[arg(long)]
@@ -212,19 +216,19 @@ pub async fn bench(what: BenchCommand) -> Result<()> {
                 out + &format!("flops_ratio (best) {:.2} (goal >= 0.5)", b.flops_ratio)
             })
         }
-        BenchCommand::Ppo { envs, iterations, threads, update_precision, whole_env, json } => {
+        BenchCommand::Ppo { envs, iterations, threads, update_precision, update_threads, whole_env, json } => {
             use dmcm::bench_ppo::RolloutSteps;
             let steps = if whole_env { RolloutSteps::Whole } else { RolloutSteps::Parts };
             let pb = spinner("bench ppo");
             let b = tokio::task::spawn_blocking(move || {
-                dmcm::bench_ppo::bench_ppo(envs, iterations, &threads, update_precision, steps)
+                dmcm::bench_ppo::bench_ppo(envs, iterations, &threads, update_precision, update_threads, steps)
             })
             .await??;
             pb.finish_and_clear();
             print(json, &b, || {
                 let mut out = format!(
-                    "PPO training loop vs bare simulation, {} worlds x {} steps per iteration, {} iterations, update in {:?}, rollout in {:?}\n",
-                    b.envs, b.horizon, b.iterations, b.update_precision, b.rollout_steps
+                    "PPO training loop vs bare simulation, {} worlds x {} steps per iteration, {} iterations, update in {:?} with the networks {:?}, rollout in {:?}\n",
+                    b.envs, b.horizon, b.iterations, b.update_precision, b.update_threads, b.rollout_steps
                 );
                 for r in &b.runs {
                     out += &format!(
