@@ -8,7 +8,7 @@ use crate::adam::Adam;
 use crate::nets::{EstimatorConfig, Nets, Precision};
 use crate::rollout::{collect, Acting, ActingState, Rollout};
 use crate::state::{NamedTensor, RngState};
-use crate::update::{minibatch_step, Minibatch, Stepping, UpdateThreads};
+use crate::update::{actor_step, with_critic, Minibatch, UpdateThreads};
 use dmcm_meta::device::DeviceSetting;
 use dmcm_meta::IntraOpThreads;
 use rand::{Rng, SeedableRng};
@@ -385,36 +385,41 @@ impl Ppo {
         let total = obs.size()[0];
         let batch = (total / self.cfg.minibatches.max(1) as i64).max(1);
         let mut kl_last = 0.0;
-        for _ in 0..self.cfg.epochs {
-            let mut order: Vec<i64> = (0..total).collect();
-            for i in (1..order.len()).rev() {
-                order.swap(i, self.rng.random_range(0..=i));
-            }
-            let perm = Tensor::from_slice(&order).to_device(self.nets.device);
-            for start in (0..total).step_by(batch as usize) {
-                let idx = perm.narrow(0, start, batch.min(total - start));
-                let mb = Minibatch {
-                    obs: obs.index_select(0, &idx),
-                    actions: actions.index_select(0, &idx),
-                    old_logp: old_logp.index_select(0, &idx),
-                    returns: returns.index_select(0, &idx),
-                    adv: adv.index_select(0, &idx),
-                };
-                let stepping =
-                    Stepping { actor_opt: &mut self.actor_opt, critic_opt: &mut self.critic_opt, lr: &mut self.lr };
-                kl_last = minibatch_step(&self.nets, &self.cfg, stepping, &mb, apart);
-                // The estimator learns from the true values of the same minibatch.
-                if let (Some((_, e)), Some(opt), Some(cfg)) =
-                    (&self.nets.estimator, &mut self.estimator_opt, &self.cfg.estimator)
-                {
-                    opt.zero_grad();
-                    let l = e.loss(&mb.obs);
-                    l.backward();
-                    opt.step(cfg.lr, self.cfg.max_grad_norm);
-                    stats.estimator_loss = Some(l.double_value(&[]));
+        let (nets, cfg) = (&self.nets, &self.cfg);
+        let (actor_opt, lr, rng) = (&mut self.actor_opt, &mut self.lr, &mut self.rng);
+        let estimator_opt = &mut self.estimator_opt;
+        with_critic(nets, &mut self.critic_opt, cfg, apart, |critic| {
+            for _ in 0..cfg.epochs {
+                let mut order: Vec<i64> = (0..total).collect();
+                for i in (1..order.len()).rev() {
+                    order.swap(i, rng.random_range(0..=i));
+                }
+                let perm = Tensor::from_slice(&order).to_device(nets.device);
+                for start in (0..total).step_by(batch as usize) {
+                    let idx = perm.narrow(0, start, batch.min(total - start));
+                    let mb = Minibatch {
+                        obs: obs.index_select(0, &idx),
+                        actions: actions.index_select(0, &idx),
+                        old_logp: old_logp.index_select(0, &idx),
+                        returns: returns.index_select(0, &idx),
+                        adv: adv.index_select(0, &idx),
+                    };
+                    critic.begin(&mb);
+                    kl_last = actor_step(nets, actor_opt, lr, cfg, &mb, |lr| critic.step(lr));
+                    // The estimator learns from the true values of the same minibatch.
+                    if let (Some((_, e)), Some(opt), Some(ecfg)) =
+                        (&nets.estimator, &mut *estimator_opt, &cfg.estimator)
+                    {
+                        opt.zero_grad();
+                        let l = e.loss(&mb.obs);
+                        l.backward();
+                        opt.step(ecfg.lr, cfg.max_grad_norm);
+                        stats.estimator_loss = Some(l.double_value(&[]));
+                    }
+                    critic.end();
                 }
             }
-        }
+        });
         stats.lr = self.lr;
         stats.kl = kl_last;
         stats.update_s = started.elapsed().as_secs_f64();

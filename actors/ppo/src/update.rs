@@ -1,14 +1,16 @@
-//! One minibatch step of the PPO update. The actor and the critic share no weights and
+//! The PPO update's minibatch steps. The actor and the critic share no weights and
 //! have optimisers of their own, so their forwards, backwards and steps need not wait
-//! for each other: on a CPU with two or more libtorch threads each runs on a thread of
-//! its own with one libtorch thread. Their products are too small for two libtorch
-//! threads to speed one network much (the update ran 1.2-1.4 times as fast on two threads
-//! as on one); two networks side by side use both cores. The result is the same either way.
+//! for each other: on a CPU with two or more libtorch threads the critic's steps run on
+//! a thread of its own, kept for the whole update, each network on one libtorch thread. Their
+//! products are too small for two libtorch threads to speed one network much (the update
+//! ran 1.2-1.4 times as fast on two threads as on one); two networks side by side use
+//! both cores. The result is the same either way.
 
 use crate::adam::Adam;
 use crate::algo::PpoConfig;
 use crate::nets::{Mlp, Nets};
 use serde::{Deserialize, Serialize};
+use std::sync::mpsc::{channel, Receiver, Sender};
 use tch::{Device, Kind, Tensor};
 
 /// How the update's minibatch steps run the two networks.
@@ -43,13 +45,6 @@ pub(crate) struct Minibatch {
     pub adv: Tensor,
 }
 
-/// The optimisers and the adaptive learning rate a minibatch step moves.
-pub(crate) struct Stepping<'a> {
-    pub actor_opt: &'a mut Adam,
-    pub critic_opt: &'a mut Adam,
-    pub lr: &'a mut f64,
-}
-
 impl UpdateThreads {
     /// Whether the networks step apart, on `device` with the calling thread's libtorch
     /// thread count. The caller then runs the whole update on one libtorch thread
@@ -60,35 +55,99 @@ impl UpdateThreads {
     }
 }
 
-/// Steps actor and critic on `mb`, on threads of their own where `apart`; returns the KL
-/// estimate the learning rate was adapted to (before the step, as rsl_rl does).
-pub(crate) fn minibatch_step(nets: &Nets, cfg: &PpoConfig, s: Stepping<'_>, mb: &Minibatch, apart: bool) -> f64 {
-    let Stepping { actor_opt, critic_opt, lr } = s;
-    let kl = if apart {
-        let (critic, obs, returns) = (nets.critic.shallow(), mb.obs.shallow_clone(), mb.returns.shallow_clone());
-        let critic_opt = &mut *critic_opt;
-        std::thread::scope(|scope| {
-            let critic = scope.spawn(move || {
-                // OpenMP's and MKL's thread counts are per thread: one here too.
-                tch::set_num_threads(1);
-                critic_backward(&critic, critic_opt, &obs, &returns, cfg);
-            });
-            let kl = actor_step(nets, actor_opt, lr, cfg, mb);
-            critic.join().unwrap_or_else(|e| std::panic::resume_unwind(e));
-            kl
-        })
-    } else {
-        let kl = actor_step(nets, actor_opt, lr, cfg, mb);
-        critic_backward(&nets.critic, critic_opt, &mb.obs, &mb.returns, cfg);
-        kl
-    };
-    critic_opt.step(*lr, cfg.max_grad_norm);
-    kl
+/// The critic's side of each minibatch step: `begin` its forward and backward, `step` at
+/// the learning rate the actor's KL set, and `end` when the step is done.
+pub(crate) trait CriticSide {
+    fn begin(&mut self, mb: &Minibatch);
+    fn step(&mut self, lr: f64);
+    fn end(&mut self) {}
+}
+
+/// The critic stepped on the calling thread.
+struct Inline<'a> {
+    critic: &'a Mlp,
+    opt: &'a mut Adam,
+    cfg: &'a PpoConfig,
+}
+
+impl CriticSide for Inline<'_> {
+    fn begin(&mut self, mb: &Minibatch) {
+        critic_backward(self.critic, self.opt, &mb.obs, &mb.returns, self.cfg);
+    }
+    fn step(&mut self, lr: f64) {
+        self.opt.step(lr, self.cfg.max_grad_norm);
+    }
+}
+
+/// The critic stepped on a thread of its own, kept for the whole update: a thread
+/// started per minibatch would reset libtorch's thread count each time, and with it
+/// oneDNN's cache of compiled bf16 products.
+struct Threaded {
+    jobs: Sender<(Tensor, Tensor)>,
+    rates: Sender<f64>,
+    done: Receiver<()>,
+}
+
+impl CriticSide for Threaded {
+    fn begin(&mut self, mb: &Minibatch) {
+        // A send fails only when the critic's thread has panicked; the scope rethrows it.
+        let _ = self.jobs.send((mb.obs.shallow_clone(), mb.returns.shallow_clone()));
+    }
+    fn step(&mut self, lr: f64) {
+        let _ = self.rates.send(lr);
+    }
+    fn end(&mut self) {
+        if self.done.recv().is_err() {
+            panic!("the critic's update thread ended early");
+        }
+    }
+}
+
+/// Runs `body` with the critic's side of the update: on a thread of its own where
+/// `apart`, else inline.
+pub(crate) fn with_critic<R>(
+    nets: &Nets,
+    opt: &mut Adam,
+    cfg: &PpoConfig,
+    apart: bool,
+    body: impl FnOnce(&mut dyn CriticSide) -> R,
+) -> R {
+    if !apart {
+        return body(&mut Inline { critic: &nets.critic, opt, cfg });
+    }
+    let critic = nets.critic.shallow();
+    let (jobs, job_rx) = channel::<(Tensor, Tensor)>();
+    let (rates, rate_rx) = channel::<f64>();
+    let (done_tx, done) = channel::<()>();
+    std::thread::scope(|scope| {
+        scope.spawn(move || {
+            // OpenMP's and MKL's thread counts are per thread: one here too.
+            tch::set_num_threads(1);
+            for (obs, returns) in job_rx {
+                critic_backward(&critic, opt, &obs, &returns, cfg);
+                let Ok(lr) = rate_rx.recv() else { return };
+                opt.step(lr, cfg.max_grad_norm);
+                if done_tx.send(()).is_err() {
+                    return;
+                }
+            }
+        });
+        // Dropping the senders at the end of `body` ends the critic's loop.
+        body(&mut Threaded { jobs, rates, done })
+    })
 }
 
 /// The clipped surrogate and the entropy bonus: the KL estimate, the learning rate
-/// adapted to it, then the actor's backward and step at that rate.
-fn actor_step(nets: &Nets, opt: &mut Adam, lr: &mut f64, cfg: &PpoConfig, mb: &Minibatch) -> f64 {
+/// adapted to it and handed to `rate` (for the critic's step), then the actor's backward
+/// and step at that rate. Returns the KL estimate (taken before the step, as rsl_rl does).
+pub(crate) fn actor_step(
+    nets: &Nets,
+    opt: &mut Adam,
+    lr: &mut f64,
+    cfg: &PpoConfig,
+    mb: &Minibatch,
+    rate: impl FnOnce(f64),
+) -> f64 {
     let mean = nets.actor_mean_in(&mb.obs, cfg.update_precision);
     let lp = nets.log_prob(&mean, &mb.actions);
     let log_ratio = &lp - &mb.old_logp;
@@ -106,6 +165,7 @@ fn actor_step(nets: &Nets, opt: &mut Adam, lr: &mut f64, cfg: &PpoConfig, mb: &M
             *lr = (*lr * 1.5).min(1e-2);
         }
     }
+    rate(*lr);
     opt.zero_grad();
     loss.backward();
     opt.step(*lr, cfg.max_grad_norm);
