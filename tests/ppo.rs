@@ -282,13 +282,19 @@ fn ppo_with_the_same_seed_repeats_itself() {
 #[test]
 fn the_update_with_actor_and_critic_on_threads_of_their_own_is_the_update_one_after_the_other() {
     use dmcm_actors::ppo::UpdateThreads;
+    let cfg = |update_threads| PpoConfig {
+        hidden: vec![32, 16],
+        horizon: 12,
+        seed: 4,
+        update_threads,
+        ..PpoConfig::default()
+    };
     let run = |update_threads: UpdateThreads, threads: i32| {
         // Apart, each network gets one libtorch thread: together on one thread runs the
         // very same products, so the weights must agree to the bit.
         tch::set_num_threads(threads);
         let mut env = Reach::new(16);
-        let cfg = PpoConfig { hidden: vec![32, 16], horizon: 12, seed: 4, update_threads, ..PpoConfig::default() };
-        let mut ppo = Ppo::new(cfg, &mut env).unwrap();
+        let mut ppo = Ppo::new(cfg(update_threads), &mut env).unwrap();
         let stats: Vec<(f64, f64)> = (0..4).map(|_| ppo.iterate(&mut env)).map(|s| (s.kl, s.lr)).collect();
         let weights: Vec<(String, Vec<f32>)> =
             ppo.variables().into_iter().map(|(n, t)| (n, Vec::<f32>::try_from(t.flatten(0, -1)).unwrap())).collect();
@@ -301,12 +307,8 @@ fn the_update_with_actor_and_critic_on_threads_of_their_own_is_the_update_one_af
     for ((name, a), (_, t)) in apart.1.iter().zip(&together.1) {
         assert_eq!(a, t, "{name}");
     }
-    // Both networks moved: a critic left unstepped apart would still agree with nothing.
-    let fresh = {
-        let mut env = Reach::new(16);
-        let cfg = PpoConfig { hidden: vec![32, 16], horizon: 12, seed: 4, ..PpoConfig::default() };
-        Ppo::new(cfg, &mut env).unwrap().variables()
-    };
+    // Both networks moved from their start: two critics left unstepped would agree too.
+    let fresh = Ppo::new(cfg(UpdateThreads::Apart), &mut Reach::new(16)).unwrap().variables();
     for prefix in ["actor.", "critic."] {
         let moved = fresh
             .iter()

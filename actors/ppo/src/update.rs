@@ -3,7 +3,7 @@
 //! for each other: on a CPU with two or more libtorch threads the critic's steps run on
 //! a thread of its own, kept for the whole update, each network on one libtorch thread. Their
 //! products are too small for two libtorch threads to speed one network much (the update
-//! ran 1.2-1.4 times as fast on two threads as on one); two networks side by side use
+//! ran 1.2-1.65 times as fast on two threads as on one); two networks side by side use
 //! both cores. The result is the same either way.
 
 use crate::adam::Adam;
@@ -36,15 +36,6 @@ impl std::str::FromStr for UpdateThreads {
     }
 }
 
-/// One minibatch's rows.
-pub(crate) struct Minibatch {
-    pub obs: Tensor,
-    pub actions: Tensor,
-    pub old_logp: Tensor,
-    pub returns: Tensor,
-    pub adv: Tensor,
-}
-
 impl UpdateThreads {
     /// Whether the networks step apart, on `device` with the calling thread's libtorch
     /// thread count. The caller then runs the whole update on one libtorch thread
@@ -53,6 +44,15 @@ impl UpdateThreads {
     pub(crate) fn apart_on(self, device: Device) -> bool {
         self == UpdateThreads::Apart && device == Device::Cpu && tch::get_num_threads() >= 2
     }
+}
+
+/// One minibatch's rows.
+pub(crate) struct Minibatch {
+    pub obs: Tensor,
+    pub actions: Tensor,
+    pub old_logp: Tensor,
+    pub returns: Tensor,
+    pub adv: Tensor,
 }
 
 /// The critic's side of each minibatch step: `begin` its forward and backward, `step` at
