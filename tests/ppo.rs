@@ -4,7 +4,9 @@
 
 use dmcm_actors::ppo::go1_env::BASE_OBS;
 use dmcm_actors::ppo::observation::{ObservationKind, PAPER_OBS};
-use dmcm_actors::ppo::{ContextBank, Go1Env, Go1EnvConfig, IterationStats, Ppo, PpoConfig, Precision, StepOut, VecEnv};
+use dmcm_actors::ppo::{
+    ContextBank, Go1Env, Go1EnvConfig, IterationStats, Ppo, PpoConfig, Precision, StepOut, UpdatePrecision, VecEnv,
+};
 use dmcm_common::schema::{ContextVectors, F32Array, TaskContexts};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -63,24 +65,27 @@ impl VecEnv for Reach {
 
 #[test]
 fn ppo_learns_to_reach_a_goal() {
-    learns_to_reach_a_goal(Precision::F32);
+    learns_to_reach_a_goal(UpdatePrecision::F32);
 }
 
 #[test]
 fn ppo_with_the_updates_products_in_bf16_learns_to_reach_a_goal() {
-    learns_to_reach_a_goal(Precision::Bf16);
+    learns_to_reach_a_goal(UpdatePrecision::Bf16);
 }
 
 #[test]
 fn a_topologys_update_precision_is_read_and_an_unknown_one_is_refused_naming_the_choices() {
     let cfg: PpoConfig = toml::from_str("update_precision = \"bf16\"").unwrap();
-    assert_eq!(cfg.update_precision, Precision::Bf16);
-    assert_eq!(PpoConfig::default().update_precision, Precision::F32);
+    assert_eq!(cfg.update_precision, UpdatePrecision::Bf16);
+    assert_eq!(PpoConfig::default().update_precision, UpdatePrecision::Auto);
+    let cfg: PpoConfig = toml::from_str("update_precision = \"f32\"").unwrap();
+    let learner = Ppo::learner(cfg, 4, 2).unwrap();
+    assert_eq!(learner.update_precision(), Precision::F32, "f32 stays f32 on any CPU");
     let e = toml::from_str::<PpoConfig>("update_precision = \"half\"").unwrap_err().to_string();
     assert!(e.contains("half") && e.contains("bf16"), "{e}");
 }
 
-fn learns_to_reach_a_goal(update_precision: Precision) {
+fn learns_to_reach_a_goal(update_precision: UpdatePrecision) {
     let mut env = Reach::new(32);
     let cfg = PpoConfig {
         hidden: vec![32, 32],

@@ -14,7 +14,8 @@
 //! costs the simulator over standing.
 
 use dmcm_actors::ppo::{
-    EnvPart, Go1Env, Go1EnvConfig, PartCounts, Ppo, PpoConfig, Precision, StepOut, Tally, UpdateThreads, VecEnv,
+    EnvPart, Go1Env, Go1EnvConfig, PartCounts, Ppo, PpoConfig, Precision, StepOut, Tally, UpdatePrecision,
+    UpdateThreads, VecEnv,
 };
 use dmcm_common::actor::ActorError;
 use serde::Serialize;
@@ -129,7 +130,8 @@ pub struct PpoBench {
     pub envs: usize,
     pub horizon: usize,
     pub iterations: u64,
-    /// The update's weight products (`PpoConfig::update_precision`).
+    /// The update's weight products, as `PpoConfig::update_precision` resolved on this
+    /// machine (`auto`: bf16 on a CPU with bf16 dot products).
     pub update_precision: Precision,
     /// The update's networks side by side or one after the other (`PpoConfig::update_threads`).
     pub update_threads: UpdateThreads,
@@ -154,17 +156,19 @@ pub fn bench_ppo(
     envs: usize,
     iterations: u64,
     threads: &[usize],
-    update_precision: Precision,
+    update_precision: UpdatePrecision,
     update_threads: UpdateThreads,
     rollout_steps: RolloutSteps,
 ) -> Result<PpoBench, ActorError> {
     let ppo_cfg = PpoConfig { horizon: 24, update_precision, update_threads, ..PpoConfig::default() };
     let mut runs = Vec::new();
+    let mut resolved = update_precision.on(tch::Device::Cpu);
     for &t in threads {
         let t = t.max(1);
         tch::set_num_threads(t as i32);
         let mut env = Go1Env::new(env_config(envs, t)?, Default::default()).map_err(failed)?;
         let mut ppo = Ppo::new(ppo_cfg.clone(), &mut env).map_err(failed)?;
+        resolved = ppo.update_precision();
         ppo.iterate(&mut env); // warm-up: allocations, compiled cells
         let mut replay = Go1Env::new(env_config(envs, t)?, Default::default()).map_err(failed)?;
         replay.simulate(1); // compiled cells, as the loop's warm-up had them
@@ -218,7 +222,7 @@ pub fn bench_ppo(
         envs,
         horizon: ppo_cfg.horizon,
         iterations,
-        update_precision,
+        update_precision: resolved,
         update_threads,
         rollout_steps,
         runs,

@@ -5,7 +5,7 @@
 
 use super::env::VecEnv;
 use crate::adam::Adam;
-use crate::nets::{EstimatorConfig, Nets, Precision};
+use crate::nets::{EstimatorConfig, Nets, Precision, UpdatePrecision};
 use crate::rollout::{collect, Acting, ActingState, Rollout};
 use crate::state::{NamedTensor, RngState};
 use crate::update::{actor_step, with_critic, Minibatch, UpdateThreads};
@@ -75,9 +75,10 @@ pub struct PpoConfig {
     /// A concurrent state estimator (`[ppo.estimator]`): the actor reads estimates of the
     /// trunk's velocity and height, not the simulator's values. None: off.
     pub estimator: Option<EstimatorConfig>,
-    /// The update's weight products in `f32` (default) or `bf16` (mixed precision:
-    /// weights, optimiser and losses stay f32; `nets::Precision`).
-    pub update_precision: Precision,
+    /// The update's weight products: `auto` (default: bf16 on a CPU with bf16 dot
+    /// products, else f32), `f32` or `bf16` (mixed precision: weights, optimiser and
+    /// losses stay f32; `nets::Precision`, `nets::UpdatePrecision`).
+    pub update_precision: UpdatePrecision,
     /// Actor and critic side by side on threads of their own in each minibatch step
     /// (`apart`, default) or one after the other (`together`): `update::UpdateThreads`.
     pub update_threads: UpdateThreads,
@@ -102,7 +103,7 @@ impl Default for PpoConfig {
             seed: 0,
             device: DeviceSetting::Cpu,
             estimator: None,
-            update_precision: Precision::F32,
+            update_precision: UpdatePrecision::Auto,
             update_threads: UpdateThreads::Apart,
         }
     }
@@ -183,6 +184,8 @@ pub struct Ppo {
     actor_opt: Adam,
     critic_opt: Adam,
     estimator_opt: Option<Adam>,
+    /// `cfg.update_precision` on the networks' device.
+    precision: Precision,
     lr: f64,
     acting: Option<Acting>,
     /// Minibatch order comes from here (and the action noise from `Acting`'s), not
@@ -252,13 +255,14 @@ impl Ppo {
         let (actor_opt, critic_opt) = (adam(&nets.actor_vs), adam(&nets.critic_vs));
         let estimator_opt = nets.estimator.as_ref().map(|(vs, _)| adam(vs));
         let rng = ChaCha8Rng::seed_from_u64(cfg.seed as u64);
-        let lr = cfg.lr;
+        let (lr, precision) = (cfg.lr, cfg.update_precision.on(device));
         Ok(Ppo {
             cfg,
             nets,
             actor_opt,
             critic_opt,
             estimator_opt,
+            precision,
             lr,
             acting: None,
             rng,
@@ -266,6 +270,11 @@ impl Ppo {
             obs_dim: o,
             act_dim: a,
         })
+    }
+
+    /// The precision the update's products take (`update_precision` on this device).
+    pub fn update_precision(&self) -> Precision {
+        self.precision
     }
 
     /// Every weight of actor and critic, by name (`actor.l0.weight`, …, `log_std`), on
@@ -385,10 +394,10 @@ impl Ppo {
         let total = obs.size()[0];
         let batch = (total / self.cfg.minibatches.max(1) as i64).max(1);
         let mut kl_last = 0.0;
-        let (nets, cfg) = (&self.nets, &self.cfg);
+        let (nets, cfg, precision) = (&self.nets, &self.cfg, self.precision);
         let (actor_opt, lr, rng) = (&mut self.actor_opt, &mut self.lr, &mut self.rng);
         let estimator_opt = &mut self.estimator_opt;
-        with_critic(nets, &mut self.critic_opt, cfg, apart, |critic| {
+        with_critic(nets, &mut self.critic_opt, cfg, precision, apart, |critic| {
             for _ in 0..cfg.epochs {
                 let mut order: Vec<i64> = (0..total).collect();
                 for i in (1..order.len()).rev() {
@@ -405,7 +414,7 @@ impl Ppo {
                         adv: adv.index_select(0, &idx),
                     };
                     critic.begin(&mb);
-                    kl_last = actor_step(nets, actor_opt, lr, cfg, &mb, |lr| critic.step(lr));
+                    kl_last = actor_step(nets, actor_opt, lr, cfg, precision, &mb, |lr| critic.step(lr));
                     // The estimator learns from the true values of the same minibatch.
                     if let (Some((_, e)), Some(opt), Some(ecfg)) =
                         (&nets.estimator, &mut *estimator_opt, &cfg.estimator)

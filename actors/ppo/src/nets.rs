@@ -20,21 +20,60 @@ fn linear(p: nn::Path, input: i64, output: i64) -> nn::Linear {
 /// stay in it), the network's output is cast back to f32; weights, gradients, the
 /// optimiser and the losses stay f32 (autocast's split). On CPUs with bf16 dot products
 /// (AVX512-BF16) the products run about twice as fast; the rollout acts in f32 either way.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Precision {
-    #[default]
     F32,
     Bf16,
 }
 
-impl std::str::FromStr for Precision {
+/// The update's precision as a topology sets it (`update_precision`). `auto`, the
+/// default, is bf16 where the networks are on a CPU that multiplies bf16 natively
+/// (AVX512-BF16), where the update runs 1.3-1.8 times as fast and the walk
+/// trains as well (RESULTS); f32 anywhere else, a CUDA device included, since without
+/// those instructions oneDNN emulates bf16 products more slowly than f32 ones.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum UpdatePrecision {
+    #[default]
+    Auto,
+    F32,
+    Bf16,
+}
+
+impl UpdatePrecision {
+    /// The precision the update takes with its networks on `device`.
+    pub fn on(self, device: Device) -> Precision {
+        match self {
+            UpdatePrecision::F32 => Precision::F32,
+            UpdatePrecision::Bf16 => Precision::Bf16,
+            UpdatePrecision::Auto if device == Device::Cpu && cpu_multiplies_bf16() => Precision::Bf16,
+            UpdatePrecision::Auto => Precision::F32,
+        }
+    }
+}
+
+/// Whether this CPU has bf16 dot-product instructions: x86-64's AVX512-BF16, which the
+/// CPUs with AMX have too (Rust cannot ask for AMX itself yet).
+pub fn cpu_multiplies_bf16() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512bf16")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+impl std::str::FromStr for UpdatePrecision {
     type Err = String;
-    fn from_str(s: &str) -> Result<Precision, String> {
+    fn from_str(s: &str) -> Result<UpdatePrecision, String> {
         match s {
-            "f32" => Ok(Precision::F32),
-            "bf16" => Ok(Precision::Bf16),
-            _ => Err(format!("unknown update precision `{s}` (f32 or bf16)")),
+            "auto" => Ok(UpdatePrecision::Auto),
+            "f32" => Ok(UpdatePrecision::F32),
+            "bf16" => Ok(UpdatePrecision::Bf16),
+            _ => Err(format!("unknown update precision `{s}` (auto, f32 or bf16)")),
         }
     }
 }
@@ -427,10 +466,22 @@ mod tests {
 
     #[test]
     fn the_update_precision_is_read_by_name_and_an_unknown_one_is_refused() {
-        assert_eq!("bf16".parse::<Precision>(), Ok(Precision::Bf16));
-        assert_eq!("f32".parse::<Precision>(), Ok(Precision::F32));
-        let e = "f16".parse::<Precision>().unwrap_err();
-        assert!(e.contains("`f16`") && e.contains("bf16"), "{e}");
+        assert_eq!("auto".parse::<UpdatePrecision>(), Ok(UpdatePrecision::Auto));
+        assert_eq!("bf16".parse::<UpdatePrecision>(), Ok(UpdatePrecision::Bf16));
+        assert_eq!("f32".parse::<UpdatePrecision>(), Ok(UpdatePrecision::F32));
+        let e = "f16".parse::<UpdatePrecision>().unwrap_err();
+        assert!(e.contains("`f16`") && e.contains("auto, f32 or bf16"), "{e}");
+    }
+
+    #[test]
+    fn auto_precision_is_bf16_only_on_a_cpu_that_multiplies_bf16() {
+        let cpu = if cpu_multiplies_bf16() { Precision::Bf16 } else { Precision::F32 };
+        assert_eq!(UpdatePrecision::Auto.on(Device::Cpu), cpu);
+        assert_eq!(UpdatePrecision::Auto.on(Device::Cuda(0)), Precision::F32);
+        for d in [Device::Cpu, Device::Cuda(0)] {
+            assert_eq!(UpdatePrecision::F32.on(d), Precision::F32);
+            assert_eq!(UpdatePrecision::Bf16.on(d), Precision::Bf16);
+        }
     }
 
     #[test]

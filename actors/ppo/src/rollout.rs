@@ -196,15 +196,13 @@ fn run_part(
 ) -> PartRun {
     let (m, device) = (rows.len() as i64, nets.device);
     let std = nets.log_std.exp();
-    let (mut all_obs, mut actions, mut logp, mut values, mut rewards, mut dones) =
+    let (mut all_obs, mut means, mut actions, mut rewards, mut timeouts, mut dones) =
         (vec![], vec![], vec![], vec![], vec![], vec![]);
     let (mut reward_sum, mut episode_returns, mut episode_lengths, mut env_s) = (0.0, vec![], vec![], 0.0);
     for z in noise {
         let mean = nets.actor_mean(&obs);
         let z = Tensor::from_slice(&z[rows.start * dims.act..rows.end * dims.act]).view([m, dims.act as i64]);
         let action = &mean + z.to_device(device) * &std;
-        let lp = nets.log_prob(&mean, &action);
-        let v = nets.value(&obs);
         let flat = Vec::<f32>::try_from(action.flatten(0, -1).to_device(Device::Cpu)).unwrap_or_default();
         let stepped = std::time::Instant::now();
         let out = step(&flat);
@@ -219,31 +217,39 @@ fn run_part(
                 running[i] = (0.0, 0);
             }
         }
-        // A timeout is no terminal state: its return goes on past the cut, which the
-        // value of the state the step started from stands in for (rsl_rl's bootstrap),
-        // since the next observation is already the new episode's.
-        let mut learn = out.reward.clone();
-        if out.timeout.contains(&true) {
-            // Values come off the device only on the steps that need them.
-            let v_now = Vec::<f32>::try_from(v.to_device(Device::Cpu)).unwrap_or_default();
-            for (i, _) in out.timeout.iter().enumerate().filter(|(_, &t)| t) {
-                learn[i] += (dims.gamma as f32) * v_now.get(i).copied().unwrap_or(0.0);
-            }
-        }
         let next = Tensor::from_slice(&out.obs).view([m, dims.obs as i64]).to_device(device);
         all_obs.push(std::mem::replace(&mut obs, next));
+        means.push(mean);
         actions.push(action);
-        logp.push(lp);
-        values.push(v);
-        rewards.push(Tensor::from_slice(&learn).to_device(device));
+        rewards.push(out.reward);
+        timeouts.push(out.timeout);
         let done: Vec<f32> = out.done.iter().map(|&d| d as u8 as f32).collect();
         dones.push(Tensor::from_slice(&done).to_device(device));
     }
+    // The critic and the log-probabilities have all the horizon's rows in one batch each:
+    // neither feeds the actions, and the weights do not change within the rollout.
+    let all_obs = Tensor::stack(&all_obs, 0);
+    let actions = Tensor::stack(&actions, 0);
+    let values = nets.value(&all_obs.view([-1, dims.obs as i64])).view([-1, m]);
+    let logp = nets.log_prob(&Tensor::stack(&means, 0), &actions);
+    // A timeout is no terminal state: its return goes on past the cut, which the value of
+    // the state the step started from stands in for (rsl_rl's bootstrap), since the next
+    // observation is already the new episode's.
+    if timeouts.iter().flatten().any(|&t| t) {
+        // Values come off the device only when some step needs them.
+        let v = Vec::<f32>::try_from(values.flatten(0, -1).to_device(Device::Cpu)).unwrap_or_default();
+        for (t, (learn, ends)) in rewards.iter_mut().zip(&timeouts).enumerate() {
+            for (i, _) in ends.iter().enumerate().filter(|(_, &end)| end) {
+                learn[i] += (dims.gamma as f32) * v.get(t * m as usize + i).copied().unwrap_or(0.0);
+            }
+        }
+    }
+    let rewards: Vec<Tensor> = rewards.iter().map(|r| Tensor::from_slice(r).to_device(device)).collect();
     PartRun {
-        obs: Tensor::stack(&all_obs, 0),
-        actions: Tensor::stack(&actions, 0),
-        logp: Tensor::stack(&logp, 0),
-        values: Tensor::stack(&values, 0),
+        obs: all_obs,
+        actions,
+        logp,
+        values,
         rewards: Tensor::stack(&rewards, 0),
         dones: Tensor::stack(&dones, 0),
         last_obs: obs,

@@ -8,7 +8,7 @@
 
 use crate::adam::Adam;
 use crate::algo::PpoConfig;
-use crate::nets::{Mlp, Nets};
+use crate::nets::{Mlp, Nets, Precision};
 use serde::{Deserialize, Serialize};
 use std::sync::mpsc::{channel, Receiver, Sender};
 use tch::{Device, Kind, Tensor};
@@ -68,11 +68,12 @@ struct Inline<'a> {
     critic: &'a Mlp,
     opt: &'a mut Adam,
     cfg: &'a PpoConfig,
+    precision: Precision,
 }
 
 impl CriticSide for Inline<'_> {
     fn begin(&mut self, mb: &Minibatch) {
-        critic_backward(self.critic, self.opt, &mb.obs, &mb.returns, self.cfg);
+        critic_backward(self.critic, self.opt, &mb.obs, &mb.returns, self.cfg, self.precision);
     }
     fn step(&mut self, lr: f64) {
         self.opt.step(lr, self.cfg.max_grad_norm);
@@ -109,11 +110,12 @@ pub(crate) fn with_critic<R>(
     nets: &Nets,
     opt: &mut Adam,
     cfg: &PpoConfig,
+    precision: Precision,
     apart: bool,
     body: impl FnOnce(&mut dyn CriticSide) -> R,
 ) -> R {
     if !apart {
-        return body(&mut Inline { critic: &nets.critic, opt, cfg });
+        return body(&mut Inline { critic: &nets.critic, opt, cfg, precision });
     }
     let critic = nets.critic.shallow();
     let (jobs, job_rx) = channel::<(Tensor, Tensor)>();
@@ -124,7 +126,7 @@ pub(crate) fn with_critic<R>(
             // OpenMP's and MKL's thread counts are per thread: one here too.
             tch::set_num_threads(1);
             for (obs, returns) in job_rx {
-                critic_backward(&critic, opt, &obs, &returns, cfg);
+                critic_backward(&critic, opt, &obs, &returns, cfg, precision);
                 let Ok(lr) = rate_rx.recv() else { return };
                 opt.step(lr, cfg.max_grad_norm);
                 if done_tx.send(()).is_err() {
@@ -145,10 +147,11 @@ pub(crate) fn actor_step(
     opt: &mut Adam,
     lr: &mut f64,
     cfg: &PpoConfig,
+    precision: Precision,
     mb: &Minibatch,
     rate: impl FnOnce(f64),
 ) -> f64 {
-    let mean = nets.actor_mean_in(&mb.obs, cfg.update_precision);
+    let mean = nets.actor_mean_in(&mb.obs, precision);
     let lp = nets.log_prob(&mean, &mb.actions);
     let log_ratio = &lp - &mb.old_logp;
     let ratio = log_ratio.exp();
@@ -173,9 +176,16 @@ pub(crate) fn actor_step(
 }
 
 /// The value loss's gradient into the critic (its step waits for the learning rate).
-fn critic_backward(critic: &Mlp, opt: &mut Adam, obs: &Tensor, returns: &Tensor, cfg: &PpoConfig) {
+fn critic_backward(
+    critic: &Mlp,
+    opt: &mut Adam,
+    obs: &Tensor,
+    returns: &Tensor,
+    cfg: &PpoConfig,
+    precision: Precision,
+) {
     opt.zero_grad();
-    let value = critic.forward_in(obs, cfg.update_precision).squeeze_dim(-1);
+    let value = critic.forward_in(obs, precision).squeeze_dim(-1);
     ((returns - value).square().mean(Kind::Float) * cfg.value_coef).backward();
 }
 

@@ -107,9 +107,10 @@ pub enum BenchCommand {
         iterations: u64,
         #[arg(long, value_delimiter = ',', default_value = "1,2")]
         threads: Vec<usize>,
-        /// The update's weight products: `f32` (default) or `bf16` (mixed precision).
-        #[arg(long, default_value = "f32")]
-        update_precision: dmcm_actors::ppo::Precision,
+        /// The update's weight products: `auto` (the training's default: bf16 on a CPU
+        /// with bf16 dot products, else f32), `f32` or `bf16` (mixed precision).
+        #[arg(long, default_value = "auto")]
+        update_precision: dmcm_actors::ppo::UpdatePrecision,
         /// The update's actor and critic side by side on threads of their own (`apart`,
         /// default) or one after the other on all threads (`together`, for comparison).
         #[arg(long, default_value = "apart")]
