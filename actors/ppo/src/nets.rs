@@ -29,9 +29,9 @@ pub enum Precision {
 
 /// The update's precision as a topology sets it (`update_precision`). `auto`, the
 /// default, is bf16 where the networks are on a CPU that multiplies bf16 natively
-/// (AVX512-BF16), where the update runs 1.3-1.8 times as fast and the walk
-/// trains as well (RESULTS); f32 anywhere else, a CUDA device included, since without
-/// those instructions oneDNN emulates bf16 products more slowly than f32 ones.
+/// (AVX512-BF16), where the update runs 1.2-1.7 times as fast and the walk trains as
+/// well (RESULTS); f32 anywhere else. A CPU without those instructions has no fast bf16
+/// products to gain from, and CUDA keeps f32 as before (neither is measured here).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum UpdatePrecision {
