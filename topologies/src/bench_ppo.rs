@@ -162,13 +162,13 @@ pub fn bench_ppo(
 ) -> Result<PpoBench, ActorError> {
     let ppo_cfg = PpoConfig { horizon: 24, update_precision, update_threads, ..PpoConfig::default() };
     let mut runs = Vec::new();
-    let mut resolved = update_precision.on(tch::Device::Cpu);
+    // The bench's networks are on the CPU (`PpoConfig::default().device`).
+    let resolved = update_precision.on(tch::Device::Cpu);
     for &t in threads {
         let t = t.max(1);
         tch::set_num_threads(t as i32);
         let mut env = Go1Env::new(env_config(envs, t)?, Default::default()).map_err(failed)?;
         let mut ppo = Ppo::new(ppo_cfg.clone(), &mut env).map_err(failed)?;
-        resolved = ppo.update_precision();
         ppo.iterate(&mut env); // warm-up: allocations, compiled cells
         let mut replay = Go1Env::new(env_config(envs, t)?, Default::default()).map_err(failed)?;
         replay.simulate(1); // compiled cells, as the loop's warm-up had them

@@ -29,18 +29,7 @@ impl Adam {
         let (kind, device) = params.first().map_or((tch::Kind::Float, tch::Device::Cpu), |p| (p.kind(), p.device()));
         let zeros = || Tensor::zeros([numel], (kind, device));
         let (m_flat, v_flat) = (zeros(), zeros());
-        let views = |flat: &Tensor| {
-            let mut at = 0;
-            params
-                .iter()
-                .map(|p| {
-                    let n = p.numel() as i64;
-                    at += n;
-                    flat.narrow(0, at - n, n).view(p.size().as_slice())
-                })
-                .collect()
-        };
-        let (m, v) = (views(&m_flat), views(&v_flat));
+        let (m, v) = (pieces(&m_flat, &params), pieces(&v_flat, &params));
         Adam { params, m_flat, v_flat, m, v, t: 0 }
     }
 
@@ -74,15 +63,9 @@ impl Adam {
             let g = Tensor::cat(&flat, 0);
             // Summed parameter by parameter, in their order, as `clip_grad_norm_` sums:
             // the same norm to the bit as before the moments were flat.
-            let mut at = 0;
-            let norm = self
-                .params
+            let norm = pieces(&g, &self.params)
                 .iter()
-                .map(|p| {
-                    let n = p.numel() as i64;
-                    at += n;
-                    g.narrow(0, at - n, n).square().sum(tch::Kind::Float)
-                })
+                .map(|g| g.square().sum(tch::Kind::Float))
                 .fold(Tensor::from(0f32), |a, b| a + b);
             let norm = norm.sqrt().double_value(&[]);
             let clip = (max_norm / (norm + 1e-6)).min(1.0);
@@ -94,13 +77,11 @@ impl Adam {
             let _ = self.v_flat.g_mul_scalar_(BETA2).g_add_(&(g.square() * (1.0 - BETA2)));
             let denom = self.v_flat.sqrt() / correction2 + EPS;
             let change = (&self.m_flat / denom) * step_size;
-            let mut at = 0;
-            for (p, g) in self.params.iter_mut().zip(&grads) {
-                let n = p.numel() as i64;
+            let change = pieces(&change, &self.params);
+            for ((p, g), change) in self.params.iter_mut().zip(&grads).zip(&change) {
                 if g.defined() {
-                    let _ = p.g_sub_(&change.narrow(0, at, n).view(p.size().as_slice()));
+                    let _ = p.g_sub_(change);
                 }
-                at += n;
             }
             for (i, m, v) in untouched {
                 self.m[i].copy_(&m);
@@ -131,6 +112,12 @@ impl Adam {
         self.t = t;
         Ok(())
     }
+}
+
+/// `flat`, all parameters end to end, cut into views of each one's shape, in their order.
+fn pieces(flat: &Tensor, params: &[Tensor]) -> Vec<Tensor> {
+    let sizes: Vec<i64> = params.iter().map(|p| p.numel() as i64).collect();
+    flat.split_with_sizes(sizes.as_slice(), 0).iter().zip(params).map(|(t, p)| t.view(p.size().as_slice())).collect()
 }
 
 #[cfg(test)]

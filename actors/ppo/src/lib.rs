@@ -26,7 +26,7 @@ pub use contexts::ContextBank;
 pub use env::{EnvPart, PartCounts, StepOut, Tally, VecEnv};
 pub use eval_contexts::{AdaptedContextPolicy, ContextAdapter, ContextData, ContextOrigin};
 pub use go1_env::{EnvState, Go1Env, Go1EnvConfig};
-pub use nets::{cpu_multiplies_bf16, Precision, UpdatePrecision};
+pub use nets::{Precision, UpdatePrecision};
 pub use online_policy::{OnlineContextPolicy, OnlineReading};
 pub use policy_eval::{
     online_conditions, paper_conditions, rl_walk_conditions, walk_conditions, Condition, ConditionResult, Controller,
