@@ -47,7 +47,8 @@ run: setup
 		"Walking policy: episode return along training=$(OUT)/go1-walk-return.png" \
 		"Walking policy: episode length along training=$(OUT)/go1-walk-length.png" \
 		"Walking policy: velocity error along training=$(OUT)/go1-walk-rmse.png" \
-		"Sine: zero-shot recombination=$(OUT)/sine/zero-shot.txt"
+		"Sine: zero-shot recombination=$(OUT)/sine/zero-shot.txt" \
+		"Stair climbing: where the stair policy, its training legs and its table are=data/results/go1/climb/README.md"
 	@echo "(trials to watch in Foxglove: $(OUT)/go1-watch.mcap, $(OUT)/go1-walk-watch.mcap; recordings: $(OUT)/go1-meta.mcap, $(OUT)/sine-meta.mcap)"
 
 bench: setup

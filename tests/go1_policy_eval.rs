@@ -589,3 +589,107 @@ fn a_change_of_ground_puts_the_stairs_at_its_distance_and_reads_after_the_trunk_
     assert!(walked.ground_gain_m > 0.04, "{walked:?}");
     assert!(after.mean_body_height > 0.1, "{after:?}");
 }
+
+/// A scripted "climber": each control step it carries the trunk `step_m` further out of
+/// the pit along +x, level, at the home height over the ground there, and holds the home
+/// pose (a lift, not a gait: it tests the climbing rule, not a policy). With `tip_at_m`
+/// it tips the trunk over once it has been carried that far.
+struct Lift {
+    step_m: f64,
+    tip_at_m: Option<f64>,
+}
+
+impl Policy for Lift {
+    fn reset(&mut self) {}
+    fn act(&mut self, world: &mut World, _command: &Command) -> [f64; 12] {
+        let x = world.base_position()[0] + self.step_m;
+        let ground = world.terrain.height_at(x, 0.0).max(world.terrain.height_at(x + 0.25, 0.0));
+        let tipped = self.tip_at_m.is_some_and(|at| x >= at);
+        let qp = world.data.qpos_mut();
+        qp[0] = x;
+        qp[1] = 0.0;
+        qp[2] = ground + 0.32;
+        // Level, facing +x; tipped: rolled 90 degrees.
+        let q = if tipped { [0.7071, 0.7071, 0.0, 0.0] } else { [1.0, 0.0, 0.0, 0.0] };
+        qp[3..7].copy_from_slice(&q);
+        world.data.qvel_mut().fill(0.0);
+        world.data.forward();
+        home_pose()
+    }
+}
+
+impl Controller for Lift {
+    fn action_scale(&self) -> f64 {
+        0.25
+    }
+}
+
+fn climb(name: &str) -> Condition {
+    dmcm_actors::ppo::climb_conditions().into_iter().find(|c| c.name == name).unwrap()
+}
+
+#[test]
+fn the_climbing_rule_counts_a_climb_to_the_rim_and_not_standing_at_the_first_riser_or_a_fall_on_the_way() {
+    use dmcm_actors::ppo::policy_eval::climb_rule;
+    assert!(climb_rule(2.16, 2.16, true));
+    assert!(!climb_rule(2.16, 2.16, false), "climbed, then fell");
+    assert!(!climb_rule(0.27, 2.16, true), "one riser of eight");
+
+    let c = climb("climb_0.27");
+    // Standing in the pit: every trial lives, none climbs.
+    let still = evaluate(&c, &stand, 4, 3.0, 2, 0, 0).unwrap();
+    assert_eq!((still.successes, still.no_falls), (0, 4), "{still:?}");
+    assert_eq!(still.climb_rim_m, Some(8.0 * 0.27));
+    assert!(still.max_ground_gain_m.abs() < 1e-9, "{still:?}");
+    // Carried out of the pit at 0.5 m/s: 3.98 m to the rim in 8 s of the 10.
+    let lift =
+        || -> Result<Box<dyn Controller>, PolicyEvalError> { Ok(Box::new(Lift { step_m: 0.01, tip_at_m: None })) };
+    let out = evaluate(&c, &lift, 3, 10.0, 1, 0, 0).unwrap();
+    assert_eq!((out.successes, out.no_falls), (3, 3), "{out:?}");
+    assert!((out.max_ground_gain_m - 2.16).abs() < 1e-9, "{out:?}");
+    // Carried halfway up, then tipped over: it gained ground but fell, so no climb.
+    let tip =
+        || -> Result<Box<dyn Controller>, PolicyEvalError> { Ok(Box::new(Lift { step_m: 0.01, tip_at_m: Some(2.5) })) };
+    let fell = evaluate(&c, &tip, 3, 10.0, 1, 0, 0).unwrap();
+    assert_eq!((fell.successes, fell.no_falls), (0, 0), "{fell:?}");
+    assert!(fell.max_ground_gain_m > 0.5 && fell.max_ground_gain_m < 2.16, "{fell:?}");
+    // A straight-flight condition still counts trials without a fall.
+    let flight = evaluate(&condition("stairs_0.27"), &stand, 2, 2.0, 1, 0, 0).unwrap();
+    assert_eq!((flight.successes, flight.no_falls, flight.climb_rim_m), (2, 2, None));
+}
+
+#[test]
+fn heading_commands_turn_the_trial_towards_its_heading_and_the_drift_reads_the_yaw_left_over() {
+    // Standing still: the commanded yaw (up to 0.6 rad/s towards the heading) is all
+    // error, and the trunk ends off the heading its commands integrate to.
+    let still = evaluate(&climb("climb_0.27"), &stand, 4, 4.0, 2, 0, 0).unwrap();
+    assert!(still.yaw_rate_rmse > 0.1, "{still:?}");
+    assert!(still.heading_drift_deg > 10.0, "{still:?}");
+    // The straight-ahead walking check asks for no yaw: standing has none to miss.
+    let walk = dmcm_actors::ppo::walk_conditions().swap_remove(0);
+    let r = evaluate(&walk, &stand, 2, 2.0, 1, 0, 0).unwrap();
+    assert!(r.yaw_rate_rmse < 0.05 && r.heading_drift_deg < 3.0, "{r:?}");
+}
+
+#[test]
+fn the_papers_climbing_counts_stand_beside_climbs_only_never_beside_trials_that_did_not_fall() {
+    let only = ["stairs_0.27".to_string(), "climb_0.27".to_string()];
+    let plan = Plan {
+        suite: Suite::Climb,
+        policy: "trot",
+        trials: 2,
+        episode_s: 0.5,
+        threads: 1,
+        seed: 0,
+        only: &only,
+        contexts: None,
+        keep: 0,
+    };
+    let e = dmcm::go1_policy_eval::run(&plan).unwrap();
+    let text = dmcm::go1_policy_eval::text(&e);
+    let at = text.find("climb_0.27 (success: climbed").expect(&text);
+    let (flight, climb) = text.split_at(at);
+    assert!(flight.contains("stairs_0.27 (success: no fall)") && flight.contains("the paper counts climbs"), "{text}");
+    assert!(!flight.contains("paper vanilla"), "a no-fall count beside the paper's climbs:\n{text}");
+    assert!(climb.contains("paper vanilla") && climb.contains("2.16 m"), "{text}");
+}

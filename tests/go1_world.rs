@@ -272,3 +272,69 @@ fn the_joint_ranges_are_the_mjcfs_and_only_fallen_legs_collide() {
         .unwrap();
     assert!((1..=8).contains(&most), "{most} of 8 leg bodies collided while lying on its side");
 }
+
+/// A knee swung at 6 rad/s (bending, away from its limit) with the trunk held in the air and the PD nearly off: how
+/// fast the swing is after 0.1 s under a joint model.
+fn knee_speed_after_a_swing(joints: dmcm_actors::go1::JointModel) -> f64 {
+    let props = RobotProperties { kp: 1e-6, kd: 0.0, joints, ..RobotProperties::default() };
+    let mut w = World::new(flat(), props).unwrap();
+    // FR knee: joint 2 (qvel index 6 + 2 after the free joint's six).
+    let hold = |w: &mut World| {
+        let qp = w.data.qpos_mut();
+        qp[2] = 2.0;
+        let qv = w.data.qvel_mut();
+        qv[..6].fill(0.0);
+    };
+    hold(&mut w);
+    w.data.qvel_mut()[8] = -6.0;
+    let q = w.state().q;
+    for _ in 0..5 {
+        w.step(&q);
+        hold(&mut w);
+    }
+    w.data.qvel()[8].abs()
+}
+
+#[test]
+fn a_drawn_joint_model_reaches_the_mujoco_model_a_damped_knee_slows_faster_and_a_weak_motor_pushes_less() {
+    use dmcm_actors::go1::properties::NOMINAL_JOINTS;
+    let nominal = knee_speed_after_a_swing(NOMINAL_JOINTS);
+    let damped = knee_speed_after_a_swing(dmcm_actors::go1::JointModel { damping: 2.0, ..NOMINAL_JOINTS });
+    let rubbing = knee_speed_after_a_swing(dmcm_actors::go1::JointModel { friction_loss: 0.6, ..NOMINAL_JOINTS });
+    // The calf and its armature weigh about 0.012 kg m^2: under the nominal damping of
+    // 0.1 the swing decays with a time constant of about 0.12 s (to some 0.44 of itself
+    // in 0.1 s); under 2, of 6 ms (gone); a friction loss of 0.6 N m brakes it by about
+    // 50 rad/s^2 more.
+    let all = format!("nominal {nominal}, damped {damped}, rubbing {rubbing}");
+    assert!(nominal > 2.0, "the nominal joint keeps part of its swing: {all}");
+    assert!(damped < 0.1 * nominal, "damping 2 against 0.1: {all}");
+    assert!(rubbing < 0.5 * nominal, "friction loss 0.6 against 0.1: {all}");
+    // Motor strength: the PD's torque before its clip scales with it (read after four
+    // physics steps, in which the weaker knee moved less: near 0.8, not exactly).
+    let torque = |strength: f64| {
+        let props = RobotProperties {
+            joints: dmcm_actors::go1::JointModel { motor_strength: strength, ..NOMINAL_JOINTS },
+            ..RobotProperties::default()
+        };
+        let mut w = World::new(flat(), props).unwrap();
+        let mut q = home_pose();
+        q[2] += 0.1;
+        w.step(&q);
+        w.data.ctrl()[2]
+    };
+    let (full, weak) = (torque(1.0), torque(0.8));
+    assert!(full.abs() > 0.5 && (weak / full - 0.8).abs() < 0.1, "{weak} against {full}");
+}
+
+#[test]
+fn the_elevation_set_after_compiling_is_the_one_the_xml_would_carry() {
+    use dmcm_actors::go1::world::compile_from_full_xml;
+    for label in ["wavy-0.04x1", "slope_up-0.2", "rough-0.05", "rough-0.08"] {
+        let t = terrain(label);
+        let set = dmcm_actors::go1::compile(&t, &RobotProperties::default()).unwrap();
+        let parsed = compile_from_full_xml(&t, &RobotProperties::default()).unwrap();
+        assert_eq!(set.hfield_data(), parsed.hfield_data(), "{label}");
+        assert_eq!(set.hfield_size(), parsed.hfield_size(), "{label}");
+        assert!(set.hfield_data().iter().any(|&v| v > 0.5), "{label}: a field with relief");
+    }
+}

@@ -432,6 +432,12 @@ fn the_curriculum_moves_each_world_through_the_levels_of_its_own_family() {
     // One level per 2-step episode: 1, 2, 2, 3, ... on the stairs.
     assert!(stair_levels.windows(2).all(|w| w[1] >= w[0]), "{stair_levels:?}");
     assert!(*stair_levels.last().unwrap() >= 6, "{stair_levels:?}");
+    // The histogram: one world on flat ground, one at the stairs' level now.
+    use dmcm_actors::go1::TerrainKind;
+    let top = *stair_levels.last().unwrap();
+    let counts = env.level_counts();
+    assert_eq!(counts.iter().map(|c| c.2).sum::<usize>(), 2, "{counts:?}");
+    assert!(counts.contains(&(TerrainKind::StairsUp, top, 1)), "{counts:?} at level {top}");
 }
 
 #[test]

@@ -82,6 +82,33 @@ impl CurveWriter {
     }
 }
 
+/// The curriculum's histogram beside a curve: `<curve stem>-levels.csv`.
+pub fn levels_path(curve: &Path) -> PathBuf {
+    let stem = curve.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    curve.with_file_name(format!("{stem}-levels.csv"))
+}
+
+pub const LEVELS_HEADER: &str = "iteration,family,level,worlds";
+
+/// Appends one window's histogram (worlds per terrain family and level), the header
+/// first in a new file. A resumed training appends after the rows it repeats, so a
+/// reader keeps the last rows of each iteration.
+pub fn append_levels(
+    path: &Path,
+    iteration: u64,
+    counts: &[(dmcm_go1::TerrainKind, u32, usize)],
+) -> std::io::Result<()> {
+    let new = !path.exists();
+    let mut f = std::fs::OpenOptions::new().create(true).append(true).open(path)?;
+    if new {
+        writeln!(f, "{LEVELS_HEADER}")?;
+    }
+    for (family, level, n) in counts {
+        writeln!(f, "{iteration},{},{level},{n}", family.name())?;
+    }
+    Ok(())
+}
+
 /// Parses a curve file (for plots and reports): the rows in order.
 pub fn read(path: &Path) -> Result<Vec<CurveRow>, String> {
     let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;

@@ -133,6 +133,11 @@ impl Training {
             }
         }
         let wall_s = wall_offset + started.elapsed().as_secs_f64();
+        if let (Some(curve), Some(env), true) = (&cfg.curve_path, &self.env, cfg.env.curriculum) {
+            let path = crate::ppo_curve::levels_path(curve);
+            crate::ppo_curve::append_levels(&path, iteration, &env.level_counts())
+                .map_err(|e| ActorError::Failed(format!("writing {}: {e}", path.display())))?;
+        }
         if let Some(path) = &cfg.state_path {
             ppo_resume::save(path, &self.state(wall_s)).map_err(|e| ActorError::Failed(e.to_string()))?;
         }

@@ -5,8 +5,8 @@ use anyhow::{bail, Context, Result};
 use dmcm_actors::ppo::policy_eval::{evaluate, every_condition, MakeController, PolicyEvalError};
 use dmcm_actors::ppo::policy_eval::{WALK_RMSE, WALK_SUCCESS_SHARE};
 use dmcm_actors::ppo::{
-    online_conditions, paper_conditions, rl_walk_conditions, walk_conditions, ConditionResult, Controller,
-    TrainedPolicy, Trot,
+    climb_conditions, online_conditions, paper_conditions, rl_walk_conditions, walk_conditions, ConditionResult,
+    Controller, TrainedPolicy, Trot,
 };
 use dmcm_actors::ppo::{policy_eval, OnlineContextPolicy, OnlineReading};
 use dmcm_actors::ppo::{AdaptedContextPolicy, ContextAdapter, ContextData, ContextOrigin};
@@ -19,10 +19,12 @@ use std::path::Path;
 type PaperRow = (&'static str, f64, Option<f64>, Option<f64>, f64, Option<f64>);
 
 /// The paper's tables (2000 trials each, Isaac Gym): "Comparison of three policies" and
-/// "Naive vs vanilla"; the payload sweep reports the lifespan only.
+/// "Naive vs vanilla"; the payload sweep reports the lifespan only. The paper's stair
+/// successes are climbs, so its stair rows stand beside our climbing conditions only
+/// (`climb_*`, success by `climb_rule`), never beside a count of trials that did not fall.
 fn paper(condition: &str) -> Vec<PaperRow> {
     match condition {
-        "stairs_0.27" => vec![
+        "climb_0.27" => vec![
             ("multi-DMCM", 1892.0, Some(0.0816), Some(21.9682), 0.9851, Some(8.4581)),
             ("single-CAVIA", 1905.0, Some(0.0798), Some(22.1789), 0.9852, Some(8.5203)),
             ("vanilla", 1580.0, Some(0.1552), Some(17.4848), 0.9190, Some(7.3806)),
@@ -34,7 +36,7 @@ fn paper(condition: &str) -> Vec<PaperRow> {
             ("vanilla", 205.0, Some(0.2555), Some(8.5807), 0.4737, None),
             ("naive", 98.0, Some(0.2912), Some(5.9131), 0.3522, None),
         ],
-        "ood_robot" => vec![
+        "climb_ood_robot" => vec![
             ("multi-DMCM", 602.0, Some(0.0944), Some(19.2283), 0.6009, Some(7.9205)),
             ("single-CAVIA", 500.0, Some(0.1287), Some(17.8395), 0.5844, Some(6.0237)),
             ("vanilla", 48.0, None, None, 0.3050, Some(6.0990)),
@@ -46,7 +48,8 @@ fn paper(condition: &str) -> Vec<PaperRow> {
                 ("single-CAVIA", [0.996, 0.988, 0.942, 0.745]),
                 ("vanilla", [0.998, 0.996, 0.986, 0.897]),
             ];
-            let k = ["payload_0kg", "payload_3kg", "payload_6kg", "payload_9kg"].iter().position(|c| *c == condition);
+            let sweep = ["climb_payload_0kg", "climb_payload_3kg", "climb_payload_6kg", "climb_payload_9kg"];
+            let k = sweep.iter().position(|c| *c == condition);
             k.map(|k| lifespans.iter().map(|(p, l)| (*p, f64::NAN, None, None, l[k], None)).collect())
                 .unwrap_or_default()
         }
@@ -130,6 +133,20 @@ pub enum Suite {
     Walk,
     RlWalk,
     Online,
+    /// The paper's table as climbs out of pits of pyramid stairs (issue 41), with its
+    /// OOD terrain.
+    Climb,
+}
+
+/// The paper's conditions whose straight stairs count trials without a fall, and the
+/// climbing condition the paper's row for it stands beside.
+fn counted_as_climb_in(name: &str) -> Option<&'static str> {
+    match name {
+        "stairs_0.27" => Some("climb_0.27"),
+        "ood_robot" => Some("climb_ood_robot"),
+        n if n.starts_with("payload_") => Some("climb_payload_*"),
+        _ => None,
+    }
 }
 
 /// Whether the walking check's goal applies to this condition.
@@ -161,6 +178,10 @@ pub fn run(plan: &Plan) -> Result<PolicyEval> {
         Suite::Walk => walk_conditions(),
         Suite::RlWalk => rl_walk_conditions(),
         Suite::Online => online_conditions(),
+        Suite::Climb => {
+            let ood = paper_conditions().into_iter().filter(|c| c.name == "ood_terrain");
+            climb_conditions().into_iter().chain(ood).collect()
+        }
     };
     let all: Vec<_> = if only.is_empty() { suite_conditions } else { every_condition() };
     for name in only {
@@ -193,13 +214,29 @@ pub fn text(e: &PolicyEval) -> String {
         out += &format!("contexts on purpose from another world: {o}\n");
     }
     let head = format!(
-        "  {:<20} {:>9} {:>9} {:>9} {:>9} {:>10} {:>9} {:>8} {:>9}\n",
-        "", "success", "vel RMSE", "reward", "lifespan", "dist succ", "ground +", "height", "knees"
+        "  {:<20} {:>9} {:>9} {:>9} {:>9} {:>10} {:>9} {:>8} {:>9} {:>8} {:>9} {:>8} {:>8}\n",
+        "",
+        "success",
+        "vel RMSE",
+        "reward",
+        "lifespan",
+        "dist succ",
+        "ground +",
+        "height",
+        "knees",
+        "no fall",
+        "yaw RMSE",
+        "drift deg",
+        "max gain"
     );
     for c in &e.conditions {
-        out += &format!("{}\n{head}", c.name);
+        let rule = match c.climb_rim_m {
+            Some(rim) => format!(" (success: climbed the pit's {rim:.2} m to its rim, no fall)"),
+            None => " (success: no fall)".into(),
+        };
+        out += &format!("{}{rule}\n{head}", c.name);
         out += &format!(
-            "  {:<20} {:>9} {:>9} {:>9} {:>9} {:>10} {:>9} {:>8} {:>9}\n",
+            "  {:<20} {:>9} {:>9} {:>9} {:>9} {:>10} {:>9} {:>8} {:>9} {:>8} {:>9} {:>8} {:>8}\n",
             "ours",
             c.successes,
             format!("{:.4}", c.velocity_rmse),
@@ -208,8 +245,17 @@ pub fn text(e: &PolicyEval) -> String {
             opt(c.distance_success, 3),
             format!("{:.3}", c.ground_gain_m),
             format!("{:.4}", c.mean_body_height),
-            format!("{:.3}", c.leg_contact_share)
+            format!("{:.3}", c.leg_contact_share),
+            c.no_falls,
+            format!("{:.4}", c.yaw_rate_rmse),
+            format!("{:.1}", c.heading_drift_deg),
+            format!("{:.3}", c.max_ground_gain_m)
         );
+        if let Some(climb) = counted_as_climb_in(&c.name) {
+            out += &format!(
+                "  (the paper counts climbs on its stair; this straight flight counts trials without a fall, so its row stands beside `{climb}`)\n"
+            );
+        }
         if let Some(a) = &c.after_change {
             out += &format!(
                 "  after the change: {} trials reached it, {} fell after; velocity RMSE {:.4}, body height {:.4} m, lifespan {}\n",
@@ -257,7 +303,8 @@ pub fn write_csv(e: &PolicyEval, path: &Path) -> Result<()> {
     use std::fmt::Write;
     let mut s = String::from(
         "policy,condition,trials,successes,velocity_rmse,reward,lifespan,distance_success,ground_gain_m,mean_body_height,leg_contact_share,\
-         after_reached,after_fell,after_velocity_rmse,after_body_height,after_lifespan,online_updates,online_stale_reads\n",
+         after_reached,after_fell,after_velocity_rmse,after_body_height,after_lifespan,online_updates,online_stale_reads,\
+         no_falls,yaw_rate_rmse,heading_drift_deg,max_ground_gain_m,climb_rim_m\n",
     );
     for c in &e.conditions {
         let after = c.after_change.map_or(",,,,".to_string(), |a| {
@@ -266,7 +313,7 @@ pub fn write_csv(e: &PolicyEval, path: &Path) -> Result<()> {
         let online = c.online.map_or(",".to_string(), |o| format!("{},{}", o.updates, o.stale_reads));
         writeln!(
             s,
-            "{},{},{},{},{},{},{},{},{},{},{},{after},{online}",
+            "{},{},{},{},{},{},{},{},{},{},{},{after},{online},{},{},{},{},{}",
             e.policy,
             c.name,
             c.trials,
@@ -277,7 +324,12 @@ pub fn write_csv(e: &PolicyEval, path: &Path) -> Result<()> {
             c.distance_success.map_or(String::new(), |d| d.to_string()),
             c.ground_gain_m,
             c.mean_body_height,
-            c.leg_contact_share
+            c.leg_contact_share,
+            c.no_falls,
+            c.yaw_rate_rmse,
+            c.heading_drift_deg,
+            c.max_ground_gain_m,
+            c.climb_rim_m.map_or(String::new(), |r| r.to_string())
         )?;
     }
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {

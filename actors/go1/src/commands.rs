@@ -64,6 +64,15 @@ impl CommandSchedule {
     }
 }
 
+/// legged_gym's heading command (`heading_command = True`): the yaw-rate command that
+/// turns a robot at `yaw` towards `heading` (rad, world frame), 0.5 x the heading error
+/// wrapped to (-pi, pi], clipped to `[lo, hi]`.
+pub fn heading_yaw_rate(heading: f64, yaw: f64, [lo, hi]: [f64; 2]) -> f64 {
+    let pi = std::f64::consts::PI;
+    let err = (heading - yaw + pi).rem_euclid(2.0 * pi) - pi;
+    (0.5 * err).clamp(lo, hi)
+}
+
 /// Commands by control step: each holds from its step until the next one's.
 #[derive(Clone, Debug, PartialEq)]
 pub struct CommandPlan(pub Vec<(u64, Command)>);
@@ -79,6 +88,22 @@ impl CommandPlan {
 impl From<Command> for CommandPlan {
     fn from(c: Command) -> Self {
         CommandPlan(vec![(0, c)])
+    }
+}
+
+#[cfg(test)]
+mod heading_tests {
+    use super::heading_yaw_rate;
+
+    #[test]
+    fn the_heading_command_turns_the_short_way_at_half_the_error_within_its_clip() {
+        assert!((heading_yaw_rate(0.4, 0.0, [-1.0, 1.0]) - 0.2).abs() < 1e-12);
+        assert!((heading_yaw_rate(0.0, 0.4, [-1.0, 1.0]) + 0.2).abs() < 1e-12);
+        // From 3 rad to -3 rad is 0.28 rad the other way round, not 6.
+        let pi = std::f64::consts::PI;
+        assert!((heading_yaw_rate(-3.0, 3.0, [-1.0, 1.0]) - 0.5 * (2.0 * pi - 6.0)).abs() < 1e-12);
+        assert_eq!(heading_yaw_rate(3.0, 0.0, [-0.6, 0.6]), 0.6);
+        assert_eq!(heading_yaw_rate(-3.0, 0.0, [-0.6, 0.6]), -0.6);
     }
 }
 

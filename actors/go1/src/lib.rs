@@ -14,10 +14,10 @@ pub mod spawn;
 pub mod terrain;
 pub mod world;
 
-pub use commands::{CommandPlan, CommandSchedule};
+pub use commands::{heading_yaw_rate, CommandPlan, CommandSchedule};
 pub use labels::{default_property_set, default_terrain_set, labels};
 pub use policy::{Command, NaiveTrot, Policy, TrotParams};
-pub use properties::{FixedRobot, FixedRobotError, PropertySet, RobotProperties};
+pub use properties::{FixedRobot, FixedRobotError, JointModel, PropertySet, RobotProperties};
 pub use spawn::{Spawn, Spawner, StartPose};
 pub use terrain::{Terrain, TerrainKind, TerrainSet, TerrainSpec};
 pub use world::{compile, Model, State, World, WorldError, WorldState};

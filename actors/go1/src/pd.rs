@@ -1,5 +1,5 @@
-//! The joint PD controller with its action delay: tau = Kp (q_des - q) - Kd qdot, clipped
-//! to the torque limit, at every physics step, with q_des as commanded `delay` physics
+//! The joint PD controller with its action delay: tau = strength (Kp (q_des - q) - Kd
+//! qdot), clipped to the torque limit (the motor strength as legged_gym applies it), at every physics step, with q_des as commanded `delay` physics
 //! steps earlier.
 
 use std::collections::VecDeque;
@@ -9,6 +9,8 @@ pub struct Pd {
     pub kp: f64,
     pub kd: f64,
     pub limit: f64,
+    /// Scale on the PD torque before the clip (1: a nominal motor).
+    pub strength: f64,
     /// Targets commanded at the last `delay` physics steps (oldest first).
     pending: VecDeque<[f64; 12]>,
     delay: usize,
@@ -16,7 +18,7 @@ pub struct Pd {
 
 impl Pd {
     pub fn new(kp: f64, kd: f64, limit: f64, delay: usize, initial: [f64; 12]) -> Pd {
-        let mut pd = Pd { kp, kd, limit, pending: VecDeque::with_capacity(delay + 1), delay };
+        let mut pd = Pd { kp, kd, limit, strength: 1.0, pending: VecDeque::with_capacity(delay + 1), delay };
         pd.reset(initial);
         pd
     }
@@ -57,7 +59,7 @@ impl Pd {
         let target = self.applied(commanded);
         let mut tau = [0.0; 12];
         for j in 0..12 {
-            tau[j] = (self.kp * (target[j] - q[j]) - self.kd * qd[j]).clamp(-self.limit, self.limit);
+            tau[j] = (self.strength * (self.kp * (target[j] - q[j]) - self.kd * qd[j])).clamp(-self.limit, self.limit);
         }
         tau
     }

@@ -12,6 +12,8 @@ const TRUNK_INERTIAL: &str =
 const TRUNK_MASS: f64 = 5.204;
 const TRUNK_COM: [f64; 3] = [0.0223, 0.002, -0.0005];
 const HOME_KEY: &str = r#"<key name="home" qpos="0 0 0.27 "#;
+/// The joints' default in `go1.xml`, which the robot's joint model replaces.
+const JOINT_DEFAULT: &str = r#"<joint axis="0 1 0" damping="0.1" armature="0.01" frictionloss="0.1"/>"#;
 /// Trunk height of the home keyframe over flat ground (m).
 pub const HOME_HEIGHT: f64 = 0.27;
 
@@ -21,6 +23,8 @@ pub enum SceneError {
     Marker(&'static str),
     #[error("payload {0} kg leaves the trunk without mass (it weighs {TRUNK_MASS} kg)")]
     Payload(f64),
+    #[error("robot joint model: {0}")]
+    Joints(&'static str),
 }
 
 fn replace_between(xml: &str, begin: &'static str, end: &'static str, with: &str) -> Result<String, SceneError> {
@@ -31,10 +35,20 @@ fn replace_between(xml: &str, begin: &'static str, end: &'static str, with: &str
 
 /// The scene of one task.
 pub fn scene_xml(terrain: &Terrain, props: &RobotProperties) -> Result<String, SceneError> {
+    scene_xml_parts(terrain, props, true)
+}
+
+/// The scene, with the heightfield's elevation in the XML or left to be set in the
+/// compiled model (`Terrain::mjcf_parts`).
+pub fn scene_xml_parts(
+    terrain: &Terrain,
+    props: &RobotProperties,
+    elevation_in_xml: bool,
+) -> Result<String, SceneError> {
     if TRUNK_MASS + props.payload_kg <= 0.1 {
         return Err(SceneError::Payload(props.payload_kg));
     }
-    let (assets, geoms) = terrain.mjcf();
+    let (assets, geoms) = terrain.mjcf_parts(elevation_in_xml);
     let xml = replace_between(GO1_XML, "<!-- TERRAIN ASSETS BEGIN -->", "<!-- TERRAIN ASSETS END -->", &assets)?;
     let xml = replace_between(&xml, "<!-- TERRAIN BEGIN -->", "<!-- TERRAIN END -->", &geoms)?;
     if !xml.contains(TRUNK_INERTIAL) {
@@ -48,6 +62,16 @@ pub fn scene_xml(terrain: &Terrain, props: &RobotProperties) -> Result<String, S
         TRUNK_MASS + props.payload_kg
     );
     let xml = xml.replacen(TRUNK_INERTIAL, &inertial, 1);
+    if !xml.contains(JOINT_DEFAULT) {
+        return Err(SceneError::Marker("the joints' <joint> default"));
+    }
+    let j = &props.joints;
+    j.check().map_err(SceneError::Joints)?;
+    let joints = format!(
+        r#"<joint axis="0 1 0" damping="{}" armature="{}" frictionloss="{}"/>"#,
+        j.damping, j.armature, j.friction_loss
+    );
+    let xml = xml.replacen(JOINT_DEFAULT, &joints, 1);
     if !xml.contains(HOME_KEY) {
         return Err(SceneError::Marker("the home keyframe"));
     }

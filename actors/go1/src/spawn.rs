@@ -52,6 +52,14 @@ impl Spawner {
         let x = [layout.run_up + EDGE_MARGIN, layout.x_max - EDGE_MARGIN];
         let y = [-layout.half_width + EDGE_MARGIN, layout.half_width - EDGE_MARGIN];
         let along_x = matches!(terrain, TerrainKind::StairsUp | TerrainKind::StairsDown);
+        // Pyramid stairs lie around the start: spawn on them, facing any way.
+        let (x, y) = match terrain {
+            TerrainKind::PyramidStairsUp | TerrainKind::PyramidStairsDown => {
+                let r = layout.pyramid_platform + layout.pyramid_steps as f64 * layout.tread;
+                ([-r, r], [-r, r])
+            }
+            _ => (x, y),
+        };
         Spawner { kind, x, y, along_x, rng: ChaCha8Rng::seed_from_u64(seed) }
     }
 

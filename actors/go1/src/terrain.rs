@@ -1,6 +1,8 @@
 //! The terrain sets (`data/go1/terrains.toml`) and a deterministic generator: a terrain
 //! is a function of (set, id, seed). Waves, slopes and noise are heightfields; stairs are
-//! boxes, because a heightfield turns a sharp step into a ramp one cell wide.
+//! boxes, because a heightfield turns a sharp step into a ramp one cell wide. Stairs are
+//! a straight flight along +x, or legged_gym's pyramid stairs around the start: a pit to
+//! climb out of in any direction, or a pyramid to walk down from.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -20,6 +22,11 @@ pub enum TerrainKind {
     StairsUp,
     StairsDown,
     Rough,
+    /// legged_gym's pyramid stairs with a negative step: the robot starts on the floor of
+    /// a square pit and climbs out, whichever way it walks.
+    PyramidStairsUp,
+    /// legged_gym's pyramid stairs: the robot starts on the top platform and walks down.
+    PyramidStairsDown,
 }
 
 impl TerrainKind {
@@ -32,7 +39,14 @@ impl TerrainKind {
             Self::StairsUp => "stairs_up",
             Self::StairsDown => "stairs_down",
             Self::Rough => "rough",
+            Self::PyramidStairsUp => "pyramid_stairs_up",
+            Self::PyramidStairsDown => "pyramid_stairs_down",
         }
+    }
+
+    /// Straight or pyramid stairs, up or down.
+    pub fn is_stairs(self) -> bool {
+        matches!(self, Self::StairsUp | Self::StairsDown | Self::PyramidStairsUp | Self::PyramidStairsDown)
     }
 }
 
@@ -44,6 +58,9 @@ pub enum TerrainSet {
     Rl,
     /// Policy evaluation (the paper's appendix "Evaluation Settings").
     Eval,
+    /// The RL set with pyramid stairs in place of the straight flights (the stair
+    /// training: legged_gym's terrains, so that every heading climbs).
+    Climb,
 }
 
 impl TerrainSet {
@@ -52,6 +69,7 @@ impl TerrainSet {
             Self::Dynamics => "dynamics",
             Self::Rl => "rl",
             Self::Eval => "eval",
+            Self::Climb => "climb",
         }
     }
 }
@@ -76,6 +94,11 @@ pub struct Layout {
     pub run_up: f64,
     pub tread: f64,
     pub friction: [f64; 2],
+    /// Pyramid stairs: the half width of the platform at their centre (m) and their
+    /// number of steps (legged_gym's 3 m platform; 8 treads of 0.31 m reach its tile's
+    /// edge at 4 m).
+    pub pyramid_platform: f64,
+    pub pyramid_steps: usize,
 }
 
 #[derive(Debug, Deserialize)]
@@ -84,6 +107,7 @@ struct Table {
     dynamics: Vec<Family>,
     rl: Vec<Family>,
     eval: Vec<Family>,
+    climb: Vec<Family>,
     layout: Layout,
 }
 
@@ -126,6 +150,7 @@ struct Sets {
     dynamics: Vec<TerrainSpec>,
     rl: Vec<TerrainSpec>,
     eval: Vec<TerrainSpec>,
+    climb: Vec<TerrainSpec>,
     layout: Layout,
 }
 
@@ -154,6 +179,7 @@ fn table() -> Result<&'static Sets, TerrainError> {
             dynamics: expand(TerrainSet::Dynamics, &t.dynamics),
             rl: expand(TerrainSet::Rl, &t.rl),
             eval: expand(TerrainSet::Eval, &t.eval),
+            climb: expand(TerrainSet::Climb, &t.climb),
             layout: t.layout,
         })
     })
@@ -168,6 +194,7 @@ pub fn terrain_set(set: TerrainSet) -> Result<&'static [TerrainSpec], TerrainErr
         TerrainSet::Dynamics => &t.dynamics,
         TerrainSet::Rl => &t.rl,
         TerrainSet::Eval => &t.eval,
+        TerrainSet::Climb => &t.climb,
     })
 }
 
@@ -269,6 +296,7 @@ impl Terrain {
                 (grid(&mut |x, y| fade(x, y) * coarse.at(x, y)), vec![])
             }
             TerrainKind::StairsUp | TerrainKind::StairsDown => (None, stairs(&spec, lay)),
+            TerrainKind::PyramidStairsUp | TerrainKind::PyramidStairsDown => (None, pyramid(&spec, lay)),
         };
         Ok(Terrain { spec, seed, friction, heightfield, blocks })
     }
@@ -319,6 +347,25 @@ impl Terrain {
     /// `terrain` and this terrain's friction; a plane under the course catches a robot
     /// that walks off it.
     pub fn mjcf(&self) -> (String, String) {
+        self.mjcf_parts(true)
+    }
+
+    /// The heightfield's elevation as MuJoCo holds it once it has read the MJCF's: each
+    /// height over the field's lowest, over its span (so in [0, 1]), printed to the 4
+    /// decimals the MJCF carries and read back, its rows in MuJoCo's order (the reverse
+    /// of the XML's: MuJoCo flips the rows it reads).
+    pub fn hfield_elevation(&self) -> Option<Vec<f32>> {
+        let hf = self.heightfield.as_ref()?;
+        let lo = hf.heights.iter().cloned().fold(f64::INFINITY, f64::min);
+        let hi = hf.heights.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+        let span = (hi - lo).max(1e-4);
+        let read = |h: f64| format!("{:.4}", (h - lo) / span).parse::<f32>().unwrap_or(f32::NAN);
+        Some(hf.heights.chunks(hf.cols).rev().flat_map(|row| row.iter().map(|&h| read(h))).collect())
+    }
+
+    /// `mjcf`, with the heightfield's `elevation` written out or left for the caller to
+    /// set in the compiled model (`hfield_elevation`; what `world::compile` does).
+    pub fn mjcf_parts(&self, elevation_in_xml: bool) -> (String, String) {
         let (mut assets, mut geoms) = (String::new(), String::new());
         let fr = format!("{:.4} 0.005 0.0001", self.friction);
         let mut floor = 0.0f64;
@@ -328,17 +375,21 @@ impl Terrain {
             let span = (hi - lo).max(1e-4);
             let _ = write!(
                 assets,
-                r#"<hfield name="terrain" nrow="{}" ncol="{}" size="{} {} {} 0.1" elevation=""#,
+                r#"<hfield name="terrain" nrow="{}" ncol="{}" size="{} {} {} 0.1""#,
                 hf.rows,
                 hf.cols,
                 0.5 * (hf.cols - 1) as f64 * hf.cell,
                 0.5 * (hf.rows - 1) as f64 * hf.cell,
                 span
             );
-            for (i, h) in hf.heights.iter().enumerate() {
-                let _ = write!(assets, "{}{:.4}", if i == 0 { "" } else { " " }, (h - lo) / span);
+            if elevation_in_xml {
+                assets.push_str(r#" elevation=""#);
+                for (i, h) in hf.heights.iter().enumerate() {
+                    let _ = write!(assets, "{}{:.4}", if i == 0 { "" } else { " " }, (h - lo) / span);
+                }
+                assets.push('"');
             }
-            assets.push_str(r#""/>"#);
+            assets.push_str("/>");
             let cx = hf.x0 + 0.5 * (hf.cols - 1) as f64 * hf.cell;
             let cy = hf.y0 + 0.5 * (hf.rows - 1) as f64 * hf.cell;
             let _ = write!(
@@ -387,6 +438,37 @@ fn stairs(spec: &TerrainSpec, lay: &Layout) -> Vec<Block> {
     out
 }
 
+/// Pyramid stairs around the start (legged_gym's `pyramid_stairs_terrain`): a square
+/// platform of half width `pyramid_platform`, then `pyramid_steps` square rings of one
+/// tread each. Up: a pit whose floor is the ground, each ring a riser higher, then a
+/// plateau at the rim's height far past where an episode can walk. Down: the platform on
+/// top, each ring a riser lower, down to the ground.
+fn pyramid(spec: &TerrainSpec, lay: &Layout) -> Vec<Block> {
+    let (p, n, t, rise) = (lay.pyramid_platform, lay.pyramid_steps, lay.tread, spec.level);
+    let mut out = Vec::new();
+    if spec.kind == TerrainKind::PyramidStairsDown {
+        // Nested solid squares: the highest surface over a point is its ring's.
+        for k in 0..n {
+            let (half, top) = (p + k as f64 * t, (n - k) as f64 * rise);
+            out.push(Block { center: [0.0, 0.0, 0.5 * top], half: [half, half, 0.5 * top] });
+        }
+        return out;
+    }
+    // A square annulus between half widths a and b, as four boxes.
+    let mut ring = |a: f64, b: f64, top: f64| {
+        let (mid, w) = (0.5 * (a + b), 0.5 * (b - a));
+        for (c, h) in [([mid, 0.0], [w, b]), ([-mid, 0.0], [w, b]), ([0.0, mid], [a, w]), ([0.0, -mid], [a, w])] {
+            out.push(Block { center: [c[0], c[1], 0.5 * top], half: [h[0], h[1], 0.5 * top] });
+        }
+    };
+    for k in 1..=n {
+        ring(p + (k - 1) as f64 * t, p + k as f64 * t, k as f64 * rise);
+    }
+    // The plateau: 30 m past the rim, farther than 20 s of walking at 1 m/s.
+    ring(p + n as f64 * t, p + n as f64 * t + 30.0, n as f64 * rise);
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -405,7 +487,7 @@ mod tests {
         // Policy evaluation: that stair with the 0.31 m treads, the sweep's 5 cm stairs, and
         // random heights beyond the RL set's (OOD terrain).
         let eval: Vec<String> = terrain_set(TerrainSet::Eval).unwrap().iter().map(|s| s.label()).collect();
-        assert_eq!(eval, ["stairs_up-0.27", "stairs_up-0.05", "rough-0.15"]);
+        assert_eq!(eval[..3], ["stairs_up-0.27", "stairs_up-0.05", "rough-0.15"]);
         assert_eq!(layout().unwrap().tread, 0.31);
         assert!(matches!(spec(TerrainSet::Dynamics, 44), Err(TerrainError::UnknownId { .. })));
     }
@@ -430,9 +512,37 @@ mod tests {
         assert!((later.height_at(6.0 + 0.31 * 2.5, 0.3) - 0.27).abs() < 1e-9, "the same treads, 5 m later");
         assert!(later.blocks.len() < t.blocks.len(), "treads past the course's end are left out");
         let e = t.with_features_from(0.5).err().unwrap().to_string();
+        // (pyramid stairs have no run-up to move)
         assert!(e.contains("0.5"), "{e}");
         let flat = Terrain::generate(TerrainSet::Dynamics, 0, 0).unwrap();
         assert!(flat.with_features_from(6.0).is_err());
+    }
+
+    #[test]
+    fn pyramid_stairs_rise_ring_by_ring_every_way_out_of_the_pit_and_fall_from_the_top() {
+        let climb = terrain_set(TerrainSet::Climb).unwrap();
+        assert_eq!(climb.len(), 58, "the RL set's size, pyramids in place of the flights");
+        let up = climb.iter().find(|s| s.label() == "pyramid_stairs_up-0.27").unwrap();
+        let t = Terrain::generate(TerrainSet::Climb, up.id, 0).unwrap();
+        let lay = layout().unwrap();
+        let rim = lay.pyramid_platform + lay.pyramid_steps as f64 * lay.tread;
+        // Along either axis or a diagonal (the rings are squares: a point's ring is its
+        // larger coordinate's).
+        for (dx, dy) in [(1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0), (1.0, -1.0)] {
+            assert_eq!(t.height_at(0.5 * dx, 0.5 * dy), 0.0, "the pit's floor");
+            let r = lay.pyramid_platform + 2.5 * lay.tread;
+            assert!((t.height_at(r * dx, r * dy) - 3.0 * 0.27).abs() < 1e-9, "half a tread into the third ring");
+            assert!((t.height_at((rim + 3.0) * dx, (rim + 3.0) * dy) - 8.0 * 0.27).abs() < 1e-9, "the plateau");
+        }
+        let down = climb.iter().find(|s| s.label() == "pyramid_stairs_down-0.05").unwrap();
+        let d = Terrain::generate(TerrainSet::Climb, down.id, 0).unwrap();
+        assert!((d.height_at(0.0, 0.0) - 0.4).abs() < 1e-9, "the top platform: 8 risers");
+        assert!((d.height_at(-(lay.pyramid_platform + 0.5 * lay.tread), 0.0) - 0.35).abs() < 1e-9);
+        assert_eq!(d.height_at(rim + 0.1, 0.0), 0.0);
+        assert!(up.kind.is_stairs() && down.kind.is_stairs() && !TerrainKind::Rough.is_stairs());
+        // The evaluation's pits: the climbing stair and the sweep's 5 cm one.
+        let eval: Vec<String> = terrain_set(TerrainSet::Eval).unwrap().iter().map(|s| s.label()).collect();
+        assert_eq!(eval[3..], ["pyramid_stairs_up-0.27", "pyramid_stairs_up-0.05"]);
     }
 
     #[test]

@@ -4,7 +4,7 @@
 use super::kinematics::HOME_LEG;
 use super::pd::Pd;
 use super::properties::RobotProperties;
-use super::scene::{scene_xml, SceneError, HOME_HEIGHT};
+use super::scene::{scene_xml, scene_xml_parts, SceneError, HOME_HEIGHT};
 use super::spawn::StartPose;
 use super::terrain::Terrain;
 use mujoco_rs::prelude::{MjData, MjModel};
@@ -61,8 +61,33 @@ static COMPILE: Mutex<()> = Mutex::new(());
 /// A compiled scene, shared by the worlds built on it.
 pub type Model = Arc<MjModel>;
 
-/// The MuJoCo model of `terrain` with `props`' robot.
+/// The MuJoCo model of `terrain` with `props`' robot. A heightfield's elevation is set in
+/// the compiled model rather than parsed from the XML: MuJoCo's parser fails a long
+/// `elevation` with "unknown error in attribute" when errno is set during the parse (it
+/// did in `dmcm run`, on 512 worlds over the climb set, and not in a bare program), and
+/// skipping the parse of 32,000 numbers is faster too. The values are the same (test
+/// `the_elevation_set_after_compiling_is_the_one_the_xml_would_carry`).
 pub fn compile(terrain: &Terrain, props: &RobotProperties) -> Result<Model, WorldError> {
+    let xml = scene_xml_parts(terrain, props, false)?;
+    let _one = COMPILE.lock().unwrap_or_else(|e| e.into_inner());
+    let mut model = MjModel::from_xml_string(&xml).map_err(|e| WorldError::Compile(e.to_string()))?;
+    if let Some(elevation) = terrain.hfield_elevation() {
+        let data = model.hfield_data_mut();
+        if data.len() != elevation.len() {
+            return Err(WorldError::Compile(format!(
+                "the heightfield holds {} values, the terrain has {}",
+                data.len(),
+                elevation.len()
+            )));
+        }
+        data.copy_from_slice(&elevation);
+    }
+    Ok(Arc::new(model))
+}
+
+/// `compile` with the elevation parsed from the XML, as before (for the test that the
+/// two agree).
+pub fn compile_from_full_xml(terrain: &Terrain, props: &RobotProperties) -> Result<Model, WorldError> {
     let xml = scene_xml(terrain, props)?;
     let _one = COMPILE.lock().unwrap_or_else(|e| e.into_inner());
     Ok(Arc::new(MjModel::from_xml_string(&xml).map_err(|e| WorldError::Compile(e.to_string()))?))
@@ -141,7 +166,8 @@ impl World {
             return Err(WorldError::Timestep(dt));
         }
         let delay_steps = (props.action_delay_s / dt).round() as usize;
-        let pd = Pd::new(props.kp, props.kd, props.torque_limit, delay_steps, home_pose());
+        let mut pd = Pd::new(props.kp, props.kd, props.torque_limit, delay_steps, home_pose());
+        pd.strength = props.joints.motor_strength;
         let mut feet = [0; 4];
         for (f, name) in feet.iter_mut().zip(FOOT_SITES) {
             *f = model.name_to_id(MjtObjBase::mjOBJ_SITE, name).ok_or(WorldError::NoFoot(name))?;
@@ -242,6 +268,13 @@ impl World {
     pub fn base_position(&self) -> [f64; 3] {
         let qp = self.data.qpos();
         [qp[0], qp[1], qp[2]]
+    }
+
+    /// The trunk's heading: its yaw about the world's vertical (rad).
+    pub fn yaw(&self) -> f64 {
+        let qp = self.data.qpos();
+        let (w, x, y, z) = (qp[3], qp[4], qp[5], qp[6]);
+        (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z))
     }
 
     /// Trunk height over the ground under it.

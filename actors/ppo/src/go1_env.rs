@@ -16,7 +16,7 @@ use crate::observation::{observe, ObsHistory, ObservationKind};
 use crate::state::RngState;
 use dmcm_go1::world::home_pose;
 use dmcm_go1::{default_property_set, default_terrain_set};
-use dmcm_go1::{Command, PropertySet, TerrainKind, TerrainSet, World, WorldState};
+use dmcm_go1::{heading_yaw_rate, Command, PropertySet, TerrainKind, TerrainSet, World, WorldState};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -58,6 +58,12 @@ pub struct Go1EnvConfig {
     pub vy: (f64, f64),
     #[serde(default = "default_yaw_rate")]
     pub yaw_rate: (f64, f64),
+    /// legged_gym's heading command: each command draws a heading (rad, world frame) in
+    /// this range, and at every control step the yaw-rate command is 0.5 x the heading
+    /// error, clipped to `yaw_rate` (or the stair limits' on high stairs). None: the yaw
+    /// rate is drawn in `yaw_rate` and held.
+    #[serde(default)]
+    pub heading: Option<(f64, f64)>,
     /// Seconds between command resamplings within an episode (legged_gym's 10).
     #[serde(default = "default_command_every_s")]
     pub command_every_s: f64,
@@ -143,6 +149,9 @@ pub struct SlotState {
     pub level: u32,
     pub start: [f64; 2],
     pub command: Command,
+    /// The heading the command turns to (heading commands only).
+    #[serde(default)]
+    pub heading: Option<f64>,
     pub contexts: Vec<f32>,
     pub last_action: [f64; 12],
     /// The paper's observation's past frames (empty for `base`, and in states saved
@@ -173,6 +182,7 @@ struct Slot {
     level: u32,
     start: [f64; 2],
     command: Command,
+    heading: Option<f64>,
     contexts: Vec<f32>,
     last_action: [f64; 12],
     history: ObsHistory,
@@ -193,6 +203,16 @@ pub struct Go1Env {
     /// Squared error of the base velocity against the command, summed, and its count.
     pub tracking_sq: f64,
     pub tracking_n: u64,
+}
+
+/// A cell's command ranges (vx, vy, yaw rate): the stair limits on high stairs.
+fn command_ranges(cfg: &Go1EnvConfig, cell: &Cell) -> ((f64, f64), (f64, f64), (f64, f64)) {
+    let sc = &cfg.stair_commands;
+    if cell.high_stairs {
+        (sc.vx, sc.vy, sc.yaw_rate)
+    } else {
+        (cfg.vx, cfg.vy, cfg.yaw_rate)
+    }
 }
 
 fn uniform(rng: &mut ChaCha8Rng, (lo, hi): (f64, f64)) -> f64 {
@@ -241,14 +261,19 @@ impl Slot {
         Ok(())
     }
 
+    /// The next command; with heading commands also the heading it turns to.
     fn draw_command(&mut self, cfg: &Go1EnvConfig, cell: &Cell) -> Command {
-        let sc = &cfg.stair_commands;
-        let (vx, vy, yaw) = if cell.high_stairs { (sc.vx, sc.vy, sc.yaw_rate) } else { (cfg.vx, cfg.vy, cfg.yaw_rate) };
-        Command {
-            vx: uniform(&mut self.rng, vx),
-            vy: uniform(&mut self.rng, vy),
-            yaw_rate: uniform(&mut self.rng, yaw),
-        }
+        let (vx, vy, yaw) = command_ranges(cfg, cell);
+        let (vx, vy) = (uniform(&mut self.rng, vx), uniform(&mut self.rng, vy));
+        let yaw_rate = match cfg.heading {
+            Some(range) => {
+                let heading = uniform(&mut self.rng, range);
+                self.heading = Some(heading);
+                heading_yaw_rate(heading, self.world.yaw(), [yaw.0, yaw.1])
+            }
+            None => uniform(&mut self.rng, yaw),
+        };
+        Command { vx, vy, yaw_rate }
     }
 
     fn observe(&mut self, kind: ObservationKind, out: &mut Vec<f32>) {
@@ -273,6 +298,12 @@ impl Slot {
             step_world(scales, &mut self.world, &q_des, &self.command, &a, &self.last_action, &mut self.feet);
         self.last_action = a;
         self.steps += 1;
+        if let Some(heading) = self.heading {
+            // legged_gym updates the yaw-rate command after the physics, before the
+            // next observation and reward.
+            let (_, _, yaw) = command_ranges(cfg, &grid.cells[self.cell]);
+            self.command.yaw_rate = heading_yaw_rate(heading, self.world.yaw(), [yaw.0, yaw.1]);
+        }
         (r.total as f32, fell, fell, r.velocity_sq_err)
     }
 }
@@ -321,6 +352,7 @@ impl Go1Env {
                 level: grid.cells[cell].level,
                 start: [0.0; 2],
                 command: Command::default(),
+                heading: None,
                 contexts: Vec::new(),
                 last_action: [0.0; 12],
                 history: ObsHistory::default(),
@@ -350,6 +382,7 @@ impl Go1Env {
                 level: s.level,
                 start: s.start,
                 command: s.command,
+                heading: s.heading,
                 contexts: s.contexts.clone(),
                 last_action: s.last_action,
                 history: s.history.clone(),
@@ -385,6 +418,7 @@ impl Go1Env {
             s.level = v.level;
             s.start = v.start;
             s.command = v.command;
+            s.heading = v.heading;
             s.contexts.clone_from(&v.contexts);
             s.last_action = v.last_action;
             s.history.clone_from(&v.history);
@@ -395,6 +429,17 @@ impl Go1Env {
         (self.falls, self.episodes) = (saved.falls, saved.episodes);
         (self.tracking_sq, self.tracking_n) = (saved.tracking_sq, saved.tracking_n);
         Ok(())
+    }
+
+    /// How many worlds stand at each (terrain family, curriculum level) now, in family
+    /// then level order: the curriculum's histogram.
+    pub fn level_counts(&self) -> Vec<(TerrainKind, u32, usize)> {
+        let mut counts: std::collections::BTreeMap<(&'static str, u32), (TerrainKind, usize)> = Default::default();
+        for s in &self.slots {
+            let c = &self.grid.cells[s.cell];
+            counts.entry((c.family.name(), c.level)).or_insert((c.family, 0)).1 += 1;
+        }
+        counts.into_iter().map(|((_, level), (family, n))| (family, level, n)).collect()
     }
 
     /// The mean curriculum level of the worlds' cells now.

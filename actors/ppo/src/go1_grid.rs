@@ -50,7 +50,9 @@ impl Grid {
         let model = match c.model.get() {
             Some(m) => m.clone(),
             None => {
-                let m = compile(&c.terrain, &c.props).map_err(|e| EnvError::Build(e.to_string()))?;
+                let m = compile(&c.terrain, &c.props).map_err(|e| {
+                    EnvError::Build(format!("terrain {} ({}): {e}", c.terrain.spec.label(), c.terrain.spec.set.name()))
+                })?;
                 c.model.get_or_init(|| m).clone()
             }
         };
@@ -63,7 +65,7 @@ impl Grid {
         for &t in spec.terrains {
             let terrain = Terrain::generate(spec.set, t, spec.seed).map_err(|e| EnvError::Build(e.to_string()))?;
             let kind = terrain.spec.kind;
-            let stairs = matches!(kind, TerrainKind::StairsUp | TerrainKind::StairsDown);
+            let stairs = kind.is_stairs();
             let high_stairs = stairs && terrain.spec.level >= spec.high_stairs_m;
             for p in 0..spec.property_sets {
                 let (pid, props) = spec.property_set.sample(p, spec.seed);

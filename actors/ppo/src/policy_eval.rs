@@ -1,16 +1,21 @@
 //! The paper's policy evaluation (appendix "Evaluation Settings"): trials of one episode
 //! each, every trial a fresh world with its own terrain draw (friction), robot and
 //! commands, the same seeds for every policy. Per condition: the success counter (trials
-//! that never fell), RMSE of the horizontal velocity against the command, the reward
+//! that never fell; on a climbing condition, trials that also climbed out of the pit:
+//! `climb_rule`), RMSE of the horizontal velocity against the command, the reward
 //! without a termination term, the lifespan (share of the episode lived) and the
-//! distance walked by the successful trials.
+//! distance walked by the successful trials; beside them the yaw-rate error and the
+//! heading drift, which the body-frame velocity error does not see.
 
 use crate::algo::PolicySettings;
 use crate::nets::{mlp, Mlp};
 use crate::observation::{observe, ObsHistory, ObservationKind};
 use crate::rewards::{step_world, FeetAir, RewardScales};
 use dmcm_go1::world::{home_pose, CONTROL_DT};
-use dmcm_go1::{Command, CommandSchedule, NaiveTrot, Policy, PropertySet, Terrain, TerrainSet, TrotParams, World};
+use dmcm_go1::{
+    heading_yaw_rate, Command, CommandSchedule, NaiveTrot, Policy, PropertySet, Terrain, TerrainKind, TerrainSet,
+    TrotParams, World,
+};
 use dmcm_schema::ModelCheckpoint;
 use serde::Serialize;
 use tch::nn::{self, Module};
@@ -297,6 +302,28 @@ pub struct Condition {
     /// start (flat ground before); the readings "after the change" count from the step
     /// the trunk passes it.
     pub ground_from_m: Option<f64>,
+    /// legged_gym's heading commands: each command's heading (rad, world frame) drawn
+    /// in this range, the yaw-rate command 0.5 x the heading error clipped to the
+    /// commands' yaw-rate range (as the stair training's env).
+    pub heading: Option<[f64; 2]>,
+    /// A climbing condition: a trial succeeds only by `climb_rule`.
+    pub climb: bool,
+}
+
+/// The climbing rule: a trial on a pit of pyramid stairs succeeds when the ground under
+/// the trunk reaches the pit's rim (every riser climbed: `steps x rise`) at some step and
+/// the robot does not fall before the timeout. Standing at the first riser, or climbing
+/// some steps and falling, is not a success. `max_gain` is the highest ground under the
+/// trunk over the ground at the start, over the trial.
+pub fn climb_rule(max_gain: f64, rim: f64, survived: bool) -> bool {
+    survived && max_gain >= rim - 1e-6
+}
+
+/// The rim's height over the pit's floor: what a climb must gain (none where the
+/// terrain is not a pit of pyramid stairs).
+pub fn rim_height(t: &Terrain) -> Option<f64> {
+    let steps = dmcm_go1::terrain::layout().ok()?.pyramid_steps;
+    (t.spec.kind == TerrainKind::PyramidStairsUp).then(|| steps as f64 * t.spec.level)
 }
 
 /// The robot changes at `at_s` seconds into the trial: a payload of `add_payload_kg` is
@@ -323,6 +350,8 @@ pub fn paper_conditions() -> Vec<Condition> {
         commands,
         change: None,
         ground_from_m: None,
+        heading: None,
+        climb: false,
     };
     let mut out = vec![
         c("stairs_0.27", 0, PropertySet::Rl, None, climb),
@@ -349,6 +378,8 @@ pub fn walk_conditions() -> Vec<Condition> {
         commands: ahead,
         change: None,
         ground_from_m: None,
+        heading: None,
+        climb: false,
     };
     vec![c("walk_flat", 0), c("walk_waves_0.04", 6)]
 }
@@ -397,10 +428,38 @@ pub fn rl_walk_conditions() -> Vec<Condition> {
         .collect()
 }
 
+/// The paper's table as climbs (issue 41): the same stairs as pits of pyramid stairs
+/// (`eval` terrains 3 and 4: 0.27 m and 5 cm risers, 0.31 m treads, eight steps to the
+/// rim), success by `climb_rule`. Commands: the paper's stair limits (vx 0.4..0.6, vy 0,
+/// yaw rate within +-0.6) with a heading drawn in [-pi, pi] every 10 s, as the stair
+/// training's; OOD terrain is the paper's own condition (no climb there).
+pub fn climb_conditions() -> Vec<Condition> {
+    let pi = std::f64::consts::PI;
+    let climb = CommandSchedule { every_s: 10.0, vx: [0.4, 0.6], vy: [0.0, 0.0], yaw_rate: [-0.6, 0.6] };
+    let c = |name: &str, terrain, robots, payload_kg| Condition {
+        name: name.into(),
+        terrain_set: TerrainSet::Eval,
+        terrain,
+        robots,
+        payload_kg,
+        commands: climb,
+        change: None,
+        ground_from_m: None,
+        heading: Some([-pi, pi]),
+        climb: true,
+    };
+    let mut out = vec![c("climb_0.27", 3, PropertySet::Rl, None), c("climb_ood_robot", 3, PropertySet::RlOod, None)];
+    for kg in [0.0, 3.0, 6.0, 9.0] {
+        out.push(c(&format!("climb_payload_{kg}kg"), 4, PropertySet::Rl, Some(kg)));
+    }
+    out
+}
+
 /// Every condition of every suite (what a condition's name may pick from).
 pub fn every_condition() -> Vec<Condition> {
     paper_conditions()
         .into_iter()
+        .chain(climb_conditions())
         .chain(walk_conditions())
         .chain(rl_walk_conditions())
         .chain(online_conditions())
@@ -426,9 +485,22 @@ pub const WALK_RMSE: f64 = 0.15;
 pub struct ConditionResult {
     pub name: String,
     pub trials: usize,
+    /// Trials that never fell; on a climbing condition, trials that climbed by
+    /// `climb_rule` (so a standing policy's count is never read as a climb).
     pub successes: usize,
+    /// Trials that never fell (on a climbing condition, climbed or not).
+    pub no_falls: usize,
+    /// A climbing condition's rim height (m) that a success reached.
+    pub climb_rim_m: Option<f64>,
     /// Over every control step before a fall, all trials (m/s).
     pub velocity_rmse: f64,
+    /// The yaw rate against its command over the same steps (rad/s).
+    pub yaw_rate_rmse: f64,
+    /// Median over trials of |heading drift| at the end (degrees): the trunk's yaw
+    /// against its start's plus the commanded yaw rates integrated.
+    pub heading_drift_deg: f64,
+    /// Mean over trials of the highest ground under the trunk over the start's (m).
+    pub max_ground_gain_m: f64,
     /// Mean over trials of the episode's summed reward (times dt), no termination term.
     pub reward: f64,
     /// Mean share of the episode lived.
@@ -488,19 +560,34 @@ pub struct Trial {
     reward: f64,
     distance: f64,
     ground_gain: f64,
+    /// The highest ground under the trunk over the start's, over the trial.
+    max_ground_gain: f64,
+    /// Squared yaw-rate error summed over the counted steps.
+    yaw_sq_err: f64,
+    /// The trunk's heading at the end against where the commands turned it: its yaw at
+    /// the start plus the commanded yaw rates integrated (rad, wrapped).
+    heading_drift: f64,
     /// Summed trunk height over the ground at each counted step.
     height: f64,
     /// Counted steps with a thigh or calf touching.
     leg_contact_steps: u64,
+    /// The commanded heading so far: the start's yaw plus the yaw-rate commands x dt.
+    commanded_yaw: f64,
     /// After the change (if the trial has one and lived to it): steps, squared velocity
     /// error and height summed over them.
     after: Option<(u64, f64, f64)>,
+    /// On a climbing condition: whether it climbed by `climb_rule`.
+    climbed: Option<bool>,
 }
 
 impl Trial {
     /// Whether it lasted its episode without a fall.
     pub fn survived(&self) -> bool {
         self.survived
+    }
+    /// The success counter's rule: no fall, and on a climbing condition a climb.
+    pub fn succeeded(&self) -> bool {
+        self.climbed.unwrap_or(self.survived)
     }
     /// Control steps lived (before a fall).
     pub fn lived(&self) -> u64 {
@@ -541,17 +628,23 @@ fn run_trial(
 pub struct Episode {
     world: World,
     plan: dmcm_go1::CommandPlan,
+    /// Heading commands: the heading by control step (in each command's `vx`).
+    headings: Option<dmcm_go1::CommandPlan>,
     steps: u64,
     k: u64,
     change: Option<(u64, Change)>,
     ground_from_m: Option<f64>,
     scales: RewardScales,
     home: [f64; 12],
+    /// The yaw-rate command's clip under heading commands.
+    yaw_clip: [f64; 2],
     scale: f64,
     last: [f64; 12],
     feet: FeetAir,
     at: [f64; 3],
     start_ground: f64,
+    /// A climbing condition's rim height over the start.
+    rim: Option<f64>,
     t: Trial,
 }
 
@@ -581,6 +674,10 @@ impl Episode {
         ctl.prepare(&world, s ^ 0xC0_47E7)?;
         world.reset().map_err(|e| PolicyEvalError::World(e.to_string()))?;
         let plan = cond.commands.plan(steps, s);
+        // The headings of each command period, from a stream of their own.
+        let headings = cond.heading.map(|range| {
+            CommandSchedule { vx: range, vy: [0.0, 0.0], yaw_rate: [0.0, 0.0], ..cond.commands }.plan(steps, s ^ 0x4EAD)
+        });
         ctl.reset();
         let t = Trial {
             path: keep_path.then(|| Trajectory {
@@ -596,15 +693,33 @@ impl Episode {
             reward: 0.0,
             distance: 0.0,
             ground_gain: 0.0,
+            max_ground_gain: 0.0,
+            yaw_sq_err: 0.0,
+            heading_drift: 0.0,
             height: 0.0,
             leg_contact_steps: 0,
+            commanded_yaw: world.yaw(),
             after: None,
+            climbed: None,
+        };
+        let rim = match (cond.climb, rim_height(&world.terrain)) {
+            (false, _) => None,
+            (true, Some(r)) => Some(r),
+            (true, None) => {
+                return Err(PolicyEvalError::Bad(format!(
+                    "{}: a climbing condition needs a pit of pyramid stairs, not {}",
+                    cond.name,
+                    world.terrain.spec.label()
+                )))
+            }
         };
         Ok(Episode {
+            rim,
             start_ground: ground_under(&world),
             at: world.base_position(),
             world,
             plan,
+            headings,
             steps,
             k: 0,
             change: cond.change.map(|c| ((c.at_s / CONTROL_DT).round() as u64, c)),
@@ -612,6 +727,7 @@ impl Episode {
             // legged_gym's scales: the same reward for every policy evaluated.
             scales: RewardScales::default(),
             home: home_pose(),
+            yaw_clip: cond.commands.yaw_rate,
             scale: ctl.action_scale(),
             last: [0.0; 12],
             feet: FeetAir::default(),
@@ -646,7 +762,10 @@ impl Episode {
                 self.t.after = Some((0, 0.0, 0.0));
             }
         }
-        let cmd = self.plan.at(k);
+        let mut cmd = self.plan.at(k);
+        if let Some(h) = &self.headings {
+            cmd.yaw_rate = heading_yaw_rate(h.at(k).vx, self.world.yaw(), self.yaw_clip);
+        }
         let q = ctl.act(&mut self.world, &cmd);
         let mut a = [0.0; 12];
         for j in 0..12 {
@@ -664,6 +783,8 @@ impl Episode {
             t.after = Some((0, 0.0, 0.0));
         }
         t.distance += ((now[0] - self.at[0]).powi(2) + (now[1] - self.at[1]).powi(2)).sqrt();
+        t.max_ground_gain = t.max_ground_gain.max(ground_under(&self.world) - self.start_ground);
+        t.commanded_yaw += cmd.yaw_rate * CONTROL_DT;
         self.at = now;
         if fell {
             t.survived = false;
@@ -672,6 +793,7 @@ impl Episode {
         t.lived = k + 1;
         t.reward += r.without_termination;
         t.sq_err += r.velocity_sq_err;
+        t.yaw_sq_err += (self.world.state().ang_vel[2] - cmd.yaw_rate).powi(2);
         t.height += self.world.clearance();
         t.leg_contact_steps += u64::from(self.world.leg_collisions() > 0);
         t.steps += 1;
@@ -686,6 +808,9 @@ impl Episode {
     /// The trial's readings.
     pub fn end(mut self) -> Trial {
         self.t.ground_gain = ground_under(&self.world) - self.start_ground;
+        let pi = std::f64::consts::PI;
+        self.t.heading_drift = (self.world.yaw() - self.t.commanded_yaw + pi).rem_euclid(2.0 * pi) - pi;
+        self.t.climbed = self.rim.map(|rim| climb_rule(self.t.max_ground_gain, rim, self.t.survived));
         if let Some(p) = &mut self.t.path {
             p.fell = !self.t.survived;
         }
@@ -779,13 +904,24 @@ pub fn evaluate(
     }
     let trajectories = all.iter_mut().filter_map(|t| t.path.take()).collect();
     let n = all.len() as f64;
-    let won: Vec<&Trial> = all.iter().filter(|t| t.survived).collect();
+    let won: Vec<&Trial> = all.iter().filter(|t| t.succeeded()).collect();
     let (sq, cnt) = all.iter().fold((0.0, 0u64), |(s, c), t| (s + t.sq_err, c + t.steps));
+    let yaw_sq: f64 = all.iter().map(|t| t.yaw_sq_err).sum();
+    let mut drift: Vec<f64> = all.iter().map(|t| t.heading_drift.abs().to_degrees()).collect();
+    drift.sort_by(f64::total_cmp);
     Ok(ConditionResult {
         name: cond.name.clone(),
         trials: all.len(),
         successes: won.len(),
+        no_falls: all.iter().filter(|t| t.survived).count(),
+        climb_rim_m: match cond.climb {
+            true => Terrain::generate(cond.terrain_set, cond.terrain, 0).ok().as_ref().and_then(rim_height),
+            false => None,
+        },
         velocity_rmse: (sq / cnt.max(1) as f64).sqrt(),
+        yaw_rate_rmse: (yaw_sq / cnt.max(1) as f64).sqrt(),
+        heading_drift_deg: drift[drift.len() / 2],
+        max_ground_gain_m: all.iter().map(|t| t.max_ground_gain).sum::<f64>() / n,
         reward: all.iter().map(|t| t.reward).sum::<f64>() / n,
         lifespan: all.iter().map(|t| t.lived as f64 / steps as f64).sum::<f64>() / n,
         distance_success: (!won.is_empty()).then(|| won.iter().map(|t| t.distance).sum::<f64>() / won.len() as f64),
