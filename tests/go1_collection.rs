@@ -31,7 +31,8 @@ fn a_collected_task_has_the_papers_shapes_and_round_trips_through_the_codec() {
     }
     let terrain = task.factors.get("terrain").unwrap();
     assert!(terrain.value_id.starts_with("dynamics/05/wavy"), "{}", terrain.value_id);
-    assert_eq!(task.factors.get("robot").unwrap().values.len(), 7);
+    // The paper's seven properties, then the joint model's four.
+    assert_eq!(task.factors.get("robot").unwrap().values.len(), 11);
     let bytes = codec::encode(&task, "go1/collector", 0, 0).unwrap();
     let (_, back) = codec::decode::<Task>(&bytes).unwrap();
     assert_eq!(back, task);
@@ -50,10 +51,12 @@ robots = [{ name = "mass+1.5kg", payload_kg = 1.5 }, { name = "massX" }, { name 
     let task = collect(&c, &grid[5]).unwrap();
     let robot = task.factors.get("robot").unwrap();
     assert_eq!(robot.value_id, "comx+4cm");
-    // payload, COM x, COM y, delay, Kp, Kd, torque limit.
-    assert_eq!(robot.values, vec![0.0, 0.04, 0.0, 0.0, 16.0, 0.5, 30.0]);
+    // payload, COM x, COM y, delay, Kp, Kd, torque limit; the nominal joint model's
+    // damping, friction loss, armature and motor strength.
+    let joints = [0.1, 0.1, 0.01, 1.0];
+    assert_eq!(robot.values, [&[0.0, 0.04, 0.0, 0.0, 16.0, 0.5, 30.0][..], &joints].concat());
     let massx = collect(&c, &grid[4]).unwrap();
-    assert_eq!(massx.factors.get("robot").unwrap().values, vec![0.0, 0.0, 0.0, 0.0, 20.0, 0.5, 30.0]);
+    assert_eq!(massx.factors.get("robot").unwrap().values, [&[0.0, 0.0, 0.0, 0.0, 20.0, 0.5, 30.0][..], &joints].concat());
 
     let e = my_tasks(&cfg("terrains = [0]
 property_sets = 2

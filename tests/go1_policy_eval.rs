@@ -693,3 +693,37 @@ fn the_papers_climbing_counts_stand_beside_climbs_only_never_beside_trials_that_
     assert!(!flight.contains("paper vanilla"), "a no-fall count beside the paper's climbs:\n{text}");
     assert!(climb.contains("paper vanilla") && climb.contains("2.16 m"), "{text}");
 }
+
+#[test]
+fn the_joint_conditions_give_every_trials_robot_the_stiff_joints_or_the_weak_motor_and_leave_the_rest() {
+    use dmcm_actors::ppo::policy_eval::{Episode, STIFF_JOINTS, WEAK_MOTOR};
+    let all = dmcm_actors::ppo::joint_conditions();
+    let names: Vec<&str> = all.iter().map(|c| c.name.as_str()).collect();
+    assert_eq!(
+        names,
+        [
+            "walk_flat",
+            "walk_flat_stiff_joints",
+            "walk_flat_weak_motor",
+            "climb_0.27",
+            "climb_0.27_stiff_joints",
+            "climb_0.27_weak_motor"
+        ]
+    );
+    let robot = |name: &str, i: usize| {
+        let c = all.iter().find(|c| c.name == name).unwrap();
+        let mut ctl = Stand;
+        Episode::start(c, &mut ctl, i, 10, 0, false).unwrap().world().props
+    };
+    for i in 0..3 {
+        let (nominal, stiff, weak) =
+            (robot("climb_0.27", i), robot("climb_0.27_stiff_joints", i), robot("climb_0.27_weak_motor", i));
+        assert_eq!((stiff.joints, weak.joints), (STIFF_JOINTS, WEAK_MOTOR));
+        assert_eq!(
+            dmcm_actors::go1::RobotProperties { joints: nominal.joints, ..stiff },
+            nominal,
+            "the same robot otherwise"
+        );
+    }
+    assert_eq!(robot("walk_flat", 0).joints, dmcm_actors::go1::properties::NOMINAL_JOINTS);
+}

@@ -5,8 +5,8 @@ use anyhow::{bail, Context, Result};
 use dmcm_actors::ppo::policy_eval::{evaluate, every_condition, MakeController, PolicyEvalError};
 use dmcm_actors::ppo::policy_eval::{WALK_RMSE, WALK_SUCCESS_SHARE};
 use dmcm_actors::ppo::{
-    climb_conditions, online_conditions, paper_conditions, rl_walk_conditions, walk_conditions, ConditionResult,
-    Controller, TrainedPolicy, Trot,
+    climb_conditions, joint_conditions, online_conditions, paper_conditions, rl_walk_conditions, walk_conditions,
+    ConditionResult, Controller, TrainedPolicy, Trot,
 };
 use dmcm_actors::ppo::{policy_eval, OnlineContextPolicy, OnlineReading};
 use dmcm_actors::ppo::{AdaptedContextPolicy, ContextAdapter, ContextData, ContextOrigin};
@@ -136,6 +136,9 @@ pub enum Suite {
     /// The paper's table as climbs out of pits of pyramid stairs (issue 41), with its
     /// OOD terrain.
     Climb,
+    /// Issue 45's stiff joints and weak motor beside the nominal robot, on flat ground
+    /// and the 0.27 m climb.
+    Joints,
 }
 
 /// The paper's conditions whose straight stairs count trials without a fall, and the
@@ -182,6 +185,7 @@ pub fn run(plan: &Plan) -> Result<PolicyEval> {
             let ood = paper_conditions().into_iter().filter(|c| c.name == "ood_terrain");
             climb_conditions().into_iter().chain(ood).collect()
         }
+        Suite::Joints => joint_conditions(),
     };
     let all: Vec<_> = if only.is_empty() { suite_conditions } else { every_condition() };
     for name in only {

@@ -11,6 +11,7 @@ use crate::algo::PolicySettings;
 use crate::nets::{mlp, Mlp};
 use crate::observation::{observe, ObsHistory, ObservationKind};
 use crate::rewards::{step_world, FeetAir, RewardScales};
+use dmcm_go1::properties::{JointModel, NOMINAL_JOINTS};
 use dmcm_go1::world::{home_pose, CONTROL_DT};
 use dmcm_go1::{
     heading_yaw_rate, Command, CommandSchedule, NaiveTrot, Policy, PropertySet, Terrain, TerrainKind, TerrainSet,
@@ -308,7 +309,17 @@ pub struct Condition {
     pub heading: Option<[f64; 2]>,
     /// A climbing condition: a trial succeeds only by `climb_rule`.
     pub climb: bool,
+    /// The joint model every trial's robot gets in place of its drawn one (issue 45's
+    /// stiff joints and weak motor); none: the robot's own.
+    pub joints: Option<JointModel>,
 }
+
+/// Issue 45's stiff joints: the damping and friction loss other Go1 models use, with
+/// our armature.
+pub const STIFF_JOINTS: JointModel =
+    JointModel { damping: 2.0, friction_loss: 0.2, armature: 0.01, motor_strength: 1.0 };
+/// Issue 45's weak motor: the nominal joints at 0.8 of the torque.
+pub const WEAK_MOTOR: JointModel = JointModel { motor_strength: 0.8, ..NOMINAL_JOINTS };
 
 /// The climbing rule: a trial on a pit of pyramid stairs succeeds when the ground under
 /// the trunk reaches the pit's rim (every riser climbed: `steps x rise`) at some step and
@@ -352,6 +363,7 @@ pub fn paper_conditions() -> Vec<Condition> {
         ground_from_m: None,
         heading: None,
         climb: false,
+        joints: None,
     };
     let mut out = vec![
         c("stairs_0.27", 0, PropertySet::Rl, None, climb),
@@ -380,6 +392,7 @@ pub fn walk_conditions() -> Vec<Condition> {
         ground_from_m: None,
         heading: None,
         climb: false,
+        joints: None,
     };
     vec![c("walk_flat", 0), c("walk_waves_0.04", 6)]
 }
@@ -447,6 +460,7 @@ pub fn climb_conditions() -> Vec<Condition> {
         ground_from_m: None,
         heading: Some([-pi, pi]),
         climb: true,
+        joints: None,
     };
     let mut out = vec![c("climb_0.27", 3, PropertySet::Rl, None), c("climb_ood_robot", 3, PropertySet::RlOod, None)];
     for kg in [0.0, 3.0, 6.0, 9.0] {
@@ -455,11 +469,28 @@ pub fn climb_conditions() -> Vec<Condition> {
     out
 }
 
+/// Issue 45's joint-model conditions beside the nominal robot's: the walking check's
+/// flat ground (the default robot) and the 0.27 m climb (RL-range robots), each with
+/// the nominal joints, the stiff joints and the weak motor.
+pub fn joint_conditions() -> Vec<Condition> {
+    let flat = walk_conditions().swap_remove(0);
+    let climb = climb_conditions().swap_remove(0);
+    let mut out = Vec::new();
+    for base in [flat, climb] {
+        out.push(Condition { name: format!("{}_stiff_joints", base.name), joints: Some(STIFF_JOINTS), ..base.clone() });
+        out.push(Condition { name: format!("{}_weak_motor", base.name), joints: Some(WEAK_MOTOR), ..base.clone() });
+        out.insert(out.len() - 2, base);
+    }
+    out
+}
+
 /// Every condition of every suite (what a condition's name may pick from).
 pub fn every_condition() -> Vec<Condition> {
+    let suites_own = ["walk_flat", "climb_0.27"];
     paper_conditions()
         .into_iter()
         .chain(climb_conditions())
+        .chain(joint_conditions().into_iter().filter(move |c| !suites_own.contains(&c.name.as_str())))
         .chain(walk_conditions())
         .chain(rl_walk_conditions())
         .chain(online_conditions())
@@ -668,6 +699,9 @@ impl Episode {
         let (_, mut props) = cond.robots.sample(i as u32, seed);
         if let Some(kg) = cond.payload_kg {
             props.payload_kg = kg;
+        }
+        if let Some(j) = cond.joints {
+            props.joints = j;
         }
         let mut world = World::new(terrain, props).map_err(|e| PolicyEvalError::World(e.to_string()))?;
         // Its own stream: what a controller draws does not move the trial's commands.
