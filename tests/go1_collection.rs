@@ -56,7 +56,10 @@ robots = [{ name = "mass+1.5kg", payload_kg = 1.5 }, { name = "massX" }, { name 
     let joints = [0.1, 0.1, 0.01, 1.0];
     assert_eq!(robot.values, [&[0.0, 0.04, 0.0, 0.0, 16.0, 0.5, 30.0][..], &joints].concat());
     let massx = collect(&c, &grid[4]).unwrap();
-    assert_eq!(massx.factors.get("robot").unwrap().values, [&[0.0, 0.0, 0.0, 0.0, 20.0, 0.5, 30.0][..], &joints].concat());
+    assert_eq!(
+        massx.factors.get("robot").unwrap().values,
+        [&[0.0, 0.0, 0.0, 0.0, 20.0, 0.5, 30.0][..], &joints].concat()
+    );
 
     let e = my_tasks(&cfg("terrains = [0]
 property_sets = 2

@@ -727,3 +727,15 @@ fn the_joint_conditions_give_every_trials_robot_the_stiff_joints_or_the_weak_mot
     }
     assert_eq!(robot("walk_flat", 0).joints, dmcm_actors::go1::properties::NOMINAL_JOINTS);
 }
+
+#[test]
+fn the_climbing_ladder_runs_every_pit_of_the_stair_training_easiest_first() {
+    let ladder = dmcm_actors::ppo::climb_ladder_conditions();
+    let names: Vec<&str> = ladder.iter().map(|c| c.name.as_str()).collect();
+    assert_eq!(names.len(), 10, "{names:?}");
+    assert_eq!((names[0], names[9]), ("climb_pit_0.05", "climb_pit_0.27"));
+    // Standing in the easiest pit climbs nothing; its rim is eight 5 cm risers up.
+    let r = evaluate(&ladder[0], &stand, 2, 1.0, 1, 0, 0).unwrap();
+    assert_eq!((r.successes, r.no_falls), (0, 2), "{r:?}");
+    assert!((r.climb_rim_m.unwrap() - 0.4).abs() < 1e-9, "{r:?}");
+}

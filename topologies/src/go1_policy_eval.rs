@@ -5,8 +5,8 @@ use anyhow::{bail, Context, Result};
 use dmcm_actors::ppo::policy_eval::{evaluate, every_condition, MakeController, PolicyEvalError};
 use dmcm_actors::ppo::policy_eval::{WALK_RMSE, WALK_SUCCESS_SHARE};
 use dmcm_actors::ppo::{
-    climb_conditions, joint_conditions, online_conditions, paper_conditions, rl_walk_conditions, walk_conditions,
-    ConditionResult, Controller, TrainedPolicy, Trot,
+    climb_conditions, climb_ladder_conditions, joint_conditions, online_conditions, paper_conditions,
+    rl_walk_conditions, walk_conditions, ConditionResult, Controller, TrainedPolicy, Trot,
 };
 use dmcm_actors::ppo::{policy_eval, OnlineContextPolicy, OnlineReading};
 use dmcm_actors::ppo::{AdaptedContextPolicy, ContextAdapter, ContextData, ContextOrigin};
@@ -139,6 +139,8 @@ pub enum Suite {
     /// Issue 45's stiff joints and weak motor beside the nominal robot, on flat ground
     /// and the 0.27 m climb.
     Joints,
+    /// The climb out of every pit of the `climb` set, 0.05 to 0.27 m.
+    ClimbLadder,
 }
 
 /// The paper's conditions whose straight stairs count trials without a fall, and the
@@ -186,6 +188,7 @@ pub fn run(plan: &Plan) -> Result<PolicyEval> {
             climb_conditions().into_iter().chain(ood).collect()
         }
         Suite::Joints => joint_conditions(),
+        Suite::ClimbLadder => climb_ladder_conditions(),
     };
     let all: Vec<_> = if only.is_empty() { suite_conditions } else { every_condition() };
     for name in only {

@@ -29,8 +29,8 @@ pub use go1_env::{EnvState, Go1Env, Go1EnvConfig};
 pub use nets::{Precision, UpdatePrecision};
 pub use online_policy::{OnlineContextPolicy, OnlineReading};
 pub use policy_eval::{
-    climb_conditions, joint_conditions, online_conditions, paper_conditions, rl_walk_conditions, walk_conditions,
-    Condition, ConditionResult, Controller, TrainedPolicy, Trot,
+    climb_conditions, climb_ladder_conditions, joint_conditions, online_conditions, paper_conditions,
+    rl_walk_conditions, walk_conditions, Condition, ConditionResult, Controller, TrainedPolicy, Trot,
 };
 pub use rollout::Rollout;
 pub use update::UpdateThreads;

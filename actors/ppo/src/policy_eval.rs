@@ -469,6 +469,25 @@ pub fn climb_conditions() -> Vec<Condition> {
     out
 }
 
+/// The climbs of every pit of the stair training's `climb` set, easiest first
+/// (`climb_pit_0.05` .. `climb_pit_0.27`), as `climb_0.27`: to read the highest stair a
+/// policy climbs in most trials.
+pub fn climb_ladder_conditions() -> Vec<Condition> {
+    let template = climb_conditions().swap_remove(0);
+    let pits = dmcm_go1::terrain::terrain_set(TerrainSet::Climb).map(|all| {
+        all.iter().filter(|s| s.kind == TerrainKind::PyramidStairsUp).map(|s| (s.id, s.level)).collect::<Vec<_>>()
+    });
+    pits.unwrap_or_default()
+        .into_iter()
+        .map(|(id, level)| Condition {
+            name: format!("climb_pit_{level}"),
+            terrain_set: TerrainSet::Climb,
+            terrain: id,
+            ..template.clone()
+        })
+        .collect()
+}
+
 /// Issue 45's joint-model conditions beside the nominal robot's: the walking check's
 /// flat ground (the default robot) and the 0.27 m climb (RL-range robots), each with
 /// the nominal joints, the stiff joints and the weak motor.
@@ -490,6 +509,7 @@ pub fn every_condition() -> Vec<Condition> {
     paper_conditions()
         .into_iter()
         .chain(climb_conditions())
+        .chain(climb_ladder_conditions())
         .chain(joint_conditions().into_iter().filter(move |c| !suites_own.contains(&c.name.as_str())))
         .chain(walk_conditions())
         .chain(rl_walk_conditions())
