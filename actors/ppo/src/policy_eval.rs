@@ -627,8 +627,9 @@ pub struct Trial {
     /// After the change (if the trial has one and lived to it): steps, squared velocity
     /// error and height summed over them.
     after: Option<(u64, f64, f64)>,
-    /// On a climbing condition: whether it climbed by `climb_rule`.
-    climbed: Option<bool>,
+    /// On a climbing condition: the pit's rim height over the start, which a success
+    /// reaches (`climb_rule`).
+    rim: Option<f64>,
 }
 
 impl Trial {
@@ -638,7 +639,10 @@ impl Trial {
     }
     /// The success counter's rule: no fall, and on a climbing condition a climb.
     pub fn succeeded(&self) -> bool {
-        self.climbed.unwrap_or(self.survived)
+        match self.rim {
+            Some(rim) => climb_rule(self.max_ground_gain, rim, self.survived),
+            None => self.survived,
+        }
     }
     /// Control steps lived (before a fall).
     pub fn lived(&self) -> u64 {
@@ -694,8 +698,6 @@ pub struct Episode {
     feet: FeetAir,
     at: [f64; 3],
     start_ground: f64,
-    /// A climbing condition's rim height over the start.
-    rim: Option<f64>,
     t: Trial,
 }
 
@@ -733,7 +735,7 @@ impl Episode {
             CommandSchedule { vx: range, vy: [0.0, 0.0], yaw_rate: [0.0, 0.0], ..cond.commands }.plan(steps, s ^ 0x4EAD)
         });
         ctl.reset();
-        let t = Trial {
+        let mut t = Trial {
             path: keep_path.then(|| Trajectory {
                 trial: i,
                 fell: false,
@@ -754,9 +756,9 @@ impl Episode {
             leg_contact_steps: 0,
             commanded_yaw: world.yaw(),
             after: None,
-            climbed: None,
+            rim: None,
         };
-        let rim = match (cond.climb, rim_height(&world.terrain)) {
+        t.rim = match (cond.climb, rim_height(&world.terrain)) {
             (false, _) => None,
             (true, Some(r)) => Some(r),
             (true, None) => {
@@ -768,7 +770,6 @@ impl Episode {
             }
         };
         Ok(Episode {
-            rim,
             start_ground: ground_under(&world),
             at: world.base_position(),
             world,
@@ -864,7 +865,6 @@ impl Episode {
         self.t.ground_gain = ground_under(&self.world) - self.start_ground;
         let pi = std::f64::consts::PI;
         self.t.heading_drift = (self.world.yaw() - self.t.commanded_yaw + pi).rem_euclid(2.0 * pi) - pi;
-        self.t.climbed = self.rim.map(|rim| climb_rule(self.t.max_ground_gain, rim, self.t.survived));
         if let Some(p) = &mut self.t.path {
             p.fell = !self.t.survived;
         }
@@ -968,10 +968,7 @@ pub fn evaluate(
         trials: all.len(),
         successes: won.len(),
         no_falls: all.iter().filter(|t| t.survived).count(),
-        climb_rim_m: match cond.climb {
-            true => Terrain::generate(cond.terrain_set, cond.terrain, 0).ok().as_ref().and_then(rim_height),
-            false => None,
-        },
+        climb_rim_m: all.first().and_then(|t| t.rim),
         velocity_rmse: (sq / cnt.max(1) as f64).sqrt(),
         yaw_rate_rmse: (yaw_sq / cnt.max(1) as f64).sqrt(),
         heading_drift_deg: drift[drift.len() / 2],
