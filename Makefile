@@ -25,17 +25,17 @@ test: setup
 # check. It ends by printing one report of every stage (out/REPORT.md).
 run: setup
 	@mkdir -p $(OUT)/sine
-	$(CARGO) run --release -- collect data/topologies/go1-collect.toml --out $(OUT)/go1-dataset.mcap | tee $(OUT)/go1-dataset.txt
-	$(CARGO) run --release -- collect data/topologies/go1-collect-eval.toml --out $(OUT)/go1-eval.mcap | tee $(OUT)/go1-eval.txt
+	$(CARGO) run --release -- collect data/topologies/quickstart/go1-collect.toml --out $(OUT)/go1-dataset.mcap | tee $(OUT)/go1-dataset.txt
+	$(CARGO) run --release -- collect data/topologies/quickstart/go1-collect-eval.toml --out $(OUT)/go1-eval.mcap | tee $(OUT)/go1-eval.txt
 	$(CARGO) run --release -- terrain preview 27 --out $(OUT)/terrain-stairs.png
-	$(CARGO) run --release -- run data/topologies/go1-meta.toml --record $(OUT)/go1-meta.mcap --json > $(OUT)/go1-meta.json
+	$(CARGO) run --release -- run data/topologies/quickstart/go1-meta.toml --record $(OUT)/go1-meta.mcap --json > $(OUT)/go1-meta.json
 	$(CARGO) run --release -- go1 eval --checkpoint $(OUT)/go1-meta.ckpt --dataset $(OUT)/go1-eval.mcap | tee $(OUT)/go1-model.txt
 	$(CARGO) run --release -- go1 policy-eval --policy $(OUT)/go1-vanilla-best.ckpt --trials 50 --csv $(OUT)/go1-policy-eval-vanilla.csv | tee $(OUT)/go1-policy-eval.txt
 	$(CARGO) run --release -- go1 policy-eval --policy trot --trials 50 --csv $(OUT)/go1-policy-eval-trot.csv --trajectories $(OUT)/go1-watch.mcap | tee -a $(OUT)/go1-policy-eval.txt
-	$(CARGO) run --release -- run data/topologies/sine-meta.toml --record $(OUT)/sine-meta.mcap --json > $(OUT)/report.json
+	$(CARGO) run --release -- run data/topologies/quickstart/sine-meta.toml --record $(OUT)/sine-meta.mcap --json > $(OUT)/report.json
 	$(CARGO) run --release -- inspect $(OUT)/sine-meta.mcap | tee $(OUT)/recording.txt
 	$(CARGO) run --release -- sine zero-shot --quick --out $(OUT)/sine | tee $(OUT)/sine/zero-shot.txt
-	$(CARGO) run --release -- run data/topologies/go1-walk-quick.toml --json > $(OUT)/go1-walk.json
+	$(CARGO) run --release -- run data/topologies/quickstart/go1-walk-quick.toml --json > $(OUT)/go1-walk.json
 	$(CARGO) run --release -- go1 policy-eval --policy $(OUT)/go1-walk.ckpt --suite walk --trials 50 --csv $(OUT)/go1-walk-eval.csv --trajectories $(OUT)/go1-walk-watch.mcap > $(OUT)/go1-walk-eval.txt
 	$(CARGO) run --release -- go1 ppo-curves --csv $(OUT)/go1-walk-curve.csv --out $(OUT)/go1-walk.png > /dev/null
 	@$(CARGO) run --release --quiet -- report --title "make run" --out $(OUT)/REPORT.md \

@@ -3,7 +3,7 @@
 //! same threads, measured side by side in one run, for each thread count.
 //!
 //! The worlds are the walking topology's: the default robot on flat ground and 4 cm
-//! waves (`data/topologies/go1-walk.toml`). The bare simulation steps them towards the
+//! waves (`data/topologies/policies/go1-walk.toml`). The bare simulation steps them towards the
 //! home pose (the robots stand: `ratio`), and again with the very actions the training
 //! loop's policy sent, from the worlds' state where each iteration began
 //! (`ratio_same_actions`, like for like: the same contacts, save that a world that falls

@@ -133,10 +133,10 @@ pub enum Suite {
     Walk,
     RlWalk,
     Online,
-    /// The paper's table as climbs out of pits of pyramid stairs (issue 41), with its
+    /// The paper's table as climbs out of pits of pyramid stairs, with its
     /// OOD terrain.
     Climb,
-    /// Issue 45's stiff joints and weak motor beside the nominal robot, on flat ground
+    /// Stiff joints and a weak motor beside the nominal robot, on flat ground
     /// and the 0.27 m climb.
     Joints,
     /// The climb out of every pit of the `climb` set, 0.05 to 0.27 m.

@@ -296,6 +296,14 @@ impl World {
         })
     }
 
+    /// `foot_heights` and the feet's horizontal positions (m, world frame), from one
+    /// computation of the sites.
+    pub fn feet(&mut self) -> ([f64; 4], [[f64; 2]; 4]) {
+        let h = self.foot_heights();
+        let xpos = self.data.site_xpos();
+        (h, self.feet.map(|i| [xpos[i][0], xpos[i][1]]))
+    }
+
     /// Which feet touch the ground (within `CONTACT_HEIGHT`).
     pub fn foot_contacts(&mut self) -> [bool; 4] {
         contacts(self.foot_heights())

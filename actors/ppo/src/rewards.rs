@@ -46,6 +46,12 @@ pub struct RewardScales {
     /// legged_gym's feet air time: at each touchdown, the foot's time in the air minus
     /// 0.5 s, summed over the feet, while the command asks for more than 0.1 m/s.
     pub feet_air_time: f64,
+    /// Isaac Lab's (and DreamWaQ's) foot clearance, as a penalty: the sum over feet of
+    /// (height over the ground under the foot - target)^2 x tanh(2 |foot v_xy|), so that a
+    /// foot moving forward swings at the target height and a planted one is not asked to.
+    /// Blind, a climber meets a riser with its feet: a swing high enough steps onto it.
+    pub foot_clearance: f64,
+    pub foot_clearance_target: f64,
     /// 1 on the step the robot falls.
     pub termination: f64,
     /// legged_gym's `only_positive_rewards`: a step's sum of terms (before the
@@ -60,6 +66,9 @@ pub struct RewardScales {
 pub struct FeetAir {
     air: [f64; 4],
     last_contact: [bool; 4],
+    /// The feet's horizontal positions at the last step (None after a reset: no speed).
+    #[serde(default)]
+    last_xy: Option<[[f64; 2]; 4]>,
 }
 
 impl FeetAir {
@@ -80,6 +89,18 @@ impl FeetAir {
         self.last_contact = contact;
         sum
     }
+
+    /// After a control step with the feet at these heights over the ground and these
+    /// horizontal positions: the foot clearance term's sum (see `RewardScales`).
+    pub fn swing(&mut self, heights: [f64; 4], xy: [[f64; 2]; 4], target: f64) -> f64 {
+        let last = self.last_xy.replace(xy).unwrap_or(xy);
+        (0..4)
+            .map(|f| {
+                let speed = (xy[f][0] - last[f][0]).hypot(xy[f][1] - last[f][1]) / CONTROL_DT;
+                (heights[f] - target).powi(2) * (2.0 * speed).tanh()
+            })
+            .sum()
+    }
 }
 
 impl Default for RewardScales {
@@ -97,6 +118,8 @@ impl Default for RewardScales {
             base_height: 0.0,
             base_height_target: 0.3,
             feet_air_time: 1.0,
+            foot_clearance: 0.0,
+            foot_clearance_target: 0.08,
             dof_vel: 0.0,
             collision: 0.0,
             dof_pos_limits: 0.0,
@@ -120,6 +143,8 @@ pub struct Reading<'a> {
     pub clearance: f64,
     /// `FeetAir::step` of this step.
     pub touchdown_air: f64,
+    /// `FeetAir::swing` of this step (0 when the term is off).
+    pub foot_swing: f64,
     /// `World::leg_collisions` after this step.
     pub leg_collisions: usize,
     /// The joints' ranges (rad), for the limit term.
@@ -171,6 +196,7 @@ pub fn step_reward(k: &RewardScales, r: &Reading) -> StepReward {
         + k.base_height * (r.clearance - k.base_height_target).powi(2)
         + k.dof_vel * sq(s.qd.iter().copied())
         + k.collision * r.leg_collisions as f64
+        + k.foot_clearance * r.foot_swing
         + k.dof_pos_limits * past_soft_limits(&s.q, r.joint_ranges, k.soft_dof_pos_limit)
         + if still { k.stand_still * off_home } else { 0.0 }
         + if c.vx.hypot(c.vy) > 0.1 { k.feet_air_time * r.touchdown_air } else { 0.0 };
@@ -196,7 +222,9 @@ pub fn step_world(
     world.step(q_des);
     let state = world.state();
     let fell = world.fallen();
-    let touchdown_air = feet.step(world.foot_contacts());
+    let (heights, xy) = world.feet();
+    let touchdown_air = feet.step(dmcm_go1::world::contacts(heights));
+    let foot_swing = if k.foot_clearance != 0.0 { feet.swing(heights, xy, k.foot_clearance_target) } else { 0.0 };
     let reading = Reading {
         state: &state,
         command,
@@ -206,6 +234,7 @@ pub fn step_world(
         last_qd: &last_qd,
         clearance: world.clearance(),
         touchdown_air,
+        foot_swing,
         // Read from the contact list only when the term counts.
         leg_collisions: if k.collision != 0.0 { world.leg_collisions() } else { 0 },
         joint_ranges: world.joint_ranges(),
@@ -237,6 +266,7 @@ mod tests {
             last_qd: &zero,
             clearance: 0.3,
             touchdown_air: 0.0,
+            foot_swing: 0.0,
             leg_collisions: 0,
             joint_ranges: &RANGES,
             fell,
@@ -263,6 +293,7 @@ mod tests {
             last_qd: &zero,
             clearance: 0.3,
             touchdown_air: 0.0,
+            foot_swing: 0.0,
             leg_collisions: 0,
             joint_ranges: &RANGES,
             fell: true,
@@ -326,6 +357,7 @@ mod tests {
                     last_qd: &s.qd,
                     clearance: 0.3,
                     touchdown_air: 0.0,
+                    foot_swing: 0.0,
                     leg_collisions: legs,
                     joint_ranges: &ranges,
                     fell: false,
@@ -359,5 +391,41 @@ mod tests {
         }
         paid += feet.step(down);
         assert!((paid - (0.8 - 0.5)).abs() < 1e-9, "{paid}");
+    }
+
+    #[test]
+    fn foot_clearance_asks_a_moving_foot_for_the_target_height_and_nothing_of_a_planted_one() {
+        let t = 0.08;
+        let mut feet = FeetAir::default();
+        let start = [[0.0, 0.0], [0.0, 0.2], [-0.4, 0.0], [-0.4, 0.2]];
+        // The first step after a reset has no speed to read.
+        assert_eq!(feet.swing([0.0; 4], start, t), 0.0);
+        // Foot 0 drags forward 1 cm a step (0.5 m/s) on the ground, foot 1 swings at the
+        // target, feet 2 and 3 stay planted.
+        let mut next = start;
+        next[0][0] += 0.01;
+        next[1][0] += 0.01;
+        let got = feet.swing([0.0, t, 0.0, 0.0], next, t);
+        let drag = t * t * (2.0f64 * 0.5).tanh();
+        assert!((got - drag).abs() < 1e-12, "{got} vs {drag}");
+        // The penalty reaches the step's reward with its scale.
+        let k = RewardScales { foot_clearance: -10.0, only_positive_rewards: false, ..RewardScales::default() };
+        let (s, c, zero) = (state(), Command { vx: 0.5, vy: 0.0, yaw_rate: 0.0 }, [0.0; 12]);
+        let read = |foot_swing| Reading {
+            state: &s,
+            command: &c,
+            action: &zero,
+            last_action: &zero,
+            torques: &[0.0; 12],
+            last_qd: &zero,
+            clearance: 0.3,
+            touchdown_air: 0.0,
+            foot_swing,
+            leg_collisions: 0,
+            joint_ranges: &RANGES,
+            fell: false,
+        };
+        let d = step_reward(&k, &read(got)).total - step_reward(&k, &read(0.0)).total;
+        assert!((d + 10.0 * drag * CONTROL_DT).abs() < 1e-12, "{d}");
     }
 }

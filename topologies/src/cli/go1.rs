@@ -63,7 +63,7 @@ pub enum Go1Command {
     },
     /// The paper's cross-context matrix: every dataset's terrain context with every
     /// dataset's robot context, on every dataset of a small recording (e.g. flat / wavy
-    /// x +1.5 kg / none from go1-collect-matrix.toml); text, CSV and a heat map.
+    /// x +1.5 kg / none from dynamics/go1-collect-matrix.toml); text, CSV and a heat map.
     Matrix {
         #[arg(long)]
         checkpoint: PathBuf,
@@ -87,7 +87,7 @@ pub enum Go1Command {
         #[arg(long)]
         json: bool,
     },
-    /// Contexts adapted online (issue 15): the walking policy walks, a payload is attached
+    /// Contexts adapted online: the walking policy walks, a payload is attached
     /// mid-episode, and the robot context is re-adapted from a sliding window of its own
     /// transitions; how it moves from the old robot's offline context to the new one's,
     /// and the adaptation's time per update against its cadence.
@@ -193,7 +193,7 @@ pub enum Go1Command {
         /// instead, as `SET:ID` (e.g. `rl:6`, the 4 cm waves; `eval:0`, the high stair).
         #[arg(long, value_parser = parse_terrain)]
         terrain_context_from: Option<(dmcm_actors::go1::TerrainSet, u32)>,
-        /// Contexts adapted online (issue 15): from the start contexts, the `--online-adapt`
+        /// Contexts adapted online: from the start contexts, the `--online-adapt`
         /// contexts are re-adapted on a window of this many of the trial's own newest
         /// transitions while it walks (needs --dynamics).
         #[arg(long)]

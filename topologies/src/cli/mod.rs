@@ -55,7 +55,8 @@ pub enum Command {
     },
     /// Run a collection topology in this process and write its tasks to an MCAP dataset.
     Collect(run::CollectArgs),
-    /// The Go1 dynamics model.
+    /// The Go1 world's readings: dynamics models (eval, compare, matrix, curves), policies
+    /// (policy-eval, ppo-curves) and contexts adapted online.
     Go1 {
         #[command(subcommand)]
         what: go1::Go1Command,

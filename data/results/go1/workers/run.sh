@@ -12,11 +12,11 @@ mk() { # name source-topology [extra sed]
       -e "s/^run = .*/run = \"$1\"/" "$2" > $O/$1.toml
   mkdir -p $O/$1
 }
-mk one-process data/topologies/go1-walk-workers.toml
-mk routed data/topologies/go1-walk-workers.toml
-mk own-worlds data/topologies/go1-walk.toml
+mk one-process data/topologies/cluster/go1-walk-workers.toml
+mk routed data/topologies/cluster/go1-walk-workers.toml
+mk own-worlds data/topologies/policies/go1-walk.toml
 # One worker of 128 worlds (per_update 1), the learner as before.
-mk one-worker data/topologies/go1-walk-workers.toml
+mk one-worker data/topologies/cluster/go1-walk-workers.toml
 python3 - <<'P'
 p='out/workers/one-worker.toml'
 s=open(p).read()

@@ -10,9 +10,9 @@ one_core() { sed -e "s/^iterations = .*/iterations = 1000/" -e "s/^torch_threads
 S=1; D=out/walk-height-seed-$S; mkdir -p $D
 one_core -e "s#out/walk-no-knees-height/#$D/#" -e "s/^run = .*/run = \"walk-height-seed-$S\"/" \
     -e "s/^\[actor.ppo_learner.env\]/[actor.ppo_learner.env]\nseed = $S/" \
-    -e "s/^\[actor.ppo_learner.ppo\]/[actor.ppo_learner.ppo]\nseed = $S/" data/topologies/go1-walk-no-knees-height.toml > $R/seed-$S.toml
+    -e "s/^\[actor.ppo_learner.ppo\]/[actor.ppo_learner.ppo]\nseed = $S/" data/topologies/policies/go1-walk-no-knees-height.toml > $R/seed-$S.toml
 D=out/walk-paper-obs-1000; mkdir -p $D
-one_core -e "s#out/walk-paper-obs/#$D/#" -e "s/^run = .*/run = \"walk-paper-obs-1000\"/" data/topologies/go1-walk-paper-obs.toml > $R/paper-obs.toml
+one_core -e "s#out/walk-paper-obs/#$D/#" -e "s/^run = .*/run = \"walk-paper-obs-1000\"/" data/topologies/policies/go1-walk-paper-obs.toml > $R/paper-obs.toml
 for t in seed-1:out/walk-height-seed-1 paper-obs:out/walk-paper-obs-1000; do
   name=${t%%:*}; D=${t#*:}
   /usr/bin/time -v $B run $R/$name.toml --json > $R/$name-run.json 2> $R/$name-run.time.txt
