@@ -198,17 +198,30 @@ fn every_command_the_readme_and_guides_quote_names_real_subcommands_and_flags() 
                 listed = subcommands(help);
             }
             let name = file.file_name().unwrap().to_string_lossy().into_owned();
+            // `dmcm <command> --help`: a placeholder, not a command.
+            if words.first().is_some_and(|w| w.starts_with('<')) {
+                continue;
+            }
             if path.is_empty() {
                 wrong.push(format!("{name}: `{command}`: no such subcommand"));
                 continue;
             }
-            if !listed.is_empty() && words.get(path.len()).is_some_and(|w| w.chars().all(|c| c.is_ascii_lowercase() || c == '-')) {
-                wrong.push(format!("{name}: `{command}`: `{}` is not a subcommand of `dmcm {}`", words[path.len()], path.join(" ")));
+            if !listed.is_empty()
+                && words.get(path.len()).is_some_and(|w| w.chars().all(|c| c.is_ascii_lowercase() || c == '-'))
+            {
+                wrong.push(format!(
+                    "{name}: `{command}`: `{}` is not a subcommand of `dmcm {}`",
+                    words[path.len()],
+                    path.join(" ")
+                ));
             }
             let help = &helps[&path];
             for flag in words.iter().filter(|w| w.starts_with("--")) {
                 let flag = flag.split('=').next().unwrap().trim_end_matches(|c: char| !c.is_alphanumeric());
-                if !help.contains(&format!("{flag} ")) && !help.contains(&format!("{flag}\n")) && !help.contains(&format!("{flag},")) {
+                if !help.contains(&format!("{flag} "))
+                    && !help.contains(&format!("{flag}\n"))
+                    && !help.contains(&format!("{flag},"))
+                {
                     wrong.push(format!("{name}: `{command}`: `dmcm {}` has no {flag}", path.join(" ")));
                 }
             }

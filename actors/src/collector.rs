@@ -22,7 +22,7 @@ use std::path::PathBuf;
 
 pub const TASKS: Output<Task> = Output::new("task", Plane::Data, Qos::TASKS);
 
-#[derive(Clone, Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct CollectorConfig {
     #[serde(default = "default_terrain_set")]

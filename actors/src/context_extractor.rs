@@ -19,7 +19,7 @@ use dmcm_common::actor::{
 use dmcm_common::bus::Qos;
 use dmcm_common::schema::{ContextVectors, F32Array, ModelCheckpoint, Task, TaskContexts, TaskView};
 use dmcm_common::topics::Plane;
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -27,7 +27,7 @@ use std::sync::{Arc, PoisonError, RwLock};
 
 pub const CONTEXTS: Output<TaskContexts> = Output::new("contexts", Plane::Data, Qos::Reliable { depth: 64 });
 
-#[derive(Clone, Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct ContextExtractorConfig {
     /// Points per adaptation, and as many others to measure its loss (the paper: 700).

@@ -14,7 +14,7 @@ use tokio::sync::mpsc::Receiver;
 
 pub const TASKS: Output<Task> = Output::new("task", Plane::Data, Qos::TASKS);
 
-#[derive(Clone, Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct DatasetSourceConfig {
     pub dataset: PathBuf,

@@ -9,7 +9,7 @@ use dmcm_common::schema::{factors::Factor, F32Array, FactorLabels, Task};
 use dmcm_common::topics::Plane;
 use serde::{Deserialize, Serialize};
 
-#[derive(Clone, Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct LoadSourceConfig {
     pub tasks: u64,

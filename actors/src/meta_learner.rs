@@ -23,7 +23,7 @@ pub use crate::meta::{InputsSourceConfig, RegionConfig, SineSourceConfig};
 
 pub const CHECKPOINTS: Output<ModelCheckpoint> = Output::new("checkpoint", Plane::Model, Qos::Reliable { depth: 4 });
 
-#[derive(Clone, Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct MetaLearnerConfig {
     pub meta: MetaConfig,

@@ -15,13 +15,13 @@ use dmcm_common::actor::{Actor, ActorError, Ctx, Inbound, Input, InputPort, Outp
 use dmcm_common::bus::Qos;
 use dmcm_common::schema::{RobotContexts, RobotTransition};
 use dmcm_common::topics::Plane;
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 use std::path::PathBuf;
 
 pub const CONTEXTS: Output<RobotContexts> = Output::new("contexts", Plane::Data, Qos::Latest);
 
-#[derive(Clone, Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct OnlineContextConfig {
     /// The dynamics model (a meta-learner checkpoint of CAVIA or DMCM).

@@ -24,7 +24,7 @@ use dmcm_common::topics::Plane;
 use dmcm_go1::world::CONTROL_DT;
 use dmcm_go1::{Command, Policy, World};
 use dmcm_meta::online::{quantile, split_contexts, ContextReader};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -33,14 +33,14 @@ pub const START_CONTEXTS: Output<RobotContexts> =
     Output::new("start_contexts", Plane::Data, Qos::Reliable { depth: 4 });
 
 /// Whether the policy reads the online stream or keeps its start contexts.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum ContextMode {
     Online,
     Fixed,
 }
 
-#[derive(Clone, Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct OnlineWalkerConfig {
     /// A PPO learner's policy checkpoint (vanilla, or one that reads contexts).

@@ -28,7 +28,7 @@ use dmcm_common::actor::{
 use dmcm_common::bus::Qos;
 use dmcm_common::schema::{ModelCheckpoint, PolicyWeights, PpoRollout, TaskContexts};
 use dmcm_common::topics::Plane;
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -36,7 +36,7 @@ pub const POLICY: Output<ModelCheckpoint> = Output::new("policy", Plane::Model, 
 /// The policy after every update, for rollout workers (only with `[workers]`).
 pub const WEIGHTS: Output<PolicyWeights> = Output::new("weights", Plane::Model, Qos::Latest);
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum ContextSource {
     /// No contexts in the observation (the paper's vanilla policy).
@@ -46,7 +46,7 @@ pub enum ContextSource {
 }
 
 /// Rollouts from workers instead of worlds of the learner's own.
-#[derive(Clone, Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct WorkersConfig {
     /// Rollouts that make one update (with synchronous workers: one per worker).
@@ -57,7 +57,7 @@ pub struct WorkersConfig {
     pub max_staleness: u64,
 }
 
-#[derive(Clone, Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct PpoLearnerConfig {
     pub env: Go1EnvConfig,

@@ -22,11 +22,11 @@ use dmcm_common::actor::{
 use dmcm_common::bus::Qos;
 use dmcm_common::schema::{PolicyWeights, PpoRollout, TaskContexts};
 use dmcm_common::topics::Plane;
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 pub const ROLLOUTS: Output<PpoRollout> = Output::new("rollout", Plane::Data, Qos::Reliable { depth: 2 });
 
-#[derive(Clone, Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RolloutWorkerConfig {
     /// This worker's worlds. Worlds and action noise are drawn from `env.seed + worker`

@@ -10,7 +10,7 @@ use dmcm_common::topics::Plane;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
-#[derive(Clone, Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct SineSourceConfig {
     /// How many tasks to publish.

@@ -8,7 +8,7 @@ use dmcm_common::schema::Task;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
-#[derive(Clone, Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct TaskStatsConfig {
     /// Extra work per task (a sleep on a blocking thread), to make this receiver slower

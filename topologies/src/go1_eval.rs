@@ -92,9 +92,26 @@ pub fn eval(
     order: &[String],
     shares: Shares,
 ) -> Result<Go1Eval> {
+    eval_with_progress(checkpoint, dataset, points, tasks, sets, order, shares, &mut |_| {})
+}
+
+/// `eval`, telling `progress` what it reads as each part starts.
+#[allow(clippy::too_many_arguments)]
+pub fn eval_with_progress(
+    checkpoint: &Path,
+    dataset: &Path,
+    points: usize,
+    tasks: usize,
+    sets: usize,
+    order: &[String],
+    shares: Shares,
+    progress: &mut dyn FnMut(&str),
+) -> Result<Go1Eval> {
+    progress("reading the dataset");
     let collected: Vec<Task> = read_tasks(dataset)?.into_iter().map(|(_, t)| t).collect();
     let n = collected.len();
     let (ck, learner, mut pool) = model_on(checkpoint, collected, points, dataset, order)?;
+    progress(&format!("self-adapted, recombined and random contexts on {tasks} targets"));
     let readings = evaluate_pool_per_context(&learner, &mut pool, tasks, POOL_EVAL_SEED)?;
     let k = learner.cfg.contexts.len();
     // The paper's S_adapt rounds on the task's own points, each context reset at its turn.
@@ -103,10 +120,11 @@ pub fn eval(
         reset: true,
         chain: learner.cfg.warmup.max(k),
     };
-    let share = |how: Extraction| -> Result<Vec<Vec<f64>>> {
+    let mut share = |how: Extraction| -> Result<Vec<Vec<f64>>> {
         if !matches!(learner.cfg.method, Method::Dmcm | Method::Cavia) {
             return Ok(Vec::new());
         }
+        progress(&format!("contexts of every task ({how:?}) for their shares"));
         let extracted = extract_contexts(&learner, &pool, sets, how, at, POOL_EVAL_SEED)?;
         Ok(between_group_share(&extracted, k, pool.factor_names().len()))
     };

@@ -177,6 +177,11 @@ pub struct Plan<'a> {
 }
 
 pub fn run(plan: &Plan) -> Result<PolicyEval> {
+    run_with_progress(plan, &mut |_, _, _| {})
+}
+
+/// `run`, telling `progress` (condition index, conditions, name) as each condition starts.
+pub fn run_with_progress(plan: &Plan, progress: &mut dyn FnMut(usize, usize, &str)) -> Result<PolicyEval> {
     let Plan { suite, policy, trials, episode_s, threads, seed, only, keep, contexts } = *plan;
     let suite_conditions = match suite {
         Suite::Paper => paper_conditions(),
@@ -200,7 +205,9 @@ pub fn run(plan: &Plan) -> Result<PolicyEval> {
     let make = controller_factory(policy, contexts)?;
     tch::set_num_threads(1);
     let mut conditions = Vec::new();
-    for c in all.iter().filter(|c| only.is_empty() || only.contains(&c.name)) {
+    let chosen: Vec<_> = all.iter().filter(|c| only.is_empty() || only.contains(&c.name)).collect();
+    for (i, c) in chosen.iter().enumerate() {
+        progress(i, chosen.len(), &c.name);
         conditions.push(evaluate(c, make.as_ref(), trials, episode_s, threads, seed, keep)?);
     }
     let context_origin =

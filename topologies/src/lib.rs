@@ -20,6 +20,7 @@ pub mod go1_matrix;
 pub mod go1_online;
 pub mod go1_policy_eval;
 pub mod go1_trajectories;
+pub mod headline;
 pub mod ppo_curves;
 pub mod registry;
 pub mod report;

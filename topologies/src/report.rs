@@ -1,7 +1,9 @@
 //! `dmcm report`: one Markdown file from the outputs of a run's stages (`make run`):
 //! each text output as a fenced block under its title, each PNG as an image beside the
 //! report. A missing output is an error that names it, so a report never hides a stage
-//! that did not run.
+//! that did not run. With `--stages` (the rows `scripts/stage.sh` writes) the report opens
+//! with one table: each stage, its headline figure (`headline.rs`), the paper's figure
+//! where there is one, whether its goal is met, and its wall time.
 
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
@@ -29,9 +31,64 @@ fn link(path: &Path, out: &Path) -> String {
     path.strip_prefix(dir).unwrap_or(path).display().to_string()
 }
 
+/// One row of a stages file: name, output file, the paper's figure, seconds.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Stage {
+    pub name: String,
+    pub output: PathBuf,
+    pub paper: String,
+    pub seconds: f64,
+}
+
+/// Reads the tab-separated rows `scripts/stage.sh` appends.
+pub fn read_stages(path: &Path) -> Result<Vec<Stage>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading the stages file {}", path.display()))?;
+    text.lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, l)| {
+            let f: Vec<&str> = l.split('\t').collect();
+            let [name, output, paper, seconds] = f[..] else {
+                bail!("{} line {}: a stage is NAME, OUTPUT, PAPER, SECONDS separated by tabs", path.display(), i + 1)
+            };
+            let seconds =
+                seconds.parse().with_context(|| format!("{} line {}: seconds `{seconds}`", path.display(), i + 1))?;
+            Ok(Stage { name: name.into(), output: output.into(), paper: paper.into(), seconds })
+        })
+        .collect()
+}
+
+/// The table a newcomer reads first.
+pub fn stages_table(stages: &[Stage]) -> String {
+    let cell = |s: &str| s.replace('|', "\\|");
+    let mut md = String::from("| stage | headline | paper | goal | wall |\n|---|---|---|---|---:|\n");
+    for s in stages {
+        let h = crate::headline::headline(&s.output);
+        md += &format!(
+            "| {} | {} | {} | {} | {:.0} s |\n",
+            cell(&s.name),
+            cell(&h.figure),
+            cell(&s.paper),
+            h.goal,
+            s.seconds
+        );
+    }
+    let total: f64 = stages.iter().map(|s| s.seconds).sum();
+    md += &format!("| all stages | | | | {:.1} min |\n", total / 60.0);
+    md
+}
+
 /// The report's Markdown; also written to `out`.
 pub fn report(title: &str, sections: &[Section], out: &Path) -> Result<String> {
+    report_with_stages(title, None, sections, out)
+}
+
+/// `report`, opening with the stages' table when a stages file is given.
+pub fn report_with_stages(title: &str, stages: Option<&Path>, sections: &[Section], out: &Path) -> Result<String> {
     let mut md = format!("# {title}\n");
+    if let Some(path) = stages {
+        md += &format!("\n{}\nEach stage's output follows.\n", stages_table(&read_stages(path)?));
+    }
     for s in sections {
         if !s.path.exists() {
             bail!("section `{}`: {} does not exist (did its stage run?)", s.title, s.path.display());
@@ -75,5 +132,32 @@ mod tests {
         let e = report("make run", &[gone], &out).unwrap_err().to_string();
         assert!(e.contains("`Sine`") && e.contains("/nonexistent/sine.txt"), "{e}");
         assert!(parse_section("no-equals").is_err());
+    }
+
+    #[test]
+    fn the_stages_table_opens_the_report_with_each_stages_headline_and_time() {
+        let dir = tempfile::tempdir().unwrap();
+        let eval = dir.path().join("walk.txt");
+        std::fs::write(&eval, "walk_flat\n  goal: >= 95 %: met (100.0 %, 0.0654)\n").unwrap();
+        let tsv = dir.path().join("stages.tsv");
+        std::fs::write(
+            &tsv,
+            format!("Walking check\t{}\t-\t12.5\nCurves\t{}/none.png\t-\t1.0\n", eval.display(), dir.path().display()),
+        )
+        .unwrap();
+        let out = dir.path().join("REPORT.md");
+        let md = report_with_stages(
+            "make run",
+            Some(&tsv),
+            &[parse_section(&format!("Walk={}", eval.display())).unwrap()],
+            &out,
+        )
+        .unwrap();
+        let table = md.split("## Walk").next().unwrap();
+        assert!(table.contains("| Walking check | walk_flat 100.0 %, 0.0654 | - | met | 12 s |"), "{md}");
+        assert!(table.contains("| Curves | - | - | - | 1 s |"), "{md}");
+        std::fs::write(&tsv, "only two\tfields\n").unwrap();
+        let e = read_stages(&tsv).unwrap_err().to_string();
+        assert!(e.contains("line 1") && e.contains("tabs"), "{e}");
     }
 }

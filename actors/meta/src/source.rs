@@ -4,10 +4,10 @@
 
 use crate::{MetaError, Region, SineConfig, SineFamily, SineSampler, TaskSampler};
 use rand::SeedableRng;
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 /// Where tasks come from.
-#[derive(Clone, Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, rename_all = "snake_case")]
 pub enum SourceConfig {
     /// Generative sine tasks, in process.
@@ -17,7 +17,7 @@ pub enum SourceConfig {
     Inputs(InputsSourceConfig),
 }
 
-#[derive(Clone, Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct InputsSourceConfig {
     /// Samples per task drawn for the inner loop, and as many others for the meta-loss.
@@ -35,7 +35,7 @@ pub struct InputsSourceConfig {
     pub eval_from: Option<String>,
 }
 
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Start {
     /// As soon as the arrived tasks form a full grid (collectors publishing live).
@@ -45,7 +45,7 @@ pub enum Start {
     InputsEnded,
 }
 
-#[derive(Clone, Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct SineSourceConfig {
     pub family: SineFamily,
@@ -63,7 +63,7 @@ pub struct SineSourceConfig {
 }
 
 /// The paper's two OOD splits, drawn from `seed`.
-#[derive(Clone, Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, rename_all = "snake_case")]
 pub enum RegionConfig {
     /// A `grid` x `grid` split of (A, P) with `excluded` random cells left out.

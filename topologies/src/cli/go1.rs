@@ -1,6 +1,6 @@
 //! `dmcm go1 eval|compare|matrix|online|policy-eval|curves|ppo-curves` and `dmcm terrain list|preview`.
 
-use super::output::print;
+use super::output::{print, spinner};
 use anyhow::Result;
 use clap::Subcommand;
 use dmcm_actors::go1::TerrainSet;
@@ -270,10 +270,24 @@ pub async fn go1(what: Go1Command) -> Result<()> {
     match what {
         Go1Command::Eval { checkpoint, dataset, points, tasks, sets, eval_order, no_chains, no_shares, json } => {
             let shares = dmcm::go1_eval::Shares::from_flags(no_shares, no_chains);
+            let pb = spinner("go1 eval");
+            let shown = pb.clone();
             let e = tokio::task::spawn_blocking(move || {
-                dmcm::go1_eval::eval(&checkpoint, &dataset, points, tasks, sets, &eval_order, shares)
+                let mut progress = |what: &str| shown.set_message(format!("go1 eval: {what}"));
+                dmcm::go1_eval::eval_with_progress(
+                    &checkpoint,
+                    &dataset,
+                    points,
+                    tasks,
+                    sets,
+                    &eval_order,
+                    shares,
+                    &mut progress,
+                )
             })
-            .await??;
+            .await?;
+            pb.finish_and_clear();
+            let e = e?;
             print(json, &e, || dmcm::go1_eval::text(&e))
         }
         Go1Command::Compare { a, b, dataset, points, tasks, a_eval_order, json } => {
@@ -326,6 +340,8 @@ pub async fn go1(what: Go1Command) -> Result<()> {
                 points: context_points,
                 ..Default::default()
             };
+            let pb = spinner("policy-eval");
+            let shown = pb.clone();
             let e = tokio::task::spawn_blocking(move || {
                 let walker = context_policy.as_deref();
                 if walker.is_some() && dynamics.is_none() {
@@ -362,9 +378,14 @@ pub async fn go1(what: Go1Command) -> Result<()> {
                     keep,
                     contexts,
                 };
-                dmcm::go1_policy_eval::run(&plan)
+                let mut progress = |i: usize, n: usize, name: &str| {
+                    shown.set_message(format!("policy-eval: condition {} of {n}, {name} ({trials} trials)", i + 1))
+                };
+                dmcm::go1_policy_eval::run_with_progress(&plan, &mut progress)
             })
-            .await??;
+            .await?;
+            pb.finish_and_clear();
+            let e = e?;
             if let Some(path) = &csv {
                 dmcm::go1_policy_eval::write_csv(&e, path)?;
             }

@@ -6,6 +6,7 @@ mod cluster;
 mod doctor;
 mod go1;
 mod output;
+mod progress;
 mod record;
 mod run;
 mod view;
@@ -78,6 +79,10 @@ pub enum Command {
         title: String,
         #[arg(long)]
         out: std::path::PathBuf,
+        /// The stages file `scripts/stage.sh` writes: the report opens with a table of
+        /// every stage, its headline figure, the paper's, its goal and its time.
+        #[arg(long)]
+        stages: Option<std::path::PathBuf>,
         /// TITLE=PATH, in order (repeatable).
         #[arg(value_parser = dmcm::report::parse_section, required = true)]
         sections: Vec<dmcm::report::Section>,
@@ -100,8 +105,8 @@ impl Command {
             Command::Replay(a) => record::replay(a).await,
             Command::Inspect(a) => record::inspect(a),
             Command::Doctor(a) => doctor::doctor(a),
-            Command::Report { title, out, sections } => {
-                print!("{}", dmcm::report::report(&title, &sections, &out)?);
+            Command::Report { title, out, stages, sections } => {
+                print!("{}", dmcm::report::report_with_stages(&title, stages.as_deref(), &sections, &out)?);
                 Ok(())
             }
             Command::Sine { experiment } => {

@@ -83,6 +83,7 @@ async fn run_here(topology: &Topology, record: Option<&Path>, doing: &str) -> Re
     };
     runner::stop_on_ctrl_c(bus.clone(), topology.run.clone());
     let pb = spinner(&format!("{doing} {}", topology.run));
+    super::progress::follow(topology, bus.clone(), pb.clone(), doing.to_string()).await?;
     let report = run_in_process(topology, bus.clone()).await;
     pb.finish_and_clear();
     drop(bus);
