@@ -218,7 +218,7 @@ impl MetaConfig {
     }
 
     /// Factor indices that change when each context's task factors change. A factor no
-    /// context stands for (the paper's "phase missing" 2[A][Y]) changes every time.
+    /// context stands for (the paper's "phase missing" `2[A][Y]`) changes every time.
     pub fn group_factors(&self, factor_names: &[String]) -> Vec<Vec<usize>> {
         let named: Vec<Vec<usize>> = self
             .contexts

@@ -39,7 +39,7 @@ pub struct ZenohArgs {
     pub listen: Vec<String>,
     /// Multicast scouting: off unless asked for.
     pub multicast: bool,
-    /// How long to keep trying `connect` endpoints at start ([`CONNECT_TIMEOUT_MS`] if unset).
+    /// How long to keep trying `connect` endpoints at start (`CONNECT_TIMEOUT_MS` if unset).
     pub connect_timeout_ms: Option<u64>,
     /// TLS, user / password and access-control rules; all off by default.
     pub security: Security,

@@ -252,7 +252,7 @@ const JOINT: Reading =
     Reading { name: "all contexts together, best round", reset: false, keep_best: true, joint: true };
 
 /// Zero-shot recombination (Appendix "Zero-shot", Fig. 5 and the learning curve with the
-/// recombination loop), two contexts [A][P] and three [A][Y][P] (`--contexts` picks one).
+/// recombination loop), two contexts `[A][P]` and three `[A][Y][P]` (`--contexts` picks one).
 pub fn zero_shot(o: &Opts) -> Result<Vec<Table>> {
     if o.resume {
         anyhow::bail!("zero-shot does not resume (--resume): its measures along training live outside the model");
@@ -644,7 +644,7 @@ pub fn n_context(o: &Opts) -> Result<Vec<Table>> {
     Ok(if o.loop_only { vec![r] } else { vec![t, r] })
 }
 
-/// The context-size figure: [A, P][Y] with 1 to 6 parameters per context, full range of
+/// The context-size figure: `[A, P][Y]` with 1 to 6 parameters per context, full range of
 /// the three-factor sine, evaluation curves with 95 % CIs.
 pub fn context_size(o: &Opts) -> Result<Vec<Table>> {
     let steps = o.steps(4000, 200);

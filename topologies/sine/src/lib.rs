@@ -24,7 +24,7 @@ pub enum Experiment {
     Mislabeled(Opts),
     /// 1 to 4 contexts on the three-factor sine, full range and OOD; recombination loop on/off.
     NContext(Opts),
-    /// Two contexts [A, P][Y] with 1 to 6 parameters each on the three-factor sine:
+    /// Two contexts `[A, P][Y]` with 1 to 6 parameters each on the three-factor sine:
     /// training curves (the paper's context-size figure).
     ContextSize(Opts),
     /// Zero-shot recombination of a trained model (`--checkpoint`, as `zero-shot` saves
@@ -99,7 +99,7 @@ pub struct Opts {
     #[arg(long)]
     pub recombination_weight: Option<f64>,
     /// zero-shot, n-context: every context joins the network at the input instead of
-    /// where the paper puts it (3[A][Y][P]: amplitude at hidden layer 1, y-shift at 2;
+    /// where the paper puts it (`3[A][Y][P]`: amplitude at hidden layer 1, y-shift at 2;
     /// a deviation, to tell the layout's share of a result).
     #[arg(long)]
     pub contexts_at_input: bool,
