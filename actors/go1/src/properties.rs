@@ -212,6 +212,9 @@ pub enum PropertySet {
     /// The RL range with the joint model drawn too (`RL_JOINT_RANGES`, issue 45): what
     /// the stair training and its context data use.
     RlJoints,
+    /// The default robot with only the joint model drawn (`RL_JOINT_RANGES`): a walk
+    /// made robust to the joints and nothing else.
+    DefaultJoints,
 }
 
 impl PropertySet {
@@ -223,6 +226,7 @@ impl PropertySet {
             Self::RlOod => "rl_ood",
             Self::Default => "default",
             Self::RlJoints => "rl_joints",
+            Self::DefaultJoints => "default_joints",
         }
     }
 
@@ -251,6 +255,7 @@ impl PropertySet {
                 joints: None,
             },
             Self::RlJoints => PropertyRanges { joints: Some(RL_JOINT_RANGES), ..Self::Rl.ranges() },
+            Self::DefaultJoints => PropertyRanges { joints: Some(RL_JOINT_RANGES), ..Self::Default.ranges() },
         }
     }
 
@@ -262,6 +267,7 @@ impl PropertySet {
         let r = self.ranges();
         let base = match self {
             Self::RlJoints => Self::Rl,
+            Self::DefaultJoints => Self::Default,
             other => other,
         };
         let mut rng = ChaCha8Rng::seed_from_u64(
@@ -416,6 +422,12 @@ mod tests {
         let low = dampings.iter().filter(|&&d| d < (0.05f64 * 2.5).sqrt()).count();
         assert!((70..130).contains(&low), "{low} of 200 below the geometric middle");
         assert_eq!(PropertySet::RlJoints.sample(5, 3), PropertySet::RlJoints.sample(5, 3));
+        // `default_joints`: the default robot, only its joints drawn (and varied).
+        let (id, d) = PropertySet::DefaultJoints.sample(7, 3);
+        assert!(id.starts_with("default_joints-"), "{id}");
+        assert_eq!(RobotProperties { joints: NOMINAL_JOINTS, ..d }, PropertySet::Default.sample(0, 0).1);
+        assert_ne!(d.joints, PropertySet::DefaultJoints.sample(8, 3).1.joints);
+        assert!(inside(j.damping, d.joints.damping), "{:?}", d.joints);
     }
 
     #[test]
