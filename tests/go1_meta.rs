@@ -518,8 +518,8 @@ async fn go1_rollouts_meta_train_dmcm_from_a_recording_and_resume_from_its_check
 
     // `go1 eval --no-shares` reads the same targets as with shares, and skips the shares.
     use dmcm::go1_eval::{eval as go1_eval, Shares};
-    let with = go1_eval(&ckpt, &eval, 20, 6, 2, &[], Shares::OwnSamples).unwrap();
-    let without = go1_eval(&ckpt, &eval, 20, 6, 2, &[], Shares::None).unwrap();
+    let with = go1_eval(&ckpt, &eval, 20, 6, 2, &[], Shares::OwnSamples, &mut |_| {}).unwrap();
+    let without = go1_eval(&ckpt, &eval, 20, 6, 2, &[], Shares::None, &mut |_| {}).unwrap();
     assert_eq!(with.step, 6);
     assert_eq!(with.between_group_share.len(), 2, "a row per context");
     assert!(with.between_group_share_chain.is_empty() && without.between_group_share.is_empty());

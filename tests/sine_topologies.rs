@@ -6,17 +6,6 @@ use dmcm::Topology;
 use dmcm_actors::meta::{presets, MetaConfig, Method};
 use std::path::Path;
 
-fn files(dir: &Path, out: &mut Vec<std::path::PathBuf>) {
-    for e in std::fs::read_dir(dir).unwrap() {
-        let p = e.unwrap().path();
-        if p.is_dir() {
-            files(&p, out);
-        } else if p.extension().is_some_and(|x| x == "toml") {
-            out.push(p);
-        }
-    }
-}
-
 fn metas(file: &str) -> Vec<(String, MetaConfig)> {
     let t = Topology::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("data/topologies/sine").join(file)).unwrap();
     t.actors
@@ -39,8 +28,7 @@ fn method(name: &str) -> Method {
 
 #[test]
 fn every_shipped_topology_parses() {
-    let mut all = vec![];
-    files(&Path::new(env!("CARGO_MANIFEST_DIR")).join("data/topologies"), &mut all);
+    let all = dmcm::file::topology_files(&Path::new(env!("CARGO_MANIFEST_DIR")).join("data/topologies")).unwrap();
     assert!(all.len() >= 8, "{all:?}");
     for f in all {
         Topology::load(&f).unwrap_or_else(|e| panic!("{}: {e}", f.display()));

@@ -2,25 +2,14 @@
 //! kinds, settings and wiring are checked without running anything; and the top level
 //! stays an index of folders.
 
+use dmcm::file::topology_files;
 use dmcm::Topology;
-use std::path::{Path, PathBuf};
-
-fn toml_files(dir: &Path, out: &mut Vec<PathBuf>) {
-    for entry in std::fs::read_dir(dir).unwrap() {
-        let path = entry.unwrap().path();
-        if path.is_dir() {
-            toml_files(&path, out);
-        } else if path.extension().is_some_and(|e| e == "toml") {
-            out.push(path);
-        }
-    }
-}
+use std::path::Path;
 
 #[test]
 fn every_shipped_topology_parses() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/topologies");
-    let mut files = Vec::new();
-    toml_files(&dir, &mut files);
+    let files = topology_files(&dir).unwrap();
     for path in &files {
         Topology::load(path).unwrap_or_else(|e| panic!("{e}"));
     }
@@ -38,9 +27,7 @@ fn the_top_level_holds_folders_and_their_index_only() {
     for n in top.iter().filter(|n| dir.join(n).is_dir()) {
         let index = std::fs::read_to_string(dir.join(n).join("README.md"))
             .unwrap_or_else(|e| panic!("data/topologies/{n}/README.md: {e}"));
-        let mut files = Vec::new();
-        toml_files(&dir.join(n), &mut files);
-        for f in files {
+        for f in topology_files(&dir.join(n)).unwrap() {
             let name = f.file_name().unwrap().to_string_lossy().into_owned();
             assert!(index.contains(&format!("{n}/{name}")), "data/topologies/{n}/README.md does not name {n}/{name}");
         }

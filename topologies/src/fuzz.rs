@@ -65,27 +65,12 @@ pub fn codec_seeds() -> Result<Vec<Vec<u8>>, FuzzError> {
 
 /// The shipped topology files, as text.
 pub fn topology_seeds(dir: &Path) -> Result<Vec<Vec<u8>>, FuzzError> {
-    let mut files = Vec::new();
-    toml_files(dir, &mut files)?;
-    files.sort();
+    let files = crate::file::topology_files(dir).map_err(|e| FuzzError::Seed(format!("{}: {e}", dir.display())))?;
     let seeds: Vec<Vec<u8>> = files.iter().filter_map(|p| std::fs::read(p).ok()).collect();
     if seeds.is_empty() {
         return Err(FuzzError::Seed(format!("no topology files in {}", dir.display())));
     }
     Ok(seeds)
-}
-
-/// The `.toml` files under `dir`, its folders included (topologies are grouped by purpose).
-fn toml_files(dir: &Path, out: &mut Vec<PathBuf>) -> Result<(), FuzzError> {
-    let entries = std::fs::read_dir(dir).map_err(|e| FuzzError::Seed(format!("{}: {e}", dir.display())))?;
-    for path in entries.filter_map(|e| e.ok().map(|e| e.path())) {
-        if path.is_dir() {
-            toml_files(&path, out)?;
-        } else if path.extension().is_some_and(|x| x == "toml") {
-            out.push(path);
-        }
-    }
-    Ok(())
 }
 
 /// Boundary values fuzzers try where lengths and counts live.

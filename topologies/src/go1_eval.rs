@@ -82,22 +82,10 @@ impl Shares {
 }
 
 /// `order`: the contexts' test-time order by name, empty for the checkpoint's. `shares`
-/// picks which share tables are read; the others are left empty.
-pub fn eval(
-    checkpoint: &Path,
-    dataset: &Path,
-    points: usize,
-    tasks: usize,
-    sets: usize,
-    order: &[String],
-    shares: Shares,
-) -> Result<Go1Eval> {
-    eval_with_progress(checkpoint, dataset, points, tasks, sets, order, shares, &mut |_| {})
-}
-
-/// `eval`, telling `progress` what it reads as each part starts.
+/// picks which share tables are read; the others are left empty. `progress` is told what
+/// is read as each part starts.
 #[allow(clippy::too_many_arguments)]
-pub fn eval_with_progress(
+pub fn eval(
     checkpoint: &Path,
     dataset: &Path,
     points: usize,

@@ -334,7 +334,7 @@ pub fn climb_rule(max_gain: f64, rim: f64, survived: bool) -> bool {
 /// terrain is not a pit of pyramid stairs).
 pub fn rim_height(t: &Terrain) -> Option<f64> {
     let steps = dmcm_go1::terrain::layout().ok()?.pyramid_steps;
-    (t.spec.kind == TerrainKind::PyramidStairsUp).then(|| steps as f64 * t.spec.level)
+    (t.spec.kind == TerrainKind::PyramidStairsUp).then_some(steps as f64 * t.spec.level)
 }
 
 /// The robot changes at `at_s` seconds into the trial: a payload of `add_payload_kg` is

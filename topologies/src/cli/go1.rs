@@ -274,16 +274,7 @@ pub async fn go1(what: Go1Command) -> Result<()> {
             let shown = pb.clone();
             let e = tokio::task::spawn_blocking(move || {
                 let mut progress = |what: &str| shown.set_message(format!("go1 eval: {what}"));
-                dmcm::go1_eval::eval_with_progress(
-                    &checkpoint,
-                    &dataset,
-                    points,
-                    tasks,
-                    sets,
-                    &eval_order,
-                    shares,
-                    &mut progress,
-                )
+                dmcm::go1_eval::eval(&checkpoint, &dataset, points, tasks, sets, &eval_order, shares, &mut progress)
             })
             .await?;
             pb.finish_and_clear();
