@@ -795,6 +795,11 @@ impl Episode {
         &self.world
     }
 
+    /// The world, to read what needs the model's kinematics (`World::feet`).
+    pub fn world_mut(&mut self) -> &mut World {
+        &mut self.world
+    }
+
     /// Control steps taken.
     pub fn steps_taken(&self) -> u64 {
         self.k

@@ -52,6 +52,18 @@ pub struct RewardScales {
     /// Blind, a climber meets a riser with its feet: a swing high enough steps onto it.
     pub foot_clearance: f64,
     pub foot_clearance_target: f64,
+    /// walk-these-ways' feet slip, as a penalty: the sum over touching feet of their
+    /// squared horizontal speed, so that a foot that moves leaves the ground to do it.
+    pub feet_slip: f64,
+    /// Isaac Lab's Spot gait reward for a trot, while the command asks for more than
+    /// 0.1 m/s: the diagonal pairs (FR with RL, FL with RR) lift and land together and
+    /// each pair does the opposite of the other, read from the feet's current air and
+    /// contact times (`FeetAir::trot`). In (0, 1]; 1 for a perfect trot. Needs no clock
+    /// in the observation, which the paper's has not.
+    pub gait_trot: f64,
+    /// The trot term's kernel width (s^2) and the cap on each squared time difference (s).
+    pub gait_std: f64,
+    pub gait_max_err: f64,
     /// 1 on the step the robot falls.
     pub termination: f64,
     /// legged_gym's `only_positive_rewards`: a step's sum of terms (before the
@@ -69,7 +81,16 @@ pub struct FeetAir {
     /// The feet's horizontal positions at the last step (None after a reset: no speed).
     #[serde(default)]
     last_xy: Option<[[f64; 2]; 4]>,
+    /// Each foot's time in its current phase (s): in the air since it lifted, on the
+    /// ground since it landed (the other 0), for the trot term.
+    #[serde(default)]
+    in_air: [f64; 4],
+    #[serde(default)]
+    on_ground: [f64; 4],
 }
+
+/// The trot's pairs: FR with RL and FL with RR (leg order FR, FL, RR, RL).
+const TROT_PAIRS: [[usize; 2]; 2] = [[0, 3], [1, 2]];
 
 impl FeetAir {
     /// After a control step with these contacts: the sum over touching-down feet of
@@ -87,20 +108,54 @@ impl FeetAir {
             }
         }
         self.last_contact = contact;
+        for f in 0..4 {
+            if contact[f] {
+                (self.on_ground[f], self.in_air[f]) = (self.on_ground[f] + CONTROL_DT, 0.0);
+            } else {
+                (self.in_air[f], self.on_ground[f]) = (self.in_air[f] + CONTROL_DT, 0.0);
+            }
+        }
         sum
+    }
+
+    /// Isaac Lab's Spot `GaitReward` for a trot, from the phase times `step` keeps: the
+    /// product of exp(-(squared time differences, each capped at max_err^2) / std) over
+    /// the two diagonal pairs kept in step (air with air, contact with contact) and over
+    /// the four cross pairs kept out of step (one's air with the other's contact).
+    pub fn trot(&self, std: f64, max_err: f64) -> f64 {
+        let cap = max_err * max_err;
+        let d = |a: f64, b: f64| (a - b).powi(2).min(cap);
+        let (air, on) = (&self.in_air, &self.on_ground);
+        let sync = |[a, b]: [usize; 2]| (-(d(air[a], air[b]) + d(on[a], on[b])) / std).exp();
+        let unsync = |a: usize, b: usize| (-(d(air[a], on[b]) + d(on[a], air[b])) / std).exp();
+        let [p, q] = TROT_PAIRS;
+        sync(p) * sync(q) * unsync(p[0], q[0]) * unsync(p[1], q[1]) * unsync(p[0], q[1]) * unsync(q[0], p[1])
+    }
+
+    /// The feet's horizontal speeds (m/s) since the last call (0 after a reset).
+    fn speeds(&mut self, xy: [[f64; 2]; 4]) -> [f64; 4] {
+        let last = self.last_xy.replace(xy).unwrap_or(xy);
+        std::array::from_fn(|f| (xy[f][0] - last[f][0]).hypot(xy[f][1] - last[f][1]) / CONTROL_DT)
     }
 
     /// After a control step with the feet at these heights over the ground and these
     /// horizontal positions: the foot clearance term's sum (see `RewardScales`).
     pub fn swing(&mut self, heights: [f64; 4], xy: [[f64; 2]; 4], target: f64) -> f64 {
-        let last = self.last_xy.replace(xy).unwrap_or(xy);
-        (0..4)
-            .map(|f| {
-                let speed = (xy[f][0] - last[f][0]).hypot(xy[f][1] - last[f][1]) / CONTROL_DT;
-                (heights[f] - target).powi(2) * (2.0 * speed).tanh()
-            })
-            .sum()
+        swing_sum(heights, self.speeds(xy), target)
     }
+
+    /// After a control step: the foot clearance sum (`swing`) and the feet slip sum (the
+    /// squared speeds of the feet that touch), from one reading of the feet's speeds.
+    pub fn swing_and_slip(&mut self, heights: [f64; 4], xy: [[f64; 2]; 4], target: f64) -> (f64, f64) {
+        let speeds = self.speeds(xy);
+        let contact = dmcm_go1::world::contacts(heights);
+        let slip = (0..4).filter(|&f| contact[f]).map(|f| speeds[f] * speeds[f]).sum();
+        (swing_sum(heights, speeds, target), slip)
+    }
+}
+
+fn swing_sum(heights: [f64; 4], speeds: [f64; 4], target: f64) -> f64 {
+    (0..4).map(|f| (heights[f] - target).powi(2) * (2.0 * speeds[f]).tanh()).sum()
 }
 
 impl Default for RewardScales {
@@ -120,6 +175,10 @@ impl Default for RewardScales {
             feet_air_time: 1.0,
             foot_clearance: 0.0,
             foot_clearance_target: 0.08,
+            feet_slip: 0.0,
+            gait_trot: 0.0,
+            gait_std: 0.1,
+            gait_max_err: 0.2,
             dof_vel: 0.0,
             collision: 0.0,
             dof_pos_limits: 0.0,
@@ -145,6 +204,10 @@ pub struct Reading<'a> {
     pub touchdown_air: f64,
     /// `FeetAir::swing` of this step (0 when the term is off).
     pub foot_swing: f64,
+    /// The feet slip sum of this step (`FeetAir::swing_and_slip`; 0 when the term is off).
+    pub feet_slip: f64,
+    /// `FeetAir::trot` after this step (0 when the term is off).
+    pub gait: f64,
     /// `World::leg_collisions` after this step.
     pub leg_collisions: usize,
     /// The joints' ranges (rad), for the limit term.
@@ -199,7 +262,8 @@ pub fn step_reward(k: &RewardScales, r: &Reading) -> StepReward {
         + k.foot_clearance * r.foot_swing
         + k.dof_pos_limits * past_soft_limits(&s.q, r.joint_ranges, k.soft_dof_pos_limit)
         + if still { k.stand_still * off_home } else { 0.0 }
-        + if c.vx.hypot(c.vy) > 0.1 { k.feet_air_time * r.touchdown_air } else { 0.0 };
+        + k.feet_slip * r.feet_slip
+        + if c.vx.hypot(c.vy) > 0.1 { k.feet_air_time * r.touchdown_air + k.gait_trot * r.gait } else { 0.0 };
     let without = if k.only_positive_rewards { rate_sum.max(0.0) } else { rate_sum } * CONTROL_DT;
     let termination = if r.fell { k.termination * CONTROL_DT } else { 0.0 };
     StepReward { total: without + termination, without_termination: without, velocity_sq_err: err_xy }
@@ -224,7 +288,12 @@ pub fn step_world(
     let fell = world.fallen();
     let (heights, xy) = world.feet();
     let touchdown_air = feet.step(dmcm_go1::world::contacts(heights));
-    let foot_swing = if k.foot_clearance != 0.0 { feet.swing(heights, xy, k.foot_clearance_target) } else { 0.0 };
+    let (foot_swing, feet_slip) = if k.foot_clearance != 0.0 || k.feet_slip != 0.0 {
+        feet.swing_and_slip(heights, xy, k.foot_clearance_target)
+    } else {
+        (0.0, 0.0)
+    };
+    let gait = if k.gait_trot != 0.0 { feet.trot(k.gait_std, k.gait_max_err) } else { 0.0 };
     let reading = Reading {
         state: &state,
         command,
@@ -235,6 +304,8 @@ pub fn step_world(
         clearance: world.clearance(),
         touchdown_air,
         foot_swing,
+        feet_slip,
+        gait,
         // Read from the contact list only when the term counts.
         leg_collisions: if k.collision != 0.0 { world.leg_collisions() } else { 0 },
         joint_ranges: world.joint_ranges(),
@@ -267,6 +338,8 @@ mod tests {
             clearance: 0.3,
             touchdown_air: 0.0,
             foot_swing: 0.0,
+            feet_slip: 0.0,
+            gait: 0.0,
             leg_collisions: 0,
             joint_ranges: &RANGES,
             fell,
@@ -294,6 +367,8 @@ mod tests {
             clearance: 0.3,
             touchdown_air: 0.0,
             foot_swing: 0.0,
+            feet_slip: 0.0,
+            gait: 0.0,
             leg_collisions: 0,
             joint_ranges: &RANGES,
             fell: true,
@@ -358,6 +433,8 @@ mod tests {
                     clearance: 0.3,
                     touchdown_air: 0.0,
                     foot_swing: 0.0,
+                    feet_slip: 0.0,
+                    gait: 0.0,
                     leg_collisions: legs,
                     joint_ranges: &ranges,
                     fell: false,
@@ -421,11 +498,101 @@ mod tests {
             clearance: 0.3,
             touchdown_air: 0.0,
             foot_swing,
+            feet_slip: 0.0,
+            gait: 0.0,
             leg_collisions: 0,
             joint_ranges: &RANGES,
             fell: false,
         };
         let d = step_reward(&k, &read(got)).total - step_reward(&k, &read(0.0)).total;
         assert!((d + 10.0 * drag * CONTROL_DT).abs() < 1e-12, "{d}");
+    }
+
+    /// Ten control steps per half cycle: 0.2 s in the air, 0.2 s on the ground.
+    fn gait(pattern: impl Fn(usize) -> [bool; 4]) -> f64 {
+        let mut feet = FeetAir::default();
+        for k in 0..60 {
+            feet.step(pattern(k / 10));
+        }
+        feet.trot(0.1, 0.2)
+    }
+
+    #[test]
+    fn the_trot_term_pays_a_trot_and_not_a_pace_or_standing() {
+        let odd = |half: usize| half % 2 == 1;
+        // FR, FL, RR, RL: the diagonals FR+RL and FL+RR take turns.
+        let trot = gait(|h| [odd(h), !odd(h), !odd(h), odd(h)]);
+        // The lateral pairs FR+RR and FL+RL take turns: each diagonal is out of step.
+        let pace = gait(|h| [odd(h), !odd(h), odd(h), !odd(h)]);
+        let stand = gait(|_| [true; 4]);
+        assert!(trot > 0.99, "{trot}");
+        assert!(pace < 0.05, "{pace}");
+        // All four down: the pairs agree, but no pair is in the air while the other stands.
+        assert!(stand < 0.05 && stand > 0.0, "{stand}");
+        // The term reaches the step's reward with its scale, only while walking is asked.
+        let k = RewardScales { gait_trot: 2.0, only_positive_rewards: false, ..RewardScales::default() };
+        let s = state();
+        let zero = [0.0; 12];
+        let read = |c: &'_ Command| {
+            step_reward(
+                &k,
+                &Reading {
+                    state: &s,
+                    command: c,
+                    action: &zero,
+                    last_action: &zero,
+                    torques: &[0.0; 12],
+                    last_qd: &zero,
+                    clearance: 0.3,
+                    touchdown_air: 0.0,
+                    foot_swing: 0.0,
+                    feet_slip: 0.0,
+                    gait: trot,
+                    leg_collisions: 0,
+                    joint_ranges: &RANGES,
+                    fell: false,
+                },
+            )
+            .total
+        };
+        let base = |c: &'_ Command| {
+            step_reward(
+                &RewardScales { gait_trot: 0.0, ..k.clone() },
+                &Reading {
+                    state: &s,
+                    command: c,
+                    action: &zero,
+                    last_action: &zero,
+                    torques: &[0.0; 12],
+                    last_qd: &zero,
+                    clearance: 0.3,
+                    touchdown_air: 0.0,
+                    foot_swing: 0.0,
+                    feet_slip: 0.0,
+                    gait: trot,
+                    leg_collisions: 0,
+                    joint_ranges: &RANGES,
+                    fell: false,
+                },
+            )
+            .total
+        };
+        let walk = Command { vx: 0.5, vy: 0.0, yaw_rate: 0.0 };
+        let still = Command { vx: 0.0, ..walk };
+        assert!((read(&walk) - base(&walk) - 2.0 * trot * CONTROL_DT).abs() < 1e-12);
+        assert_eq!(read(&still), base(&still), "standing asked for: no gait term");
+    }
+
+    #[test]
+    fn feet_slip_costs_a_touching_foot_that_slides_and_not_one_that_swings() {
+        let mut feet = FeetAir::default();
+        let start = [[0.0, 0.0], [0.0, 0.2], [-0.4, 0.0], [-0.4, 0.2]];
+        assert_eq!(feet.swing_and_slip([0.0; 4], start, 0.08).1, 0.0, "no speed after a reset");
+        // Foot 0 slides 1 cm on the ground (0.5 m/s), foot 1 moves as far 6 cm up.
+        let mut next = start;
+        next[0][0] += 0.01;
+        next[1][0] += 0.01;
+        let (_, slip) = feet.swing_and_slip([0.0, 0.06, 0.0, 0.0], next, 0.08);
+        assert!((slip - 0.25).abs() < 1e-9, "{slip}");
     }
 }
