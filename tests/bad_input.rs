@@ -64,8 +64,14 @@ async fn corrupt_wrong_version_and_lying_arrays_are_rejected_and_counted() {
     let (run, _alive) = start_stats_for_src(&bus).await;
     let key = "dmcm/bad/data/load_source/src/task/v1";
     let publisher = bus.publisher(key, Qos::TASKS).await.unwrap();
-    let cfg =
-        dmcm_actors::load_source::LoadSourceConfig { tasks: 10, samples: 4, input_dim: 45, target_dim: 33, seed: 0 };
+    let cfg = dmcm_actors::load_source::LoadSourceConfig {
+        tasks: 10,
+        samples: 4,
+        input_dim: 45,
+        target_dim: 33,
+        seed: 0,
+        rate_per_s: None,
+    };
     for seq in 0..10u64 {
         let task = dmcm_actors::load_source::synthetic_task(&cfg, seq).unwrap();
         if seq == 3 {
@@ -123,7 +129,14 @@ fn errors_name_the_problem() {
     let err = codec::open(b"\xc1 junk").unwrap_err().to_string();
     assert!(err.contains("corrupt envelope"), "{err}");
     let task = dmcm_actors::load_source::synthetic_task(
-        &dmcm_actors::load_source::LoadSourceConfig { tasks: 1, samples: 2, input_dim: 1, target_dim: 1, seed: 0 },
+        &dmcm_actors::load_source::LoadSourceConfig {
+            tasks: 1,
+            samples: 2,
+            input_dim: 1,
+            target_dim: 1,
+            seed: 0,
+            rate_per_s: None,
+        },
         0,
     )
     .unwrap();
@@ -158,8 +171,14 @@ async fn a_tail_that_never_arrives_after_its_end_of_stream_fails_the_receiver() 
     let bus = InProcessBus::new();
     let (run, _alive) = start_stats_for_src(&bus).await;
     let publisher = bus.publisher("dmcm/bad/data/load_source/src/task/v1", Qos::TASKS).await.unwrap();
-    let cfg =
-        dmcm_actors::load_source::LoadSourceConfig { tasks: 10, samples: 4, input_dim: 45, target_dim: 33, seed: 0 };
+    let cfg = dmcm_actors::load_source::LoadSourceConfig {
+        tasks: 10,
+        samples: 4,
+        input_dim: 45,
+        target_dim: 33,
+        seed: 0,
+        rate_per_s: None,
+    };
     for seq in 0..5u64 {
         let task = dmcm_actors::load_source::synthetic_task(&cfg, seq).unwrap();
         publisher.put(codec::encode(&task, "src", seq, 0).unwrap()).await.unwrap();

@@ -26,8 +26,14 @@ inputs = ["src.task"]
 "#;
 
 fn bad_payloads() -> Vec<(&'static str, Vec<u8>)> {
-    let cfg =
-        dmcm_actors::load_source::LoadSourceConfig { tasks: 10, samples: 50, input_dim: 45, target_dim: 33, seed: 0 };
+    let cfg = dmcm_actors::load_source::LoadSourceConfig {
+        tasks: 10,
+        samples: 50,
+        input_dim: 45,
+        target_dim: 33,
+        seed: 0,
+        rate_per_s: None,
+    };
     let task = dmcm_actors::load_source::synthetic_task(&cfg, 0).unwrap();
     // Each from a sender of its own at seq 0, so none looks like a gap or a duplicate.
     let good = codec::encode(&task, "intruder-a", 0, 0).unwrap();

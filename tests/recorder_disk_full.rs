@@ -41,8 +41,14 @@ async fn a_full_disk_stops_the_recorder_with_a_clear_error_and_keeps_its_file_re
 
     let bus = zenoh_client(&endpoint).await;
     let publisher = bus.publisher("dmcm/disk/data/load_source/src/task/v1", Qos::TASKS).await.unwrap();
-    let cfg =
-        dmcm_actors::load_source::LoadSourceConfig { tasks: 1, samples: 250, input_dim: 45, target_dim: 33, seed: 0 };
+    let cfg = dmcm_actors::load_source::LoadSourceConfig {
+        tasks: 1,
+        samples: 250,
+        input_dim: 45,
+        target_dim: 33,
+        seed: 0,
+        rate_per_s: None,
+    };
     // Tasks until the recorder gives up (about 78 KB each; the limit holds about fifty).
     let deadline = Instant::now() + Duration::from_secs(60);
     let mut seq = 0u64;

@@ -30,8 +30,14 @@ async fn watch_shows_who_is_up_the_streams_and_the_last_metrics() {
     wait_alive(&bus, "dmcm/w/alive/watch/watch").await;
     let _token = bus.declare_alive("dmcm/w/alive/task_stats/stats").await.unwrap();
     let tasks = bus.publisher("dmcm/w/data/load_source/src/task/v1", Qos::TASKS).await.unwrap();
-    let cfg =
-        dmcm_actors::load_source::LoadSourceConfig { tasks: 50, samples: 10, input_dim: 45, target_dim: 33, seed: 0 };
+    let cfg = dmcm_actors::load_source::LoadSourceConfig {
+        tasks: 50,
+        samples: 10,
+        input_dim: 45,
+        target_dim: 33,
+        seed: 0,
+        rate_per_s: None,
+    };
     for seq in 0..50 {
         let task = dmcm_actors::load_source::synthetic_task(&cfg, seq).unwrap();
         tasks.put(codec::encode(&task, "src", seq, 0).unwrap()).await.unwrap();

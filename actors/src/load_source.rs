@@ -21,6 +21,10 @@ pub struct LoadSourceConfig {
     pub target_dim: u32,
     #[serde(default)]
     pub seed: u64,
+    /// Tasks per second, paced as a collector's simulation paces them (unset: as fast
+    /// as the bus takes them).
+    #[serde(default)]
+    pub rate_per_s: Option<f64>,
 }
 
 fn default_samples() -> u32 {
@@ -73,9 +77,21 @@ pub struct Progress {
     next: u64,
 }
 
+/// A pace must be a positive, finite number of tasks per second.
+fn check_rate(cfg: &LoadSourceConfig) -> Result<(), ActorError> {
+    match cfg.rate_per_s {
+        Some(r) if !(r.is_finite() && r > 0.0) => {
+            Err(ActorError::Config(format!("load_source rate_per_s must be a positive number, not {r}")))
+        }
+        _ => Ok(()),
+    }
+}
+
 pub struct LoadSource {
     cfg: LoadSourceConfig,
     progress: Progress,
+    /// When pacing began, and the task it began at (a restart paces from where it is).
+    paced_from: Option<(tokio::time::Instant, u64)>,
 }
 
 impl Actor for LoadSource {
@@ -88,12 +104,18 @@ impl Actor for LoadSource {
     }
 
     fn new(cfg: &Self::Config, _ctx: &Ctx) -> Result<Self, ActorError> {
-        Ok(Self { cfg: cfg.clone(), progress: Progress { next: 0 } })
+        check_rate(cfg)?;
+        Ok(Self { cfg: cfg.clone(), progress: Progress { next: 0 }, paced_from: None })
     }
 
     async fn produce(&mut self, out: &Outputs) -> Result<Flow, ActorError> {
         if self.progress.next >= self.cfg.tasks {
             return Ok(Flow::Done);
+        }
+        if let Some(rate) = self.cfg.rate_per_s {
+            let (t0, i0) = *self.paced_from.get_or_insert((tokio::time::Instant::now(), self.progress.next));
+            let due = t0 + std::time::Duration::from_secs_f64((self.progress.next - i0) as f64 / rate);
+            tokio::time::sleep_until(due).await;
         }
         out.send(&TASKS, &synthetic_task(&self.cfg, self.progress.next)?).await?;
         self.progress.next += 1;
@@ -111,5 +133,22 @@ impl Actor for LoadSource {
     fn restore(&mut self, state: Progress) -> Result<(), ActorError> {
         self.progress = state;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_pace_that_is_not_a_positive_number_is_refused_by_name() {
+        let cfg =
+            |rate_per_s| LoadSourceConfig { tasks: 1, samples: 1, input_dim: 1, target_dim: 1, seed: 0, rate_per_s };
+        assert!(check_rate(&cfg(None)).is_ok());
+        assert!(check_rate(&cfg(Some(300.0))).is_ok());
+        for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+            let e = check_rate(&cfg(Some(bad))).unwrap_err().to_string();
+            assert!(e.contains("rate_per_s"), "{e}");
+        }
     }
 }

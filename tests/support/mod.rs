@@ -2,6 +2,8 @@
 //! processes that die with the test, topology files in temp folders.
 #![allow(dead_code)]
 
+pub mod netns;
+
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};

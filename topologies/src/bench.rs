@@ -4,7 +4,7 @@
 //! codec's cost per task.
 
 use dmcm_actors::load_source::{synthetic_task, LoadSourceConfig};
-use dmcm_common::bus::{Bus, BusError, InProcessBus, Mode, Qos, Security, Tls, ZenohArgs, ZenohBus};
+use dmcm_common::bus::{Bus, BusError, InProcessBus, Mode, Qos, Recovery, Security, Tls, ZenohArgs, ZenohBus};
 use dmcm_common::codec;
 use dmcm_common::schema::Task;
 use serde::Serialize;
@@ -59,8 +59,13 @@ pub struct BusBench {
     pub encode_us_median: f64,
     pub decode_us_median: f64,
     pub in_process: Throughput,
-    /// Our path over zenoh: encode, publish, receive, decode, validate (median of reps).
+    /// Our path over zenoh: encode, publish, receive, decode, validate (median of reps),
+    /// with recovery on (zenoh-ext's advanced publisher and subscriber, the default).
     pub zenoh: Throughput,
+    /// The same path with recovery off (`--no-recovery`: plain zenoh publishers).
+    pub zenoh_no_recovery: Throughput,
+    /// `zenoh.mb_per_s / zenoh_no_recovery.mb_per_s`: what the recovery cache costs.
+    pub recovery_vs_plain: f64,
     /// The same bytes with bare zenoh put and receive.
     pub zenoh_raw: Throughput,
     /// `zenoh.mb_per_s / zenoh_raw.mb_per_s`
@@ -79,7 +84,8 @@ pub(crate) fn median(mut v: Vec<f64>) -> f64 {
 }
 
 fn tasks(distinct: u64) -> Result<Vec<Task>, BenchError> {
-    let cfg = LoadSourceConfig { tasks: distinct, samples: 2000, input_dim: 45, target_dim: 33, seed: 7 };
+    let cfg =
+        LoadSourceConfig { tasks: distinct, samples: 2000, input_dim: 45, target_dim: 33, seed: 7, rate_per_s: None };
     Ok((0..distinct).map(|i| synthetic_task(&cfg, i)).collect::<Result<_, _>>()?)
 }
 
@@ -110,20 +116,18 @@ pub async fn bench_bus(messages: u64, reps: usize, progress: &indicatif::Progres
 
     let certs = tempfile::tempdir().map_err(|e| BenchError::Sink(e.to_string()))?;
     crate::certs::make(certs.path(), &["localhost".into()], &[], 1)?;
-    let (mut ours, mut raw, mut tls) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut ours, mut raw, mut tls, mut plain) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for rep in 0..reps {
         progress.set_message(format!("zenoh rep {}/{reps}: raw", rep + 1));
-        raw.push(over_zenoh(&pool, messages, false, None).await?);
+        raw.push(over_zenoh(&pool, messages, Route::Raw, None).await?);
         progress.set_message(format!("zenoh rep {}/{reps}: ours", rep + 1));
-        ours.push(over_zenoh(&pool, messages, true, None).await?);
+        ours.push(over_zenoh(&pool, messages, Route::Ours, None).await?);
+        progress.set_message(format!("zenoh rep {}/{reps}: ours, recovery off", rep + 1));
+        plain.push(over_zenoh(&pool, messages, Route::OursNoRecovery, None).await?);
         progress.set_message(format!("zenoh rep {}/{reps}: ours over TLS", rep + 1));
-        tls.push(over_zenoh(&pool, messages, true, Some(certs.path())).await?);
+        tls.push(over_zenoh(&pool, messages, Route::Ours, Some(certs.path())).await?);
     }
-    let pick = |runs: &Vec<Throughput>| {
-        let m = median(runs.iter().map(|t| t.mb_per_s).collect());
-        runs.iter().find(|t| t.mb_per_s == m).cloned().unwrap_or_else(|| runs[0].clone())
-    };
-    let (zenoh, zenoh_raw, zenoh_tls) = (pick(&ours), pick(&raw), pick(&tls));
+    let (zenoh, zenoh_raw, zenoh_tls, zenoh_no_recovery) = (pick(&ours), pick(&raw), pick(&tls), pick(&plain));
     Ok(BusBench {
         task_shape: "2000x45 inputs + 2000x33 targets f32".into(),
         task_bytes,
@@ -132,11 +136,50 @@ pub async fn bench_bus(messages: u64, reps: usize, progress: &indicatif::Progres
         in_process,
         zenoh_vs_raw: zenoh.mb_per_s / zenoh_raw.mb_per_s,
         tls_vs_tcp: zenoh_tls.mb_per_s / zenoh.mb_per_s,
+        recovery_vs_plain: zenoh.mb_per_s / zenoh_no_recovery.mb_per_s,
+        zenoh_no_recovery,
         zenoh_tls,
         zenoh,
         zenoh_raw,
         reps,
     })
+}
+
+/// The repetition of median throughput.
+fn pick(runs: &[Throughput]) -> Throughput {
+    let m = median(runs.iter().map(|t| t.mb_per_s).collect());
+    runs.iter().find(|t| t.mb_per_s == m).cloned().unwrap_or_else(|| runs[0].clone())
+}
+
+/// What one throughput run's sender and sink use.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Route {
+    /// Bare zenoh put and subscriber, the same bytes.
+    Raw,
+    /// Our publisher and subscription, recovery on.
+    Ours,
+    /// Ours with `--no-recovery`.
+    OursNoRecovery,
+}
+
+/// Our path with recovery on against recovery off, alternating, `reps` times each:
+/// (on, off, on / off) at the median.
+pub async fn recovery_cost(
+    messages: u64,
+    reps: usize,
+    progress: &indicatif::ProgressBar,
+) -> Result<(Throughput, Throughput, f64), BenchError> {
+    let pool = tasks(8)?;
+    let (mut on, mut off) = (Vec::new(), Vec::new());
+    for rep in 0..reps.max(1) {
+        progress.set_message(format!("throughput rep {}/{reps}: recovery on", rep + 1));
+        on.push(over_zenoh(&pool, messages, Route::Ours, None).await?);
+        progress.set_message(format!("throughput rep {}/{reps}: recovery off", rep + 1));
+        off.push(over_zenoh(&pool, messages, Route::OursNoRecovery, None).await?);
+    }
+    let (on, off) = (pick(&on), pick(&off));
+    let ratio = on.mb_per_s / off.mb_per_s;
+    Ok((on, off, ratio))
 }
 
 async fn in_process(pool: &[Task], messages: u64) -> Result<Throughput, BenchError> {
@@ -180,7 +223,12 @@ fn tls(certs: Option<&Path>, listens: bool) -> Security {
 
 /// One run: a child `dmcm bench bus-sink` process receives, this one sends; over TLS when
 /// `certs` holds the files `dmcm certs` makes.
-async fn over_zenoh(pool: &[Task], messages: u64, ours: bool, certs: Option<&Path>) -> Result<Throughput, BenchError> {
+async fn over_zenoh(
+    pool: &[Task],
+    messages: u64,
+    route: Route,
+    certs: Option<&Path>,
+) -> Result<Throughput, BenchError> {
     let port = free_port()?;
     let scheme = if certs.is_some() { "tls" } else { "tcp" };
     let (listen, endpoint) = (format!("{scheme}/127.0.0.1:{port}"), format!("{scheme}/localhost:{port}"));
@@ -188,7 +236,11 @@ async fn over_zenoh(pool: &[Task], messages: u64, ours: bool, certs: Option<&Pat
     let certs_arg: Vec<String> = certs.map(|d| vec!["--tls-dir".into(), d.display().to_string()]).unwrap_or_default();
     let child = tokio::process::Command::new(exe)
         .args(["bench", "bus-sink", "--listen", &listen, "--messages", &messages.to_string()])
-        .args(if ours { vec![] } else { vec!["--raw"] })
+        .args(match route {
+            Route::Raw => vec!["--raw"],
+            Route::Ours => vec![],
+            Route::OursNoRecovery => vec!["--no-recovery"],
+        })
         .args(certs_arg)
         .stdout(std::process::Stdio::piped())
         .kill_on_drop(true)
@@ -200,6 +252,7 @@ async fn over_zenoh(pool: &[Task], messages: u64, ours: bool, certs: Option<&Pat
         // A peer listens on every interface unless told otherwise.
         listen: vec!["tcp/127.0.0.1:0".into()],
         security: tls(certs, false),
+        recovery: if route == Route::OursNoRecovery { Recovery::off() } else { Recovery::default() },
         ..ZenohArgs::default()
     };
     let bus = ZenohBus::open(&args).await?;
@@ -210,7 +263,7 @@ async fn over_zenoh(pool: &[Task], messages: u64, ours: bool, certs: Option<&Pat
         }
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
-    if ours {
+    if route != Route::Raw {
         let publisher = bus.publisher(KEY, Qos::TASKS).await?;
         for i in 0..messages {
             publisher.put(codec::encode(&pool[(i % 8) as usize], "b0", i, 0)?).await?;
@@ -238,12 +291,14 @@ pub async fn bus_sink(
     listen: &str,
     messages: u64,
     raw: bool,
+    recovery: bool,
     certs: Option<&Path>,
 ) -> Result<serde_json::Value, BenchError> {
     let args = ZenohArgs {
         mode: Some(Mode::Peer),
         listen: vec![listen.to_string()],
         security: tls(certs, true),
+        recovery: if recovery { Recovery::default() } else { Recovery::off() },
         ..ZenohArgs::default()
     };
     let bus = ZenohBus::open(&args).await?;

@@ -101,7 +101,7 @@ pub fn bench_meta(points: usize, steps: usize, threads: &[i32], carry: Carry) ->
     let mut cfg: MetaConfig = toml::from_str(PAPER_GO1).map_err(failed)?;
     cfg.carry = carry;
     // 4 robots x 44 terrains of Go1-shaped synthetic tasks (45 -> 33).
-    let load = LoadSourceConfig { tasks: 176, samples: 2000, input_dim: 45, target_dim: 33, seed: 5 };
+    let load = LoadSourceConfig { tasks: 176, samples: 2000, input_dim: 45, target_dim: 33, seed: 5, rate_per_s: None };
     let tasks = (0..load.tasks).map(|i| synthetic_task(&load, i)).collect::<Result<Vec<_>, _>>()?;
     let pool = TaskPool::new(tasks, points, None).map_err(failed)?;
     // Contexts join as a per-task bias (`ctx @ Wc`), not as extra input columns.

@@ -44,7 +44,14 @@ fn failed(e: impl std::fmt::Display) -> ActorError {
 /// `tasks` is rounded up to whole grids of 44 terrains (the load source's labels).
 pub fn bench_store(tasks: usize, reps: usize) -> Result<StoreBench, ActorError> {
     let tasks = tasks.div_ceil(44).max(2) * 44;
-    let cfg = LoadSourceConfig { tasks: tasks as u64, samples: 2000, input_dim: 45, target_dim: 33, seed: 3 };
+    let cfg = LoadSourceConfig {
+        tasks: tasks as u64,
+        samples: 2000,
+        input_dim: 45,
+        target_dim: 33,
+        seed: 3,
+        rate_per_s: None,
+    };
     let messages: Vec<Vec<u8>> = (0..tasks as u64)
         .map(|i| codec::encode(&synthetic_task(&cfg, i)?, "bench", i, 0).map_err(failed))
         .collect::<Result<_, _>>()?;

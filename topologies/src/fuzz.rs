@@ -42,8 +42,14 @@ fn seed_err(e: impl std::fmt::Display) -> FuzzError {
 
 /// Valid encoded messages of every schema a data-plane or control subscriber decodes.
 pub fn codec_seeds() -> Result<Vec<Vec<u8>>, FuzzError> {
-    let cfg =
-        dmcm_actors::load_source::LoadSourceConfig { tasks: 2, samples: 4, input_dim: 45, target_dim: 33, seed: 3 };
+    let cfg = dmcm_actors::load_source::LoadSourceConfig {
+        tasks: 2,
+        samples: 4,
+        input_dim: 45,
+        target_dim: 33,
+        seed: 3,
+        rate_per_s: None,
+    };
     let task: Task = dmcm_actors::load_source::synthetic_task(&cfg, 0).map_err(seed_err)?;
     let sets = F32Array::new(vec![3, 2], &[0.1, -0.2, 0.3, 0.0, 1.5, -1.0]).map_err(seed_err)?;
     let contexts = TaskContexts {

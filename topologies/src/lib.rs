@@ -4,6 +4,7 @@
 
 pub mod bench;
 pub mod bench_cluster;
+pub mod bench_faults;
 pub mod bench_meta;
 pub mod bench_ppo;
 pub mod bench_store;
@@ -21,6 +22,7 @@ pub mod go1_online;
 pub mod go1_policy_eval;
 pub mod go1_trajectories;
 pub mod headline;
+pub mod netns;
 pub mod ppo_curves;
 pub mod registry;
 pub mod report;

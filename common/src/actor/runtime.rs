@@ -136,6 +136,15 @@ fn forward(mut sub: Subscription, input: usize, tx: mpsc::Sender<Tagged>) {
     });
 }
 
+/// An actor that ended for good reads no more: closing its queue ends the forwarding
+/// tasks, which undeclare their subscriptions. Otherwise a full subscriber would hold
+/// zenoh's receiving thread (and the recovery state's lock) while the end-of-stream
+/// announcement waits on it.
+fn stop_inputs(data: &mut mpsc::Receiver<Tagged>) {
+    data.close();
+    while data.try_recv().is_ok() {}
+}
+
 /// What the supervisor keeps across incarnations.
 struct Carried {
     trackers: Vec<SeqTracker>,
@@ -283,6 +292,7 @@ pub async fn run_supervised<A: Actor>(
             }
             Ended::Misconfigured(why) => {
                 error!(actor = %wiring.id, %why, restarts, "actor misconfigured; not restarted");
+                stop_inputs(&mut data_rx);
                 announce_end(&eos_pub, &out, &wiring.id).await?;
                 return Err(ActorError::Config(format!(
                     "{} `{}`: {why} (a config error: not restarted, it would fail again)",
@@ -292,16 +302,19 @@ pub async fn run_supervised<A: Actor>(
             }
             Ended::Lost(why) => {
                 error!(actor = %wiring.id, %why, "messages lost in transport");
+                stop_inputs(&mut data_rx);
                 announce_end(&eos_pub, &out, &wiring.id).await?;
                 return Err(ActorError::Failed(format!(
-                    "{} `{}`: {why}; zenoh does not resend across a reconnect (a restarted router \
-                     or a broken link): rerun",
+                    "{} `{}`: {why}; the fault (a restarted router or a broken link) outlasted \
+                     what the publishers' recovery caches hold, or recovery is off: rerun, with a \
+                     larger --recovery-cache-messages / --recovery-cache-mb if the fault was short",
                     A::KIND,
                     wiring.id
                 )));
             }
             Ended::Failed(why) => {
                 error!(actor = %wiring.id, %why, restarts, "actor failed for good");
+                stop_inputs(&mut data_rx);
                 // Downstream actors finish with what arrived instead of waiting forever.
                 announce_end(&eos_pub, &out, &wiring.id).await?;
                 return Err(ActorError::Failed(format!(
@@ -720,7 +733,8 @@ async fn deliver<A: Actor>(
             Arrival::AfterGap { missing } if !latest => {
                 let stream = &wiring.inputs[tagged.input].stream.stream;
                 return Some(Ended::Lost(format!(
-                    "{missing} messages of `{}` on `{stream}` were lost before seq {} arrived",
+                    "{missing} messages of `{}` on `{stream}` were lost before seq {} arrived \
+                     (a recovery cache of at least {missing} messages would have covered it)",
                     env.sender, env.seq
                 )));
             }

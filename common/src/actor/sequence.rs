@@ -9,6 +9,9 @@ pub struct SeqTracker {
     last: HashMap<String, u64>,
     pub gaps: u64,
     pub duplicates: u64,
+    /// Of `gaps`, the messages a sender had sent before the first one seen from it: what
+    /// a late joiner missed before the history it got.
+    pub missed_before_first: u64,
 }
 
 /// What one arrival means.
@@ -37,6 +40,9 @@ impl SeqTracker {
             Arrival::Duplicate => self.duplicates += 1,
             Arrival::AfterGap { missing } => {
                 self.gaps += missing;
+                if !self.last.contains_key(sender) {
+                    self.missed_before_first += missing;
+                }
                 self.last.insert(sender.to_string(), seq);
             }
             Arrival::InOrder => {
@@ -65,5 +71,14 @@ mod tests {
         assert_eq!(t.observe("a", 3), Arrival::Duplicate);
         assert_eq!(t.observe("b", 0), Arrival::InOrder);
         assert_eq!((t.gaps, t.duplicates, t.last("a")), (2, 1, Some(4)));
+        assert_eq!(t.missed_before_first, 0, "both senders were seen from their first message");
+    }
+
+    #[test]
+    fn a_late_joiner_counts_what_it_missed_before_its_first_message_apart() {
+        let mut t = SeqTracker::default();
+        assert_eq!(t.observe("a", 7), Arrival::AfterGap { missing: 7 });
+        assert_eq!(t.observe("a", 9), Arrival::AfterGap { missing: 1 });
+        assert_eq!((t.gaps, t.missed_before_first), (8, 7));
     }
 }

@@ -43,7 +43,13 @@ impl Tap {
     /// Records one message; waits while the writer is behind. `false` once the writer has
     /// stopped (a write failed, e.g. a full disk): [`Recorder::finish`] says why.
     pub fn record(&self, key: &str, payload: &[u8]) -> bool {
-        let rec = Record { key: key.to_string(), log_time: crate::clock::now_ns(), payload: payload.to_vec() };
+        self.record_at(key, payload, crate::clock::now_ns())
+    }
+
+    /// Records one message with the time it was first recorded (a resumed recording
+    /// keeps its messages' times).
+    pub fn record_at(&self, key: &str, payload: &[u8], log_time: u64) -> bool {
+        let rec = Record { key: key.to_string(), log_time, payload: payload.to_vec() };
         self.0.send(Some(rec)).is_ok()
     }
 }
@@ -260,6 +266,24 @@ pub struct Inspection {
     /// Set when the file stops inside a record (a recording cut short by a full disk or a
     /// kill): everything before that point is counted, and this says where reading stopped.
     pub truncated: Option<String>,
+}
+
+/// Calls `each(key, log_time, payload)` for every message of a recording as it travelled
+/// (msgpack; not the JSON copies), in file order, until `each` returns `false`. A file
+/// cut short (a killed recorder) is read up to the cut: the returned text says where.
+pub fn read_messages(path: &Path, mut each: impl FnMut(&str, u64, &[u8]) -> bool) -> Result<Option<String>, McapError> {
+    let bytes = map_recording(path)?;
+    let merr = |source| McapError::Mcap { path: path.to_path_buf(), source };
+    for (index, msg) in mcap::MessageStream::new(&bytes).map_err(merr)?.enumerate() {
+        let msg = match msg {
+            Ok(msg) => msg,
+            Err(e) => return Ok(Some(format!("after {index} messages: {e}"))),
+        };
+        if msg.channel.message_encoding == MSGPACK && !each(&msg.channel.topic, msg.log_time, &msg.data) {
+            break;
+        }
+    }
+    Ok(None)
 }
 
 /// Reads every message of a file and sums it up per channel, in topic order. A file cut

@@ -234,7 +234,8 @@ impl Roles {
             }),
             json!({
                 "id": "receive",
-                "messages": ["put", "delete", "reply", "liveliness_token", "declare_subscriber", "declare_liveliness_subscriber"],
+                // query / declare_queryable: recovery asks a publisher's cache (zenoh-ext).
+                "messages": ["put", "delete", "reply", "liveliness_token", "declare_subscriber", "declare_liveliness_subscriber", "query", "declare_queryable"],
                 "flows": ["egress"],
                 "permission": "allow",
                 "key_exprs": ["dmcm/**"],
@@ -259,7 +260,8 @@ impl Roles {
                     .collect();
                 rules.push(json!({
                     "id": id,
-                    "messages": ["put", "delete", "liveliness_token"],
+                    // The recovery cache: a queryable under each stream's key, and its replies.
+                    "messages": ["put", "delete", "liveliness_token", "declare_queryable", "reply"],
                     "flows": ["ingress"],
                     "permission": "allow",
                     "key_exprs": keys,

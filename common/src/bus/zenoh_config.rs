@@ -3,7 +3,7 @@
 //! control, from a json5 file and/or flags.
 
 use super::security::{exposed_endpoints, Security};
-use super::BusError;
+use super::{BusError, Recovery};
 use std::path::PathBuf;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -43,6 +43,8 @@ pub struct ZenohArgs {
     pub connect_timeout_ms: Option<u64>,
     /// TLS, user / password and access-control rules; all off by default.
     pub security: Security,
+    /// The publishers' caches and the subscribers' recovery of reliable streams.
+    pub recovery: Recovery,
 }
 
 fn json_list(items: &[String]) -> String {

@@ -122,6 +122,26 @@ pub enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// The fault matrix, every party a `dmcm` process: router restarted, links cut and
+    /// throttled between separate hosts (network namespaces, as root), publisher and
+    /// recorder restarted, a fault past the recovery cache; per case tasks sent, received,
+    /// recovered, duplicated, lost and seconds to recover; then the throughput of our
+    /// zenoh path with recovery on against off (`recovery_vs_plain`, goal >= 0.8).
+    Faults {
+        /// Tasks per case (500-sample synthetic tasks).
+        #[arg(long, default_value_t = 3000)]
+        tasks: u64,
+        /// Tasks a second the publisher sends (a collector's pace, not the bus's).
+        #[arg(long, default_value_t = 300.0)]
+        rate: f64,
+        /// Messages per throughput run.
+        #[arg(long, default_value_t = 2000)]
+        messages: u64,
+        #[arg(long, default_value_t = 3)]
+        reps: usize,
+        #[arg(long)]
+        json: bool,
+    },
     /// The receiving process of `bench bus` (started by it).
     #[command(hide = true)]
     BusSink {
@@ -131,6 +151,9 @@ pub enum BenchCommand {
         messages: u64,
         #[arg(long)]
         raw: bool,
+        /// Plain zenoh subscribers (the sender's `--no-recovery` run).
+        #[arg(long)]
+        no_recovery: bool,
         /// Listen over TLS with the certificates `dmcm certs` wrote into this folder.
         #[arg(long)]
         tls_dir: Option<std::path::PathBuf>,
@@ -147,14 +170,16 @@ pub async fn bench(what: BenchCommand) -> Result<()> {
                 format!(
                     "task: {} ({} bytes encoded)\nencode {:.1} us, decode {:.1} us (medians)\n\
                      {:<28} {:>10} {:>12}\n{:<28} {:>10.0} {:>12.0}\n{:<28} {:>10.0} {:>12.0}\n{:<28} {:>10.0} {:>12.0}\n\
-                     {:<28} {:>10.0} {:>12.0}\nours / raw zenoh: {:.1} %; TLS / TCP: {:.1} %",
+                     {:<28} {:>10.0} {:>12.0}\n{:<28} {:>10.0} {:>12.0}\n\
+                     ours / raw zenoh: {:.1} %; TLS / TCP: {:.1} %; recovery on / off: {:.1} %",
                     b.task_shape, b.task_bytes, b.encode_us_median, b.decode_us_median,
                     "path", "MB/s", "messages/s",
                     "in-process bus", b.in_process.mb_per_s, b.in_process.messages_per_s,
                     "zenoh tcp loopback (ours)", b.zenoh.mb_per_s, b.zenoh.messages_per_s,
                     "zenoh tcp loopback (raw)", b.zenoh_raw.mb_per_s, b.zenoh_raw.messages_per_s,
+                    "zenoh tcp, recovery off", b.zenoh_no_recovery.mb_per_s, b.zenoh_no_recovery.messages_per_s,
                     "zenoh tls loopback (ours)", b.zenoh_tls.mb_per_s, b.zenoh_tls.messages_per_s,
-                    100.0 * b.zenoh_vs_raw, 100.0 * b.tls_vs_tcp
+                    100.0 * b.zenoh_vs_raw, 100.0 * b.tls_vs_tcp, 100.0 * b.recovery_vs_plain
                 )
             })
         }
@@ -332,8 +357,14 @@ pub async fn bench(what: BenchCommand) -> Result<()> {
                 },
             )
         }
-        BenchCommand::BusSink { listen, messages, raw, tls_dir } => {
-            let v = bench::bus_sink(&listen, messages, raw, tls_dir.as_deref()).await?;
+        BenchCommand::Faults { tasks, rate, messages, reps, json } => {
+            let pb = spinner("bench faults");
+            let b = dmcm::bench_faults::bench_faults(tasks, rate, messages, reps, &pb).await?;
+            pb.finish_and_clear();
+            print(json, &b, || faults_table(&b))
+        }
+        BenchCommand::BusSink { listen, messages, raw, no_recovery, tls_dir } => {
+            let v = bench::bus_sink(&listen, messages, raw, !no_recovery, tls_dir.as_deref()).await?;
             println!("{v}");
             Ok(())
         }
@@ -346,4 +377,51 @@ fn parse_carry(s: &str) -> Result<dmcm_actors::meta::Carry, String> {
         "differentiable" => Ok(dmcm_actors::meta::Carry::Differentiable),
         _ => Err(format!("`{s}` is not a carry mode (detached, differentiable)")),
     }
+}
+
+fn faults_table(b: &dmcm::bench_faults::FaultsBench) -> String {
+    let mut s = format!(
+        "{} tasks a case at {} a second\n{:<26} {:<9} {:>5} {:>8} {:>9} {:>10} {:>5} {:>5} {:>10} {:>7} {:>9}\n",
+        b.tasks,
+        b.rate_per_s,
+        "case",
+        "place",
+        "sent",
+        "received",
+        "recovered",
+        "dup.dropped",
+        "dup.",
+        "lost",
+        "recover s",
+        "digest",
+        "expected"
+    );
+    for c in &b.cases {
+        s += &format!(
+            "{:<26} {:<9} {:>5} {:>8} {:>9} {:>10} {:>5} {:>5} {:>10.2} {:>7} {:>9}\n",
+            c.name,
+            c.place,
+            c.sent,
+            c.received,
+            c.recovered,
+            c.duplicates_dropped,
+            c.duplicated,
+            c.lost,
+            c.seconds_to_recover,
+            if c.digest_matches_clean { "same" } else { "differs" },
+            if c.as_expected { "yes" } else { "NO" }
+        );
+        if let Some(e) = &c.receiver_error {
+            s += &format!("  receiver: {e}\n");
+        }
+    }
+    for k in &b.skipped {
+        s += &format!("skipped: {k}\n");
+    }
+    s + &format!(
+        "throughput, recovery on / off: {:.0} / {:.0} MB/s = {:.1} %",
+        b.throughput_recovery_on.mb_per_s,
+        b.throughput_recovery_off.mb_per_s,
+        100.0 * b.recovery_vs_plain
+    )
 }

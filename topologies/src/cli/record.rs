@@ -5,7 +5,7 @@ use super::zenoh_flags::ZenohFlags;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use dmcm_common::actor::{Arrival, SeqTracker};
-use dmcm_common::bus::{self, Bus, Pace, Qos, Recorder, ZenohBus};
+use dmcm_common::bus::{self, Bus, Pace, Recorder, ZenohBus};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -15,7 +15,7 @@ pub struct RecordArgs {
     out: PathBuf,
     #[arg(long, default_value = "dmcm/**")]
     key: String,
-    /// Stop after this many messages.
+    /// Stop after this many messages (a resumed file's own included).
     #[arg(long)]
     max_messages: Option<u64>,
     /// Stop after this many seconds.
@@ -29,6 +29,13 @@ pub struct RecordArgs {
     /// sequence number its sender already used on that key is dropped and counted).
     #[arg(long)]
     keep_duplicates: bool,
+    /// Continue the recording at --out (a recorder killed mid-run and started again): its
+    /// messages go first into a new file, then what arrives, each message once, with the
+    /// history the publishers' caches still hold filling the time it was down. The new
+    /// file replaces the old one when it is finished; until then the old one stays as it
+    /// was. Without a file at --out, a new recording.
+    #[arg(long)]
+    resume: bool,
     #[command(flatten)]
     zenoh: ZenohFlags,
     #[arg(long)]
@@ -57,23 +64,77 @@ pub struct InspectArgs {
     json: bool,
 }
 
+/// Where a resumed recording is written until it is finished.
+fn resuming_path(out: &std::path::Path) -> PathBuf {
+    let mut name = out.file_name().unwrap_or_default().to_os_string();
+    name.push(".resuming");
+    out.with_file_name(name)
+}
+
+/// What a resumed recording took over from the file it continues.
+#[derive(Default)]
+struct Resumed {
+    messages: u64,
+    /// Where the old file stopped inside a record (a kill), if it did.
+    truncated: Option<String>,
+}
+
+/// Copies the recording at `from` into `tap` with its times, and marks its messages as
+/// seen, so that the caches' history repeats none of them.
+fn take_over(from: &std::path::Path, tap: &bus::Tap, dedup: &mut Dedup) -> Result<Resumed> {
+    let mut r = Resumed::default();
+    let mut writer_stopped = false;
+    r.truncated = bus::read_messages(from, |key, log_time, payload| {
+        dedup.seen_before(key, payload);
+        writer_stopped = !tap.record_at(key, payload, log_time);
+        r.messages += 1;
+        !writer_stopped
+    })
+    .with_context(|| format!("reading {} to resume it", from.display()))?;
+    if writer_stopped {
+        bail!(
+            "copying {} into the resumed recording stopped (a full disk?); the old file is untouched",
+            from.display()
+        );
+    }
+    Ok(r)
+}
+
 pub async fn record(a: RecordArgs) -> Result<()> {
-    if a.out.exists() {
-        bail!("{} exists: a recording is never overwritten (choose another --out)", a.out.display());
+    let resuming = a.resume && a.out.exists();
+    if a.out.exists() && !a.resume {
+        bail!(
+            "{} exists: a recording is never overwritten (choose another --out, or --resume to continue it)",
+            a.out.display()
+        );
+    }
+    let write_to = if resuming { resuming_path(&a.out) } else { a.out.clone() };
+    if resuming && write_to.exists() {
+        bail!(
+            "{} exists: an earlier --resume of {} did not finish. {} is as it was before that resume; \
+             remove {} to resume from it again",
+            write_to.display(),
+            a.out.display(),
+            a.out.display(),
+            write_to.display()
+        );
     }
     let bus = ZenohBus::open(&a.zenoh.args()?).await?;
-    let recorder = Recorder::create(&a.out)?;
+    let recorder = Recorder::create(&write_to)?;
     let tap = recorder.tap();
-    let mut sub = bus.subscribe(&a.key, Qos::Reliable { depth: 256 }).await?;
+    let mut dedup = Dedup::default();
+    let resumed = if resuming { take_over(&a.out, &tap, &mut dedup)? } else { Resumed::default() };
+    // History first (what the publishers' caches still hold), then live: a recorder
+    // started late, or resumed after a kill, gets what it missed while the caches hold it.
+    let mut sub = bus.subscribe_with_history(&a.key, 256).await?;
     // Up once subscribed: whoever waits for this token misses nothing after it.
     let _alive = match run_of(&a.key) {
         Some(run) => Some(bus.declare_alive(&dmcm_common::topics::alive_key(run, "recorder", &a.name)).await?),
         None => None,
     };
-    let mut dedup = Dedup::default();
     let deadline = a.seconds.map(|s| Instant::now() + Duration::from_secs_f64(s));
     let pb = spinner(&format!("recording {} to {}", a.key, a.out.display()));
-    let mut n = 0u64;
+    let mut n = resumed.messages;
     // One listener for the whole loop: a Ctrl-C (SIGINT) that arrives while a message is
     // being handled is kept for the next turn instead of being missed.
     let ctrl_c = tokio::signal::ctrl_c();
@@ -105,23 +166,41 @@ pub async fn record(a: RecordArgs) -> Result<()> {
         format!(
             "recording to {} stopped (a full disk or a file that cannot grow?); the messages written \
              before stay readable: dmcm inspect {}",
-            a.out.display(),
-            a.out.display()
+            write_to.display(),
+            write_to.display()
         )
     })?;
+    if resuming {
+        std::fs::rename(&write_to, &a.out).with_context(|| {
+            format!("replacing {} by its resumed recording {}", a.out.display(), write_to.display())
+        })?;
+    }
     bus.close().await?;
     let value = serde_json::json!({
         "messages": stats.messages, "bytes": stats.bytes, "channels": stats.channels,
         "json_copies": stats.json_copies, "duplicates_dropped": dedup.dropped(),
+        "missed_before_history": dedup.missed_before_first(), "gaps": dedup.gaps(),
+        "resumed_messages": resumed.messages, "resumed_truncated": resumed.truncated,
     });
     print(a.json, &value, || {
+        let resumed = match (&resumed.truncated, resuming) {
+            (_, false) => String::new(),
+            (None, true) => format!(" (resumed: {} of them from the earlier file)", resumed.messages),
+            (Some(cut), true) => {
+                format!(" (resumed: {} of them from the earlier file, which a kill cut {cut})", resumed.messages)
+            }
+        };
         format!(
-            "{}: {} messages, {} bytes, {} channels; {} duplicates dropped",
+            "{}: {} messages{resumed}, {} bytes, {} channels; {} duplicates dropped; {} messages sent before \
+             the first one recorded (a late start: older than what the publishers' caches still \
+             held), {} missing after it",
             a.out.display(),
             stats.messages,
             stats.bytes,
             stats.channels,
-            dedup.dropped()
+            dedup.dropped(),
+            dedup.missed_before_first(),
+            dedup.gaps() - dedup.missed_before_first()
         )
     })
 }
@@ -150,6 +229,14 @@ impl Dedup {
 
     fn dropped(&self) -> u64 {
         self.by_key.values().map(|t| t.duplicates).sum()
+    }
+
+    fn missed_before_first(&self) -> u64 {
+        self.by_key.values().map(|t| t.missed_before_first).sum()
+    }
+
+    fn gaps(&self) -> u64 {
+        self.by_key.values().map(|t| t.gaps).sum()
     }
 }
 

@@ -1,7 +1,7 @@
 //! How to join zenoh: one conversion for every command (file, then flags).
 
 use clap::Args;
-use dmcm_common::bus::{Login, Mode, Roles, Security, Tls, ZenohArgs};
+use dmcm_common::bus::{Login, Mode, Recovery, Roles, Security, Tls, ZenohArgs};
 use std::path::PathBuf;
 
 #[derive(Args, Clone, Debug, Default)]
@@ -49,6 +49,18 @@ pub struct ZenohFlags {
     /// Access-control roles (TOML, e.g. data/zenoh/roles.toml): who may put on which keys.
     #[arg(long, value_name = "FILE")]
     roles: Option<PathBuf>,
+    /// Recovery: the most messages each reliable publisher keeps for subscribers that
+    /// missed them (a restarted router, a cut link) [default: 4096].
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
+    recovery_cache_messages: Option<u64>,
+    /// Recovery: about how many MB each reliable publisher's cache holds; its length in
+    /// messages is sized from the stream's first message [default: 256].
+    #[arg(long, value_name = "MB", value_parser = clap::value_parser!(u64).range(1..))]
+    recovery_cache_mb: Option<u64>,
+    /// Plain zenoh publishers and subscribers on reliable streams: no cache, and a loss
+    /// fails the receiver.
+    #[arg(long, conflicts_with_all = ["recovery_cache_messages", "recovery_cache_mb"])]
+    no_recovery: bool,
 }
 
 fn parse_mode(s: &str) -> Result<Mode, String> {
@@ -81,6 +93,17 @@ impl ZenohFlags {
             multicast: self.multicast,
             connect_timeout_ms: self.connect_timeout_s.map(|s| s * 1000),
             security: Security { tls, login, users: self.users.clone(), roles },
+            recovery: self.recovery(),
         })
+    }
+
+    fn recovery(&self) -> Recovery {
+        let d = Recovery::default();
+        Recovery {
+            enabled: !self.no_recovery,
+            cache_messages: self.recovery_cache_messages.map_or(d.cache_messages, |n| n as usize),
+            cache_bytes: self.recovery_cache_mb.map_or(d.cache_bytes, |mb| (mb as usize) << 20),
+            ..d
+        }
     }
 }
