@@ -13,22 +13,7 @@ use support::*;
 
 /// 3000 tasks at 300 a second: a 10 s run.
 fn topology(run: &str) -> String {
-    format!(
-        r#"
-run = "{run}"
-start_timeout_s = 60
-[[actor]]
-name = "load"
-[actor.load_source]
-tasks = 3000
-samples = 500
-rate_per_s = 300.0
-[[actor]]
-name = "stats"
-inputs = ["load.task"]
-[actor.task_stats]
-"#
-    )
+    paced_load_topology(run, 3000, 500, 300.0)
 }
 
 fn clean(dir: &std::path::Path) -> serde_json::Value {

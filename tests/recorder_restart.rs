@@ -14,22 +14,7 @@ const TASKS: u64 = 2000;
 
 /// 2000 tasks at 250 a second: an 8 s run.
 fn topology(run: &str) -> String {
-    format!(
-        r#"
-run = "{run}"
-start_timeout_s = 60
-[[actor]]
-name = "load"
-[actor.load_source]
-tasks = {TASKS}
-samples = 200
-rate_per_s = 250.0
-[[actor]]
-name = "stats"
-inputs = ["load.task"]
-[actor.task_stats]
-"#
-    )
+    paced_load_topology(run, TASKS, 200, 250.0)
 }
 
 /// seq -> how many times the recording holds it.

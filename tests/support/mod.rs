@@ -63,6 +63,27 @@ impl Drop for Proc {
     }
 }
 
+/// A load actor sending `tasks` tasks of `samples` samples at `rate` a second (a
+/// collector's pace) to a `task_stats` receiver: the fault tests' run.
+pub fn paced_load_topology(run: &str, tasks: u64, samples: u32, rate: f64) -> String {
+    format!(
+        r#"
+run = "{run}"
+start_timeout_s = 60
+[[actor]]
+name = "load"
+[actor.load_source]
+tasks = {tasks}
+samples = {samples}
+rate_per_s = {rate:?}
+[[actor]]
+name = "stats"
+inputs = ["load.task"]
+[actor.task_stats]
+"#
+    )
+}
+
 /// Parses the one JSON object a `--json` command prints.
 pub fn json(out: &Output) -> serde_json::Value {
     let text = String::from_utf8_lossy(&out.stdout);
