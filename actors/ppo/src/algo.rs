@@ -121,6 +121,10 @@ pub struct IterationStats {
     pub episode_length: Option<f64>,
     pub lr: f64,
     pub kl: f64,
+    /// The KL estimate of the update's first minibatch, before any step: what the
+    /// rollout's log-probabilities and the update's disagree by (0 when they agree).
+    #[serde(default)]
+    pub kl_first: f64,
     pub action_std: f64,
     /// Falls, squared velocity error and its steps during the rollout, and the worlds'
     /// mean terrain level at its end.
@@ -393,7 +397,7 @@ impl Ppo {
         let adv = (&adv - adv.mean(Kind::Float)) / (adv.std(true) + 1e-8);
         let total = obs.size()[0];
         let batch = (total / self.cfg.minibatches.max(1) as i64).max(1);
-        let mut kl_last = 0.0;
+        let (mut kl_last, mut kl_first) = (0.0, None);
         let (nets, cfg, precision) = (&self.nets, &self.cfg, self.precision);
         let (actor_opt, lr, rng) = (&mut self.actor_opt, &mut self.lr, &mut self.rng);
         let estimator_opt = &mut self.estimator_opt;
@@ -415,6 +419,7 @@ impl Ppo {
                     };
                     critic.begin(&mb);
                     kl_last = actor_step(nets, actor_opt, lr, cfg, precision, &mb, |lr| critic.step(lr));
+                    kl_first.get_or_insert(kl_last);
                     // The estimator learns from the true values of the same minibatch.
                     if let (Some((_, e)), Some(opt), Some(ecfg)) =
                         (&nets.estimator, &mut *estimator_opt, &cfg.estimator)
@@ -431,6 +436,7 @@ impl Ppo {
         });
         stats.lr = self.lr;
         stats.kl = kl_last;
+        stats.kl_first = kl_first.unwrap_or(0.0);
         stats.update_s = started.elapsed().as_secs_f64();
         stats.action_std = self.nets.log_std.exp().mean(Kind::Float).double_value(&[]);
         self.iteration += 1;

@@ -294,8 +294,10 @@ impl Slot {
             a[j] = (action[j] as f64).clamp(-10.0, 10.0);
             q_des[j] = home[j] + scale * a[j];
         }
+        let cell = &grid.cells[self.cell];
+        let scales = scales.on_terrain(cell.family, cell.terrain.spec.level);
         let (r, fell) =
-            step_world(scales, &mut self.world, &q_des, &self.command, &a, &self.last_action, &mut self.feet);
+            step_world(&scales, &mut self.world, &q_des, &self.command, &a, &self.last_action, &mut self.feet);
         self.last_action = a;
         self.steps += 1;
         if let Some(heading) = self.heading {
@@ -314,6 +316,13 @@ impl Go1Env {
         let terrains: Vec<u32> = cfg.terrains.clone().unwrap_or_else(|| all.iter().map(|s| s.id).collect());
         if cfg.envs == 0 || cfg.property_sets == 0 || terrains.is_empty() {
             return Err(EnvError::Build("envs, property_sets and terrains must not be empty".into()));
+        }
+        if let Some(m) = cfg.rewards.foot_clearance_over_riser {
+            if !(0.0..=0.3).contains(&m) {
+                return Err(EnvError::Build(format!(
+                    "rewards.foot_clearance_over_riser = {m}: a swing between 0 and 0.3 m over the riser"
+                )));
+            }
         }
         let spec = GridSpec {
             set: cfg.terrain_set,

@@ -52,6 +52,11 @@ pub struct RewardScales {
     /// Blind, a climber meets a riser with its feet: a swing high enough steps onto it.
     pub foot_clearance: f64,
     pub foot_clearance_target: f64,
+    /// On terrains to climb (stairs up, pits), the clearance target is at least the
+    /// world's riser plus this (m): a fixed 8 cm target costs a swing high enough for a
+    /// 13 cm riser as much as it costs one that drags. The reward reads the riser (it is
+    /// the critic's kind of knowledge), the blind policy does not. None: the fixed target.
+    pub foot_clearance_over_riser: Option<f64>,
     /// walk-these-ways' feet slip, as a penalty: the sum over touching feet of their
     /// squared horizontal speed, so that a foot that moves leaves the ground to do it.
     pub feet_slip: f64,
@@ -70,6 +75,21 @@ pub struct RewardScales {
     /// termination term) is clipped at zero, so that early in training the penalties do
     /// not make an early fall the best policy.
     pub only_positive_rewards: bool,
+}
+
+impl RewardScales {
+    /// The scales on a terrain of `kind` whose level is `level` (for stairs, the riser
+    /// in m): the fixed ones, except where the clearance target follows the riser.
+    pub fn on_terrain(&self, kind: dmcm_go1::TerrainKind, level: f64) -> std::borrow::Cow<'_, RewardScales> {
+        use dmcm_go1::TerrainKind::{PyramidStairsUp, StairsUp};
+        match self.foot_clearance_over_riser {
+            Some(margin) if matches!(kind, StairsUp | PyramidStairsUp) => std::borrow::Cow::Owned(RewardScales {
+                foot_clearance_target: self.foot_clearance_target.max(level + margin),
+                ..self.clone()
+            }),
+            _ => std::borrow::Cow::Borrowed(self),
+        }
+    }
 }
 
 /// Each foot's time in the air, for the feet-air-time term (legged_gym's bookkeeping:
@@ -175,6 +195,7 @@ impl Default for RewardScales {
             feet_air_time: 1.0,
             foot_clearance: 0.0,
             foot_clearance_target: 0.08,
+            foot_clearance_over_riser: None,
             feet_slip: 0.0,
             gait_trot: 0.0,
             gait_std: 0.1,
@@ -468,6 +489,21 @@ mod tests {
         }
         paid += feet.step(down);
         assert!((paid - (0.8 - 0.5)).abs() < 1e-9, "{paid}");
+    }
+
+    #[test]
+    fn the_clearance_target_follows_the_riser_only_on_terrains_to_climb() {
+        use dmcm_go1::TerrainKind::{Flat, PyramidStairsDown, PyramidStairsUp, StairsUp};
+        let fixed = RewardScales::default();
+        assert_eq!(fixed.on_terrain(PyramidStairsUp, 0.2).foot_clearance_target, 0.08);
+        let k = RewardScales { foot_clearance_over_riser: Some(0.05), ..RewardScales::default() };
+        assert!((k.on_terrain(PyramidStairsUp, 0.13).foot_clearance_target - 0.18).abs() < 1e-12);
+        assert!((k.on_terrain(StairsUp, 0.27).foot_clearance_target - 0.32).abs() < 1e-12);
+        // A low riser keeps the fixed target; walking down and flat ground keep it too.
+        assert_eq!(k.on_terrain(PyramidStairsUp, 0.02).foot_clearance_target, 0.08);
+        assert_eq!(k.on_terrain(PyramidStairsDown, 0.2).foot_clearance_target, 0.08);
+        assert_eq!(k.on_terrain(Flat, 0.0).foot_clearance_target, 0.08);
+        assert_eq!(k.on_terrain(StairsUp, 0.27).collision, k.collision);
     }
 
     #[test]
