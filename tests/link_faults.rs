@@ -3,17 +3,21 @@
 //! to a switch. A link cut for 5 s, on the collector's host or on the learner's, and a
 //! link throttled to 10 Mbit/s, while a run goes on: the learner ends with exactly the
 //! clean run's tasks (the order-sensitive checksum), nothing lost and nothing twice.
-//! Skipped, saying so, where namespaces cannot be made (not root). The two cuts are
-//! ignored for now: zenoh-ext's recovery after them is not reliable yet (docs/cluster.md).
+//! Skipped, saying so, where namespaces cannot be made (not root). After a cut,
+//! zenoh-ext's own recovery query can race the reconnection and give messages up; the
+//! subscriber then asks the caches again (`common/src/bus/refill.rs`).
 
 mod support;
 use std::time::Duration;
 use support::netns::Hosts;
 use support::*;
 
-/// 3000 tasks at 300 a second: a 10 s run.
+/// 3000 tasks at 300 a second: a 10 s run. Tasks of 50 samples (15.6 KB), so that the
+/// default cache's bound of 4096 messages covers 13.6 s of the stream: the 5 s cut and
+/// the reconnection after it. (At 500 samples the 256 MB bound binds: 1,720 tasks, 5.7 s
+/// at this rate, and a cut plus reconnection outlasts it, as it should.)
 fn topology(run: &str) -> String {
-    paced_load_topology(run, 3000, 500, 300.0)
+    paced_load_topology(run, 3000, 50, 300.0)
 }
 
 fn clean(dir: &std::path::Path) -> serde_json::Value {
@@ -66,7 +70,6 @@ fn assert_same(got: &serde_json::Value, expected: &serde_json::Value, case: &str
 }
 
 #[test]
-#[ignore = "not reliable yet: after a 5 s cut zenoh-ext gave up 110-277 messages its publisher cache still held (its recovery query raced the reconnection, 2026-12-22); run with --ignored"]
 fn the_collectors_link_cut_for_5_s_loses_nothing() {
     let dir = tempfile::tempdir().unwrap();
     let Some(got) = across_hosts(dir.path(), "lf-collector", cut_for_5_s("collector")) else { return };
@@ -74,7 +77,6 @@ fn the_collectors_link_cut_for_5_s_loses_nothing() {
 }
 
 #[test]
-#[ignore = "not reliable yet: after a 5 s cut zenoh-ext gave up 110-277 messages its publisher cache still held (its recovery query raced the reconnection, 2026-12-22); run with --ignored"]
 fn the_learners_link_cut_for_5_s_loses_nothing() {
     let dir = tempfile::tempdir().unwrap();
     let Some(got) = across_hosts(dir.path(), "lf-learner", cut_for_5_s("learner")) else { return };

@@ -1,7 +1,9 @@
 //! The one encode/decode pair. Every message on every bus is an [`Envelope`]: a msgpack
 //! map with the schema name and version, the sender, its per-sender sequence number and
 //! a timestamp, around the message body (itself msgpack, carried as a byte string so
-//! the envelope can be read without knowing the body's type).
+//! the envelope can be read without knowing the body's type), and the body's CRC-32, so
+//! that a body damaged on the way (seen after a cut link) is told from a bad sender's and
+//! recovered rather than handed on.
 
 use crate::schema::Message;
 use serde::{Deserialize, Serialize};
@@ -26,6 +28,7 @@ struct EnvelopeOut<'a> {
     header: &'a Header,
     #[serde(with = "serde_bytes")]
     body: &'a [u8],
+    crc: u32,
 }
 
 /// A decoded envelope whose body borrows from the received bytes.
@@ -39,6 +42,9 @@ pub struct Envelope<'a> {
     pub stamp_ns: u64,
     #[serde(borrow, with = "serde_bytes")]
     pub body: &'a [u8],
+    /// CRC-32 of the body (absent in envelopes written before it existed).
+    #[serde(default)]
+    pub crc: Option<u32>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -51,6 +57,8 @@ pub enum CodecError {
     WrongSchema { expected: &'static str, found: String, sender: String },
     #[error("schema {schema} version {found} from {sender} is not the supported version {expected}")]
     WrongVersion { schema: String, expected: u16, found: u16, sender: String },
+    #[error("{schema} body from {sender} seq {seq} damaged on the way: its CRC-32 is {found:08x}, the sender's {expected:08x}")]
+    Damaged { schema: String, sender: String, seq: u64, expected: u32, found: u32 },
     #[error("corrupt {schema} body from {sender} seq {seq}: {source}")]
     CorruptBody { schema: String, sender: String, seq: u64, source: rmp_serde::decode::Error },
     #[error("invalid {schema} from {sender} seq {seq}: {reason}")]
@@ -67,7 +75,7 @@ pub fn encode<M: Message>(msg: &M, sender: &str, seq: u64, stamp_ns: u64) -> Res
     let fail = |source| CodecError::Encode { schema: M::SCHEMA, source };
     let io = |e: rmp::encode::ValueWriteError| fail(rmp_serde::encode::Error::InvalidValueWrite(e));
     let mut out = Vec::with_capacity(msg.size_hint() + sender.len() + 128);
-    rmp::encode::write_map_len(&mut out, 7).map_err(io)?;
+    rmp::encode::write_map_len(&mut out, 8).map_err(io)?;
     for (key, value) in
         [("wire", WIRE_VERSION as u64), ("version", M::VERSION as u64), ("seq", seq), ("stamp_ns", stamp_ns)]
     {
@@ -86,13 +94,16 @@ pub fn encode<M: Message>(msg: &M, sender: &str, seq: u64, stamp_ns: u64) -> Res
     let body_len = u32::try_from(out.len() - len_at - 4)
         .map_err(|_| fail(rmp_serde::encode::Error::Syntax("message body over 4 GiB".into())))?;
     out[len_at..len_at + 4].copy_from_slice(&body_len.to_be_bytes());
+    let crc = crc32fast::hash(&out[len_at + 4..]);
+    rmp::encode::write_str(&mut out, "crc").map_err(io)?;
+    rmp::encode::write_uint(&mut out, crc as u64).map_err(io)?;
     Ok(out)
 }
 
 /// Wraps an already-encoded body (used by tests that forge bad messages, and by replay).
 pub fn encode_raw(header: &Header, body: &[u8]) -> Result<Vec<u8>, rmp_serde::encode::Error> {
     let mut out = Vec::with_capacity(body.len() + 96);
-    let env = EnvelopeOut { header, body };
+    let env = EnvelopeOut { header, body, crc: crc32fast::hash(body) };
     env.serialize(&mut rmp_serde::Serializer::new(&mut out).with_struct_map())?;
     Ok(out)
 }
@@ -103,6 +114,18 @@ pub fn open(bytes: &[u8]) -> Result<Envelope<'_>, CodecError> {
         rmp_serde::from_slice(bytes).map_err(|source| CodecError::CorruptEnvelope { len: bytes.len(), source })?;
     if env.wire != WIRE_VERSION {
         return Err(CodecError::WireVersion { found: env.wire });
+    }
+    if let Some(expected) = env.crc {
+        let found = crc32fast::hash(env.body);
+        if found != expected {
+            return Err(CodecError::Damaged {
+                schema: env.schema,
+                sender: env.sender,
+                seq: env.seq,
+                expected,
+                found,
+            });
+        }
     }
     Ok(env)
 }
@@ -212,5 +235,34 @@ mod tests {
         let forged = encode_raw(&h, env.body).unwrap();
         let err = open(&forged).unwrap().decode::<Task>().unwrap_err();
         assert!(err.to_string().contains("version 9"), "{err}");
+    }
+
+    #[test]
+    fn a_body_damaged_on_the_way_is_told_from_a_bad_one_and_an_envelope_without_a_checksum_still_opens() {
+        let mut bytes = encode(&task(), "s", 7, 0).unwrap();
+        assert!(open(&bytes).unwrap().crc.is_some());
+        // One byte of the body changed (the last bytes are the checksum's key and value).
+        let at = bytes.len() - 20;
+        bytes[at] ^= 0x40;
+        let err = open(&bytes).unwrap_err();
+        assert!(matches!(&err, CodecError::Damaged { sender, seq: 7, .. } if sender == "s"), "{err}");
+        assert!(err.to_string().contains("damaged on the way"), "{err}");
+        // An envelope written before the checksum existed: the seven fields alone.
+        let env = open(&encode(&task(), "s", 7, 0).unwrap()).unwrap().header();
+        let body = rmp_serde::to_vec_named(&task()).unwrap();
+        let old = EnvelopeOld { header: &env, body: &body };
+        let mut old_bytes = Vec::new();
+        old.serialize(&mut rmp_serde::Serializer::new(&mut old_bytes).with_struct_map()).unwrap();
+        let opened = open(&old_bytes).unwrap();
+        assert_eq!(opened.crc, None);
+        assert_eq!(opened.decode::<Task>().unwrap(), task());
+    }
+
+    #[derive(Serialize)]
+    struct EnvelopeOld<'a> {
+        #[serde(flatten)]
+        header: &'a Header,
+        #[serde(with = "serde_bytes")]
+        body: &'a [u8],
     }
 }

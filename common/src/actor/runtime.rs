@@ -201,8 +201,9 @@ fn ended_by(e: ActorError, during: &str) -> Ended {
 }
 
 /// After every upstream has announced its end, how long to wait for what it announced
-/// before calling the rest lost.
-const TAIL_WAIT: Duration = Duration::from_secs(10);
+/// before calling the rest lost: longer than a recovering subscriber keeps asking the
+/// caches (`Recovery::patience`), which holds later messages back meanwhile.
+const TAIL_WAIT: Duration = Duration::from_secs(30);
 
 /// Runs one actor under supervision until it finishes or exhausts its restarts; returns
 /// its result (also published on its control `result` stream).

@@ -10,6 +10,7 @@ mod in_process;
 mod json_mirror;
 mod record;
 mod recovery;
+mod refill;
 mod replay;
 mod security;
 mod zenoh_bus;

@@ -20,6 +20,10 @@ pub struct Recovery {
     /// How often a publisher announces its newest sequence number, so that a subscriber
     /// also recovers a lost tail (no later message would show the gap).
     pub heartbeat: Duration,
+    /// How long a subscriber keeps asking a cache again for messages zenoh-ext's own
+    /// recovery gave up (`refill.rs`): past a dead session's 10 s lease, below the
+    /// runtime's 30 s wait for a stream's tail.
+    pub patience: Duration,
 }
 
 /// Default byte budget per publisher: 256 MiB, about 440 Go1 tasks of 600 KB.
@@ -34,6 +38,7 @@ impl Default for Recovery {
             cache_messages: DEFAULT_CACHE_MESSAGES,
             cache_bytes: DEFAULT_CACHE_BYTES,
             heartbeat: Duration::from_millis(500),
+            patience: Duration::from_secs(20),
         }
     }
 }

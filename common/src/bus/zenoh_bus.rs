@@ -5,6 +5,7 @@
 //! keeps a bounded cache of what it sent and a subscriber fetches from it what a
 //! restarted router or a cut link dropped, in order.
 
+use super::refill::Refilling;
 use super::{
     key_expr, AliveToken, Bus, BusError, Publisher, Qos, Received, Recovery, Sink, Source, Subscription, ZenohArgs,
 };
@@ -137,36 +138,19 @@ impl Source for FifoSource {
     }
 }
 
-/// A recovering subscription's queue, then its subscriber: the fields drop in this order.
-/// zenoh-ext delivers while holding its recovery state's lock, so a callback blocked on a
-/// full queue would keep the subscriber's undeclaration (which takes that lock) waiting
+/// A recovering subscription: our second chance (`refill.rs`, which owns zenoh-ext's
+/// queue) in front of zenoh-ext's subscriber. The fields drop in this order: zenoh-ext
+/// delivers while holding its recovery state's lock, so a callback blocked on a full
+/// queue would keep the subscriber's undeclaration (which takes that lock) waiting
 /// forever; dropping the queue first turns that blocked send into an error.
-struct RecoveringSource {
-    queue: flume::Receiver<Sample>,
+struct RefillingSource {
+    refill: Refilling,
     _subscriber: AdvancedSubscriber<()>,
 }
 
-impl Source for RecoveringSource {
+impl Source for RefillingSource {
     fn recv(&mut self) -> BoxFuture<'_, Option<Received>> {
-        Box::pin(async move { self.queue.recv_async().await.ok().map(received) })
-    }
-}
-
-/// A late joiner's subscription: the history its own query fetched, then what its
-/// subscriber queued meanwhile and after (the overlap is dropped by sequence number).
-struct HistoryFirst {
-    history: std::collections::VecDeque<Sample>,
-    live: RecoveringSource,
-}
-
-impl Source for HistoryFirst {
-    fn recv(&mut self) -> BoxFuture<'_, Option<Received>> {
-        Box::pin(async move {
-            match self.history.pop_front() {
-                Some(sample) => Some(received(sample)),
-                None => self.live.recv().await,
-            }
-        })
+        Box::pin(self.refill.recv())
     }
 }
 
@@ -195,6 +179,7 @@ impl ZenohBus {
             })
             .await
             .map_err(zerr)?;
+        let misses = self.miss_listener(&sub, key).await?;
         let replies = self
             .session
             .get(format!("{ke}/@adv/**"))
@@ -213,8 +198,28 @@ impl ZenohBus {
             }
         }
         tracing::debug!(key, history = history.len(), "history from the recovery caches");
-        let live = RecoveringSource { queue, _subscriber: sub };
-        Ok(Subscription::new(key.to_string(), Box::new(HistoryFirst { history, live })))
+        // The history goes through the same checks as what follows it.
+        let refill = Refilling::new(queue, misses, self.session.clone(), ke, self.recovery.patience).after(history);
+        Ok(Subscription::new(key.to_string(), Box::new(RefillingSource { refill, _subscriber: sub })))
+    }
+
+    /// zenoh-ext's reports of messages it gave up, for `Refilling` to ask for again.
+    async fn miss_listener(
+        &self,
+        sub: &AdvancedSubscriber<()>,
+        key: &str,
+    ) -> Result<flume::Receiver<zenoh::session::EntityGlobalId>, BusError> {
+        let stream = key.to_string();
+        let (missed, misses) = flume::unbounded();
+        sub.sample_miss_listener()
+            .callback(move |miss| {
+                tracing::warn!(%stream, missed = miss.nb(), "zenoh-ext gave up messages; asking again");
+                let _ = missed.send(miss.source());
+            })
+            .background()
+            .await
+            .map_err(zerr)?;
+        Ok(misses)
     }
 }
 
@@ -262,7 +267,7 @@ impl Bus for ZenohBus {
                     let (tx, queue) = flume::bounded(depth.max(1));
                     let sub = self
                         .session
-                        .declare_subscriber(ke)
+                        .declare_subscriber(ke.clone())
                         .history(HistoryConfig::default())
                         .recovery(RecoveryConfig::default().heartbeat())
                         // Blocks while the queue is full: the sender waits, nothing is dropped.
@@ -271,19 +276,9 @@ impl Bus for ZenohBus {
                         })
                         .await
                         .map_err(zerr)?;
-                    let stream = key.to_string();
-                    sub.sample_miss_listener()
-                        .callback(move |miss| {
-                            tracing::warn!(
-                                %stream,
-                                missed = miss.nb(),
-                                "messages no longer in their publisher's recovery cache"
-                            )
-                        })
-                        .background()
-                        .await
-                        .map_err(zerr)?;
-                    Box::new(RecoveringSource { queue, _subscriber: sub })
+                    let misses = self.miss_listener(&sub, key).await?;
+                    let refill = Refilling::new(queue, misses, self.session.clone(), ke, self.recovery.patience);
+                    Box::new(RefillingSource { refill, _subscriber: sub })
                 }
                 Qos::Reliable { depth } => {
                     let sub =
