@@ -221,10 +221,13 @@ impl Drop for Proc {
     }
 }
 
+/// Tasks of 50 samples (15.6 KB): the default cache's bound of 4096 messages then covers
+/// 13.6 s at 300 a second, a 5 s cut and the reconnection after it (at 500 samples the
+/// 256 MB bound binds at 1,720 tasks, 5.7 s, and a cut plus reconnection outlasts it).
 fn topology(run: &str, tasks: u64, rate: f64) -> String {
     format!(
         "run = \"{run}\"\nstart_timeout_s = 60\n[[actor]]\nname = \"load\"\n[actor.load_source]\ntasks = {tasks}\n\
-         samples = 500\nrate_per_s = {rate}\n[[actor]]\nname = \"stats\"\ninputs = [\"load.task\"]\n[actor.task_stats]\n"
+         samples = 50\nrate_per_s = {rate}\n[[actor]]\nname = \"stats\"\ninputs = [\"load.task\"]\n[actor.task_stats]\n"
     )
 }
 

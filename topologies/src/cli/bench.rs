@@ -128,7 +128,7 @@ pub enum BenchCommand {
     /// recovered, duplicated, lost and seconds to recover; then the throughput of our
     /// zenoh path with recovery on against off (`recovery_vs_plain`, goal >= 0.8).
     Faults {
-        /// Tasks per case (500-sample synthetic tasks).
+        /// Tasks per case (50-sample synthetic tasks, 15.6 KB).
         #[arg(long, default_value_t = 3000)]
         tasks: u64,
         /// Tasks a second the publisher sends (a collector's pace, not the bus's).
