@@ -216,6 +216,17 @@ fn dmcm_on_a_pool_learns_contexts_that_recombine_across_tasks() {
     let gap = after.gap.unwrap();
     assert!((gap.mean - (recombined - random)).abs() < 1e-9, "{gap:?}");
     assert!(gap.mean + gap.ci95 < 0.0, "the gap's interval excludes 0: {gap:?}");
+    // No adaptation (contexts at zero): adapting beats it, paired, and it is what
+    // adapting with no inner steps gives.
+    let gain = &after.self_minus_none;
+    assert!(gain.mean + gain.ci95 < 0.0, "self-adapted against none: {gain:?}");
+    assert!((gain.mean - (after.self_adapted.mean - after.no_adaptation.mean)).abs() < 1e-9, "{gain:?}");
+    assert!(after.recombined_minus_none.unwrap().mean < 0.0 && after.random_minus_none.is_some());
+    let steps = learner.cfg.inner_steps;
+    learner.cfg.inner_steps = 0;
+    let unadapted = evaluate_pool(&learner, &mut eval_pool, 50, 11).unwrap();
+    assert_eq!(unadapted.self_adapted.mean, after.no_adaptation.mean, "no steps: the contexts stay at zero");
+    learner.cfg.inner_steps = steps;
     // Per context: the same readings, and each factor moves this family, so each context
     // wrong alone costs, with an interval above zero, and less than both wrong at once.
     assert!(after.one_wrong_cost.is_empty());
@@ -523,6 +534,9 @@ async fn go1_rollouts_meta_train_dmcm_from_a_recording_and_resume_from_its_check
     assert_eq!(with.step, 6);
     assert_eq!(with.between_group_share.len(), 2, "a row per context");
     assert!(with.between_group_share_chain.is_empty() && without.between_group_share.is_empty());
+    // Beside the reset extraction, the shares of the contexts the readings recombine.
+    assert_eq!(with.between_group_share_readings.len(), if with.readings_reset { 0 } else { 2 });
+    assert!(without.between_group_share_readings.is_empty());
     assert_eq!(
         serde_json::to_value(&with.readings).unwrap(),
         serde_json::to_value(&without.readings).unwrap(),

@@ -76,5 +76,10 @@ pub fn text(c: &Go1Compare) -> String {
         "no difference shown (the paired interval holds 0)"
     };
     out += &format!("  {verdict}\n");
+    out += "with no adaptation (contexts at zero), and what adapting buys each (paired):\n";
+    out += &row("a, none", &r.a_no_adaptation);
+    out += &row("b, none", &r.b_no_adaptation);
+    out += &row("a - none", &r.a_minus_none);
+    out += &row("b - none", &r.b_minus_none);
     out
 }

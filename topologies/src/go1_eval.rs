@@ -22,9 +22,15 @@ pub struct Go1Eval {
     /// The order test-time adaptation visits the contexts in (own samples and readings).
     pub eval_order: Vec<String>,
     pub factors: Vec<String>,
+    /// Whether the loss readings' adaptation resets each context at its turn (the
+    /// learner's `eval_reset`; the paper-setting models carry them from round to round).
+    pub readings_reset: bool,
     /// `[context][factor]`: share of the context's variance between equal factor values,
-    /// contexts adapted on each task's own points.
+    /// contexts adapted on each task's own points, each reset at its turn.
     pub between_group_share: Vec<Vec<f64>>,
+    /// The same with the readings' own adaptation (contexts carried from round to round):
+    /// the contexts the readings recombine. Empty where that is the reset one.
+    pub between_group_share_readings: Vec<Vec<f64>>,
     /// The same with DMCM contexts extracted along chains of other tasks (a full grid);
     /// empty when not asked for (`--no-chains`).
     pub between_group_share_chain: Vec<Vec<f64>>,
@@ -102,22 +108,23 @@ pub fn eval(
     progress(&format!("self-adapted, recombined and random contexts on {tasks} targets"));
     let readings = evaluate_pool_per_context(&learner, &mut pool, tasks, POOL_EVAL_SEED)?;
     let k = learner.cfg.contexts.len();
-    // The paper's S_adapt rounds on the task's own points, each context reset at its turn.
-    let at = Rounds {
-        rounds: learner.cfg.eval_rounds.max(OWN_SAMPLE_ROUNDS),
-        reset: true,
-        chain: learner.cfg.warmup.max(k),
-    };
-    let mut share = |how: Extraction| -> Result<Vec<Vec<f64>>> {
+    // The paper's S_adapt rounds on the task's own points, each context reset at its turn
+    // (and, beside it, carried from round to round as the readings adapt).
+    let at = |reset| Rounds { rounds: learner.cfg.eval_rounds.max(OWN_SAMPLE_ROUNDS), reset, chain: learner.cfg.warmup.max(k) };
+    let mut share = |how: Extraction, reset: bool| -> Result<Vec<Vec<f64>>> {
         if !matches!(learner.cfg.method, Method::Dmcm | Method::Cavia) {
             return Ok(Vec::new());
         }
-        progress(&format!("contexts of every task ({how:?}) for their shares"));
-        let extracted = extract_contexts(&learner, &pool, sets, how, at, POOL_EVAL_SEED)?;
+        let turn = if reset { "each reset at its turn" } else { "carried from round to round" };
+        progress(&format!("contexts of every task ({how:?}, {turn}) for their shares"));
+        let extracted = extract_contexts(&learner, &pool, sets, how, at(reset), POOL_EVAL_SEED)?;
         Ok(between_group_share(&extracted, k, pool.factor_names().len()))
     };
-    let own = if shares == Shares::None { Vec::new() } else { share(Extraction::OwnSamples)? };
-    let along = if shares == Shares::OwnAndChains { share(Extraction::Chain)? } else { Vec::new() };
+    let readings_reset = learner.cfg.eval_reset;
+    let own = if shares == Shares::None { Vec::new() } else { share(Extraction::OwnSamples, true)? };
+    let own_readings =
+        if shares == Shares::None || readings_reset { Vec::new() } else { share(Extraction::OwnSamples, false)? };
+    let along = if shares == Shares::OwnAndChains { share(Extraction::Chain, true)? } else { Vec::new() };
     Ok(Go1Eval {
         model: ck.model.clone(),
         step: ck.step,
@@ -127,7 +134,9 @@ pub fn eval(
         contexts: learner.cfg.contexts.iter().map(|c| c.name.clone()).collect(),
         eval_order: learner.eval_order_names()?,
         factors: pool.factor_names(),
+        readings_reset,
         between_group_share: own,
+        between_group_share_readings: own_readings,
         between_group_share_chain: along,
     })
 }
@@ -145,14 +154,24 @@ pub fn text(e: &Go1Eval) -> String {
         e.tasks_in_dataset,
         e.eval_order.join(", ")
     );
+    out += &row("no adaptation (contexts at zero)", Some(&e.readings.no_adaptation));
     out += &row("self-adapted", Some(&e.readings.self_adapted));
     out += &row("zero-shot recombined", e.readings.recombined.as_ref());
     out += &row("contexts of other factor values", e.readings.random_context.as_ref());
     out += &row("recombined - other values (paired)", e.readings.gap.as_ref());
+    out += &row("self-adapted - none (paired)", Some(&e.readings.self_minus_none));
+    out += &row("recombined - none (paired)", e.readings.recombined_minus_none.as_ref());
+    out += &row("other values - none (paired)", e.readings.random_minus_none.as_ref());
     for (c, cost) in e.contexts.iter().zip(&e.readings.one_wrong_cost) {
         out += &row(&format!("cost of a wrong {c} context (paired)"), Some(cost));
     }
-    for (how, shares) in [("own samples", &e.between_group_share), ("chains", &e.between_group_share_chain)] {
+    let readings = if e.readings_reset { "reset at each turn" } else { "carried from round to round" };
+    out += &format!("the readings adapt the contexts {readings}\n");
+    for (how, shares) in [
+        ("own samples, each context reset at its turn", &e.between_group_share),
+        ("own samples, carried from round to round as the readings adapt", &e.between_group_share_readings),
+        ("chains", &e.between_group_share_chain),
+    ] {
         if shares.is_empty() {
             continue;
         }

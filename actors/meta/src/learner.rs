@@ -693,6 +693,20 @@ impl Learner {
         self.per_run(&task_mse(&self.predict(&adapted, &test.x), &test.y.to_device(self.device)))
     }
 
+    /// MSE of every task with no adaptation at all, `[run][task]`: contexts at their
+    /// initial values (zero), or for MAML / ANIL the meta-learned weights themselves. The
+    /// floor any adaptation has to beat.
+    pub fn unadapted(&self, target: &PackedTasks) -> Result<Vec<Vec<f64>>, MetaError> {
+        let adapted = match self.cfg.method {
+            Method::Maml | Method::Anil => Adapted::Weights(self.weights.shallow_clone()),
+            _ => {
+                let m = target.x.size()[1];
+                Adapted::Contexts(zero_contexts(&self.spec, self.runs as i64, m, (self.kind, self.device)))
+            }
+        };
+        self.per_run(&task_mse(&self.predict(&adapted, &target.x), &target.y.to_device(self.device)))
+    }
+
     /// Zero-shot recombination: context j is adapted on `sources[j]` (tasks that share
     /// only context j's factors with the target), the contexts are joined, and the
     /// target's test points are predicted with no adaptation on the target.

@@ -1,6 +1,7 @@
 //! Evaluation on a pool of collected tasks (the paper's Go1 dynamics-model loss): a fixed
 //! draw of target tasks (fixed seed), each with its own adaptation and test points, read
-//! three ways:
+//! four ways:
+//! - no adaptation: contexts at their initial values (the floor adapting has to beat);
 //! - self-adapted: every context adapted on the target's own points;
 //! - recombined (DMCM): context j adapted on another task that shares only context j's
 //!   factors with the target, no adaptation on the target (zero-shot);
@@ -26,6 +27,9 @@ const CHUNK: usize = 25;
 
 #[derive(Clone, Debug, Serialize)]
 pub struct PoolEval {
+    /// No adaptation at all (contexts at their initial values, MAML's meta weights):
+    /// what adapting buys is measured from here.
+    pub no_adaptation: Summary,
     pub self_adapted: Summary,
     pub recombined: Option<Summary>,
     pub random_context: Option<Summary>,
@@ -38,6 +42,11 @@ pub struct PoolEval {
     /// not read that context.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub one_wrong_cost: Vec<Summary>,
+    /// Paired against no adaptation, target by target (negative: better than none):
+    /// self-adapted, recombined and other-value contexts minus no adaptation.
+    pub self_minus_none: Summary,
+    pub recombined_minus_none: Option<Summary>,
+    pub random_minus_none: Option<Summary>,
 }
 
 struct Target {
@@ -115,12 +124,13 @@ fn pool_readings(
     let targets = draw_targets(learner, pool, tasks, seed);
     let dmcm = learner.cfg.method == Method::Dmcm;
     let k = learner.spec.contexts.len();
-    let (mut own, mut recombined, mut random) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut none, mut own, mut recombined, mut random) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut one_wrong: Vec<Vec<f64>> = vec![Vec::new(); if dmcm && per_context { k } else { 0 }];
     for chunk in targets.chunks(CHUNK) {
         let train = pack_all(learner, &chunk.iter().map(|t| &t.train).collect::<Vec<_>>())?;
         let test = pack_all(learner, &chunk.iter().map(|t| &t.test).collect::<Vec<_>>())?;
         own.extend(learner.evaluate(&train, &test)?.remove(0));
+        none.extend(learner.unadapted(&test)?.remove(0));
         if dmcm {
             let sources = |pick: fn(&Target) -> &Vec<TaskData>| -> Result<Vec<PackedTasks>, MetaError> {
                 (0..k).map(|j| pack_all(learner, &chunk.iter().map(|t| &pick(t)[j]).collect::<Vec<_>>())).collect()
@@ -139,12 +149,17 @@ fn pool_readings(
             recombined.extend(rec);
         }
     }
+    let against_none = |v: &[f64]| summarize(&paired_difference(v, &none));
     Ok(PoolEval {
+        no_adaptation: summarize(&none),
         self_adapted: summarize(&own),
         recombined: dmcm.then(|| summarize(&recombined)),
         random_context: dmcm.then(|| summarize(&random)),
         gap: dmcm.then(|| summarize(&paired_difference(&recombined, &random))),
         one_wrong_cost: one_wrong.iter().map(|c| summarize(c)).collect(),
+        self_minus_none: against_none(&own),
+        recombined_minus_none: dmcm.then(|| against_none(&recombined)),
+        random_minus_none: dmcm.then(|| against_none(&random)),
     })
 }
 
@@ -157,6 +172,12 @@ pub struct PairedComparison {
     pub b: Summary,
     /// Per target `a - b`: negative where model `a` predicts better.
     pub a_minus_b: Summary,
+    /// Each model with no adaptation (contexts at zero), and its self-adapted reading
+    /// minus that, paired: what adapting buys each.
+    pub a_no_adaptation: Summary,
+    pub b_no_adaptation: Summary,
+    pub a_minus_none: Summary,
+    pub b_minus_none: Summary,
 }
 
 /// No points (a cell the pool lacks).
@@ -178,15 +199,20 @@ fn draw_splits(pool: &TaskPool, n: usize, seed: u64) -> Vec<(Cell, TaskData, Tas
         .collect()
 }
 
-/// Per target: the self-adapted loss of `learner` on `splits`.
-fn self_adapted_losses(learner: &Learner, splits: &[(Cell, TaskData, TaskData)]) -> Result<Vec<f64>, MetaError> {
-    let mut out = Vec::with_capacity(splits.len());
+/// Per target: the self-adapted loss of `learner` on `splits`, and its loss with no
+/// adaptation.
+fn self_adapted_losses(
+    learner: &Learner,
+    splits: &[(Cell, TaskData, TaskData)],
+) -> Result<(Vec<f64>, Vec<f64>), MetaError> {
+    let (mut own, mut none) = (Vec::with_capacity(splits.len()), Vec::with_capacity(splits.len()));
     for chunk in splits.chunks(CHUNK) {
         let train = pack_all(learner, &chunk.iter().map(|(_, a, _)| a).collect::<Vec<_>>())?;
         let test = pack_all(learner, &chunk.iter().map(|(_, _, b)| b).collect::<Vec<_>>())?;
-        out.extend(learner.evaluate(&train, &test)?.remove(0));
+        own.extend(learner.evaluate(&train, &test)?.remove(0));
+        none.extend(learner.unadapted(&test)?.remove(0));
     }
-    Ok(out)
+    Ok((own, none))
 }
 
 /// Models `a` and `b`, each on its own pool of the same recording (its own
@@ -200,9 +226,17 @@ pub fn compare_self_adapted(
     if a.1.task_ids() != b.1.task_ids() || a.1.points() != b.1.points() {
         return Err(MetaError::Tasks("the two models must be read on the same tasks and points".into()));
     }
-    let la = self_adapted_losses(a.0, &draw_splits(a.1, tasks, seed))?;
-    let lb = self_adapted_losses(b.0, &draw_splits(b.1, tasks, seed))?;
-    Ok(PairedComparison { a: summarize(&la), b: summarize(&lb), a_minus_b: summarize(&paired_difference(&la, &lb)) })
+    let (la, na) = self_adapted_losses(a.0, &draw_splits(a.1, tasks, seed))?;
+    let (lb, nb) = self_adapted_losses(b.0, &draw_splits(b.1, tasks, seed))?;
+    Ok(PairedComparison {
+        a: summarize(&la),
+        b: summarize(&lb),
+        a_minus_b: summarize(&paired_difference(&la, &lb)),
+        a_no_adaptation: summarize(&na),
+        b_no_adaptation: summarize(&nb),
+        a_minus_none: summarize(&paired_difference(&la, &na)),
+        b_minus_none: summarize(&paired_difference(&lb, &nb)),
+    })
 }
 
 /// Per target: `a[i] - b[i]`.
