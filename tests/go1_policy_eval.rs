@@ -707,7 +707,10 @@ fn the_joint_conditions_give_every_trials_robot_the_stiff_joints_or_the_weak_mot
             "walk_flat_weak_motor",
             "climb_0.27",
             "climb_0.27_stiff_joints",
-            "climb_0.27_weak_motor"
+            "climb_0.27_weak_motor",
+            "climb_pit_0.07",
+            "climb_pit_0.07_stiff_joints",
+            "climb_pit_0.07_weak_motor"
         ]
     );
     let robot = |name: &str, i: usize| {
@@ -715,9 +718,9 @@ fn the_joint_conditions_give_every_trials_robot_the_stiff_joints_or_the_weak_mot
         let mut ctl = Stand;
         Episode::start(c, &mut ctl, i, 10, 0, false).unwrap().world().props
     };
-    for i in 0..3 {
+    for (i, at) in [(0, "climb_0.27"), (1, "climb_0.27"), (2, "climb_pit_0.07")] {
         let (nominal, stiff, weak) =
-            (robot("climb_0.27", i), robot("climb_0.27_stiff_joints", i), robot("climb_0.27_weak_motor", i));
+            (robot(at, i), robot(&format!("{at}_stiff_joints"), i), robot(&format!("{at}_weak_motor"), i));
         assert_eq!((stiff.joints, weak.joints), (STIFF_JOINTS, WEAK_MOTOR));
         assert_eq!(
             dmcm_actors::go1::RobotProperties { joints: nominal.joints, ..stiff },

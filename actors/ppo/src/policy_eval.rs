@@ -488,14 +488,19 @@ pub fn climb_ladder_conditions() -> Vec<Condition> {
         .collect()
 }
 
+/// The pit the joint conditions climb besides the paper's stair: 7 cm, the highest one
+/// the climbers trained so far leave in most trials (`trot-s0/ladder-3875.txt`).
+pub const JOINTS_PIT: &str = "climb_pit_0.07";
+
 /// Issue 45's joint-model conditions beside the nominal robot's: the walking check's
-/// flat ground (the default robot) and the 0.27 m climb (RL-range robots), each with
-/// the nominal joints, the stiff joints and the weak motor.
+/// flat ground (the default robot), the 0.27 m climb and the 7 cm pit (RL-range
+/// robots), each with the nominal joints, the stiff joints and the weak motor.
 pub fn joint_conditions() -> Vec<Condition> {
     let flat = walk_conditions().swap_remove(0);
     let climb = climb_conditions().swap_remove(0);
+    let pit = climb_ladder_conditions().into_iter().find(|c| c.name == JOINTS_PIT);
     let mut out = Vec::new();
-    for base in [flat, climb] {
+    for base in [Some(flat), Some(climb), pit].into_iter().flatten() {
         out.push(Condition { name: format!("{}_stiff_joints", base.name), joints: Some(STIFF_JOINTS), ..base.clone() });
         out.push(Condition { name: format!("{}_weak_motor", base.name), joints: Some(WEAK_MOTOR), ..base.clone() });
         out.insert(out.len() - 2, base);
@@ -505,7 +510,7 @@ pub fn joint_conditions() -> Vec<Condition> {
 
 /// Every condition of every suite (what a condition's name may pick from).
 pub fn every_condition() -> Vec<Condition> {
-    let suites_own = ["walk_flat", "climb_0.27"];
+    let suites_own = ["walk_flat", "climb_0.27", JOINTS_PIT];
     paper_conditions()
         .into_iter()
         .chain(climb_conditions())
