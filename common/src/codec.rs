@@ -108,13 +108,22 @@ pub fn encode_raw(header: &Header, body: &[u8]) -> Result<Vec<u8>, rmp_serde::en
     Ok(out)
 }
 
-/// Reads the envelope without decoding the body.
+/// Reads the envelope without decoding the body (nor checking it against its CRC: the
+/// bytes came from memory or were checked where they arrived, `open_checked`).
 pub fn open(bytes: &[u8]) -> Result<Envelope<'_>, CodecError> {
     let env: Envelope<'_> =
         rmp_serde::from_slice(bytes).map_err(|source| CodecError::CorruptEnvelope { len: bytes.len(), source })?;
     if env.wire != WIRE_VERSION {
         return Err(CodecError::WireVersion { found: env.wire });
     }
+    Ok(env)
+}
+
+/// `open`, and the body checked against its CRC: for bytes that crossed a network or
+/// were read from a file (once, where they arrive). An envelope without a CRC (written
+/// before it existed) is taken as it is.
+pub fn open_checked(bytes: &[u8]) -> Result<Envelope<'_>, CodecError> {
+    let env = open(bytes)?;
     if let Some(expected) = env.crc {
         let found = crc32fast::hash(env.body);
         if found != expected {
@@ -244,7 +253,8 @@ mod tests {
         // One byte of the body changed (the last bytes are the checksum's key and value).
         let at = bytes.len() - 20;
         bytes[at] ^= 0x40;
-        let err = open(&bytes).unwrap_err();
+        assert!(open(&bytes).is_ok(), "open leaves the body unchecked");
+        let err = open_checked(&bytes).unwrap_err();
         assert!(matches!(&err, CodecError::Damaged { sender, seq: 7, .. } if sender == "s"), "{err}");
         assert!(err.to_string().contains("damaged on the way"), "{err}");
         // An envelope written before the checksum existed: the seven fields alone.
@@ -253,7 +263,7 @@ mod tests {
         let old = EnvelopeOld { header: &env, body: &body };
         let mut old_bytes = Vec::new();
         old.serialize(&mut rmp_serde::Serializer::new(&mut old_bytes).with_struct_map()).unwrap();
-        let opened = open(&old_bytes).unwrap();
+        let opened = open_checked(&old_bytes).unwrap();
         assert_eq!(opened.crc, None);
         assert_eq!(opened.decode::<Task>().unwrap(), task());
     }

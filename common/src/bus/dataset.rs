@@ -28,7 +28,7 @@ fn task_of(path: &Path, index: usize, msg: &mcap::Message<'_>) -> Result<Option<
     if msg.channel.message_encoding != super::MSGPACK {
         return Ok(None);
     }
-    let env = codec::open(&msg.data).map_err(decode_err)?;
+    let env = codec::open_checked(&msg.data).map_err(decode_err)?;
     if !env.is::<Task>() {
         return Ok(None);
     }

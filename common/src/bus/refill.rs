@@ -66,7 +66,7 @@ enum Opened {
 }
 
 fn opened(payload: &[u8]) -> Opened {
-    match codec::open(payload) {
+    match codec::open_checked(payload) {
         Ok(e) => Opened::Intact { checksummed: e.crc.is_some(), sender: e.sender, seq: e.seq },
         Err(codec::CodecError::Damaged { sender, seq, .. }) => Opened::Damaged(sender, seq),
         Err(_) => Opened::Unreadable,

@@ -134,7 +134,18 @@ struct FifoSource(zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>>);
 
 impl Source for FifoSource {
     fn recv(&mut self) -> BoxFuture<'_, Option<Received>> {
-        Box::pin(async move { self.0.recv_async().await.ok().map(received) })
+        Box::pin(async move {
+            loop {
+                let r = received(self.0.recv_async().await.ok()?);
+                // Without recovery a message damaged on the way is dropped: the gap it
+                // leaves fails the receiver, as any loss does there.
+                if let Err(e @ crate::codec::CodecError::Damaged { .. }) = crate::codec::open_checked(&r.payload) {
+                    tracing::warn!(key = %r.key, error = %e, "dropped");
+                    continue;
+                }
+                return Some(r);
+            }
+        })
     }
 }
 
