@@ -257,15 +257,27 @@ impl Refilling {
     /// Every message the caches answer `selector` with, by sender.
     async fn ask(&mut self, selector: &str) -> HashMap<String, Cached> {
         let mut out: HashMap<String, Cached> = HashMap::new();
-        let replies = match self
+        let query = self
             .session
             .get(selector)
             .consolidation(zenoh::query::ConsolidationMode::None)
             .accept_replies(zenoh::query::ReplyKeyExpr::Any)
             .target(zenoh::query::QueryTarget::All)
-            .timeout(QUERY_TIMEOUT)
-            .await
-        {
+            .timeout(QUERY_TIMEOUT);
+        let query = std::future::IntoFuture::into_future(query);
+        // Draining while the query is declared too: zenoh's receiving thread may be
+        // blocked on a full queue, holding what the declaration waits for.
+        tokio::pin!(query);
+        let declared = loop {
+            tokio::select! {
+                declared = &mut query => break declared,
+                sample = self.queue.recv_async() => match sample {
+                    Ok(sample) => self.incoming.push_back(sample),
+                    Err(_) => return out,
+                },
+            }
+        };
+        let replies = match declared {
             Ok(replies) => replies,
             Err(e) => {
                 tracing::debug!(selector, error = %e, "asking the recovery caches");
