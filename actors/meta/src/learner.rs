@@ -697,14 +697,16 @@ impl Learner {
     /// initial values (zero), or for MAML / ANIL the meta-learned weights themselves. The
     /// floor any adaptation has to beat.
     pub fn unadapted(&self, target: &PackedTasks) -> Result<Vec<Vec<f64>>, MetaError> {
-        let adapted = match self.cfg.method {
-            Method::Maml | Method::Anil => Adapted::Weights(self.weights.shallow_clone()),
+        match self.cfg.method {
+            Method::Maml | Method::Anil => {
+                let out = self.predict(&Adapted::Weights(self.weights.shallow_clone()), &target.x);
+                self.per_run(&task_mse(&out, &target.y.to_device(self.device)))
+            }
             _ => {
                 let m = target.x.size()[1];
-                Adapted::Contexts(zero_contexts(&self.spec, self.runs as i64, m, (self.kind, self.device)))
+                self.loss_with_contexts(zero_contexts(&self.spec, self.runs as i64, m, (self.kind, self.device)), target)
             }
-        };
-        self.per_run(&task_mse(&self.predict(&adapted, &target.x), &target.y.to_device(self.device)))
+        }
     }
 
     /// Zero-shot recombination: context j is adapted on `sources[j]` (tasks that share

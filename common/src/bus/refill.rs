@@ -10,6 +10,7 @@
 //! match) is asked for the same way, and so is a tail zenoh-ext gave up (its miss
 //! listener fires and no later message shows the gap).
 
+use super::zenoh_bus::received;
 use super::Received;
 use crate::codec;
 use std::collections::{BTreeMap, HashMap, VecDeque};
@@ -71,10 +72,6 @@ fn opened(payload: &[u8]) -> Opened {
         Err(codec::CodecError::Damaged { sender, seq, .. }) => Opened::Damaged(sender, seq),
         Err(_) => Opened::Unreadable,
     }
-}
-
-fn received(sample: &Sample) -> Received {
-    Received { key: sample.key_expr().to_string(), payload: sample.payload().to_bytes().into_owned() }
 }
 
 fn source_of(sample: &Sample) -> Option<(EntityGlobalId, u32)> {

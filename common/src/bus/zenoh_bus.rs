@@ -126,7 +126,7 @@ impl Sink for RecoveringSink {
     }
 }
 
-fn received(sample: Sample) -> Received {
+pub(super) fn received(sample: &Sample) -> Received {
     Received { key: sample.key_expr().to_string(), payload: sample.payload().to_bytes().into_owned() }
 }
 
@@ -136,7 +136,7 @@ impl Source for FifoSource {
     fn recv(&mut self) -> BoxFuture<'_, Option<Received>> {
         Box::pin(async move {
             loop {
-                let r = received(self.0.recv_async().await.ok()?);
+                let r = received(&self.0.recv_async().await.ok()?);
                 // Without recovery a message damaged on the way is dropped: the gap it
                 // leaves fails the receiver, as any loss does there.
                 if let Err(e @ crate::codec::CodecError::Damaged { .. }) = crate::codec::open_checked(&r.payload) {
@@ -238,7 +238,7 @@ struct RingSource(zenoh::pubsub::Subscriber<RingChannelHandler<Sample>>);
 
 impl Source for RingSource {
     fn recv(&mut self) -> BoxFuture<'_, Option<Received>> {
-        Box::pin(async move { self.0.recv_async().await.ok().map(received) })
+        Box::pin(async move { self.0.recv_async().await.ok().as_ref().map(received) })
     }
 }
 
