@@ -15,14 +15,16 @@ fn topology(run: &str) -> String {
 }
 
 /// Runs `run` with a router that is SIGKILLed once 300 tasks went by and started again
-/// `down` later; the load actor gets `load_flags`. Returns the stats process's output
-/// and the seconds from the restart to the first task seen after it.
+/// `down` later; the load actor gets `load_flags`; a `dmcm record` of the tasks runs
+/// beside the receiver where `record` names its file. Returns the stats process's output,
+/// the seconds from the restart to the first task seen after it, and the recorder's.
 async fn with_router_restart(
     dir: &std::path::Path,
     run: &str,
     down: Duration,
     load_flags: &[&str],
-) -> (std::process::Output, f64) {
+    record: Option<&std::path::Path>,
+) -> (std::process::Output, f64, Option<std::process::Output>) {
     let topology = write(dir, &format!("{run}.toml"), &topology(run));
     let port = free_port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
@@ -40,6 +42,18 @@ async fn with_router_restart(
         .subscribe(&format!("dmcm/{run}/data/load_source/load/task/v1"), Qos::Reliable { depth: 1024 })
         .await
         .unwrap();
+    let key = format!("dmcm/{run}/data/load_source/load/task/v1");
+    let mut recorder = record.map(|out| {
+        Proc::spawn(
+            dmcm()
+                .args(["record", "--out", out.to_str().unwrap(), "--key", &key, "--seconds", "25", "--json"])
+                .args(client),
+        )
+    });
+    if recorder.is_some() {
+        // Subscribed before the first task: it records the run from its start.
+        wait_alive(&watch, &format!("dmcm/{run}/alive/recorder/record")).await;
+    }
     let mut stats = actor("stats", &[]);
     let load = actor("load", load_flags);
     for _ in 0..300 {
@@ -56,9 +70,10 @@ async fn with_router_restart(
         break restarted.elapsed().as_secs_f64();
     };
     let out = wait_bounded(stats.0.take().unwrap(), Duration::from_secs(120));
+    let recorded = recorder.as_mut().map(|r| wait_bounded(r.0.take().unwrap(), Duration::from_secs(120)));
     drop(load);
     watch.close().await.ok();
-    (out, back)
+    (out, back, recorded)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -75,7 +90,7 @@ async fn a_restarted_router_loses_nothing_the_publishers_cache_recovers_it() {
     let expected = actor_outcome(&clean, "stats");
     assert_eq!(expected["summary"]["tasks"], 3000);
 
-    let (out, back) = with_router_restart(dir.path(), "rr", Duration::from_millis(500), &[]).await;
+    let (out, back, _) = with_router_restart(dir.path(), "rr", Duration::from_millis(500), &[], None).await;
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "the receiver must recover what the dead router dropped: {stderr}");
     let got = actor_outcome(&json(&out), "stats");
@@ -89,14 +104,39 @@ async fn a_restarted_router_loses_nothing_the_publishers_cache_recovers_it() {
 async fn a_fault_longer_than_the_cache_fails_the_receiver_naming_the_cache_that_would_have_covered_it() {
     let dir = tempfile::tempdir().unwrap();
     // A 20-message cache, 2 s down at 300 tasks a second: about 600 lost, far past it.
-    let (out, _) =
-        with_router_restart(dir.path(), "rr-small", Duration::from_secs(2), &["--recovery-cache-messages", "20"]).await;
+    let file = dir.path().join("tasks.mcap");
+    let small = ["--recovery-cache-messages", "20"];
+    let (out, _, recorded) =
+        with_router_restart(dir.path(), "rr-small", Duration::from_secs(2), &small, Some(&file)).await;
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "the receiver must not finish as if nothing was lost: {stderr}");
     assert!(stderr.contains("were lost before seq") || stderr.contains("but only up to"), "{stderr}");
     assert!(stderr.contains("a recovery cache of at least"), "the error names the bound: {stderr}");
     assert!(stderr.contains("outlasted"), "{stderr}");
     eprintln!("{}", stderr.lines().rfind(|l| l.contains("lost")).unwrap_or(""));
+    // Nothing already stored is lost: the recording beside it holds every task up to the
+    // fault, each once and in order, goes on after it, and counts what is missing.
+    let recorded = recorded.unwrap();
+    assert!(recorded.status.success(), "{}", String::from_utf8_lossy(&recorded.stderr));
+    let summary = json(&recorded);
+    let mut seqs = Vec::new();
+    dmcm_common::bus::read_messages(&file, |_, _, payload| {
+        seqs.push(dmcm_common::codec::open_checked(payload).unwrap().seq);
+        true
+    })
+    .unwrap();
+    let before_gap = seqs.iter().zip(0u64..).take_while(|(s, i)| **s == *i).count();
+    assert!(
+        before_gap >= 100,
+        "the tasks before the fault, from the first, in order: {:?}",
+        &seqs[..before_gap.min(5)]
+    );
+    assert!(seqs.windows(2).all(|w| w[0] < w[1]), "each task once, in order");
+    assert!(seqs.len() > before_gap, "the recording goes on after the fault");
+    // What it says is missing is exactly what its file lacks.
+    let missing = seqs.last().unwrap() + 1 - seqs.len() as u64;
+    assert_eq!(summary["gaps"].as_u64(), Some(missing), "{summary}");
+    eprintln!("recorded: tasks 0-{} in order, {} in all, {missing} missing and counted", before_gap - 1, seqs.len());
 }
 
 fn wait_bounded(mut child: std::process::Child, limit: Duration) -> std::process::Output {

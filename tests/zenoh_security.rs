@@ -3,7 +3,8 @@
 //! certificate is refused; a role puts only on the keys of its actor kinds or instance.
 
 mod support;
-use dmcm_common::bus::{Bus, Login, Mode, Qos, Security, Subscription, Tls, ZenohArgs, ZenohBus};
+use dmcm_common::bus::{Bus, Login, Mode, Qos, Security, Tls, ZenohArgs, ZenohBus};
+use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 use support::*;
@@ -76,22 +77,18 @@ async fn a_wrong_password_or_an_untrusted_certificate_is_refused() {
     ZenohBus::open(&r.client("certs", Some("viewer"), "viewer", "v-secret")).await.unwrap().close().await.unwrap();
 }
 
-async fn put(bus: &ZenohBus, key: &str) {
-    bus.publisher(key, Qos::TASKS).await.unwrap().put(key.as_bytes().to_vec()).await.unwrap();
-}
-
-async fn put_until_seen(bus: &ZenohBus, key: &str, seen: &mut Subscription) {
-    let deadline = tokio::time::Instant::now() + Duration::from_secs(30);
-    loop {
-        put(bus, key).await;
-        if let Ok(Some(m)) = tokio::time::timeout(Duration::from_millis(200), seen.recv()).await {
-            if m.key == key {
-                return;
-            }
-        }
-        assert!(tokio::time::Instant::now() < deadline, "{key} never reached the watcher");
-    }
-}
+/// The puts of the role test: who puts on which key, and whether the role allows it.
+const PUTS: [(&str, &str, bool); 9] = [
+    ("collector", "dmcm/r/model/meta_learner/learner/weights/v1", false),
+    ("collector", "dmcm/r/control/cli/c/stop/v1", false),
+    ("collector", "dmcm/r/data/collector/collector1/task/v1", false), // another instance
+    ("viewer", "dmcm/r/data/collector/collector0/task/v1", false),
+    ("operator", "dmcm/r/data/collector/collector0/task/v1", false),
+    ("collector", "dmcm/r/data/collector/collector0/task/v1", true),
+    ("collector", "dmcm/r/metrics/collector/collector0/metrics/v1", true),
+    ("operator", "dmcm/r/control/cli/op/stop/v1", true),
+    ("viewer", "dmcm/r/data/zz/after/task/v1", false),
+];
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_role_puts_only_on_the_keys_of_its_actor_kinds_or_instance() {
@@ -102,47 +99,45 @@ async fn a_role_puts_only_on_the_keys_of_its_actor_kinds_or_instance() {
     // A session of its own: zenoh delivers a session's puts to its own subscribers directly.
     let watcher = ZenohBus::open(&r.client("certs", Some("viewer"), "viewer", "v-secret")).await.unwrap();
     let mut seen = watcher.subscribe("dmcm/**", Qos::Reliable { depth: 64 }).await.unwrap();
-    // A zenoh client drops a put for which it knows no subscriber, so each session that may
-    // put first repeats an allowed put until the watcher has it: the watcher's subscription
-    // has then reached it, and its refused puts below do go to the router. A fixed sleep
-    // was not enough on a loaded machine.
-    put_until_seen(&collector, "dmcm/r/data/collector/collector0/task/v1", &mut seen).await;
-    put_until_seen(&operator, "dmcm/r/control/cli/op/stop/v1", &mut seen).await;
-    while let Ok(Some(_)) = tokio::time::timeout(Duration::from_millis(500), seen.recv()).await {}
-
-    // Refused first; each session's allowed put comes after its refused ones on the same
-    // link, so once the allowed ones have arrived a refused one would have too.
-    put(&collector, "dmcm/r/model/meta_learner/learner/weights/v1").await;
-    put(&collector, "dmcm/r/control/cli/c/stop/v1").await;
-    put(&collector, "dmcm/r/data/collector/collector1/task/v1").await; // another instance
-    put(&viewer, "dmcm/r/data/collector/collector0/task/v1").await;
-    put(&operator, "dmcm/r/data/collector/collector0/task/v1").await;
-    put(&collector, "dmcm/r/data/collector/collector0/task/v1").await;
-    put(&collector, "dmcm/r/metrics/collector/collector0/metrics/v1").await;
-    put(&operator, "dmcm/r/control/cli/op/stop/v1").await;
-    put(&viewer, "dmcm/r/data/zz/after/task/v1").await;
-
-    let mut got = Vec::new();
-    while let Ok(Some(m)) = tokio::time::timeout(Duration::from_secs(3), seen.recv()).await {
-        got.push(m.key);
-        if got.len() == 3 {
-            // Give a wrongly let-through message time to show.
-            while let Ok(Some(m)) = tokio::time::timeout(Duration::from_millis(700), seen.recv()).await {
-                got.push(m.key);
-            }
+    // One publisher per put, kept for the whole test as an actor keeps its own: a zenoh
+    // client drops a put for which it knows no subscriber yet, and a publisher dropped
+    // right after its put takes its recovery cache (which would bring that put back)
+    // with it. Fresh publishers per put lost allowed puts on a loaded machine.
+    let mut publishers = Vec::new();
+    for (who, key, _) in PUTS {
+        let bus = match who {
+            "collector" => &collector,
+            "operator" => &operator,
+            _ => &viewer,
+        };
+        publishers.push((bus.publisher(key, Qos::TASKS).await.unwrap(), format!("{who} {key}")));
+    }
+    // The payload names who put it: the viewer's and the operator's refused puts share
+    // a key with the collector's allowed one.
+    let allowed: BTreeSet<String> = PUTS.iter().filter(|p| p.2).map(|p| format!("{} {}", p.0, p.1)).collect();
+    let mut got = BTreeSet::new();
+    // Every round puts all of them, refused and allowed, in the order above; rounds go on
+    // until every allowed key has arrived, so the sessions know the watcher's
+    // subscription and their puts reach the router. One more round follows, and any
+    // refused put that passes shows within its wait.
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(60);
+    let mut last_round = false;
+    loop {
+        for (p, label) in &publishers {
+            p.put(label.as_bytes().to_vec()).await.unwrap();
+        }
+        let wait = Duration::from_millis(if last_round { 1500 } else { 300 });
+        while let Ok(Some(m)) = tokio::time::timeout(wait, seen.recv()).await {
+            got.insert(String::from_utf8(m.payload).unwrap());
+        }
+        if last_round {
             break;
         }
+        last_round = allowed.is_subset(&got);
+        assert!(tokio::time::Instant::now() < deadline, "only {got:?} of the allowed {allowed:?} reached the watcher");
     }
-    got.sort();
-    assert_eq!(
-        got,
-        vec![
-            "dmcm/r/control/cli/op/stop/v1",
-            "dmcm/r/data/collector/collector0/task/v1",
-            "dmcm/r/metrics/collector/collector0/metrics/v1",
-        ],
-        "only the collector instance's own keys and the operator's stop pass"
-    );
+    assert_eq!(got, allowed, "only the collector instance's own keys and the operator's stop pass");
+    drop(publishers);
     for bus in [watcher, viewer, collector, operator] {
         bus.close().await.unwrap();
     }

@@ -127,13 +127,7 @@ pub fn open_checked(bytes: &[u8]) -> Result<Envelope<'_>, CodecError> {
     if let Some(expected) = env.crc {
         let found = crc32fast::hash(env.body);
         if found != expected {
-            return Err(CodecError::Damaged {
-                schema: env.schema,
-                sender: env.sender,
-                seq: env.seq,
-                expected,
-                found,
-            });
+            return Err(CodecError::Damaged { schema: env.schema, sender: env.sender, seq: env.seq, expected, found });
         }
     }
     Ok(env)

@@ -110,7 +110,11 @@ pub fn eval(
     let k = learner.cfg.contexts.len();
     // The paper's S_adapt rounds on the task's own points, each context reset at its turn
     // (and, beside it, carried from round to round as the readings adapt).
-    let at = |reset| Rounds { rounds: learner.cfg.eval_rounds.max(OWN_SAMPLE_ROUNDS), reset, chain: learner.cfg.warmup.max(k) };
+    let at = |reset| Rounds {
+        rounds: learner.cfg.eval_rounds.max(OWN_SAMPLE_ROUNDS),
+        reset,
+        chain: learner.cfg.warmup.max(k),
+    };
     let mut share = |how: Extraction, reset: bool| -> Result<Vec<Vec<f64>>> {
         if !matches!(learner.cfg.method, Method::Dmcm | Method::Cavia) {
             return Ok(Vec::new());

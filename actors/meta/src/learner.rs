@@ -704,7 +704,10 @@ impl Learner {
             }
             _ => {
                 let m = target.x.size()[1];
-                self.loss_with_contexts(zero_contexts(&self.spec, self.runs as i64, m, (self.kind, self.device)), target)
+                self.loss_with_contexts(
+                    zero_contexts(&self.spec, self.runs as i64, m, (self.kind, self.device)),
+                    target,
+                )
             }
         }
     }

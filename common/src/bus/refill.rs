@@ -159,8 +159,7 @@ impl Refilling {
             let at = source.map(|(id, sn)| (id, sn, seq));
             let found = self.refill(&sender, next, upto, at).await;
             tracing::info!(key = %self.key, %sender, recovered = found.len(), of = upto - next, "the cache answered");
-            let position =
-                self.senders.entry(sender.clone()).or_insert(Position { next, source: None, checksummed });
+            let position = self.senders.entry(sender.clone()).or_insert(Position { next, source: None, checksummed });
             if let Some(&last) = found.keys().next_back() {
                 position.next = last + 1;
                 if last == seq {
@@ -219,9 +218,11 @@ impl Refilling {
     /// After zenoh-ext gave up messages of `source`: what its cache holds past the
     /// sender's last one handed on goes on in order (a lost tail shows no gap).
     async fn refill_tail(&mut self, source: EntityGlobalId) {
-        let Some((sender, next, sn)) = self.senders.iter().find_map(|(name, p)| {
-            p.source.filter(|(id, _)| *id == source).map(|(_, sn)| (name.clone(), p.next, sn))
-        }) else {
+        let Some((sender, next, sn)) = self
+            .senders
+            .iter()
+            .find_map(|(name, p)| p.source.filter(|(id, _)| *id == source).map(|(_, sn)| (name.clone(), p.next, sn)))
+        else {
             return; // nothing of it handed on yet: its first message will show the gap
         };
         let deadline = Instant::now() + self.patience;
