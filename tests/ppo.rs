@@ -466,6 +466,41 @@ fn the_state_estimator_learns_the_true_velocity_and_height_beside_ppo() {
     assert_eq!(plain.iterate(&mut env).estimator_loss, None);
 }
 
+#[test]
+fn an_actor_that_reads_the_estimates_it_acted_on_sees_no_kl_from_the_estimators_steps() {
+    use dmcm_actors::ppo::nets::{EstimatorConfig, UpdateReads};
+    tch::set_num_threads(1);
+    // The actor never steps (lr 0, no schedule): every bit of KL is the estimator's.
+    let kl = |update_reads: UpdateReads| {
+        let mut env = Go1Env::new(env_cfg(8), ContextBank::default()).unwrap();
+        let estimator = Some(EstimatorConfig { hidden: vec![32], lr: 1e-2, update_reads, ..Default::default() });
+        let cfg = PpoConfig {
+            hidden: vec![16],
+            horizon: 12,
+            seed: 2,
+            lr: 0.0,
+            kl_target: 0.0,
+            estimator,
+            ..PpoConfig::default()
+        };
+        let mut ppo = Ppo::new(cfg, &mut env).unwrap();
+        (0..3).map(|_| ppo.iterate(&mut env)).map(|s| (s.kl, s.estimator_loss.unwrap())).collect::<Vec<_>>()
+    };
+    let (learning, acted) = (kl(UpdateReads::Learning), kl(UpdateReads::Acted));
+    assert!(learning.iter().all(|&(k, _)| k > 1e-3), "the learning estimator moved no KL: {learning:?}");
+    // Not exactly 0: the rollout's means came from batches of 8 and the update's from all
+    // 96 rows, and the CPU's matrix kernels round differently by batch size (about 2e-6
+    // here, 0 on another machine). The estimator's steps move it over 1000 times more.
+    let least = learning.iter().map(|&(k, _)| k).fold(f64::INFINITY, f64::min);
+    assert!(
+        acted.iter().all(|&(k, _)| k.abs() < 1e-4 && k.abs() < 1e-2 * least),
+        "the acted estimates moved the KL: {acted:?} against {learning:?}"
+    );
+    // The estimator learns the same either way: only what the actor reads differs.
+    let (l, a) = (learning[2].1, acted[2].1);
+    assert!((l - a).abs() <= 1e-6 * l.max(1e-9), "estimator losses {l} and {a}");
+}
+
 /// A `Go1Env` seen only through `step`: a rollout steps it as a whole on its own thread.
 struct Whole<'a>(&'a mut Go1Env);
 

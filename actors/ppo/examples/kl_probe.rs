@@ -1,8 +1,10 @@
 //! Where an update's KL comes from: trains a few iterations of a topology's PPO learner
 //! (its env and PPO settings, fewer worlds) from a policy, printing the KL of the first
-//! minibatch (the rollout against the update, before any step) and of the last, with the
-//! estimator learning and with it held still.
+//! minibatch (the rollout against the update, before any step) and of the last: with the
+//! actor reading the estimator as it learns, with the estimator held still, and with the
+//! actor reading the estimates it acted on (`update_reads = "acted"`).
 //!   cargo run --release -p dmcm-ppo --example kl_probe -- <topology.toml> <policy.ckpt> [worlds] [iterations]
+use dmcm_ppo::nets::UpdateReads;
 use dmcm_ppo::{ContextBank, Go1Env, Go1EnvConfig, Ppo, PpoConfig};
 use dmcm_schema::ModelCheckpoint;
 
@@ -17,29 +19,30 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     env_cfg.envs = worlds;
     let base: PpoConfig = learner["ppo"].clone().try_into()?;
     let ck = ModelCheckpoint::read(std::path::Path::new(policy))?;
-    for estimator_lr in [None, Some(0.0)] {
+    let variants = [
+        ("learning", UpdateReads::Learning, None),
+        ("held still", UpdateReads::Learning, Some(0.0)),
+        ("acted", UpdateReads::Acted, None),
+    ];
+    for (variant, reads, estimator_lr) in variants {
         let mut cfg = base.clone();
-        if let (Some(lr), Some(e)) = (estimator_lr, cfg.estimator.as_mut()) {
-            e.lr = lr;
+        if let Some(e) = cfg.estimator.as_mut() {
+            e.update_reads = reads;
+            e.lr = estimator_lr.unwrap_or(e.lr);
         }
         let mut env = Go1Env::new(env_cfg.clone(), ContextBank::default())?;
         let mut ppo = Ppo::new(cfg, &mut env)?;
         let names: Vec<String> = ppo.variables().into_iter().map(|(n, _)| n).collect();
         let tensors = dmcm_meta::params::from_safetensors(&ck.safetensors, &names)?;
         ppo.start_from(&names.into_iter().zip(tensors).collect::<Vec<_>>())?;
-        if estimator_lr.is_none() {
+        if variant == "learning" {
             print_obs_scale(&mut env, &ppo, 100)?;
         }
         for _ in 0..iterations {
             let s = ppo.iterate(&mut env);
             println!(
-                "estimator lr {:?}: iteration {} lr {:.3e} kl_first {:.3e} kl_last {:.3e} std {:.4}",
-                estimator_lr.unwrap_or(f64::NAN),
-                s.iteration,
-                s.lr,
-                s.kl_first,
-                s.kl,
-                s.action_std
+                "estimator {variant}: iteration {} lr {:.3e} kl_first {:.3e} kl_last {:.3e} std {:.4}",
+                s.iteration, s.lr, s.kl_first, s.kl, s.action_std
             );
         }
     }

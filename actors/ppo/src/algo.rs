@@ -5,7 +5,7 @@
 
 use super::env::VecEnv;
 use crate::adam::Adam;
-use crate::nets::{EstimatorConfig, Nets, Precision, UpdatePrecision};
+use crate::nets::{EstimatorConfig, Nets, Precision, UpdatePrecision, UpdateReads};
 use crate::rollout::{collect, Acting, ActingState, Rollout};
 use crate::state::{NamedTensor, RngState};
 use crate::update::{actor_step, with_critic, Minibatch, UpdateThreads};
@@ -395,6 +395,11 @@ impl Ppo {
         let (obs, actions, old_logp) = (Tensor::cat(&obs, 0), Tensor::cat(&actions, 0), Tensor::cat(&old_logp, 0));
         let (returns, adv) = (Tensor::cat(&returns, 0), Tensor::cat(&adv, 0));
         let adv = (&adv - adv.mean(Kind::Float)) / (adv.std(true) + 1e-8);
+        // The estimates the actor acted on, before the estimator's steps move them.
+        let actor_input = match &self.cfg.estimator {
+            Some(e) if e.update_reads == UpdateReads::Acted => Some(self.nets.actor_input(&obs)),
+            _ => None,
+        };
         let total = obs.size()[0];
         let batch = (total / self.cfg.minibatches.max(1) as i64).max(1);
         let (mut kl_last, mut kl_first) = (0.0, None);
@@ -412,6 +417,7 @@ impl Ppo {
                     let idx = perm.narrow(0, start, batch.min(total - start));
                     let mb = Minibatch {
                         obs: obs.index_select(0, &idx),
+                        actor_input: actor_input.as_ref().map(|t| t.index_select(0, &idx)),
                         actions: actions.index_select(0, &idx),
                         old_logp: old_logp.index_select(0, &idx),
                         returns: returns.index_select(0, &idx),

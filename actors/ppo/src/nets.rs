@@ -119,6 +119,11 @@ impl Mlp {
         Mlp { layers }
     }
 
+    /// The linear layers, input first (an ELU between each two).
+    pub(crate) fn layers(&self) -> &[nn::Linear] {
+        &self.layers
+    }
+
     /// The layers applied in turn with an ELU between each two.
     fn fold(&self, xs: Tensor, layer: impl Fn(&Tensor, &nn::Linear) -> Tensor) -> Tensor {
         // `mlp` always makes the output layer, so there is a first one.
@@ -146,12 +151,34 @@ pub struct EstimatorConfig {
     pub lr: f64,
     /// The observation columns it estimates.
     pub columns: Vec<i64>,
+    /// What the actor reads in the PPO update: the estimator as it learns through the
+    /// update, or the estimates the actor acted on (then the KL that sets the learning
+    /// rate measures the actor's steps alone).
+    pub update_reads: UpdateReads,
+}
+
+/// The estimates the actor reads in each minibatch of the PPO update.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum UpdateReads {
+    /// Re-estimated by the estimator as it learns, minibatch by minibatch (its steps move
+    /// the actor's input, and so the policy's KL).
+    #[default]
+    Learning,
+    /// Estimated once at the update's start by the estimator that acted (the rollout's
+    /// estimates), fixed through the update.
+    Acted,
 }
 
 impl Default for EstimatorConfig {
     fn default() -> Self {
         // go1_env::observation: lin_vel is columns 0-2, the clearance column 48.
-        EstimatorConfig { hidden: vec![256, 128], lr: 1e-3, columns: vec![0, 1, 2, 48] }
+        EstimatorConfig {
+            hidden: vec![256, 128],
+            lr: 1e-3,
+            columns: vec![0, 1, 2, 48],
+            update_reads: UpdateReads::Learning,
+        }
     }
 }
 
@@ -191,23 +218,39 @@ impl Estimator {
         Estimator { net, keep: Tensor::from_slice(&keep).to_device(device), est }
     }
 
+    /// Its network, which reads the `kept` columns.
+    pub(crate) fn net(&self) -> &Mlp {
+        &self.net
+    }
+
+    /// The columns it reads (every one it does not estimate), in order.
+    pub(crate) fn kept(&self) -> Vec<i64> {
+        Vec::<i64>::try_from(&self.keep).unwrap_or_default()
+    }
+
+    /// The columns it estimates, in the order of its outputs.
+    pub(crate) fn estimated(&self) -> Vec<i64> {
+        Vec::<i64>::try_from(&self.est).unwrap_or_default()
+    }
+
     fn shallow(&self) -> Estimator {
         Estimator { net: self.net.shallow(), keep: self.keep.shallow_clone(), est: self.est.shallow_clone() }
     }
 
-    fn estimate(&self, obs: &Tensor) -> Tensor {
+    /// `[N, estimated]` estimates for `[N, obs]` observations.
+    pub(crate) fn estimates(&self, obs: &Tensor) -> Tensor {
         self.net.forward(&obs.index_select(1, &self.keep))
     }
 
     /// `[N, obs]` with the estimated columns replaced by the estimates (no gradient into
     /// the estimator: it learns from its own loss only).
     pub(crate) fn actor_input(&self, obs: &Tensor) -> Tensor {
-        obs.index_copy(1, &self.est, &self.estimate(obs).detach())
+        obs.index_copy(1, &self.est, &self.estimates(obs).detach())
     }
 
     /// Mean squared error of the estimates against the true columns.
     pub(crate) fn loss(&self, obs: &Tensor) -> Tensor {
-        (self.estimate(obs) - obs.index_select(1, &self.est)).square().mean(Kind::Float)
+        (self.estimates(obs) - obs.index_select(1, &self.est)).square().mean(Kind::Float)
     }
 }
 
@@ -275,9 +318,15 @@ impl Nets {
 
     /// `actor_mean` with the actor's products in `precision` (the estimator's stay f32).
     pub(crate) fn actor_mean_in(&self, obs: &Tensor, precision: Precision) -> Tensor {
+        self.actor.forward_in(&self.actor_input(obs), precision)
+    }
+
+    /// The actor's input for `[N, obs]` observations: the estimates in place of the
+    /// estimated columns (the observations themselves without an estimator).
+    pub(crate) fn actor_input(&self, obs: &Tensor) -> Tensor {
         match &self.estimator {
-            Some((_, e)) => self.actor.forward_in(&e.actor_input(obs), precision),
-            None => self.actor.forward_in(obs, precision),
+            Some((_, e)) => tch::no_grad(|| e.actor_input(obs)),
+            None => obs.shallow_clone(),
         }
     }
 
@@ -412,7 +461,7 @@ mod tests {
     use super::*;
 
     fn estimating(cols: Vec<i64>) -> EstimatorConfig {
-        EstimatorConfig { hidden: vec![8], lr: 1e-3, columns: cols }
+        EstimatorConfig { hidden: vec![8], lr: 1e-3, columns: cols, ..Default::default() }
     }
 
     #[test]

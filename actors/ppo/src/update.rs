@@ -49,6 +49,9 @@ impl UpdateThreads {
 /// One minibatch's rows.
 pub(crate) struct Minibatch {
     pub obs: Tensor,
+    /// The actor's input where it is fixed through the update (`UpdateReads::Acted`);
+    /// otherwise the actor re-estimates from `obs`.
+    pub actor_input: Option<Tensor>,
     pub actions: Tensor,
     pub old_logp: Tensor,
     pub returns: Tensor,
@@ -151,7 +154,10 @@ pub(crate) fn actor_step(
     mb: &Minibatch,
     rate: impl FnOnce(f64),
 ) -> f64 {
-    let mean = nets.actor_mean_in(&mb.obs, precision);
+    let mean = match &mb.actor_input {
+        Some(input) => nets.actor.forward_in(input, precision),
+        None => nets.actor_mean_in(&mb.obs, precision),
+    };
     let lp = nets.log_prob(&mean, &mb.actions);
     let log_ratio = &lp - &mb.old_logp;
     let ratio = log_ratio.exp();
