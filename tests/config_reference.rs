@@ -277,6 +277,8 @@ fn kinds() -> Vec<(&'static str, &'static str, &'static str, &'static str, Parse
             parse::<a::online_walker::OnlineWalkerConfig>,
         ),
         ("online_context", "OnlineContextConfig", "actors/src/online_context.rs", "checkpoint = \"MODEL.ckpt\"\nwindow = 300\nevery = 10\nadapt = [\"robot\"]", parse::<a::online_context::OnlineContextConfig>),
+        ("go1_controller", "Go1ControllerConfig", "actors/src/go1_controller.rs", "policy = \"POLICY.ckpt\"", parse::<a::go1_controller::Go1ControllerConfig>),
+        ("mujoco_robot", "MujocoRobotConfig", "actors/src/mujoco_robot.rs", "seconds = 20.0", parse::<a::mujoco_robot::MujocoRobotConfig>),
     ]
 }
 

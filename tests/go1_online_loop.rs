@@ -3,9 +3,11 @@
 //! window and publishes it, and the policy acts on the newest at its next step; contexts
 //! older than the bound are not used, and every such step is counted.
 
+mod support;
 use dmcm::Topology;
 use std::path::Path;
 use std::time::Duration;
+use support::run_bounded;
 
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 
@@ -42,12 +44,7 @@ adapt = ["robot"]
 }
 
 async fn run(text: &str) -> dmcm::RunReport {
-    let t = Topology::parse(Path::new("online.toml"), text).unwrap();
-    let bus = std::sync::Arc::new(dmcm_common::bus::InProcessBus::new());
-    tokio::time::timeout(Duration::from_secs(240), dmcm::run_in_process(&t, bus))
-        .await
-        .expect("the online loop did not finish")
-        .unwrap()
+    run_bounded(text, Duration::from_secs(240), "the online loop did not finish").await
 }
 
 fn count(s: &serde_json::Value, k: &str) -> u64 {

@@ -91,13 +91,8 @@ sync = {sync}
 }
 
 async fn run(text: &str) -> dmcm::RunReport {
-    let t = dmcm::Topology::parse(Path::new("workers.toml"), text).unwrap();
-    let bus = std::sync::Arc::new(dmcm_common::bus::InProcessBus::new());
     // A learner and workers that wait on each other's end would hang: bounded.
-    tokio::time::timeout(Duration::from_secs(300), dmcm::run_in_process(&t, bus))
-        .await
-        .expect("the learner and its workers did not finish")
-        .unwrap()
+    run_bounded(text, Duration::from_secs(300), "the learner and its workers did not finish").await
 }
 
 /// The curve without its wall times.

@@ -14,6 +14,8 @@ mod rng;
 
 pub mod collector;
 pub mod context_extractor;
+pub mod go1_controller;
+pub mod mujoco_robot;
 pub mod online_context;
 pub mod online_walker;
 pub mod ppo_curve;

@@ -8,6 +8,14 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
+/// Runs the topology `text` in one process on an in-process bus, failing with `what`
+/// if it has not finished within `limit` (actors that wait on each other would hang).
+pub async fn run_bounded(text: &str, limit: Duration, what: &str) -> dmcm::RunReport {
+    let t = dmcm::Topology::parse(Path::new("topology.toml"), text).unwrap();
+    let bus = std::sync::Arc::new(dmcm_common::bus::InProcessBus::new());
+    tokio::time::timeout(limit, dmcm::run_in_process(&t, bus)).await.expect(what).unwrap()
+}
+
 pub fn dmcm() -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_dmcm"));
     c.env("RUST_LOG", "warn");

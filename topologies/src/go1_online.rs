@@ -7,6 +7,7 @@
 //! new robot's, and the adaptation's time per update against its cadence (real time),
 //! on one libtorch thread.
 
+use crate::go1_adapt_spread::distance;
 use anyhow::{bail, Context, Result};
 use dmcm_actors::go1::terrain::{layout, TerrainSet};
 use dmcm_actors::go1::world::CONTROL_DT;
@@ -72,10 +73,6 @@ pub struct Online {
     /// The time between updates the cadence allows (every x 20 ms).
     pub cadence_ms: f64,
     pub rows: Vec<Row>,
-}
-
-fn distance(a: &[f32], b: &[f32]) -> f64 {
-    a.iter().zip(b).map(|(p, q)| ((p - q) as f64).powi(2)).sum::<f64>().sqrt()
 }
 
 /// The walker and the command range it was trained under (the context data's commands).

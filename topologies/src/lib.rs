@@ -13,6 +13,8 @@ pub mod certs;
 pub mod doctor;
 pub mod file;
 pub mod fuzz;
+pub mod go1_adapt;
+pub mod go1_adapt_spread;
 pub mod go1_cli;
 pub mod go1_compare;
 pub mod go1_curves;

@@ -5,8 +5,10 @@
 use dmcm_actors::collector::{Collector, CollectorConfig};
 use dmcm_actors::context_extractor::{ContextExtractor, ContextExtractorConfig};
 use dmcm_actors::dataset_source::{DatasetSource, DatasetSourceConfig};
+use dmcm_actors::go1_controller::{Go1Controller, Go1ControllerConfig};
 use dmcm_actors::load_source::{LoadSource, LoadSourceConfig};
 use dmcm_actors::meta_learner::{MetaLearner, MetaLearnerConfig};
+use dmcm_actors::mujoco_robot::{MujocoRobot, MujocoRobotConfig};
 use dmcm_actors::online_context::{OnlineContext, OnlineContextConfig};
 use dmcm_actors::online_walker::{OnlineWalker, OnlineWalkerConfig};
 use dmcm_actors::ppo_learner::{PpoLearner, PpoLearnerConfig};
@@ -113,6 +115,8 @@ actor_kinds! {
     PpoRolloutWorker: PpoRolloutWorker, RolloutWorkerConfig, ppo_rollout_worker, "steps Go1 worlds with a PPO learner's latest weights, sends rollouts";
     OnlineWalker: OnlineWalker, OnlineWalkerConfig, online_walker, "one Go1 walking a policy at 50 Hz; streams its transitions, reads live contexts";
     OnlineContext: OnlineContext, OnlineContextConfig, online_context, "adapts a walking robot's contexts online from its live transitions";
+    Go1Controller: Go1Controller, Go1ControllerConfig, go1_controller, "the robot bridge: answers a robot's state with a policy's joint targets at 50 Hz, with a watchdog";
+    MujocoRobot: MujocoRobot, MujocoRobotConfig, mujoco_robot, "a simulated Go1 that speaks the robot bridge's messages";
 }
 
 /// The help text's list of actor kinds (from the table above).

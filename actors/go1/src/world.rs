@@ -34,6 +34,24 @@ pub enum WorldError {
     Missing(&'static str, String),
 }
 
+/// The 12 leg hinges of `data/go1/go1.xml` in the order of every joint array here (`q`,
+/// `qd`, joint targets, actions): legs FR, FL, RR, RL, each hip, thigh, calf. A model
+/// whose hinges are named otherwise is refused (`hinge_ranges`).
+pub const JOINT_NAMES: [&str; 12] = [
+    "FR_hip_joint",
+    "FR_thigh_joint",
+    "FR_calf_joint",
+    "FL_hip_joint",
+    "FL_thigh_joint",
+    "FL_calf_joint",
+    "RR_hip_joint",
+    "RR_thigh_joint",
+    "RR_calf_joint",
+    "RL_hip_joint",
+    "RL_thigh_joint",
+    "RL_calf_joint",
+];
+
 /// The foot sites of `data/go1/go1.xml` (the centres of the foot spheres), in leg order.
 const FOOT_SITES: [&str; 4] = ["FR", "FL", "RR", "RL"];
 /// The bodies whose contacts legged_gym's collision term penalises (`penalize_contacts_on
@@ -365,8 +383,13 @@ fn collision_geoms(model: &MjModel) -> Result<Vec<Option<usize>>, WorldError> {
 }
 
 /// The ranges of the 12 leg hinges: joint 0 is the trunk's free joint, the hinges follow
-/// in leg order.
+/// in `JOINT_NAMES`' order (checked by name).
 fn hinge_ranges(model: &MjModel) -> Result<[[f64; 2]; 12], WorldError> {
+    for (i, name) in JOINT_NAMES.iter().enumerate() {
+        if model.name_to_id(MjtObjBase::mjOBJ_JOINT, name) != Some(i + 1) {
+            return Err(WorldError::Missing("joint", format!("{name} as hinge {i}")));
+        }
+    }
     let hinges =
         model.jnt_range().get(1..13).ok_or_else(|| WorldError::Missing("joint", "the 12 leg hinges".into()))?;
     let mut ranges = [[0.0; 2]; 12];

@@ -123,6 +123,11 @@ impl ContextAdapter {
         Ok(ContextAdapter { learner, trained_on, data, walker })
     }
 
+    /// How the context data is walked and adapted on.
+    pub fn data(&self) -> ContextData {
+        self.data
+    }
+
     /// The contexts' total width (what the policy's observation must end with).
     pub fn width(&self) -> usize {
         self.learner.spec.contexts.iter().map(|c| c.dim).sum()
@@ -164,20 +169,46 @@ impl ContextAdapter {
         let (samples, _) =
             dmcm_go1::rollout::rollout(&mut copy, self.walker.as_mut(), &plan, &mut spawner, self.data.steps, true)
                 .map_err(|e| world_err(&e))?;
-        let n = samples.len();
-        if n < 2 * self.data.points {
+        if samples.len() < 2 * self.data.points {
             return Err(PolicyEvalError::Contexts(format!(
-                "the context walk left {n} samples in {} steps (it fell too often), fewer than 2 x {} points",
-                self.data.steps, self.data.points
+                "the context walk left {} samples in {} steps (it fell too often), fewer than 2 x {} points",
+                samples.len(),
+                self.data.steps,
+                self.data.points
+            )));
+        }
+        let factors = labels(&world.terrain, "trial", &world.props);
+        self.contexts_on(&samples.inputs, &samples.targets, factors, seed)
+    }
+
+    /// The contexts adapted on given samples (`INPUT_DIM` inputs and `STATE_DIM` targets
+    /// per row, as a collector's task holds them: a robot's own log), labelled `factors`,
+    /// concatenated in the model's order. At least twice `points` rows are needed.
+    pub fn contexts_on(
+        &mut self,
+        inputs: &[f32],
+        targets: &[f32],
+        factors: dmcm_schema::FactorLabels,
+        seed: u64,
+    ) -> Result<Vec<f32>, PolicyEvalError> {
+        let world_err = |e: &dyn std::fmt::Display| PolicyEvalError::World(e.to_string());
+        let n = targets.len() / dmcm_go1::world::STATE_DIM;
+        if n < 2 * self.data.points || inputs.len() != n * dmcm_go1::rollout::INPUT_DIM {
+            return Err(PolicyEvalError::Contexts(format!(
+                "{n} rows ({} input values) to adapt on: at least 2 x {} rows of {} inputs and {} targets",
+                inputs.len(),
+                self.data.points,
+                dmcm_go1::rollout::INPUT_DIM,
+                dmcm_go1::world::STATE_DIM
             )));
         }
         let shape = |cols: usize| vec![n as u32, cols as u32];
         let array = |v: &[f32], cols| F32Array::new(shape(cols), v).map_err(|e| world_err(&e));
         let task = Task {
             task_id: "policy-eval/context-data".into(),
-            factors: labels(&world.terrain, "trial", &world.props),
-            inputs: array(&samples.inputs, dmcm_go1::rollout::INPUT_DIM)?,
-            targets: array(&samples.targets, dmcm_go1::world::STATE_DIM)?,
+            factors,
+            inputs: array(inputs, dmcm_go1::rollout::INPUT_DIM)?,
+            targets: array(targets, dmcm_go1::world::STATE_DIM)?,
             rollout: None,
             commands: Vec::new(),
         };
@@ -197,6 +228,12 @@ impl ContextAdapter {
         Ok(t.contexts.iter().flat_map(|sets| sets[0].iter().copied()).collect())
     }
 
+    /// Each of the model's contexts, in its order: its width, and whether a factor that
+    /// `moves` names is one of its factors.
+    pub fn moved_by(&self, moves: impl Fn(&str) -> bool) -> Vec<(usize, bool)> {
+        self.learner.cfg.contexts.iter().map(|c| (c.dim, c.factors.iter().any(|f| moves(f)))).collect()
+    }
+
     /// The contexts for the trial of `world`: each one adapted on the trial's own world,
     /// or on `origin`'s where that moves one of its factors.
     pub fn contexts_from(
@@ -205,21 +242,26 @@ impl ContextAdapter {
         origin: &ContextOrigin,
         seed: u64,
     ) -> Result<Vec<f32>, PolicyEvalError> {
-        let groups: Vec<(usize, bool)> =
-            self.learner.cfg.contexts.iter().map(|c| (c.dim, c.factors.iter().any(|f| origin.moves(f)))).collect();
+        let groups = self.moved_by(|f| origin.moves(f));
         if !groups.iter().any(|&(_, moved)| moved) {
             return self.contexts(world, seed);
         }
         let other = self.contexts(&origin.world(world, seed)?, seed)?;
         let own = if groups.iter().all(|&(_, moved)| moved) { other.clone() } else { self.contexts(world, seed)? };
-        let mut out = Vec::with_capacity(own.len());
-        let mut at = 0;
-        for (dim, moved) in groups {
-            out.extend_from_slice(&if moved { &other } else { &own }[at..at + dim]);
-            at += dim;
-        }
-        Ok(out)
+        Ok(splice_contexts(&own, &other, &groups))
     }
+}
+
+/// The contexts of `own` (concatenated in the model's order), each `(width, moved)` of
+/// `groups` that is moved taken from `other` instead.
+pub fn splice_contexts(own: &[f32], other: &[f32], groups: &[(usize, bool)]) -> Vec<f32> {
+    let mut out = Vec::with_capacity(own.len());
+    let mut at = 0;
+    for &(dim, moved) in groups {
+        out.extend_from_slice(&if moved { other } else { own }[at..at + dim]);
+        at += dim;
+    }
+    out
 }
 
 /// A context policy with its contexts adapted on each trial's own world before the trial

@@ -21,6 +21,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+/// Every action is clipped to +-this before it becomes a joint target.
+pub const ACTION_CLIP: f64 = 10.0;
+
 pub use crate::observation::BASE_OBS;
 
 /// The grid fields (terrain_set .. seed) read like a collector's, so that a policy's
@@ -291,7 +294,7 @@ impl Slot {
         let mut a = [0.0; 12];
         let mut q_des = [0.0; 12];
         for j in 0..12 {
-            a[j] = (action[j] as f64).clamp(-10.0, 10.0);
+            a[j] = (action[j] as f64).clamp(-ACTION_CLIP, ACTION_CLIP);
             q_des[j] = home[j] + scale * a[j];
         }
         let cell = &grid.cells[self.cell];
@@ -500,7 +503,7 @@ impl Go1Env {
                             let a = &actions[(first + i) * 12..][..12];
                             let mut q = [0.0; 12];
                             for j in 0..12 {
-                                q[j] = home[j] + scale * (a[j] as f64).clamp(-10.0, 10.0);
+                                q[j] = home[j] + scale * (a[j] as f64).clamp(-ACTION_CLIP, ACTION_CLIP);
                             }
                             s.world.step(&q);
                         }

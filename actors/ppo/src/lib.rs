@@ -9,6 +9,7 @@ pub mod algo;
 pub mod contexts;
 pub mod env;
 pub mod eval_contexts;
+pub mod export;
 pub mod go1_env;
 mod go1_grid;
 pub mod nets;

@@ -8,8 +8,9 @@
 //! heading drift, which the body-frame velocity error does not see.
 
 use crate::algo::PolicySettings;
+use crate::go1_env::ACTION_CLIP;
 use crate::nets::{mlp, Mlp};
-use crate::observation::{observe, ObsHistory, ObservationKind};
+use crate::observation::{observe_measured, Measured, ObsHistory, ObservationKind};
 use crate::rewards::{step_world, FeetAir, RewardScales};
 use dmcm_go1::properties::{JointModel, NOMINAL_JOINTS};
 use dmcm_go1::world::{home_pose, CONTROL_DT};
@@ -156,6 +157,11 @@ pub struct TrainedPolicy {
     context_width: usize,
     /// The contexts' names and widths it was trained with (empty if not recorded).
     context_layout: Vec<(String, usize)>,
+    /// The observation's columns of the trunk's linear velocity and their scale, where
+    /// the estimator estimates all three.
+    lin_vel_columns: Option<[(i64, f64); 3]>,
+    /// The estimator's estimate of it at the last `act_measured` (m/s, trunk frame).
+    lin_vel_estimate: Option<[f64; 3]>,
 }
 
 impl TrainedPolicy {
@@ -196,10 +202,22 @@ impl TrainedPolicy {
             Ok(())
         })?;
         vs.freeze();
+        let lin_vel_columns = estimator.as_ref().and_then(|e| {
+            let estimated = e.estimated();
+            let cols = crate::observation::columns(s.env.observation);
+            let at = |axis: &str| {
+                let c = cols.iter().find(|c| c.name == format!("base_lin_vel.{axis}"))?;
+                Some((c.index as i64, c.scale))
+            };
+            let idx = [at("x")?, at("y")?, at("z")?];
+            idx.iter().all(|(i, _)| estimated.contains(i)).then_some(idx)
+        });
         Ok(TrainedPolicy {
             _vs: vs,
             actor,
             estimator,
+            lin_vel_columns,
+            lin_vel_estimate: None,
             scale: s.env.action_scale,
             observation: s.env.observation,
             last_action: [0.0; 12],
@@ -209,6 +227,38 @@ impl TrainedPolicy {
             context_width: s.context_width(),
             context_layout: s.contexts.clone(),
         })
+    }
+
+    /// The mean actions for `[N, obs]` observations (before the clip), as `act` takes
+    /// them: what an exported policy computes.
+    pub fn mean_actions(&self, obs: &Tensor) -> Tensor {
+        self.actor.forward(&self.actor_input(obs))
+    }
+
+    /// What the actor reads of `[N, obs]` observations: the estimates in their columns.
+    fn actor_input(&self, obs: &Tensor) -> Tensor {
+        match &self.estimator {
+            Some(e) => e.actor_input(obs),
+            None => obs.shallow_clone(),
+        }
+    }
+
+    /// The estimator's estimate of the trunk's linear velocity (m/s, trunk frame) at the
+    /// last `act_measured`: what a robot that does not measure it logs in its place.
+    /// None where the policy has no estimator or it does not estimate the velocity.
+    pub fn lin_vel_estimate(&self) -> Option<[f64; 3]> {
+        self.lin_vel_estimate
+    }
+
+    /// The estimator's `[N, estimated]` estimates for `[N, obs]` observations (none
+    /// without one).
+    pub fn estimates(&self, obs: &Tensor) -> Option<Tensor> {
+        self.estimator.as_ref().map(|e| e.estimates(obs))
+    }
+
+    /// The actor's network and the estimator, for export.
+    pub(crate) fn parts(&self) -> (&Mlp, Option<&crate::nets::Estimator>) {
+        (&self.actor, self.estimator.as_ref())
     }
 
     /// How many context values the observation ends with (0: vanilla).
@@ -253,22 +303,28 @@ impl Policy for TrainedPolicy {
         self.history.clear();
     }
     fn act(&mut self, world: &mut World, command: &Command) -> [f64; 12] {
+        let m = Measured::of(world, self.observation);
+        self.act_measured(&m, command)
+    }
+}
+
+impl TrainedPolicy {
+    /// The joint targets for what a robot measured (`Policy::act` on a simulated one).
+    pub fn act_measured(&mut self, m: &Measured, command: &Command) -> [f64; 12] {
         self.obs.clear();
         let (kind, last) = (self.observation, &self.last_action);
-        observe(kind, world, command, last, &mut self.history, &self.contexts, &mut self.obs);
-        let mean = tch::no_grad(|| {
-            let obs = Tensor::from_slice(&self.obs).view([1, -1]);
-            match &self.estimator {
-                Some(e) => self.actor.forward(&e.actor_input(&obs)),
-                None => self.actor.forward(&obs),
-            }
-        });
+        observe_measured(kind, m, command, last, &mut self.history, &self.contexts, &mut self.obs);
+        let obs = Tensor::from_slice(&self.obs).view([1, -1]);
+        let input = tch::no_grad(|| self.actor_input(&obs));
+        let mean = tch::no_grad(|| self.actor.forward(&input));
+        self.lin_vel_estimate =
+            self.lin_vel_columns.map(|cols| cols.map(|(c, scale)| input.double_value(&[0, c]) / scale));
         let a = Vec::<f32>::try_from(mean.flatten(0, -1)).unwrap_or_else(|_| vec![0.0; 12]);
         let home = home_pose();
         let mut q = [0.0; 12];
         for j in 0..12 {
             // The clip of the training environment.
-            self.last_action[j] = (a.get(j).copied().unwrap_or(0.0) as f64).clamp(-10.0, 10.0);
+            self.last_action[j] = (a.get(j).copied().unwrap_or(0.0) as f64).clamp(-ACTION_CLIP, ACTION_CLIP);
             q[j] = home[j] + self.scale * self.last_action[j];
         }
         q

@@ -9,6 +9,7 @@ pub mod factors;
 pub mod file;
 pub mod metrics;
 pub mod online;
+pub mod robot;
 pub mod rollout;
 pub mod task;
 
@@ -20,6 +21,7 @@ pub use factors::FactorLabels;
 pub use file::replace_file;
 pub use metrics::Metrics;
 pub use online::{unix_ns, RobotContexts, RobotTransition};
+pub use robot::{ControlMode, JointTargets, RobotState, StateTruth};
 pub use rollout::{PolicyWeights, PpoRollout, RolloutCounters};
 pub use task::{CommandSpan, RolloutStats, Task, TaskView};
 

@@ -1,7 +1,7 @@
 //! `dmcm go1 eval|compare|matrix|online|policy-eval|curves|ppo-curves` and `dmcm terrain list|preview`.
 
 use super::output::{print, spinner};
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::Subcommand;
 use dmcm_actors::go1::TerrainSet;
 use std::path::PathBuf;
@@ -232,6 +232,55 @@ pub enum Go1Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Adapt a dynamics model's contexts on a robot's own log: a recording of the robot
+    /// bridge (`robot_state` and `joint_targets`), its first `--seconds`; prints them
+    /// and the `contexts = [...]` line a `go1_controller` reads.
+    Adapt {
+        #[arg(long)]
+        log: PathBuf,
+        /// A meta-learner checkpoint of the Go1 dynamics model.
+        #[arg(long)]
+        dynamics: PathBuf,
+        #[arg(long, default_value_t = 20.0)]
+        seconds: f64,
+        /// Points adapted on (default: half the log's rows, at most 700).
+        #[arg(long)]
+        points: Option<usize>,
+        /// The terrain context from this log instead (another ground, e.g. stairs).
+        #[arg(long)]
+        terrain_from: Option<PathBuf>,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Read the contexts against this many offline readings of the same robot (and
+        /// as many of the nominal Go1): the robot of `--robot-from`.
+        #[arg(long, requires = "robot_from")]
+        offline: Option<usize>,
+        /// The bridge topology the log was recorded from: its `mujoco_robot`'s ground and
+        /// robot with its `go1_controller`'s gains.
+        #[arg(long, requires = "offline")]
+        robot_from: Option<PathBuf>,
+        /// Where the trunk's velocity comes from: the simulator's truth (where the states
+        /// carry it) or the controller's estimates (`auto`: truth if the log has it).
+        #[arg(long, value_enum, default_value = "auto")]
+        velocity: dmcm::go1_adapt::Velocity,
+        /// Who walks the offline readings: the naive trot as `dmcm go1 eval` reads a task
+        /// (40 s, 700 points), or the controller's policy as the log was made.
+        #[arg(long, value_enum, default_value = "trot")]
+        offline_walker: dmcm::go1_adapt_spread::OfflineWalker,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Write a PPO policy for use outside dmcm: `policy.pt` (TorchScript), `policy.onnx`,
+    /// the estimator alone likewise where it has one, and `policy.json`, the interface
+    /// (docs/deploy.md).
+    Export {
+        /// A PPO learner's `policy_path` checkpoint.
+        #[arg(long)]
+        policy: PathBuf,
+        /// The folder to write (made if missing; files of the same names are replaced).
+        #[arg(long)]
+        out: PathBuf,
+    },
 }
 
 #[derive(Subcommand)]
@@ -386,6 +435,36 @@ pub async fn go1(what: Go1Command) -> Result<()> {
                 eprintln!("{n} messages of {} conditions' trials: {}", kept.len(), path.display());
             }
             print(json, &e, || dmcm::go1_policy_eval::text(&e))
+        }
+        Go1Command::Adapt {
+            log,
+            dynamics,
+            seconds,
+            points,
+            terrain_from,
+            seed,
+            offline,
+            robot_from,
+            offline_walker,
+            velocity,
+            json,
+        } => {
+            let mut a =
+                dmcm::go1_adapt::adapt(&log, &dynamics, seconds, points, terrain_from.as_deref(), seed, velocity)?;
+            if let (Some(n), Some(from)) = (offline, robot_from) {
+                let c = dmcm::go1_adapt_spread::check(&a.flat, a.points, &dynamics, &from, offline_walker, n, seed)?;
+                a.offline = Some(c);
+            }
+            print(json, &a, || dmcm::go1_adapt::text(&a))
+        }
+        Go1Command::Export { policy, out } => {
+            let ck = dmcm_common::schema::ModelCheckpoint::read(&policy)
+                .with_context(|| format!("--policy {}", policy.display()))?;
+            let done = dmcm_actors::ppo::export::export(&ck, &out)?;
+            for p in &done.paths {
+                println!("{}", p.display());
+            }
+            Ok(())
         }
         Go1Command::PpoCurves { csvs, out } => {
             if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
