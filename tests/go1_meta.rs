@@ -543,6 +543,51 @@ async fn go1_rollouts_meta_train_dmcm_from_a_recording_and_resume_from_its_check
         "the readings do not depend on the shares"
     );
     assert!(with.readings.self_adapted.n > 0 && with.readings.self_adapted.mean > 0.0);
+
+    // Saved contexts: a second run with the same model, settings and tasks publishes the
+    // first run's contexts from the file; other settings extract anew and replace it.
+    let saved = dir.path().join("contexts.saved");
+    let extract_only = |sets: usize, seed: u64| {
+        let text = format!(
+            "run = \"ctx\"\n[[actor]]\nname = \"eval_data\"\n[actor.dataset_source]\ndataset = \"{}\"\n\
+             [[actor]]\nname = \"contexts\"\ninputs = [\"eval_data.task\"]\n[actor.context_extractor]\n\
+             points = 20\nsets = {sets}\nseed = {seed}\ncompare = false\ncheckpoint = \"{}\"\nsaved = \"{}\"\n",
+            eval.display(),
+            ckpt.display(),
+            saved.display()
+        );
+        Topology::parse(std::path::Path::new("ctx.toml"), &text).unwrap()
+    };
+    let run_collecting = |t: Topology| async move {
+        let bus = Arc::new(InProcessBus::new());
+        let mut sub = bus.subscribe("dmcm/ctx/data/**", Qos::Reliable { depth: 64 }).await.unwrap();
+        let report = run_in_process(&t, bus.clone()).await.unwrap();
+        let mut got = Vec::new();
+        while let Ok(Some(m)) = tokio::time::timeout(std::time::Duration::from_millis(200), sub.recv()).await {
+            let env = codec::open(&m.payload).unwrap();
+            if env.is::<TaskContexts>() {
+                got.push(env.decode::<TaskContexts>().unwrap());
+            }
+        }
+        (report.actors["contexts"].summary.clone(), got)
+    };
+    let (first, first_msgs) = run_collecting(extract_only(2, 0)).await;
+    assert!(first.get("from_saved").is_none() && saved.exists(), "{first}");
+    let (again, again_msgs) = run_collecting(extract_only(2, 0)).await;
+    assert_eq!(again["from_saved"].as_str(), Some(saved.to_str().unwrap()), "{again}");
+    assert_eq!((first_msgs.len(), &first_msgs), (4, &again_msgs), "the same contexts, read back");
+    assert_eq!(first["between_group_share"], again["between_group_share"]);
+    // Another seed draws other points: not the saved contexts.
+    let (other, other_msgs) = run_collecting(extract_only(2, 1)).await;
+    assert!(other.get("from_saved").is_none(), "{other}");
+    assert_ne!(other_msgs, first_msgs);
+    let (_, three) = run_collecting(extract_only(3, 1)).await;
+    assert!(three.iter().all(|c| c.contexts[0].sets.shape() == vec![3, 4]));
+    // A damaged file is extracted over, not trusted.
+    std::fs::write(&saved, b"not a saved file").unwrap();
+    let (after, after_msgs) = run_collecting(extract_only(2, 0)).await;
+    assert!(after.get("from_saved").is_none(), "{after}");
+    assert_eq!(after_msgs, first_msgs, "extraction is deterministic given model, settings and seed");
 }
 
 const LIVE: &str = r#"

@@ -13,6 +13,7 @@
 use crate::meta::extract::{between_group_share, extract_contexts, Extraction, Rounds, TaskExtraction};
 use crate::meta::{DeviceSetting, Learner, SharedStore, TaskPool, TaskSampler, TaskStore};
 use crate::meta_learner::read_checkpoint;
+use crate::saved_contexts::{self, SavedKey};
 use dmcm_common::actor::{
     run_blocking, Actor, ActorError, Ctx, Inbound, Input, InputPort, Output, OutputSpec, Outputs,
 };
@@ -65,6 +66,11 @@ pub struct ContextExtractorConfig {
     /// Also write every context as a CSV row here.
     #[serde(default)]
     pub csv: Option<PathBuf>,
+    /// Keep the extracted contexts in this file, and publish them from it when a later
+    /// run has the same model, settings and tasks (a resumed policy leg does not extract
+    /// again); otherwise extract anew and replace it.
+    #[serde(default)]
+    pub saved: Option<PathBuf>,
 }
 
 fn default_sets() -> usize {
@@ -202,10 +208,53 @@ fn write_csv(path: &Path, tasks: &[TaskExtraction], pool: &TaskPool, learner: &L
     f.flush()
 }
 
+/// What a saved file must have been made from to stand for this run's extraction.
+fn saved_key(cfg: &ContextExtractorConfig, ck: &ModelCheckpoint, store: &SharedStore) -> SavedKey {
+    let mut tasks: Vec<String> =
+        store.read().unwrap_or_else(PoisonError::into_inner).tasks().iter().map(|t| t.id.clone()).collect();
+    tasks.sort_unstable();
+    SavedKey {
+        model: ck.model.clone(),
+        model_step: ck.step,
+        weights_crc: SavedKey::weights_crc(ck),
+        points: cfg.points,
+        sets: cfg.sets,
+        extraction: format!("{}{}", cfg.extraction.name(), if cfg.compare { "+compared" } else { "" }),
+        rounds: cfg.rounds.max(1),
+        reset_each_round: cfg.reset_each_round,
+        chain: cfg.chain,
+        seed: cfg.seed,
+        tasks,
+    }
+}
+
 impl ContextExtractor {
-    async fn run(&mut self, ck: ModelCheckpoint, out: &Outputs) -> Result<(), ActorError> {
+    /// The saved contexts if they stand for this run, else a fresh extraction (saved
+    /// where asked).
+    async fn extracted(&self, ck: ModelCheckpoint) -> Result<Extracted, ActorError> {
         let (cfg, store) = (self.cfg.clone(), self.store.clone());
+        let Some(path) = cfg.saved.clone() else {
+            return run_blocking(move || extract(&cfg, &ck, store)).await?;
+        };
+        let key = saved_key(&cfg, &ck, &store);
+        match saved_contexts::read(&path, &key) {
+            Ok((messages, mut summary)) => {
+                tracing::info!(actor = "context_extractor", file = %path.display(), "contexts read back, not extracted");
+                if let Some(s) = summary.as_object_mut() {
+                    s.insert("from_saved".into(), path.display().to_string().into());
+                }
+                return Ok(Extracted { messages, summary });
+            }
+            Err(why) => tracing::info!(actor = "context_extractor", file = %path.display(), ?why, "extracting"),
+        }
         let done = run_blocking(move || extract(&cfg, &ck, store)).await??;
+        saved_contexts::write(&path, &key, &done.messages, &done.summary)
+            .map_err(|e| ActorError::Failed(format!("saved {}: {e}", path.display())))?;
+        Ok(done)
+    }
+
+    async fn run(&mut self, ck: ModelCheckpoint, out: &Outputs) -> Result<(), ActorError> {
+        let done = self.extracted(ck).await?;
         for m in &done.messages {
             out.send(&CONTEXTS, m).await?;
         }

@@ -22,6 +22,7 @@ pub mod ppo_curve;
 pub mod ppo_learner;
 pub mod ppo_resume;
 pub mod ppo_rollout_worker;
+pub mod saved_contexts;
 mod ppo_window;
 
 // The engines are crates of their own (they build and test without zenoh); these names
